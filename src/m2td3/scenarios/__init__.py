@@ -1,0 +1,56 @@
+"""Uncertain MuJoCo scenarios as a plain Gymnasium package.
+
+``import m2td3`` registers every scenario as ``m2td3/<name>-v0`` (e.g. ``m2td3/Hopper-2-v0``) and
+a generic ``m2td3/Uncertain-v0`` that takes a user-defined ``scenario=Scenario(...)``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from m2td3.scenarios.catalog import (
+    FRICTION_MAX_NOTE,
+    MAX_EPISODE_STEPS,
+    SCENARIOS,
+    Scenario,
+    get_scenario,
+)
+from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
+
+_ENTRY_POINT = "m2td3.scenarios.env:UncertainEnv"
+
+
+def register_scenario(scenario: Scenario) -> str:
+    """Register a scenario with Gymnasium (idempotent) and return its id."""
+    if scenario.gym_id not in gym.registry:
+        gym.register(
+            id=scenario.gym_id,
+            entry_point=_ENTRY_POINT,
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs={"scenario": scenario},
+        )
+    return scenario.gym_id
+
+
+def _register_all() -> None:
+    for scenario in SCENARIOS.values():
+        register_scenario(scenario)
+    if "m2td3/Uncertain-v0" not in gym.registry:
+        gym.register(
+            id="m2td3/Uncertain-v0", entry_point=_ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS
+        )
+
+
+_register_all()
+
+__all__ = [
+    "ALL_GEOMS",
+    "FLOOR",
+    "FRICTION_MAX_NOTE",
+    "SCENARIOS",
+    "Parameter",
+    "Scenario",
+    "UncertaintySet",
+    "get_scenario",
+    "register_scenario",
+]

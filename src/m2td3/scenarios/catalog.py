@@ -1,0 +1,226 @@
+"""The scenario table of the seed (Table 4), as Python data (SPEC §2).
+
+Every scenario is a Gymnasium MuJoCo **v5** environment class plus an ordered tuple of
+:class:`~m2td3.scenarios.uncertainty.Parameter`. Reference values are not written here: they are
+read from the loaded model (``Scenario.uncertainty_set``).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
+
+#: Training budget and policy-checkpoint interval by dimension of Ω (the official code's).
+BUDGET_BY_DIM = {1: 2_000_000, 2: 4_000_000, 3: 5_000_000}
+CHECKPOINT_INTERVAL_BY_DIM = {1: 100_000, 2: 200_000, 3: 250_000}
+MAX_EPISODE_STEPS = 1000
+
+#: Gymnasium ships the pre-v5 Walker model (right foot friction 0.9, left foot 1.9, as in the
+#: paper's model); the v5 default file gives both feet 1.9.
+WALKER_V4_MODEL = "walker2d.xml"
+
+FRICTION_MAX_NOTE = (
+    "MuJoCo combines the sliding friction of two touching geoms with an element-wise max, and only "
+    "the floor geom is written here: a floor friction below a body geom's own value leaves that "
+    "geom's contacts unchanged."
+)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A base environment with an ordered set of uncertain parameters.
+
+    Users may build their own (any base environment, any named body mass or geom friction)
+    and pass it to :class:`~m2td3.scenarios.env.UncertainEnv` or
+    ``gymnasium.make("m2td3/Uncertain-v0", scenario=...)``.
+    """
+
+    name: str
+    base_env_id: str
+    parameters: tuple[Parameter, ...]
+    base_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.parameters:
+            raise M2TD3Error(f"scenario {self.name!r} needs at least one parameter")
+
+    @property
+    def dim(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def gym_id(self) -> str:
+        return f"m2td3/{self.name}-v0"
+
+    @property
+    def budget_steps(self) -> int:
+        """Training steps of the official code: 2M for 1-D Ω, 4M for 2-D, 5M for 3-D and more."""
+        return BUDGET_BY_DIM.get(self.dim, BUDGET_BY_DIM[3])
+
+    @property
+    def checkpoint_interval(self) -> int:
+        return CHECKPOINT_INTERVAL_BY_DIM.get(self.dim, CHECKPOINT_INTERVAL_BY_DIM[3])
+
+    def make_base(self, **kwargs: Any) -> gym.Env:
+        """The bare v5 environment class (no TimeLimit), built as ``gymnasium.make`` would."""
+        spec = gym.spec(self.base_env_id)
+        creator = gym.envs.registration.load_env_creator(spec.entry_point)
+        return creator(**{**spec.kwargs, **self.base_kwargs, **kwargs})
+
+    @property
+    def uncertainty_set(self) -> UncertaintySet:
+        return _uncertainty_set(self)
+
+    def describe(self) -> str:
+        omega = self.uncertainty_set
+        parts = [
+            f"{p.label} in [{p.low:g}, {p.high:g}] (reference {r:.4g})"
+            for p, r in zip(self.parameters, omega.reference)
+        ]
+        text = f"{self.name} on {self.base_env_id}: " + "; ".join(parts)
+        text += (
+            f". Budget {self.budget_steps:,} steps, checkpoints every {self.checkpoint_interval:,}."
+        )
+        return text + (f" {self.note}" if self.note else "")
+
+
+@functools.cache
+def _uncertainty_set(scenario: Scenario) -> UncertaintySet:
+    from m2td3.scenarios.env import resolve_parameters
+
+    base = scenario.make_base()
+    try:
+        writers = resolve_parameters(base.unwrapped.model, scenario.parameters)
+        reference = np.array([w.read() for w in writers])
+    finally:
+        base.close()
+    return UncertaintySet(
+        names=tuple(p.label for p in scenario.parameters),
+        low=np.array([p.low for p in scenario.parameters]),
+        high=np.array([p.high for p in scenario.parameters]),
+        reference=reference,
+    )
+
+
+def _mass(label: str, body: str | int, low: float, high: float) -> Parameter:
+    return Parameter(label, "mass", body, low, high)
+
+
+def _friction(target: str, low: float, high: float) -> Parameter:
+    return Parameter("world friction", "friction", target, low, high)
+
+
+def _nested(name: str, base: str, params: list[Parameter], **extra: Any) -> list[Scenario]:
+    """Scenarios ``name-1..k`` whose parameters are the first 1..k entries of ``params``."""
+    return [
+        Scenario(f"{name}-{k}", base, tuple(params[:k]), **extra) for k in range(1, len(params) + 1)
+    ]
+
+
+_HOPPER_NOTE = (
+    FRICTION_MAX_NOTE + " Hopper's foot has friction 2.0 and its other geoms 0.9, so floor "
+    "friction below 0.9 changes nothing and between 0.9 and 2.0 changes only non-foot contacts "
+    "(faithful to the paper)."
+)
+_WALKER_NOTE = (
+    FRICTION_MAX_NOTE + " Walker's geoms have friction 0.9 (left foot 1.9), so floor friction "
+    "below 0.9 changes nothing (faithful to the paper). Uses Gymnasium's pre-v5 model file "
+    f"{WALKER_V4_MODEL} through the v5 class."
+)
+_ANT3_NOTE = (
+    "'front right leg mass' is body index 4 (the official code's index; an unnamed body of the "
+    "front-left limb with nominal mass ≈0.07, matching the seed's reference 0.06)."
+)
+
+_ANT = _nested(
+    "Ant",
+    "Ant-v5",
+    [
+        _mass("torso mass", "torso", 0.1, 3.0),
+        _mass("front left leg mass", 2, 0.01, 3.0),
+        _mass("front right leg mass", 4, 0.01, 3.0),
+    ],
+)
+_ANT[2] = Scenario(_ANT[2].name, "Ant-v5", _ANT[2].parameters, note=_ANT3_NOTE)
+
+_HUMANOID_STANDUP = [
+    Scenario("HumanoidStandup-1", "HumanoidStandup-v5", (_mass("torso mass", "torso", 0.1, 16.0),)),
+    Scenario(
+        "HumanoidStandup-2",
+        "HumanoidStandup-v5",
+        (_mass("torso mass", "torso", 0.1, 16.0), _mass("right foot mass", "right_foot", 0.1, 8.0)),
+    ),
+    # Table 4 narrows the right-foot bound to 5 in the 3-D scenario.
+    Scenario(
+        "HumanoidStandup-3",
+        "HumanoidStandup-v5",
+        (
+            _mass("torso mass", "torso", 0.1, 16.0),
+            _mass("right foot mass", "right_foot", 0.1, 5.0),
+            _mass("left thigh mass", "left_thigh", 0.1, 8.0),
+        ),
+    ),
+]
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        *_ANT,
+        *_nested(
+            "HalfCheetah",
+            "HalfCheetah-v5",
+            [
+                _friction(ALL_GEOMS, 0.1, 4.0),
+                _mass("torso mass", "torso", 0.1, 7.0),
+                _mass("back thigh mass", "bthigh", 0.1, 3.0),
+            ],
+        ),
+        *_nested(
+            "Hopper",
+            "Hopper-v5",
+            [
+                _friction(FLOOR, 0.1, 3.0),
+                _mass("torso mass", "torso", 0.1, 3.0),
+                _mass("thigh mass", "thigh", 0.1, 4.0),
+            ],
+            note=_HOPPER_NOTE,
+        ),
+        *_HUMANOID_STANDUP,
+        *_nested(
+            "InvertedPendulum",
+            "InvertedPendulum-v5",
+            [_mass("pole mass", "pole", 1.0, 31.0), _mass("cart mass", "cart", 1.0, 11.0)],
+        ),
+        *_nested(
+            "Walker",
+            "Walker2d-v5",
+            [
+                _friction(FLOOR, 0.1, 4.0),
+                _mass("torso mass", "torso", 0.1, 5.0),
+                _mass("thigh mass", "thigh", 0.1, 6.0),
+            ],
+            base_kwargs={"xml_file": WALKER_V4_MODEL},
+            note=_WALKER_NOTE,
+        ),
+        Scenario("SmallHalfCheetah-1", "HalfCheetah-v5", (_friction(ALL_GEOMS, 0.1, 3.0),)),
+        Scenario("SmallHopper-1", "Hopper-v5", (_friction(FLOOR, 0.1, 2.0),), note=_HOPPER_NOTE),
+    ]
+}
+
+
+def get_scenario(scenario: str | Scenario) -> Scenario:
+    """Look a scenario up by name (``"Hopper-2"``, or its Gymnasium id ``"m2td3/Hopper-2-v0"``)."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    name = str(scenario).removeprefix("m2td3/").removesuffix("-v0")
+    if name not in SCENARIOS:
+        raise M2TD3Error(f"unknown scenario {scenario!r}; choose one of: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]
