@@ -1,0 +1,186 @@
+"""What every learner shares: hyperparameters, the environment description it needs, the
+mini-batch, the learner state, and the :class:`Algorithm` record of pure functions.
+
+Nothing here imports an environment, a file or a logger (DESIGN.md boundaries).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from m2td3.errors import M2TD3Error
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """Every learning hyperparameter, with the defaults of the ``paper`` preset (SPEC §3).
+
+    Action noises are in units of ``max_action`` (TD3's convention: 0.1·max_action = 0.05·len_A);
+    ω noises are in units of each dimension's interval length ``len = u - l``.
+    """
+
+    gamma: float = 0.99
+    tau: float = 0.005
+    lr_actor: float = 3e-4
+    lr_critic: float = 3e-4
+    lr_omega: float = 3e-4
+    batch_size: int = 100
+    buffer_size: int = 1_000_000
+    policy_delay: int = 2
+    start_steps: int = 100_000
+    hidden: tuple[int, ...] = (256, 256)
+    # Behaviour and target-smoothing noise of the action (× max_action).
+    action_noise: float = 0.1
+    target_action_noise: float = 0.2
+    target_action_clip: float = 0.5
+    # Worst-case candidates (M2TD3 family).
+    n_candidates: int = 5
+    distance_threshold: float = 0.1
+    probability_threshold: float = 0.05
+    # Behaviour ω noise Σ_ω (× len): linear from start to end over decay_fraction of the run.
+    omega_std_start: float = 0.5
+    omega_std_end: float = 0.05
+    omega_std_decay_fraction: float = 0.5
+    # Target ω noise: target_omega_std_factor · Σ_ω, or a constant fraction if target_omega_std.
+    target_omega_std_factor: float = 2.0
+    target_omega_std: float | None = None
+    target_omega_clip: float = 0.25
+    # Where the official code differs (see presets.OFFICIAL_CODE).
+    refresh_at: Literal["actor_update", "episode_start"] = "actor_update"
+    refreshed_probability: Literal["uniform", "mean_of_others"] = "uniform"
+    timeout_is_terminal: bool = False
+
+    def __post_init__(self) -> None:
+        positive_ints = ("batch_size", "buffer_size", "policy_delay", "n_candidates")
+        for name in positive_ints:
+            if int(getattr(self, name)) < 1:
+                raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.omega_std_decay_fraction <= 1.0:
+            raise M2TD3Error("hyperparameter omega_std_decay_fraction must lie in [0, 1]")
+        if self.refresh_at not in ("actor_update", "episode_start"):
+            raise M2TD3Error("refresh_at must be 'actor_update' or 'episode_start'")
+        if self.refreshed_probability not in ("uniform", "mean_of_others"):
+            raise M2TD3Error("refreshed_probability must be 'uniform' or 'mean_of_others'")
+        if not 0.0 < self.tau <= 1.0 or not 0.0 <= self.gamma <= 1.0:
+            raise M2TD3Error("tau must lie in (0, 1] and gamma in [0, 1]")
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes: Any) -> Hyperparameters:
+        unknown = sorted(set(changes) - set(self.field_names()))
+        if unknown:
+            raise M2TD3Error(
+                f"unknown hyperparameter(s) {', '.join(unknown)}; allowed: "
+                + ", ".join(self.field_names())
+            )
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What a learner needs to know of an environment: shapes, action bound, Ω."""
+
+    obs_dim: int
+    action_dim: int
+    max_action: float
+    omega_low: np.ndarray
+    omega_high: np.ndarray
+    omega_reference: np.ndarray
+
+    @property
+    def omega_dim(self) -> int:
+        return int(np.size(self.omega_low))
+
+    @property
+    def omega_length(self) -> np.ndarray:
+        return np.asarray(self.omega_high) - np.asarray(self.omega_low)
+
+
+@struct.dataclass
+class Batch:
+    """A mini-batch of transitions (s, a, r, s', h, ω) (Alg. 2 line 22)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    omega: jax.Array
+
+
+@struct.dataclass
+class Networks:
+    """Policy and twin critics with their targets and optimiser states."""
+
+    actor: Any
+    actor_target: Any
+    actor_opt: Any
+    critic: Any
+    critic_target: Any
+    critic_opt: Any
+
+
+@struct.dataclass
+class Candidates:
+    """The N worst-case candidates ω̂_k = l + (u - l)·sigmoid(logits_k), each with its own Adam."""
+
+    logits: jax.Array  # (N, d)
+    opt: Any  # optax state with a leading axis N
+    probs: jax.Array  # (N,)
+    worst: jax.Array  # int32: k' of the last actor update
+    objective: jax.Array  # (N,): mean_i Q1(s_i, μ(s_i), ω̂_k) at the last actor update
+
+
+@struct.dataclass
+class LearnerState:
+    nets: Networks
+    candidates: Candidates | None
+    key: jax.Array
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """A learner as pure functions over an explicit :class:`LearnerState`.
+
+    - ``init(key) -> state``
+    - ``act(actor_params, obs_batch) -> action_batch`` (deterministic, jitted)
+    - ``update(state, batch, step, last_episode_length) -> (state, metrics)``: all the learning
+      work of one environment step in one compiled call (critic; every ``policy_delay`` steps the
+      actor, candidates and targets).
+    - ``begin_episode(state) -> state``: work done at each episode start (the official code's
+      refresh); identity otherwise.
+    - ``episode_omega(state, rng, step) -> ω or None``: the episode's ω (None: the env's reference).
+    """
+
+    name: str
+    hp: Hyperparameters
+    spec: EnvSpec
+    total_steps: int
+    critic_uses_omega: bool
+    init: Callable[[jax.Array], LearnerState]
+    act: Callable[[Any, jax.Array], jax.Array]
+    update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]]
+    begin_episode: Callable[[LearnerState], LearnerState]
+    episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None]
+
+
+def omega_std_fraction(hp: Hyperparameters, step: jax.Array | int, total_steps: int) -> jax.Array:
+    """Σ_ω / len at ``step``: linear from start to end over the first decay_fraction of the run,
+    then constant (paper: 0.5 → 0.05 at half of the run)."""
+    decay_steps = hp.omega_std_decay_fraction * total_steps
+    if decay_steps <= 0:
+        return jnp.asarray(hp.omega_std_start, jnp.float32)
+    progress = jnp.clip(jnp.asarray(step, jnp.float32) / decay_steps, 0.0, 1.0)
+    return hp.omega_std_start + (hp.omega_std_end - hp.omega_std_start) * progress

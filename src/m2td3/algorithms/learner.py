@@ -1,0 +1,220 @@
+"""The TD3 skeleton every off-policy learner here is assembled from (seed Alg. 2 lines 21-27).
+
+A learner is the clipped double-Q critic step (Alg. 3), plus an *actor step* that differs per
+method (TD3's ascent, M2TD3's max-min step), run every ``policy_delay`` steps together with the
+Polyak target update, all inside one jitted ``update``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from m2td3.algorithms.base import (
+    Algorithm,
+    Batch,
+    Candidates,
+    EnvSpec,
+    Hyperparameters,
+    LearnerState,
+    Networks,
+    omega_std_fraction,
+)
+from m2td3.algorithms.networks import Actor, Critic, twin_apply, twin_init
+
+
+class ActorStep(Protocol):
+    def __call__(
+        self,
+        nets: Networks,
+        candidates: Candidates | None,
+        batch: Batch,
+        key: jax.Array,
+        last_episode_length: jax.Array,
+    ) -> tuple[Any, Any, Candidates | None, jax.Array]: ...
+
+
+class Parts:
+    """Networks, optimisers and the shared maths of one learner, bound to an env spec."""
+
+    def __init__(self, spec: EnvSpec, hp: Hyperparameters, total_steps: int, use_omega: bool):
+        self.spec, self.hp, self.total_steps, self.use_omega = spec, hp, total_steps, use_omega
+        self.actor = Actor(spec.action_dim, float(spec.max_action), tuple(hp.hidden))
+        self.critic = Critic(tuple(hp.hidden))
+        self.actor_tx = optax.adam(hp.lr_actor)
+        self.critic_tx = optax.adam(hp.lr_critic)
+        self.omega_low = jnp.asarray(spec.omega_low, jnp.float32)
+        self.omega_high = jnp.asarray(spec.omega_high, jnp.float32)
+        self.omega_length = self.omega_high - self.omega_low
+
+    def to_omega(self, logits: jax.Array) -> jax.Array:
+        """ω̂ = l + (u - l)·sigmoid(w): a candidate can never leave Ω."""
+        return self.omega_low + self.omega_length * jax.nn.sigmoid(logits)
+
+    def to_logits(self, omega: jax.Array) -> jax.Array:
+        fraction = jnp.clip((omega - self.omega_low) / self.omega_length, 1e-6, 1.0 - 1e-6)
+        return jnp.log(fraction) - jnp.log1p(-fraction)
+
+    def critic_inputs(self, obs: jax.Array, action: jax.Array, omega: jax.Array) -> jax.Array:
+        parts = [obs, action, omega] if self.use_omega else [obs, action]
+        return jnp.concatenate(parts, axis=-1)
+
+    def q1(self, critic_params: Any, obs: jax.Array, action: jax.Array, omega: jax.Array):
+        first = jax.tree.map(lambda leaf: leaf[0], critic_params)
+        return self.critic.apply(first, self.critic_inputs(obs, action, omega))
+
+    def init_networks(self, key: jax.Array) -> Networks:
+        k_actor, k_critic = jax.random.split(key)
+        obs = jnp.zeros((1, self.spec.obs_dim), jnp.float32)
+        act = jnp.zeros((1, self.spec.action_dim), jnp.float32)
+        omega = jnp.zeros((1, self.spec.omega_dim), jnp.float32)
+        actor = self.actor.init(k_actor, obs)
+        critic = twin_init(self.critic, k_critic, self.critic_inputs(obs, act, omega))
+        return Networks(
+            actor=actor,
+            # Separate buffers: update() donates its state, and XLA refuses aliased donations.
+            actor_target=jax.tree.map(jnp.copy, actor),
+            actor_opt=self.actor_tx.init(actor),
+            critic=critic,
+            critic_target=jax.tree.map(jnp.copy, critic),
+            critic_opt=self.critic_tx.init(critic),
+        )
+
+    def target_omega_std(self, step: jax.Array) -> jax.Array:
+        """Σ̃_ω: a multiple of the behaviour Σ_ω (paper) or a constant fraction (official code)."""
+        if self.hp.target_omega_std is not None:
+            return self.hp.target_omega_std * self.omega_length
+        fraction = omega_std_fraction(self.hp, step, self.total_steps)
+        return self.hp.target_omega_std_factor * fraction * self.omega_length
+
+    def critic_step(
+        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
+    ) -> tuple[Networks, jax.Array]:
+        """Alg. 3: smoothed clipped double-Q target, MSE on both critics."""
+        hp, max_action = self.hp, float(self.spec.max_action)
+        k_action, k_omega = jax.random.split(key)
+        noise = jax.random.normal(k_action, batch.action.shape) * (
+            hp.target_action_noise * max_action
+        )
+        noise = jnp.clip(
+            noise, -hp.target_action_clip * max_action, hp.target_action_clip * max_action
+        )
+        next_action = jnp.clip(
+            self.actor.apply(nets.actor_target, batch.next_obs) + noise, -max_action, max_action
+        )
+        next_omega = batch.omega
+        if self.use_omega:  # Alg. 3 line 3: ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω)))
+            bound = hp.target_omega_clip * self.omega_length
+            eps = jax.random.normal(k_omega, batch.omega.shape) * self.target_omega_std(step)
+            next_omega = jnp.clip(
+                batch.omega + jnp.clip(eps, -bound, bound), self.omega_low, self.omega_high
+            )
+        target_q = twin_apply(
+            self.critic,
+            nets.critic_target,
+            self.critic_inputs(batch.next_obs, next_action, next_omega),
+        ).min(axis=0)
+        y = jax.lax.stop_gradient(batch.reward + hp.gamma * (1.0 - batch.terminated) * target_q)
+
+        def loss_fn(params: Any) -> jax.Array:
+            q = twin_apply(
+                self.critic, params, self.critic_inputs(batch.obs, batch.action, batch.omega)
+            )
+            return jnp.mean((q - y) ** 2, axis=1).sum()
+
+        loss, grads = jax.value_and_grad(loss_fn)(nets.critic)
+        updates, critic_opt = self.critic_tx.update(grads, nets.critic_opt, nets.critic)
+        critic = optax.apply_updates(nets.critic, updates)
+        return nets.replace(critic=critic, critic_opt=critic_opt), loss
+
+    def apply_actor_grads(self, nets: Networks, grads: Any) -> tuple[Any, Any]:
+        updates, actor_opt = self.actor_tx.update(grads, nets.actor_opt, nets.actor)
+        return optax.apply_updates(nets.actor, updates), actor_opt
+
+    def polyak(self, nets: Networks) -> Networks:
+        tau = self.hp.tau
+
+        def mix(target: Any, online: Any) -> Any:
+            return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+        return nets.replace(
+            actor_target=mix(nets.actor_target, nets.actor),
+            critic_target=mix(nets.critic_target, nets.critic),
+        )
+
+
+def assemble(
+    name: str,
+    parts: Parts,
+    actor_step: ActorStep,
+    init_candidates: Callable[[jax.Array], Candidates | None],
+    episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None],
+    begin_episode: Callable[[LearnerState], LearnerState] | None = None,
+) -> Algorithm:
+    """Build the :class:`Algorithm` record: jitted ``update`` with the TD3 schedule."""
+    hp = parts.hp
+
+    def init(key: jax.Array) -> LearnerState:
+        k_nets, k_cand, k_state = jax.random.split(key, 3)
+        return LearnerState(
+            nets=parts.init_networks(k_nets),
+            candidates=init_candidates(k_cand),
+            key=k_state,
+            critic_loss=jnp.zeros((), jnp.float32),
+            actor_loss=jnp.zeros((), jnp.float32),
+        )
+
+    def update(
+        state: LearnerState, batch: Batch, step: jax.Array, last_episode_length: jax.Array
+    ) -> tuple[LearnerState, dict[str, jax.Array]]:
+        key, k_critic, k_actor = jax.random.split(state.key, 3)
+        nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step)
+
+        def with_actor(operand):
+            nets, candidates, actor_loss = operand
+            actor, actor_opt, candidates, actor_loss = actor_step(
+                nets, candidates, batch, k_actor, last_episode_length
+            )
+            return (
+                parts.polyak(nets.replace(actor=actor, actor_opt=actor_opt)),
+                candidates,
+                actor_loss,
+            )
+
+        # Alg. 2 line 24: the actor/candidate and target updates every T_freq steps.
+        nets, candidates, actor_loss = jax.lax.cond(
+            step % hp.policy_delay == 0,
+            with_actor,
+            lambda operand: operand,
+            (nets, state.candidates, state.actor_loss),
+        )
+        new_state = LearnerState(nets, candidates, key, critic_loss, actor_loss)
+        metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss}
+        if candidates is not None:
+            metrics |= {
+                "worst_candidate": candidates.worst,
+                "candidate_omega": parts.to_omega(candidates.logits),
+                "candidate_prob": candidates.probs,
+            }
+        return new_state, metrics
+
+    def act(actor_params: Any, obs: jax.Array) -> jax.Array:
+        return parts.actor.apply(actor_params, obs)
+
+    return Algorithm(
+        name=name,
+        hp=hp,
+        spec=parts.spec,
+        total_steps=parts.total_steps,
+        critic_uses_omega=parts.use_omega,
+        init=init,
+        act=jax.jit(act),
+        update=jax.jit(update, donate_argnums=0),
+        begin_episode=jax.jit(begin_episode) if begin_episode else (lambda state: state),
+        episode_omega=episode_omega,
+    )

@@ -1,0 +1,41 @@
+"""Named hyperparameter presets (SPEC §3).
+
+``paper`` (the default) is the seed's Algorithms 2-4 and Appendix C. ``official-code`` reproduces
+where the authors' public code differs from the paper; it is never the default. Each difference is
+listed in docs/algorithms.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from m2td3.algorithms.base import Hyperparameters
+from m2td3.errors import M2TD3Error
+
+#: preset name -> algorithm name (or "*") -> overrides of the paper defaults.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {"*": {}},
+    "official-code": {
+        "*": {
+            # Refresh is checked when an episode starts (in get_omega), not in each actor update;
+            # a refreshed candidate takes the mean of the other probabilities.
+            "refresh_at": "episode_start",
+            "refreshed_probability": "mean_of_others",
+            # Σ̃_ω = 0.2 · len/2, constant.
+            "target_omega_std": 0.1,
+            # Time-limit ends are stored as terminal (done = terminated or truncated).
+            "timeout_is_terminal": True,
+        },
+        # M2TD3: Σ_ω stays at 0.5·len (its decay is never called).
+        "m2td3": {"omega_std_decay_fraction": 0.0},
+        # SoftM2TD3: Σ_ω decays to 0.05·len over the whole run.
+        "soft-m2td3": {"omega_std_decay_fraction": 1.0},
+    },
+}
+
+
+def preset_hyperparameters(preset: str, algorithm: str) -> Hyperparameters:
+    if preset not in PRESETS:
+        raise M2TD3Error(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    table = PRESETS[preset]
+    return Hyperparameters().replace(**{**table.get("*", {}), **table.get(algorithm, {})})

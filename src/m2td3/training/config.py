@@ -1,0 +1,104 @@
+"""The run configuration: everything needed to rerun a training, saved as ``config.json``."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from m2td3.algorithms import ALGORITHMS, Hyperparameters, preset_hyperparameters
+from m2td3.errors import M2TD3Error
+from m2td3.scenarios import get_scenario
+
+CONFIG_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run. ``steps`` and ``checkpoint_interval`` default to the scenario's budget."""
+
+    scenario: str
+    algorithm: str = "m2td3"
+    seed: int = 0
+    preset: str = "paper"
+    steps: int = 0
+    checkpoint_interval: int = 0
+    #: Full training state (buffer, optimisers, RNGs) is saved at the first episode end after
+    #: every ``state_interval`` steps; resume loses at most that much work.
+    state_interval: int = 0
+    log_interval: int = 1000
+    hyperparameters: Hyperparameters = field(default_factory=Hyperparameters)
+
+    @classmethod
+    def create(
+        cls,
+        scenario: str,
+        algorithm: str = "m2td3",
+        seed: int = 0,
+        preset: str = "paper",
+        steps: int | None = None,
+        checkpoint_interval: int | None = None,
+        state_interval: int | None = None,
+        log_interval: int = 1000,
+        overrides: dict[str, Any] | None = None,
+    ) -> TrainConfig:
+        """Resolve defaults: the preset's hyperparameters with ``overrides`` on top, and the
+        scenario's budget and checkpoint interval."""
+        info = get_scenario(scenario)
+        if algorithm not in ALGORITHMS:
+            raise M2TD3Error(
+                f"unknown algorithm {algorithm!r}; choose one of: {', '.join(ALGORITHMS)}"
+            )
+        hp = preset_hyperparameters(preset, algorithm).replace(**(overrides or {}))
+        steps = info.budget_steps if steps is None else int(steps)
+        interval = info.checkpoint_interval if checkpoint_interval is None else checkpoint_interval
+        interval = min(int(interval), steps)
+        config = cls(
+            scenario=info.name,
+            algorithm=algorithm,
+            seed=int(seed),
+            preset=preset,
+            steps=steps,
+            checkpoint_interval=interval,
+            state_interval=interval if state_interval is None else int(state_interval),
+            log_interval=int(log_interval),
+            hyperparameters=hp,
+        )
+        config.validate()
+        return config
+
+    def validate(self) -> None:
+        for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
+            if getattr(self, name) < 1:
+                raise M2TD3Error(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["hyperparameters"]["hidden"] = list(self.hyperparameters.hidden)
+        return {"version": CONFIG_VERSION, **data}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        version = data.pop("version", None)
+        if version != CONFIG_VERSION:
+            raise M2TD3Error(
+                f"config version {version!r} is not supported (expected {CONFIG_VERSION})"
+            )
+        hp = dict(data.pop("hyperparameters"))
+        hp["hidden"] = tuple(hp["hidden"])
+        try:
+            return cls(**data, hyperparameters=Hyperparameters(**hp))
+        except TypeError as error:
+            raise M2TD3Error(f"config.json does not match this version of m2td3: {error}") from None
+
+    def differences(self, other: TrainConfig) -> list[str]:
+        """Names of the fields (``hyperparameters.x`` for nested ones) that differ."""
+        mine, theirs = self.to_json(), other.to_json()
+        names = [k for k in mine if k != "hyperparameters" and mine[k] != theirs[k]]
+        names += [
+            f"hyperparameters.{k}"
+            for k in mine["hyperparameters"]
+            if mine["hyperparameters"][k] != theirs["hyperparameters"][k]
+        ]
+        return names
