@@ -76,6 +76,34 @@ class Hyperparameters:
     def field_names(cls) -> list[str]:
         return [f.name for f in dataclasses.fields(cls)]
 
+    @classmethod
+    def parse(cls, assignment: str) -> tuple[str, Any]:
+        """Parse ``name=value`` from the command line into a typed (name, value) pair."""
+        name, sep, text = assignment.partition("=")
+        name, text = name.strip(), text.strip()
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        if not sep or name not in defaults:
+            raise M2TD3Error(
+                f"--set expects name=value with name one of: {', '.join(defaults)}; "
+                f"got {assignment!r}"
+            )
+        default = defaults[name]
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                return name, text.lower() in ("true", "1")
+            if isinstance(default, int):
+                return name, int(text)
+            if isinstance(default, tuple):
+                return name, tuple(int(v) for v in text.split(",") if v)
+            if default is None or isinstance(default, float):
+                return name, None if text.lower() == "none" else float(text)
+            return name, text
+        except ValueError:
+            kind = "none or a number" if default is None else type(default).__name__
+            raise M2TD3Error(f"--set {name}: expected {kind}, got {text!r}") from None
+
     def replace(self, **changes: Any) -> Hyperparameters:
         unknown = sorted(set(changes) - set(self.field_names()))
         if unknown:
@@ -106,6 +134,27 @@ class EnvSpec:
         return np.asarray(self.omega_high) - np.asarray(self.omega_low)
 
 
+def transition_layout(spec: EnvSpec) -> dict[str, slice]:
+    """Columns of a stored transition (s, a, r, s', h, ω) in one float32 row.
+
+    The replay buffer stores and samples rows of this layout, so a mini-batch reaches the
+    compiled update as a single array.
+    """
+    widths = {
+        "obs": spec.obs_dim,
+        "action": spec.action_dim,
+        "reward": 1,
+        "next_obs": spec.obs_dim,
+        "terminated": 1,
+        "omega": spec.omega_dim,
+    }
+    layout, start = {}, 0
+    for name, width in widths.items():
+        layout[name] = slice(start, start + width)
+        start += width
+    return layout
+
+
 @struct.dataclass
 class Batch:
     """A mini-batch of transitions (s, a, r, s', h, ω) (Alg. 2 line 22)."""
@@ -117,10 +166,17 @@ class Batch:
     terminated: jax.Array
     omega: jax.Array
 
+    @classmethod
+    def from_rows(cls, rows: jax.Array, spec: EnvSpec) -> Batch:
+        columns = {name: rows[:, cut] for name, cut in transition_layout(spec).items()}
+        columns["reward"] = columns["reward"][:, 0]
+        columns["terminated"] = columns["terminated"][:, 0]
+        return cls(**columns)
+
 
 @struct.dataclass
 class Networks:
-    """Policy and twin critics with their targets and optimiser states."""
+    """Policy and twin critics (flat float32 vectors, see flat.py) with targets and Adam states."""
 
     actor: Any
     actor_target: Any
@@ -155,8 +211,9 @@ class Algorithm:
     """A learner as pure functions over an explicit :class:`LearnerState`.
 
     - ``init(key) -> state``
-    - ``act(actor_params, obs_batch) -> action_batch`` (deterministic, jitted)
-    - ``update(state, batch, step, last_episode_length) -> (state, metrics)``: all the learning
+    - ``act(state.nets.actor, obs_batch) -> action_batch`` (deterministic μ_θ, jitted)
+    - ``actor_params(state)``: the policy's parameters as a Flax pytree (for checkpoints)
+    - ``update(state, rows, step, last_episode_length) -> (state, metrics)``: all the learning
       work of one environment step in one compiled call (critic; every ``policy_delay`` steps the
       actor, candidates and targets).
     - ``begin_episode(state) -> state``: work done at each episode start (the official code's
@@ -171,6 +228,7 @@ class Algorithm:
     critic_uses_omega: bool
     init: Callable[[jax.Array], LearnerState]
     act: Callable[[Any, jax.Array], jax.Array]
+    actor_params: Callable[[LearnerState], Any]
     update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]]
     begin_episode: Callable[[LearnerState], LearnerState]
     episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None]

@@ -25,7 +25,8 @@ from m2td3.algorithms.base import (
     Networks,
     omega_std_fraction,
 )
-from m2td3.algorithms.networks import Actor, Critic, twin_apply, twin_init
+from m2td3.algorithms.flat import Flattener
+from m2td3.algorithms.networks import Actor, Critic
 
 
 class ActorStep(Protocol):
@@ -51,6 +52,17 @@ class Parts:
         self.omega_low = jnp.asarray(spec.omega_low, jnp.float32)
         self.omega_high = jnp.asarray(spec.omega_high, jnp.float32)
         self.omega_length = self.omega_high - self.omega_low
+        self._example_obs = jnp.zeros((1, spec.obs_dim), jnp.float32)
+        self._example_critic_input = self.critic_inputs(
+            self._example_obs,
+            jnp.zeros((1, spec.action_dim), jnp.float32),
+            jnp.zeros((1, spec.omega_dim), jnp.float32),
+        )
+        key = jax.random.PRNGKey(0)
+        self.actor_flat = Flattener(jax.eval_shape(self.actor.init, key, self._example_obs))
+        self.critic_flat = Flattener(
+            jax.eval_shape(self.critic.init, key, self._example_critic_input)
+        )
 
     def to_omega(self, logits: jax.Array) -> jax.Array:
         """ω̂ = l + (u - l)·sigmoid(w): a candidate can never leave Ω."""
@@ -64,25 +76,38 @@ class Parts:
         parts = [obs, action, omega] if self.use_omega else [obs, action]
         return jnp.concatenate(parts, axis=-1)
 
-    def q1(self, critic_params: Any, obs: jax.Array, action: jax.Array, omega: jax.Array):
-        first = jax.tree.map(lambda leaf: leaf[0], critic_params)
-        return self.critic.apply(first, self.critic_inputs(obs, action, omega))
+    def q1(self, critic_flat: jax.Array, obs: jax.Array, action: jax.Array, omega: jax.Array):
+        """Q_φ1 alone (the critic the actor and the candidates are trained on)."""
+        inputs = self.critic_inputs(obs, action, omega)
+        return self.critic.apply(self.critic_flat.unravel(critic_flat[0]), inputs)
 
     def init_networks(self, key: jax.Array) -> Networks:
         k_actor, k_critic = jax.random.split(key)
-        obs = jnp.zeros((1, self.spec.obs_dim), jnp.float32)
-        act = jnp.zeros((1, self.spec.action_dim), jnp.float32)
-        omega = jnp.zeros((1, self.spec.omega_dim), jnp.float32)
-        actor = self.actor.init(k_actor, obs)
-        critic = twin_init(self.critic, k_critic, self.critic_inputs(obs, act, omega))
+        actor = self.actor_flat.ravel(self.actor.init(k_actor, self._example_obs))
+        critic = jnp.stack(
+            [
+                self.critic_flat.ravel(self.critic.init(k, self._example_critic_input))
+                for k in jax.random.split(k_critic, 2)
+            ]
+        )
         return Networks(
             actor=actor,
             # Separate buffers: update() donates its state, and XLA refuses aliased donations.
-            actor_target=jax.tree.map(jnp.copy, actor),
+            actor_target=jnp.copy(actor),
             actor_opt=self.actor_tx.init(actor),
             critic=critic,
-            critic_target=jax.tree.map(jnp.copy, critic),
+            critic_target=jnp.copy(critic),
             critic_opt=self.critic_tx.init(critic),
+        )
+
+    def policy(self, actor_flat: jax.Array, obs: jax.Array) -> jax.Array:
+        """μ_θ(s) from the flat parameter vector."""
+        return self.actor.apply(self.actor_flat.unravel(actor_flat), obs)
+
+    def twin_q(self, critic_flat: jax.Array, inputs: jax.Array) -> jax.Array:
+        """(Q_φ1, Q_φ2) on critic inputs: shape (2, batch)."""
+        return jax.vmap(lambda row: self.critic.apply(self.critic_flat.unravel(row), inputs))(
+            critic_flat
         )
 
     def target_omega_std(self, step: jax.Array) -> jax.Array:
@@ -92,39 +117,44 @@ class Parts:
         fraction = omega_std_fraction(self.hp, step, self.total_steps)
         return self.hp.target_omega_std_factor * fraction * self.omega_length
 
-    def critic_step(
+    def smoothed_targets(
         self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
-    ) -> tuple[Networks, jax.Array]:
-        """Alg. 3: smoothed clipped double-Q target, MSE on both critics."""
+    ) -> tuple[jax.Array, jax.Array]:
+        """Alg. 3 lines 2-3: ã = clip_A(μ_θ'(s') + clip(N(0, Σ̃_a))) and
+        ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω))) (ω unchanged when the critic does not take it)."""
         hp, max_action = self.hp, float(self.spec.max_action)
         k_action, k_omega = jax.random.split(key)
         noise = jax.random.normal(k_action, batch.action.shape) * (
             hp.target_action_noise * max_action
         )
-        noise = jnp.clip(
-            noise, -hp.target_action_clip * max_action, hp.target_action_clip * max_action
-        )
+        clip = hp.target_action_clip * max_action
         next_action = jnp.clip(
-            self.actor.apply(nets.actor_target, batch.next_obs) + noise, -max_action, max_action
+            self.policy(nets.actor_target, batch.next_obs) + jnp.clip(noise, -clip, clip),
+            -max_action,
+            max_action,
         )
         next_omega = batch.omega
-        if self.use_omega:  # Alg. 3 line 3: ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω)))
+        if self.use_omega:
             bound = hp.target_omega_clip * self.omega_length
             eps = jax.random.normal(k_omega, batch.omega.shape) * self.target_omega_std(step)
             next_omega = jnp.clip(
                 batch.omega + jnp.clip(eps, -bound, bound), self.omega_low, self.omega_high
             )
-        target_q = twin_apply(
-            self.critic,
-            nets.critic_target,
-            self.critic_inputs(batch.next_obs, next_action, next_omega),
+        return next_action, next_omega
+
+    def critic_step(
+        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
+    ) -> tuple[Networks, jax.Array]:
+        """Alg. 3: smoothed clipped double-Q target y = r + γ(1 - h) min_j Q'_j, MSE on both."""
+        hp = self.hp
+        next_action, next_omega = self.smoothed_targets(nets, batch, key, step)
+        target_q = self.twin_q(
+            nets.critic_target, self.critic_inputs(batch.next_obs, next_action, next_omega)
         ).min(axis=0)
         y = jax.lax.stop_gradient(batch.reward + hp.gamma * (1.0 - batch.terminated) * target_q)
 
         def loss_fn(params: Any) -> jax.Array:
-            q = twin_apply(
-                self.critic, params, self.critic_inputs(batch.obs, batch.action, batch.omega)
-            )
+            q = self.twin_q(params, self.critic_inputs(batch.obs, batch.action, batch.omega))
             return jnp.mean((q - y) ** 2, axis=1).sum()
 
         loss, grads = jax.value_and_grad(loss_fn)(nets.critic)
@@ -138,13 +168,9 @@ class Parts:
 
     def polyak(self, nets: Networks) -> Networks:
         tau = self.hp.tau
-
-        def mix(target: Any, online: Any) -> Any:
-            return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
-
         return nets.replace(
-            actor_target=mix(nets.actor_target, nets.actor),
-            critic_target=mix(nets.critic_target, nets.critic),
+            actor_target=(1.0 - tau) * nets.actor_target + tau * nets.actor,
+            critic_target=(1.0 - tau) * nets.critic_target + tau * nets.critic,
         )
 
 
@@ -170,8 +196,9 @@ def assemble(
         )
 
     def update(
-        state: LearnerState, batch: Batch, step: jax.Array, last_episode_length: jax.Array
+        state: LearnerState, rows: jax.Array, step: jax.Array, last_episode_length: jax.Array
     ) -> tuple[LearnerState, dict[str, jax.Array]]:
+        batch = Batch.from_rows(rows, parts.spec)
         key, k_critic, k_actor = jax.random.split(state.key, 3)
         nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step)
 
@@ -203,8 +230,11 @@ def assemble(
             }
         return new_state, metrics
 
-    def act(actor_params: Any, obs: jax.Array) -> jax.Array:
-        return parts.actor.apply(actor_params, obs)
+    def act(actor_flat: jax.Array, obs: jax.Array) -> jax.Array:
+        return parts.policy(actor_flat, obs)
+
+    def actor_params(state: LearnerState) -> Any:
+        return parts.actor_flat.unravel(state.nets.actor)
 
     return Algorithm(
         name=name,
@@ -212,8 +242,9 @@ def assemble(
         spec=parts.spec,
         total_steps=parts.total_steps,
         critic_uses_omega=parts.use_omega,
-        init=init,
+        init=jax.jit(init),
         act=jax.jit(act),
+        actor_params=actor_params,
         update=jax.jit(update, donate_argnums=0),
         begin_episode=jax.jit(begin_episode) if begin_episode else (lambda state: state),
         episode_omega=episode_omega,

@@ -104,7 +104,7 @@ class CandidateSet:
         return cand.replace(probs=cand.probs / cand.probs.sum())
 
     def update_probs_only(self, cand: Candidates, last_episode_length: jax.Array) -> Candidates:
-        """The official code's actor update: only the frequency EMA (refresh is at episode start)."""
+        """The official code's actor update: only the frequency EMA (refresh at episode start)."""
         rate = 1.0 / jnp.asarray(last_episode_length, jnp.float32)
         onehot = jax.nn.one_hot(cand.worst, self.n, dtype=jnp.float32)
         return cand.replace(probs=(1.0 - rate) * cand.probs + rate * onehot)
@@ -134,7 +134,7 @@ class CandidateSet:
     def candidate_means(self, nets: Networks, actor_params, logits: jax.Array, obs: jax.Array):
         """mean_i Q_φ1(s_i, μ_θ(s_i), ω̂_k) for every k: shape (N,)."""
         parts = self.parts
-        action = parts.actor.apply(actor_params, obs)
+        action = parts.policy(actor_params, obs)
         omega = parts.to_omega(logits)
         shape = (self.n, obs.shape[0])
         q = parts.q1(
@@ -153,7 +153,7 @@ class CandidateSet:
         worst = jnp.argmin(means).astype(jnp.int32)  # Alg. 4 line 2
 
         def worst_mean(actor_params, logits):
-            action = parts.actor.apply(actor_params, batch.obs)
+            action = parts.policy(actor_params, batch.obs)
             omega = jnp.broadcast_to(parts.to_omega(logits[worst]), batch.omega.shape)
             return jnp.mean(parts.q1(nets.critic, batch.obs, action, omega))
 

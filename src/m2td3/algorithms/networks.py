@@ -52,9 +52,8 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q_φ(x) on the concatenated input x = (s, a) or (s, a, ω); output shape (batch,).
 
-    Twin critics are two parameter sets of this module stacked on a leading axis of size 2 and
-    applied with ``jax.vmap`` (see :func:`twin_init`, :func:`twin_apply`), so Q_φ1 alone costs one
-    critic, not two.
+    Twin critics are two parameter vectors of this module stacked on a leading axis of 2 and
+    applied with ``jax.vmap`` (learner.Parts.twin_q), so Q_φ1 alone costs one critic, not two.
     """
 
     hidden: Sequence[int] = (256, 256)
@@ -62,17 +61,3 @@ class Critic(nn.Module):
     @nn.compact
     def __call__(self, inputs: jax.Array) -> jax.Array:
         return MLP((*self.hidden, 1))(inputs)[..., 0]
-
-
-def twin_init(critic: Critic, key: jax.Array, example: jax.Array):
-    return jax.vmap(critic.init, in_axes=(0, None))(jax.random.split(key, 2), example)
-
-
-def twin_apply(critic: Critic, params, inputs: jax.Array) -> jax.Array:
-    """Both critics: shape (2, batch)."""
-    return jax.vmap(critic.apply, in_axes=(0, None))(params, inputs)
-
-
-def first_of_twin(params):
-    """The parameters of Q_φ1 (the critic the actor and the candidates are trained on)."""
-    return jax.tree.map(lambda leaf: leaf[0], params)

@@ -17,7 +17,7 @@ from m2td3.algorithms.learner import Parts, assemble
 def td3_actor_step(parts: Parts):
     def step(nets, candidates, batch, key, last_episode_length):
         def loss_fn(actor_params):
-            action = parts.actor.apply(actor_params, batch.obs)
+            action = parts.policy(actor_params, batch.obs)
             return -jnp.mean(parts.q1(nets.critic, batch.obs, action, batch.omega))
 
         loss, grads = jax.value_and_grad(loss_fn)(nets.actor)

@@ -1,15 +1,17 @@
-"""Replay buffer: preallocated float32 arrays, uniform sampling (seed Alg. 2 lines 14, 22)."""
+"""Replay buffer: one preallocated float32 array of transition rows, uniform sampling
+(seed Alg. 2 lines 14 and 22).
+
+Rows follow :func:`m2td3.algorithms.base.transition_layout`, so a sampled mini-batch is one
+array: one transfer to the compiled update instead of six.
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 
-from m2td3.algorithms.base import Batch
-
-FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "omega")
+from m2td3.algorithms.base import EnvSpec, transition_layout
 
 
 class ReplayBuffer:
@@ -18,53 +20,48 @@ class ReplayBuffer:
     1e6 transitions of HalfCheetah-3 (17 + 6 + 1 + 17 + 1 + 3 floats) take 180 MB.
     """
 
-    def __init__(self, capacity: int, obs_dim: int, action_dim: int, omega_dim: int):
+    def __init__(self, capacity: int, spec: EnvSpec):
         self.capacity = int(capacity)
-        shapes = {
-            "obs": (obs_dim,),
-            "action": (action_dim,),
-            "reward": (),
-            "next_obs": (obs_dim,),
-            "terminated": (),
-            "omega": (omega_dim,),
-        }
-        self.arrays = {k: np.zeros((self.capacity, *s), np.float32) for k, s in shapes.items()}
+        self.layout = transition_layout(spec)
+        width = max(cut.stop for cut in self.layout.values())
+        self.rows = np.zeros((self.capacity, width), np.float32)
         self.size = 0
         self.cursor = 0
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in self.arrays.values())
+        return self.rows.nbytes
 
     def add(self, obs, action, reward, next_obs, terminated, omega) -> None:
-        i = self.cursor
-        a = self.arrays
-        a["obs"][i] = obs
-        a["action"][i] = action
-        a["reward"][i] = reward
-        a["next_obs"][i] = next_obs
-        a["terminated"][i] = terminated
-        a["omega"][i] = omega
-        self.cursor = (i + 1) % self.capacity
+        row, cut = self.rows[self.cursor], self.layout
+        row[cut["obs"]] = obs
+        row[cut["action"]] = action
+        row[cut["reward"]] = reward
+        row[cut["next_obs"]] = next_obs
+        row[cut["terminated"]] = terminated
+        row[cut["omega"]] = omega
+        self.cursor = (self.cursor + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
-        idx = rng.integers(0, self.size, size=batch_size)
-        return Batch(**{k: v[idx] for k, v in self.arrays.items()})
+    def sample(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+        """``batch_size`` rows drawn uniformly with replacement."""
+        return self.rows[rng.integers(0, self.size, size=batch_size)]
+
+    def column(self, name: str) -> np.ndarray:
+        """A view of one field of the stored transitions, e.g. ``column("omega")``."""
+        return self.rows[: self.size, self.layout[name]]
 
     # -- persistence (no pickle) -----------------------------------------------------------
     def save(self, file: BinaryIO) -> None:
-        n = self.size
-        np.savez(
-            file,
-            size=np.int64(n),
-            cursor=np.int64(self.cursor),
-            **{k: v[:n] for k, v in self.arrays.items()},
-        )
+        np.savez(file, rows=self.rows[: self.size], cursor=np.int64(self.cursor))
 
-    def load(self, path: Path) -> None:
+    def load(self, path) -> None:
         with np.load(path, allow_pickle=False) as data:
-            n = int(data["size"])
-            for k in FIELDS:
-                self.arrays[k][:n] = data[k]
-            self.size, self.cursor = n, int(data["cursor"])
+            rows = data["rows"]
+            if rows.shape[1] != self.rows.shape[1] or len(rows) > self.capacity:
+                raise ValueError(
+                    f"buffer rows have shape {rows.shape}, expected width "
+                    f"{self.rows.shape[1]} and at most {self.capacity} rows"
+                )
+            self.rows[: len(rows)] = rows
+            self.size, self.cursor = len(rows), int(data["cursor"])

@@ -171,9 +171,7 @@ def train(
     env, algorithm = build(config)
     hp = config.hyperparameters
     spec = algorithm.spec
-    buffer = ReplayBuffer(
-        min(hp.buffer_size, config.steps), spec.obs_dim, spec.action_dim, spec.omega_dim
-    )
+    buffer = ReplayBuffer(min(hp.buffer_size, config.steps), spec)
     state = algorithm.init(jax.random.PRNGKey(config.seed))
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
     loop = LoopState()
@@ -241,7 +239,7 @@ def train(
                         np.int32(loop.last_episode_length),
                     )
                 if t % config.checkpoint_interval == 0 or t == config.steps:
-                    save_pytree(files.policy(t), state.nets.actor)
+                    save_pytree(files.policy(t), algorithm.actor_params(state))
                 if t % config.log_interval == 0 and metrics:
                     now = time.perf_counter()
                     values = jax.device_get(metrics)

@@ -1,0 +1,268 @@
+"""Each M2TD3 mechanism against values computed by hand on tiny inputs (seed Alg. 3-4, App. B-C)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from m2td3.algorithms import EnvSpec, Hyperparameters, preset_hyperparameters
+from m2td3.algorithms.base import Batch, omega_std_fraction
+from m2td3.algorithms.learner import Parts
+from m2td3.algorithms.m2td3 import CandidateSet
+
+SPEC_1D = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([5.0]), np.array([1.0]))
+SPEC_2D = EnvSpec(2, 1, 1.0, np.array([0.0, 0.0]), np.array([5.0, 5.0]), np.array([1.0, 1.0]))
+SMALL = dict(hidden=(8, 8), start_steps=10)
+
+
+def _candidates(spec, omegas, probs=None, worst=0, soft=False, **hp):
+    parts = Parts(spec, Hyperparameters(**{**SMALL, **hp}), total_steps=1000, use_omega=True)
+    cset = CandidateSet(parts, soft=soft)
+    cand = cset.init(jax.random.PRNGKey(0))
+    n = len(omegas)
+    probs = np.full(n, 1.0 / n) if probs is None else np.asarray(probs)
+    cand = cand.replace(
+        logits=parts.to_logits(jnp.asarray(omegas, jnp.float32)),
+        probs=jnp.asarray(probs, jnp.float32),
+        worst=jnp.asarray(worst, jnp.int32),
+    )
+    return parts, cset, cand
+
+
+def _omega(parts, cand):
+    return np.asarray(parts.to_omega(cand.logits))
+
+
+def test_candidates_are_a_sigmoid_of_free_parameters_and_stay_in_omega():
+    parts, _, cand = _candidates(SPEC_1D, [[0.5], [2.5], [4.0], [0.01], [4.99]])
+    np.testing.assert_allclose(_omega(parts, cand)[:, 0], [0.5, 2.5, 4.0, 0.01, 4.99], atol=1e-5)
+    extremes = np.asarray(parts.to_omega(jnp.array([[-50.0], [50.0]])))
+    np.testing.assert_allclose(extremes, [[0], [5]], atol=1e-6)
+
+
+def test_refresh_by_l1_distance_is_sequential_over_k():
+    """ω̂_0 and ω̂_1 are 0.05 apart (≤ d_thre = 0.1): k = 0 is refreshed first, and k = 1 is then
+    compared with the new ω̂_0, so it survives (Alg. 4 line 7 run as a loop)."""
+    omegas = [[0.5], [0.55], [2.0], [3.0], [4.5]]
+    parts, cset, cand = _candidates(SPEC_1D, omegas, worst=4)
+    out = cset.refresh_and_update_probs(cand, jax.random.PRNGKey(3), jnp.int32(1000))
+    new = _omega(parts, out)[:, 0]
+    assert abs(new[0] - 0.5) > 1e-3  # redrawn
+    assert np.all(np.abs(new[0] - np.array([0.55, 2.0, 3.0, 4.5])) > 0.1)  # key chosen so
+    np.testing.assert_allclose(new[1:], [0.55, 2.0, 3.0, 4.5], atol=1e-5)
+    # p: refreshed -> 1/N; others -> (1 - 1/T) p + 1/T 1{k = k'}; then normalised.
+    rate = 1 / 1000
+    expected = np.array([0.2, 0.2 * (1 - rate), 0.2 * (1 - rate), 0.2 * (1 - rate),
+                         0.2 * (1 - rate) + rate])
+    np.testing.assert_allclose(np.asarray(out.probs), expected / expected.sum(), rtol=1e-5)
+
+
+def test_refresh_distance_is_l1_not_euclidean():
+    # L1 0.09 (refresh) vs L1 0.11 with Euclidean 0.078 (no refresh).
+    far = [[4.0, 4.0], [0.5, 4.0], [4.0, 0.5]]
+    for second, refreshed in (([1.04, 1.05], True), ([1.06, 1.05], False)):
+        parts, cset, cand = _candidates(SPEC_2D, [[1.0, 1.0], second, *far], worst=2)
+        out = cset.refresh_and_update_probs(cand, jax.random.PRNGKey(1), jnp.int32(1000))
+        moved = not np.allclose(_omega(parts, out)[0], [1.0, 1.0], atol=1e-4)
+        assert moved == refreshed
+
+
+def test_refresh_by_probability_threshold():
+    omegas = [[0.5], [1.5], [2.5], [3.5], [4.5]]
+    probs = [0.04, 0.24, 0.24, 0.24, 0.24]
+    parts, cset, cand = _candidates(SPEC_1D, omegas, probs=probs, worst=1)
+    out = cset.refresh_and_update_probs(cand, jax.random.PRNGKey(0), jnp.int32(100))
+    new = _omega(parts, out)[:, 0]
+    assert abs(new[0] - 0.5) > 1e-3
+    np.testing.assert_allclose(new[1:], [1.5, 2.5, 3.5, 4.5], atol=1e-5)
+    expected = np.array([0.2, 0.24 * 0.99 + 0.01, 0.24 * 0.99, 0.24 * 0.99, 0.24 * 0.99])
+    np.testing.assert_allclose(np.asarray(out.probs), expected / expected.sum(), rtol=1e-5)
+
+
+def test_refreshed_candidate_gets_a_fresh_optimiser_state():
+    parts, cset, cand = _candidates(SPEC_1D, [[0.5], [1.5], [2.5], [3.5], [4.5]],
+                                    probs=[0.01, 0.2475, 0.2475, 0.2475, 0.2475])
+    used = jax.tree.map(lambda leaf: leaf + 1, cand.opt)  # as if every candidate had stepped
+    out = cset.refresh_and_update_probs(cand.replace(opt=used), jax.random.PRNGKey(0),
+                                        jnp.int32(1000))
+    for fresh, old in zip(jax.tree.leaves(out.opt), jax.tree.leaves(used)):
+        fresh, old = np.asarray(fresh), np.asarray(old)
+        assert np.all(fresh[0] == 0)  # Adam count, mu, nu reset
+        np.testing.assert_array_equal(fresh[1:], old[1:])
+
+
+def test_probability_update_uses_momentum_one_over_last_episode_length():
+    """T_last = 4, k' = 2, uniform p, no refresh: p ← 0.75 p + 0.25·1{k = 2}, normalised."""
+    omegas = [[0.5], [1.5], [2.5], [3.5], [4.5]]
+    parts, cset, cand = _candidates(SPEC_1D, omegas, worst=2)
+    out = cset.refresh_and_update_probs(cand, jax.random.PRNGKey(0), jnp.int32(4))
+    raw = np.array([0.15, 0.15, 0.4, 0.15, 0.15])
+    np.testing.assert_allclose(np.asarray(out.probs), raw / raw.sum(), rtol=1e-6)
+    np.testing.assert_allclose(_omega(parts, out)[:, 0], [0.5, 1.5, 2.5, 3.5, 4.5], atol=1e-5)
+
+
+def test_official_code_refresh_at_episode_start_and_mean_probability():
+    """Official code: the first of each close pair is re-drawn and gets the mean of the other
+    probabilities; candidates with p < p_thre are then re-drawn the same way."""
+    hp = preset_hyperparameters("official-code", "m2td3").replace(**SMALL)
+    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
+    cset = CandidateSet(parts, soft=False)
+    cand = cset.init(jax.random.PRNGKey(0)).replace(
+        logits=parts.to_logits(jnp.array([[0.5], [0.55], [2.0], [3.0], [4.5]])),
+        probs=jnp.array([0.3, 0.3, 0.2, 0.17, 0.03]),
+    )
+    from m2td3.algorithms.base import LearnerState
+
+    state = LearnerState(None, cand, jax.random.PRNGKey(5), jnp.zeros(()), jnp.zeros(()))
+    out = cset.refresh_at_episode_start(state).candidates
+    new = _omega(parts, out)[:, 0]
+    assert abs(new[0] - 0.5) > 1e-3 and abs(new[4] - 4.5) > 1e-3
+    np.testing.assert_allclose(new[1:4], [0.55, 2.0, 3.0], atol=1e-5)
+    p0 = (0.3 + 0.2 + 0.17 + 0.03) / 4  # mean of the others
+    p4 = (p0 + 0.3 + 0.2 + 0.17) / 4
+    raw = np.array([p0, 0.3, 0.2, 0.17, p4])
+    np.testing.assert_allclose(np.asarray(out.probs), raw / raw.sum(), rtol=1e-5)
+
+
+def test_mixture_sampler_projects_onto_omega():
+    parts, cset, cand = _candidates(SPEC_1D, [[1.0], [4.9], [2.0], [3.0], [0.2]],
+                                    probs=[0.0, 1.0, 0.0, 0.0, 0.0])
+    from m2td3.algorithms.base import LearnerState
+
+    state = LearnerState(None, cand, jax.random.PRNGKey(0), jnp.zeros(()), jnp.zeros(()))
+    rng = np.random.default_rng(0)
+    # Step 11 > T_rand = 10: N(4.9, Σ_ω) with Σ_ω ≈ 0.5 · 5 = 2.5, projected onto [0, 5].
+    draws = np.array([cset.episode_omega(state, rng, 11)[0] for _ in range(4000)])
+    assert draws.min() >= 0.0 and draws.max() <= 5.0
+    at_upper = np.mean(draws == 5.0)
+    assert 0.44 < at_upper < 0.53  # P(N(4.9, 2.5) > 5) = 0.484
+    assert 0.01 < np.mean(draws == 0.0) < 0.05  # P(N(4.9, 2.5) < 0) = 0.025
+    # Before T_rand: uniform on Ω.
+    early = np.array([cset.episode_omega(state, rng, 10)[0] for _ in range(4000)])
+    assert abs(early.mean() - 2.5) < 0.1 and np.all((early > 0) & (early < 5))
+
+
+def test_mixture_sampler_follows_the_probabilities():
+    parts, cset, cand = _candidates(
+        SPEC_1D, [[1.0], [4.0], [2.0], [3.0], [0.5]], probs=[0.7, 0.3, 0, 0, 0],
+        omega_std_start=1e-4, omega_std_end=1e-4,
+    )
+    from m2td3.algorithms.base import LearnerState
+
+    state = LearnerState(None, cand, jax.random.PRNGKey(0), jnp.zeros(()), jnp.zeros(()))
+    rng = np.random.default_rng(1)
+    draws = np.array([cset.episode_omega(state, rng, 100)[0] for _ in range(3000)])
+    near_one = np.abs(draws - 1.0) < 0.01
+    near_four = np.abs(draws - 4.0) < 0.01
+    assert np.all(near_one | near_four)
+    assert abs(near_one.mean() - 0.7) < 0.03
+
+
+@pytest.mark.parametrize(
+    ("preset", "algorithm", "expected"),
+    [
+        # paper: 0.5 → 0.05 linearly over the first half, then constant.
+        ("paper", "m2td3", [0.5, 0.275, 0.05, 0.05]),
+        ("paper", "soft-m2td3", [0.5, 0.275, 0.05, 0.05]),
+        # official code: M2TD3 never decays; SoftM2TD3 decays over the whole run.
+        ("official-code", "m2td3", [0.5, 0.5, 0.5, 0.5]),
+        ("official-code", "soft-m2td3", [0.5, 0.3875, 0.275, 0.05]),
+    ],
+)
+def test_omega_noise_schedule(preset, algorithm, expected):
+    hp = preset_hyperparameters(preset, algorithm)
+    got = [float(omega_std_fraction(hp, step, 1000)) for step in (0, 250, 500, 1000)]
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+
+
+def test_target_omega_std_tracks_the_schedule_or_is_constant():
+    paper = Parts(SPEC_1D, Hyperparameters(**SMALL), 1000, use_omega=True)
+    np.testing.assert_allclose(np.asarray(paper.target_omega_std(jnp.int32(0))), [5.0])  # 2·0.5·5
+    np.testing.assert_allclose(np.asarray(paper.target_omega_std(jnp.int32(500))), [0.5], rtol=1e-6)
+    hp = preset_hyperparameters("official-code", "m2td3").replace(**SMALL)
+    official = Parts(SPEC_1D, hp, 1000, use_omega=True)
+    np.testing.assert_allclose(np.asarray(official.target_omega_std(jnp.int32(900))), [0.5])
+
+
+def _batch(n, spec, omega_value, seed=0):
+    rng = np.random.default_rng(seed)
+    return Batch(
+        obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
+        action=jnp.zeros((n, spec.action_dim), jnp.float32),
+        reward=jnp.zeros((n,), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
+        terminated=jnp.zeros((n,), jnp.float32),
+        omega=jnp.full((n, spec.omega_dim), omega_value, jnp.float32),
+    )
+
+
+def test_target_smoothing_noise_is_clipped_for_actions_and_omega():
+    hp = Hyperparameters(**SMALL, target_action_noise=100.0, target_omega_std=100.0)
+    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
+    nets = parts.init_networks(jax.random.PRNGKey(0))
+    batch = _batch(4000, SPEC_1D, 2.0)
+    next_action, next_omega = parts.smoothed_targets(nets, batch, jax.random.PRNGKey(1), 0)
+    mean = np.asarray(parts.policy(nets.actor_target, batch.next_obs))
+    shift = np.asarray(next_action) - mean
+    unclipped = np.abs(np.asarray(next_action)) < 1.0
+    # ±0.25·len_A = ±0.5·max_action, then clipped to A (a draw of N(0, 100) rarely is < 0.5).
+    assert np.all(np.abs(shift[unclipped]) <= 0.5 + 1e-6)
+    assert np.mean(np.isclose(np.abs(shift[unclipped]), 0.5, atol=1e-6)) > 0.99
+    assert np.all(np.abs(np.asarray(next_action)) <= 1.0)
+    # ω: ±0.25·len = ±1.25 around 2.0, inside Ω = [0, 5].
+    deviation = np.abs(np.asarray(next_omega) - 2.0)
+    assert np.all(deviation <= 1.25 + 1e-6) and np.mean(np.isclose(deviation, 1.25)) > 0.99
+
+
+def _linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
+    """Critic weights giving Q(s, a, ω) = a - ω on a ∈ [-1, 1], ω ∈ [0, 5] (ReLU-exact)."""
+    h1, h2 = parts.hp.hidden
+    n_in = obs_dim + 2
+    w0 = np.zeros((n_in, h1), np.float32)
+    b0 = np.zeros(h1, np.float32)
+    w0[obs_dim, 0], b0[0] = 1.0, 10.0  # unit 0: a + 10 > 0
+    w0[obs_dim + 1, 1] = 1.0  # unit 1: ω ≥ 0
+    w1 = np.zeros((h1, h2), np.float32)
+    w1[0, 0] = w1[1, 1] = 1.0
+    w2 = np.zeros((h2, 1), np.float32)
+    w2[0, 0], w2[1, 0] = 1.0, -1.0
+    tree = {"params": {"MLP_0": {
+        "dense_0": {"kernel": w0, "bias": b0},
+        "dense_1": {"kernel": w1, "bias": np.zeros(h2, np.float32)},
+        "dense_2": {"kernel": w2, "bias": np.array([-10.0], np.float32)},
+    }}}
+    flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
+    return jnp.stack([flat, flat])
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_maximin_step_directions_on_a_fixed_critic(soft):
+    """With Q = a − ω the worst candidate is the largest ω̂; the policy's objective rises and the
+    chosen candidate's falls (simultaneous ascent/descent, Alg. 4 lines 2-4)."""
+    parts, cset, cand = _candidates(SPEC_1D, [[1.0], [3.0], [2.0], [0.5], [4.0]], soft=soft,
+                                    probs=[0.1, 0.2, 0.3, 0.1, 0.3], distance_threshold=0.0,
+                                    probability_threshold=0.0, lr_actor=1e-2, lr_omega=1e-2)
+    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=_linear_critic(parts, 2))
+    batch = _batch(64, SPEC_1D, 1.0)
+
+    def objective(actor, logits):
+        return np.asarray(cset.candidate_means(nets, actor, logits, batch.obs))
+
+    before = objective(nets.actor, cand.logits)
+    mean_action = float(np.mean(np.asarray(parts.policy(nets.actor, batch.obs))))
+    np.testing.assert_allclose(before, mean_action - np.array([1.0, 3.0, 2.0, 0.5, 4.0]),
+                               atol=1e-5)
+    actor, _, out, actor_loss = cset.actor_step(nets, cand, batch, jax.random.PRNGKey(0),
+                                                jnp.int32(1000))
+    assert int(out.worst) == 4  # argmin_k mean Q = the largest ω̂
+    np.testing.assert_allclose(np.asarray(out.objective), before, atol=1e-6)
+    expected_loss = -np.dot([0.1, 0.2, 0.3, 0.1, 0.3], before) if soft else -before.min()
+    np.testing.assert_allclose(float(actor_loss), expected_loss, rtol=1e-5)
+    assert objective(actor, cand.logits)[4] > before[4]  # θ ascends
+    assert objective(nets.actor, out.logits)[4] < before[4]  # ω̂_k' descends
+    np.testing.assert_array_equal(np.asarray(out.logits)[:4], np.asarray(cand.logits)[:4])
+    # Only k' stepped its own Adam.
+    counts = np.asarray(jax.tree.leaves(out.opt)[0])
+    np.testing.assert_array_equal(counts, [0, 0, 0, 0, 1])
