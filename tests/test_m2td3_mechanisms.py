@@ -54,8 +54,9 @@ def test_refresh_by_l1_distance_is_sequential_over_k():
     np.testing.assert_allclose(new[1:], [0.55, 2.0, 3.0, 4.5], atol=1e-5)
     # p: refreshed -> 1/N; others -> (1 - 1/T) p + 1/T 1{k = k'}; then normalised.
     rate = 1 / 1000
-    expected = np.array([0.2, 0.2 * (1 - rate), 0.2 * (1 - rate), 0.2 * (1 - rate),
-                         0.2 * (1 - rate) + rate])
+    expected = np.array(
+        [0.2, 0.2 * (1 - rate), 0.2 * (1 - rate), 0.2 * (1 - rate), 0.2 * (1 - rate) + rate]
+    )
     np.testing.assert_allclose(np.asarray(out.probs), expected / expected.sum(), rtol=1e-5)
 
 
@@ -82,11 +83,13 @@ def test_refresh_by_probability_threshold():
 
 
 def test_refreshed_candidate_gets_a_fresh_optimiser_state():
-    parts, cset, cand = _candidates(SPEC_1D, [[0.5], [1.5], [2.5], [3.5], [4.5]],
-                                    probs=[0.01, 0.2475, 0.2475, 0.2475, 0.2475])
+    parts, cset, cand = _candidates(
+        SPEC_1D, [[0.5], [1.5], [2.5], [3.5], [4.5]], probs=[0.01, 0.2475, 0.2475, 0.2475, 0.2475]
+    )
     used = jax.tree.map(lambda leaf: leaf + 1, cand.opt)  # as if every candidate had stepped
-    out = cset.refresh_and_update_probs(cand.replace(opt=used), jax.random.PRNGKey(0),
-                                        jnp.int32(1000))
+    out = cset.refresh_and_update_probs(
+        cand.replace(opt=used), jax.random.PRNGKey(0), jnp.int32(1000)
+    )
     for fresh, old in zip(jax.tree.leaves(out.opt), jax.tree.leaves(used)):
         fresh, old = np.asarray(fresh), np.asarray(old)
         assert np.all(fresh[0] == 0)  # Adam count, mu, nu reset
@@ -127,8 +130,9 @@ def test_official_code_refresh_at_episode_start_and_mean_probability():
 
 
 def test_mixture_sampler_projects_onto_omega():
-    parts, cset, cand = _candidates(SPEC_1D, [[1.0], [4.9], [2.0], [3.0], [0.2]],
-                                    probs=[0.0, 1.0, 0.0, 0.0, 0.0])
+    parts, cset, cand = _candidates(
+        SPEC_1D, [[1.0], [4.9], [2.0], [3.0], [0.2]], probs=[0.0, 1.0, 0.0, 0.0, 0.0]
+    )
     from m2td3.algorithms.base import LearnerState
 
     state = LearnerState(None, cand, jax.random.PRNGKey(0), jnp.zeros(()), jnp.zeros(()))
@@ -146,8 +150,11 @@ def test_mixture_sampler_projects_onto_omega():
 
 def test_mixture_sampler_follows_the_probabilities():
     parts, cset, cand = _candidates(
-        SPEC_1D, [[1.0], [4.0], [2.0], [3.0], [0.5]], probs=[0.7, 0.3, 0, 0, 0],
-        omega_std_start=1e-4, omega_std_end=1e-4,
+        SPEC_1D,
+        [[1.0], [4.0], [2.0], [3.0], [0.5]],
+        probs=[0.7, 0.3, 0, 0, 0],
+        omega_std_start=1e-4,
+        omega_std_end=1e-4,
     )
     from m2td3.algorithms.base import LearnerState
 
@@ -228,11 +235,15 @@ def _linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
     w1[0, 0] = w1[1, 1] = 1.0
     w2 = np.zeros((h2, 1), np.float32)
     w2[0, 0], w2[1, 0] = 1.0, -1.0
-    tree = {"params": {"MLP_0": {
-        "dense_0": {"kernel": w0, "bias": b0},
-        "dense_1": {"kernel": w1, "bias": np.zeros(h2, np.float32)},
-        "dense_2": {"kernel": w2, "bias": np.array([-10.0], np.float32)},
-    }}}
+    tree = {
+        "params": {
+            "MLP_0": {
+                "dense_0": {"kernel": w0, "bias": b0},
+                "dense_1": {"kernel": w1, "bias": np.zeros(h2, np.float32)},
+                "dense_2": {"kernel": w2, "bias": np.array([-10.0], np.float32)},
+            }
+        }
+    }
     flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
     return jnp.stack([flat, flat])
 
@@ -241,9 +252,16 @@ def _linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
 def test_maximin_step_directions_on_a_fixed_critic(soft):
     """With Q = a − ω the worst candidate is the largest ω̂; the policy's objective rises and the
     chosen candidate's falls (simultaneous ascent/descent, Alg. 4 lines 2-4)."""
-    parts, cset, cand = _candidates(SPEC_1D, [[1.0], [3.0], [2.0], [0.5], [4.0]], soft=soft,
-                                    probs=[0.1, 0.2, 0.3, 0.1, 0.3], distance_threshold=0.0,
-                                    probability_threshold=0.0, lr_actor=1e-2, lr_omega=1e-2)
+    parts, cset, cand = _candidates(
+        SPEC_1D,
+        [[1.0], [3.0], [2.0], [0.5], [4.0]],
+        soft=soft,
+        probs=[0.1, 0.2, 0.3, 0.1, 0.3],
+        distance_threshold=0.0,
+        probability_threshold=0.0,
+        lr_actor=1e-2,
+        lr_omega=1e-2,
+    )
     nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=_linear_critic(parts, 2))
     batch = _batch(64, SPEC_1D, 1.0)
 
@@ -252,10 +270,10 @@ def test_maximin_step_directions_on_a_fixed_critic(soft):
 
     before = objective(nets.actor, cand.logits)
     mean_action = float(np.mean(np.asarray(parts.policy(nets.actor, batch.obs))))
-    np.testing.assert_allclose(before, mean_action - np.array([1.0, 3.0, 2.0, 0.5, 4.0]),
-                               atol=1e-5)
-    actor, _, out, actor_loss = cset.actor_step(nets, cand, batch, jax.random.PRNGKey(0),
-                                                jnp.int32(1000))
+    np.testing.assert_allclose(before, mean_action - np.array([1.0, 3.0, 2.0, 0.5, 4.0]), atol=1e-5)
+    actor, _, out, actor_loss = cset.actor_step(
+        nets, cand, batch, jax.random.PRNGKey(0), jnp.int32(1000)
+    )
     assert int(out.worst) == 4  # argmin_k mean Q = the largest ω̂
     np.testing.assert_allclose(np.asarray(out.objective), before, atol=1e-6)
     expected_loss = -np.dot([0.1, 0.2, 0.3, 0.1, 0.3], before) if soft else -before.min()

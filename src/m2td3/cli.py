@@ -16,7 +16,8 @@ from m2td3.errors import M2TD3Error
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__
 )
-console = Console()
+# Wide enough for the scenario table when the output is not a terminal (files, pipes, CI).
+console = Console(width=None if sys.stdout.isatty() else 160)
 
 
 @app.command()
@@ -162,3 +163,7 @@ def main() -> None:
     except M2TD3Error as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

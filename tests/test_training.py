@@ -1,0 +1,247 @@
+"""The training loop on real MuJoCo with tiny budgets: run folder, determinism, resume after an
+interruption (in process and with SIGKILL), load_policy, the CLI, and every bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from m2td3.errors import M2TD3Error
+from m2td3.training.config import TrainConfig
+from m2td3.training.logger import read_metrics
+from m2td3.training.loop import RunFiles, train
+from m2td3.training.policy import load_policy
+
+TINY = {"start_steps": 200, "hidden": (32, 32), "buffer_size": 5000}
+
+
+def tiny_config(algorithm="m2td3", scenario="InvertedPendulum-1", steps=900, **kw) -> TrainConfig:
+    return TrainConfig.create(
+        scenario,
+        algorithm,
+        seed=kw.pop("seed", 3),
+        steps=steps,
+        checkpoint_interval=kw.pop("checkpoint_interval", 300),
+        state_interval=kw.pop("state_interval", 250),
+        log_interval=kw.pop("log_interval", 100),
+        overrides={**TINY, **kw},
+    )
+
+
+def _final_state_bytes(run_dir: Path) -> bytes:
+    files = RunFiles(run_dir)
+    pointer = json.loads(files.latest_state.read_text())
+    return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
+
+
+def _without_rates(records):
+    return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "dr", "m2td3", "soft-m2td3"])
+def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
+    run = tmp_path / "run"
+    result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)
+    files = RunFiles(run)
+    assert result.steps == 600 and files.summary.exists()
+    config = json.loads(files.config.read_text())
+    assert config["algorithm"] == algorithm and config["hyperparameters"]["hidden"] == [32, 32]
+    assert files.policy_steps() == [300, 600]
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    train_logs = read_metrics(run, "train")
+    episodes = read_metrics(run, "episode")
+    assert [r["step"] for r in train_logs] == list(range(100, 601, 100))
+    assert all(np.isfinite(r["critic_loss"]) for r in train_logs)
+    assert episodes and all(0.1 <= e["omega"][0] <= 3.0 for e in episodes)
+    if algorithm.endswith("m2td3"):
+        assert np.array(train_logs[-1]["candidate_omega"]).shape == (5, 1)
+        assert abs(sum(train_logs[-1]["candidate_prob"]) - 1) < 1e-5
+    if algorithm == "td3":  # trained at the reference parameter only
+        assert {tuple(e["omega"]) for e in episodes} == {(1.0,)}
+    policy = load_policy(run)
+    action = policy(np.zeros(11))
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    assert policy(np.zeros((4, 11))).shape == (4, 3)
+
+
+def test_same_seed_gives_identical_parameters_and_logs(tmp_path):
+    a = train(tiny_config(), tmp_path / "a")
+    b = train(tiny_config(), tmp_path / "b")
+    assert _final_state_bytes(a.run_dir) == _final_state_bytes(b.run_dir)
+    assert _without_rates(read_metrics(a.run_dir)) == _without_rates(read_metrics(b.run_dir))
+    c = train(tiny_config(seed=4), tmp_path / "c")
+    assert _final_state_bytes(c.run_dir) != _final_state_bytes(a.run_dir)
+
+
+def test_resume_after_interruption_equals_the_uninterrupted_run(tmp_path):
+    full = train(tiny_config(), tmp_path / "full")
+    cut = tmp_path / "cut"
+    partial = train(tiny_config(), cut, stop_after=620)  # dies mid-run, after a state save
+    assert partial.steps == 620
+    saved_step = json.loads(RunFiles(cut).latest_state.read_text())["step"]
+    assert 250 <= saved_step < 620
+    resumed = train(tiny_config(), cut, resume=True)
+    assert resumed.steps == 900
+    assert _final_state_bytes(cut) == _final_state_bytes(full.run_dir)
+    assert _without_rates(read_metrics(cut)) == _without_rates(read_metrics(full.run_dir))
+
+
+def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "m2td3.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        **kw,
+    )
+
+
+def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
+    args = [
+        "train",
+        "--scenario",
+        "InvertedPendulum-1",
+        "--algorithm",
+        "m2td3",
+        "--seed",
+        "3",
+        "--steps",
+        "2500",
+        "--checkpoint-interval",
+        "500",
+        "--state-interval",
+        "250",
+        "--log-interval",
+        "100",
+        "--no-progress",
+    ]
+    for key, value in {**TINY, "hidden": "32,32"}.items():
+        args += ["--set", f"{key}={value}"]
+    reference = _cli(*args, "--run-dir", str(tmp_path / "ref"))
+    assert reference.returncode == 0, reference.stderr
+    victim_dir = tmp_path / "victim"
+    victim = subprocess.Popen(
+        [sys.executable, "-m", "m2td3.cli", *args, "--run-dir", str(victim_dir)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    pointer = victim_dir / "checkpoints" / "state_latest.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and victim.poll() is None:
+        if pointer.exists() and json.loads(pointer.read_text())["step"] >= 750:
+            break
+        time.sleep(0.05)
+    assert victim.poll() is None, "the run finished before it could be killed"
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait()
+    assert not (victim_dir / "summary.json").exists()
+    resumed = _cli("train", "--resume", str(victim_dir), "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr
+    assert _final_state_bytes(victim_dir) == _final_state_bytes(tmp_path / "ref")
+    ref_policy = (tmp_path / "ref" / "checkpoints" / "policy_000002500.msgpack").read_bytes()
+    assert (victim_dir / "checkpoints" / "policy_000002500.msgpack").read_bytes() == ref_policy
+
+
+def test_cli_train_smoke_and_scenarios_table(tmp_path):
+    out = _cli(
+        "train",
+        "--scenario",
+        "Hopper-1",
+        "--algorithm",
+        "dr",
+        "--steps",
+        "300",
+        "--set",
+        "start_steps=150",
+        "--set",
+        "hidden=16,16",
+        "--log-interval",
+        "100",
+        "--run-dir",
+        str(tmp_path / "r"),
+        "--no-progress",
+    )
+    assert out.returncode == 0, out.stderr
+    assert "dr on Hopper-1: 300 steps" in out.stdout
+    assert load_policy(tmp_path / "r").step == 300  # type: ignore[attr-defined]
+    table = _cli("scenarios")
+    assert table.returncode == 0
+    for name in ("Ant-3", "HumanoidStandup-3", "SmallHopper-1", "5,000,000"):
+        assert name in table.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenario", "Hopper-9"], "unknown scenario 'Hopper-9'; choose one of: Ant-1"),
+        (["--scenario", "Hopper-1", "--algorithm", "ppo"], "unknown algorithm 'ppo'; choose one"),
+        (["--scenario", "Hopper-1", "--preset", "fast"], "unknown preset 'fast'; choose one of"),
+        (["--scenario", "Hopper-1", "--set", "lr=1"], "--set expects name=value with name one of"),
+        (["--scenario", "Hopper-1", "--set", "batch_size=big"], "--set batch_size: expected int"),
+        (["--scenario", "Hopper-1", "--steps", "0"], "steps must be >= 1"),
+        ([], "--scenario is required"),
+    ],
+)
+def test_cli_bad_input_is_one_clear_line(tmp_path, args, message):
+    out = _cli("train", *args, "--run-dir", str(tmp_path / "x"), "--no-progress")
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and message in out.stderr, out.stderr
+
+
+def test_resume_refuses_a_different_config_and_names_the_fields(tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config(steps=300), run, stop_after=150)
+    out = _cli(
+        "train", "--resume", str(run), "--seed", "9", "--set", "lr_actor=0.1", "--no-progress"
+    )
+    assert out.returncode == 2
+    assert "config differs in seed, hyperparameters.lr_actor" in out.stderr
+    with pytest.raises(M2TD3Error, match="config differs in steps"):
+        train(tiny_config(steps=400), run, resume=True)
+    missing = _cli("train", "--resume", str(tmp_path / "nope"), "--no-progress")
+    assert missing.returncode == 2 and "missing run config" in missing.stderr
+
+
+def test_a_new_run_never_overwrites_an_existing_one(tmp_path):
+    train(tiny_config(steps=150), tmp_path / "run")
+    with pytest.raises(M2TD3Error, match="already holds a run"):
+        train(tiny_config(steps=150), tmp_path / "run")
+
+
+def test_load_policy_errors(tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config(steps=300), run)
+    with pytest.raises(M2TD3Error, match="no checkpoint at step 7; available: 300"):
+        load_policy(run, 7)
+    (run / "checkpoints" / "policy_000000300.msgpack").write_bytes(b"\x00garbage")
+    with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
+        load_policy(run)
+    with pytest.raises(M2TD3Error, match="missing run config"):
+        load_policy(tmp_path / "elsewhere")
+
+
+def test_non_finite_loss_stops_the_run_and_keeps_the_last_good_state(tmp_path):
+    run = tmp_path / "run"
+    config = tiny_config(steps=600, lr_critic=1e30, state_interval=50, log_interval=20)
+    with pytest.raises(
+        M2TD3Error, match=r"(critic|actor)_loss is -?(nan|inf) at step \d+; stopped"
+    ):
+        train(config, run)
+    files = RunFiles(run)
+    pointer = json.loads(files.latest_state.read_text())
+    assert pointer["step"] < 120  # saved before learning diverged
+    from m2td3.training.loop import build
+    from m2td3.training.storage import load_pytree
+
+    _, algorithm = build(config)
+    template = algorithm.init(np.zeros(2, np.uint32))
+    state = load_pytree(files.checkpoints / pointer["folder"] / "learner.msgpack", template)
+    assert np.all(np.isfinite(np.asarray(state.nets.critic)))
