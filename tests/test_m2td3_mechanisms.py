@@ -83,7 +83,7 @@ def test_refresh_by_probability_threshold():
 
 
 def test_refreshed_candidate_gets_a_fresh_optimiser_state():
-    parts, cset, cand = _candidates(
+    _parts, cset, cand = _candidates(
         SPEC_1D, [[0.5], [1.5], [2.5], [3.5], [4.5]], probs=[0.01, 0.2475, 0.2475, 0.2475, 0.2475]
     )
     used = jax.tree.map(lambda leaf: leaf + 1, cand.opt)  # as if every candidate had stepped
@@ -130,7 +130,7 @@ def test_official_code_refresh_at_episode_start_and_mean_probability():
 
 
 def test_mixture_sampler_projects_onto_omega():
-    parts, cset, cand = _candidates(
+    _parts, cset, cand = _candidates(
         SPEC_1D, [[1.0], [4.9], [2.0], [3.0], [0.2]], probs=[0.0, 1.0, 0.0, 0.0, 0.0]
     )
     from m2td3.algorithms.base import LearnerState
@@ -149,7 +149,7 @@ def test_mixture_sampler_projects_onto_omega():
 
 
 def test_mixture_sampler_follows_the_probabilities():
-    parts, cset, cand = _candidates(
+    _parts, cset, cand = _candidates(
         SPEC_1D,
         [[1.0], [4.0], [2.0], [3.0], [0.5]],
         probs=[0.7, 0.3, 0, 0, 0],
