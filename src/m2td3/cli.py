@@ -1,4 +1,4 @@
-"""Command-line interface: ``m2td3 scenarios | train | demo``."""
+"""Command-line interface: ``m2td3 scenarios | train | evaluate | report | render | demo``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -111,32 +112,152 @@ def train(
     )
 
 
+def _results_table(title: str, rows: list[dict]) -> Table:
+    table = Table(title=title)
+    for column in ("scenario", "algorithm", "seeds", "R_worst", "R_average", "R_ref"):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(
+            row["scenario"],
+            row["algorithm"],
+            str(row["seeds"]),
+            *(f"{row[m]:.1f} ± {row[m + '_se']:.1f}" for m in ("worst", "average", "reference")),
+        )
+    return table
+
+
+@app.command()
+def evaluate(
+    run_dirs: Annotated[list[Path], typer.Argument(help="Run folders to evaluate.")],
+    checkpoints: Annotated[
+        str, typer.Option(help="last, all, or steps like 100000,200000.")
+    ] = "last",
+    points: Annotated[int, typer.Option(help="Grid points per dimension of Ω.")] = 10,
+    episodes: Annotated[int, typer.Option(help="Deterministic episodes per grid point.")] = 30,
+    seed: Annotated[int, typer.Option(help="Seed of the evaluation episodes.")] = 0,
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: cores).")] = None,
+    search: Annotated[bool, typer.Option(help="Search beyond the grid for a worse ω.")] = False,
+    search_budget: Annotated[int, typer.Option(help="ω evaluations of the search.")] = 60,
+    progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
+) -> None:
+    """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5)."""
+    from m2td3.evaluation.runs import evaluate_run
+
+    if checkpoints in ("last", "all"):
+        chosen: str | list[int] = checkpoints
+    else:
+        try:
+            chosen = [int(v) for v in checkpoints.split(",") if v]
+        except ValueError:
+            raise M2TD3Error(
+                f"--checkpoints takes last, all or comma-separated steps, got {checkpoints!r}"
+            ) from None
+    for run_dir in run_dirs:
+        summary = evaluate_run(
+            run_dir, chosen, points, episodes, seed, workers, search, search_budget, progress
+        )
+        last = summary["last"]
+        console.print(
+            f"{summary['algorithm']} on {summary['scenario']} (seed {summary['seed']}), step "
+            f"{last['step']:,}: R_worst {last['worst']:.1f} at ω = {last['worst_omega']}, "
+            f"R_average {last['average']:.1f}, R_ref {last['reference']:.1f}"
+        )
+        if search and summary.get("search"):
+            found = summary["search"]
+            verdict = "lower than" if found["improved_on_grid"] else "not lower than"
+            console.print(
+                f"  search ({found['method']}, {found['evaluations']} evaluations): lowest "
+                f"{found['best_value']:.1f} at ω = {np.round(found['best_omega'], 4).tolist()}, "
+                f"{verdict} the grid's worst {found['start_value']:.1f}"
+            )
+
+
+@app.command()
+def report(
+    paths: Annotated[list[Path], typer.Argument(help="Evaluated run folders or their parents.")],
+    out: Annotated[Path, typer.Option(help="Folder for tables and figures.")] = Path("reports"),
+) -> None:
+    """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs."""
+    from m2td3.reporting.report import write_report
+
+    result = write_report(paths, out)
+    console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
+    console.print(f"tables: {out / 'table.md'}, {out / 'table.csv'}")
+    console.print(f"figures ({len(result['figures'])}): {out}/")
+
+
+@app.command()
+def render(
+    run_dir: Annotated[Path, typer.Argument(help="Run folder.")],
+    omega: Annotated[str | None, typer.Option(help="ω as comma-separated values.")] = None,
+    worst: Annotated[
+        bool, typer.Option(help="Use the worst grid point of the evaluation.")
+    ] = False,
+    checkpoint: Annotated[str, typer.Option(help="Checkpoint step or last.")] = "last",
+    out: Annotated[Path | None, typer.Option(help="Video file (.mp4 or .gif).")] = None,
+    seed: Annotated[int, typer.Option(help="Episode seed.")] = 0,
+) -> None:
+    """Write a video of the policy at ω (offscreen rendering, MUJOCO_GL=egl by default)."""
+    from m2td3.evaluation.render import render_video
+    from m2td3.evaluation.runs import evaluation_dir, run_config
+    from m2td3.training.policy import load_policy
+    from m2td3.training.storage import read_json
+
+    config = run_config(run_dir)
+    if (omega is None) == (not worst):
+        raise M2TD3Error("give exactly one of --omega VALUES or --worst")
+    if worst:
+        summary = read_json(
+            evaluation_dir(run_dir) / "summary.json",
+            "evaluation summary (run `m2td3 evaluate` first)",
+        )
+        value = np.asarray(summary["last"]["worst_omega"])
+    else:
+        try:
+            value = np.array([float(v) for v in omega.split(",")])
+        except ValueError:
+            raise M2TD3Error(f"--omega takes comma-separated numbers, got {omega!r}") from None
+    from m2td3.scenarios import get_scenario
+
+    value = get_scenario(config.scenario).uncertainty_set.validate(value)
+    policy = load_policy(run_dir, checkpoint if checkpoint == "last" else int(checkpoint))
+    label = "_".join(f"{v:.3g}" for v in value)
+    path = out or Path(run_dir) / "videos" / f"omega_{label}.mp4"
+    path, total = render_video(policy, config.scenario, value, path, seed)
+    console.print(f"wrote {path} (return {total:.1f} at ω = {value.tolist()})")
+
+
 @app.command()
 def demo(
     scenario: Annotated[str, typer.Option(help="A small scenario.")] = "InvertedPendulum-1",
     steps: Annotated[int, typer.Option(help="Training steps.")] = 20_000,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes per grid point.")] = 10,
     run_dir: Annotated[Path, typer.Option(help="Where the run folder goes.")] = Path("runs/demo"),
 ) -> None:
-    """Train M2TD3 on a small scenario with a small budget, then show what it learned."""
+    """Train M2TD3 on a small scenario, evaluate its worst case on the grid, print the table."""
     import shutil
 
-    import numpy as np
-
+    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.reporting.report import write_report
     from m2td3.scenarios import get_scenario
     from m2td3.training.config import TrainConfig
     from m2td3.training.loop import train as run_training
-    from m2td3.training.policy import load_policy
-    from m2td3.training.rollout import episode_return
 
     config = TrainConfig.create(
-        scenario, "m2td3", seed=seed, steps=steps, overrides={"start_steps": min(2_000, steps)}
+        scenario,
+        "m2td3",
+        seed=seed,
+        steps=steps,
+        checkpoint_interval=max(steps // 4, 1),
+        overrides={"start_steps": min(2_000, steps)},
     )
     shutil.rmtree(run_dir, ignore_errors=True)
     result = run_training(config, run_dir, progress=True)
-    candidates = np.asarray(result.state.candidates.logits)
     omega_set = get_scenario(scenario).uncertainty_set
-    omega_hat = omega_set.low + omega_set.length / (1.0 + np.exp(-candidates))
+    omega_hat = omega_set.low + omega_set.length / (
+        1.0 + np.exp(-np.asarray(result.state.candidates.logits))
+    )
     probs = np.asarray(result.state.candidates.probs)
     table = Table(title=f"Worst-case candidates ω̂_k after {result.steps:,} steps")
     for column in ("k", *omega_set.names, "p_k"):
@@ -144,15 +265,15 @@ def demo(
     for k in range(len(probs)):
         table.add_row(str(k), *(f"{v:.3f}" for v in omega_hat[k]), f"{probs[k]:.3f}")
     console.print(table)
-    policy = load_policy(run_dir)
-    table = Table(title="Return of the final policy over Ω (one deterministic episode each)")
-    for column in (*omega_set.names, "return"):
-        table.add_column(column)
-    for omega in omega_set.grid(points_per_dim=5):
-        table.add_row(
-            *(f"{v:.3g}" for v in omega), f"{episode_return(policy, scenario, omega):.1f}"
+    evaluate_run(run_dir, "all", 10, episodes, seed=0, progress=True)
+    out = Path(run_dir) / "report"
+    reported = write_report([run_dir], out)
+    console.print(
+        _results_table(
+            f"Worst-case evaluation: 10-point grid of Ω × {episodes} episodes", reported["rows"]
         )
-    console.print(table)
+    )
+    console.print(f"figures: {', '.join(str(p) for p in reported['figures'])}")
     console.print(f"run folder: {result.run_dir} ({result.steps_per_second:.0f} env-steps/s)")
 
 

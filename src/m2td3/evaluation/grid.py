@@ -1,0 +1,185 @@
+"""The worst-case evaluation protocol (SPEC §5): R(μ, ω) on a grid of Ω, R_worst, R_average, R_ref.
+
+Per-episode returns are stored with the ω grid, so any aggregate can be recomputed without
+rerunning a single episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.evaluation.engine import Policy, rollout_seed, run_episodes
+from m2td3.scenarios import Scenario, get_scenario
+from m2td3.training.storage import atomic_write, read_json, write_json
+
+#: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
+REFERENCE_POINT = 1_000_000
+
+
+@dataclass
+class GridEvaluation:
+    """Returns of a policy on the evaluation grid of a scenario, plus at its reference ω."""
+
+    scenario: str
+    omegas: np.ndarray  # (P, d), uncertainty_set.grid order
+    returns: np.ndarray  # (P, E) undiscounted episode returns
+    lengths: np.ndarray  # (P, E)
+    reference_returns: np.ndarray  # (E,)
+    points_per_dim: int
+    seed: int
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def point_means(self) -> np.ndarray:
+        """R(μ, ω) at each grid point: the mean over its episodes."""
+        return self.returns.mean(axis=1)
+
+    @property
+    def worst_index(self) -> int:
+        return int(np.argmin(self.point_means))
+
+    @property
+    def worst_omega(self) -> np.ndarray:
+        return self.omegas[self.worst_index]
+
+    @property
+    def worst(self) -> float:
+        """R_worst = min over the grid of R(μ, ω)."""
+        return float(self.point_means.min())
+
+    @property
+    def average(self) -> float:
+        """R_average = mean over the grid of R(μ, ω)."""
+        return float(self.point_means.mean())
+
+    @property
+    def reference(self) -> float:
+        """R_ref = R(μ, ω_ref), ω_ref the model's nominal parameters."""
+        return float(self.reference_returns.mean())
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.shape[1])
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "worst": self.worst,
+            "average": self.average,
+            "reference": self.reference,
+            "worst_omega": self.worst_omega.tolist(),
+            "points_per_dim": self.points_per_dim,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            **self.meta,
+        }
+
+    def save(self, path: Path) -> None:
+        """``path.npz`` (arrays) and ``path.json`` (summary), each written atomically."""
+        path = Path(path)
+        atomic_write(
+            path.with_suffix(".npz"),
+            lambda f: np.savez(
+                f,
+                omegas=self.omegas,
+                returns=self.returns,
+                lengths=self.lengths,
+                reference_returns=self.reference_returns,
+            ),
+        )
+        write_json(path.with_suffix(".json"), self.summary())
+
+    @classmethod
+    def load(cls, path: Path) -> GridEvaluation:
+        path = Path(path)
+        summary = read_json(path.with_suffix(".json"), "evaluation summary")
+        try:
+            with np.load(path.with_suffix(".npz"), allow_pickle=False) as data:
+                arrays = {k: data[k] for k in ("omegas", "returns", "lengths", "reference_returns")}
+        except (FileNotFoundError, ValueError, KeyError, OSError) as error:
+            raise M2TD3Error(f"corrupt or missing evaluation arrays {path}.npz: {error}") from None
+        known = {
+            "scenario",
+            "worst",
+            "average",
+            "reference",
+            "worst_omega",
+            "points_per_dim",
+            "episodes",
+            "seed",
+        }
+        return cls(
+            scenario=summary["scenario"],
+            points_per_dim=summary["points_per_dim"],
+            seed=summary["seed"],
+            meta={k: v for k, v in summary.items() if k not in known},
+            **arrays,
+        )
+
+
+def evaluate_policy(
+    act: Policy,
+    scenario: str | Scenario,
+    points_per_dim: int = 10,
+    episodes: int = 30,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = False,
+) -> GridEvaluation:
+    """Evaluate ``act(obs_batch) -> action_batch`` on the scenario's grid (SPEC §5).
+
+    Every (grid point × episode) environment and the reference-parameter episodes run in
+    lockstep, deterministic (no exploration noise), up to the 1000-step time limit.
+    """
+    info = get_scenario(scenario)
+    if int(episodes) != episodes or episodes < 1:
+        raise M2TD3Error(f"episodes must be an integer >= 1, got {episodes}")
+    grid = info.uncertainty_set.grid(points_per_dim)
+    omegas: list[np.ndarray | None] = []
+    seeds: list[int] = []
+    for p, omega in enumerate(grid):
+        for e in range(episodes):
+            omegas.append(omega)
+            seeds.append(rollout_seed(seed, p, e))
+    for e in range(episodes):
+        omegas.append(None)
+        seeds.append(rollout_seed(seed, REFERENCE_POINT, e))
+    returns, lengths = run_episodes(
+        act, info, omegas, seeds, workers, _bar(len(omegas), info.name) if progress else None
+    )
+    n_grid = len(grid) * episodes
+    return GridEvaluation(
+        scenario=info.name,
+        omegas=grid,
+        returns=returns[:n_grid].reshape(len(grid), episodes),
+        lengths=lengths[:n_grid].reshape(len(grid), episodes),
+        reference_returns=returns[n_grid:],
+        points_per_dim=int(points_per_dim),
+        seed=int(seed),
+    )
+
+
+def _bar(total: int, name: str):
+    """A progress callback backed by a rich progress bar that closes itself at the end."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    bar = Progress(
+        TextColumn(f"evaluating on {name}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("episodes"),
+    )
+    task = bar.add_task("eval", total=total)
+    bar.start()
+
+    def update(finished: int, n: int) -> None:
+        bar.update(task, completed=finished)
+        if finished == n:
+            bar.stop()
+
+    return update

@@ -1,0 +1,55 @@
+"""Offscreen video of a policy at a chosen ω (MP4 through imageio-ffmpeg, or GIF)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.evaluation.engine import Policy
+from m2td3.scenarios import get_scenario
+
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
+def render_video(
+    act: Policy,
+    scenario: str,
+    omega: np.ndarray | None,
+    path: Path,
+    seed: int = 0,
+    max_steps: int = 1000,
+    fps: int = 30,
+) -> tuple[Path, float]:
+    """Roll out one deterministic episode with offscreen rendering; returns (path, return).
+
+    The OpenGL backend is ``MUJOCO_GL`` (default here: ``egl``; ``osmesa`` also works).
+    """
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise M2TD3Error(f"video file must end in {' or '.join(VIDEO_SUFFIXES)}, got {path.name}")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import gymnasium as gym
+    import imageio.v2 as imageio
+
+    env = gym.make(get_scenario(scenario).gym_id, render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=seed, options=None if omega is None else {"omega": omega})
+        frames, total, done, t = [env.render()], 0.0, False, 0
+        while not done and t < max_steps:
+            obs, reward, terminated, truncated, _ = env.step(act(obs))
+            total += float(reward)
+            done, t = terminated or truncated, t + 1
+            frames.append(env.render())
+    finally:
+        env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    if path.suffix.lower() == ".gif":
+        imageio.mimsave(tmp, frames[::2], duration=2 / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
+    tmp.replace(path)
+    return path, total

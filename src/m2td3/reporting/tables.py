@@ -1,0 +1,105 @@
+"""Tables: per scenario × algorithm, avg ± s.e. over seeds of R_worst, R_average and R_ref."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.training.storage import read_json
+
+METRICS = ("worst", "average", "reference")
+
+
+@dataclass
+class RunRecord:
+    """What a report needs of one evaluated run."""
+
+    run_dir: Path
+    scenario: str
+    algorithm: str
+    seed: int
+    summary: dict[str, Any]  # evaluation/summary.json
+
+
+def find_runs(paths: list[Path]) -> list[RunRecord]:
+    """Evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
+    records = []
+    for path in paths:
+        path = Path(path)
+        if not path.exists():
+            raise M2TD3Error(f"no such run or folder: {path}")
+        candidates = (
+            [path]
+            if (path / "config.json").exists()
+            else sorted(p for p in path.iterdir() if (p / "config.json").exists())
+        )
+        for run in candidates:
+            summary_path = run / "evaluation" / "summary.json"
+            if not summary_path.exists():
+                continue
+            summary = read_json(summary_path, "evaluation summary")
+            records.append(
+                RunRecord(
+                    run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
+                )
+            )
+    if not records:
+        raise M2TD3Error(
+            f"no evaluated run under {', '.join(map(str, paths))}; run `m2td3 evaluate` first"
+        )
+    return records
+
+
+def mean_and_standard_error(values: list[float]) -> tuple[float, float]:
+    """Mean and standard error (sample std / √n); the error is 0 for a single value."""
+    array = np.asarray(values, float)
+    if array.size < 2:
+        return float(array.mean()), 0.0
+    return float(array.mean()), float(array.std(ddof=1) / np.sqrt(array.size))
+
+
+def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
+    """One row per (scenario, algorithm): n seeds and mean ± s.e. of each metric."""
+    groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
+    for record in records:
+        groups[(record.scenario, record.algorithm)].append(record)
+    rows = []
+    for (scenario, algorithm), group in sorted(groups.items()):
+        row: dict[str, Any] = {"scenario": scenario, "algorithm": algorithm, "seeds": len(group)}
+        for metric in METRICS:
+            row[metric], row[f"{metric}_se"] = mean_and_standard_error(
+                [r.summary["last"][metric] for r in group]
+            )
+        rows.append(row)
+    return rows
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| scenario | algorithm | seeds | R_worst | R_average | R_ref |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        cells = [f"{row[m]:.1f} ± {row[f'{m}_se']:.1f}" for m in METRICS]
+        lines.append(
+            f"| {row['scenario']} | {row['algorithm']} | {row['seeds']} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: list[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    fields = ["scenario", "algorithm", "seeds", *(f for m in METRICS for f in (m, f"{m}_se"))]
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
