@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -47,9 +48,11 @@ def render_video(
         env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    if path.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, frames[::2], duration=2 / fps, loop=0)
-    else:
-        imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)  # ffmpeg
+        if path.suffix.lower() == ".gif":
+            imageio.mimsave(tmp, frames[::2], duration=2 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
     tmp.replace(path)
     return path, total

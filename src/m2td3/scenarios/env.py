@@ -88,6 +88,10 @@ class UncertainEnv(gym.Env):
     until changed. It starts at the model's reference value. ``info["omega"]`` reports it.
     """
 
+    # The MuJoCo envs' render modes (checked by gymnasium.make before construction); the
+    # instance takes the base env's full metadata, render_fps included.
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+
     def __init__(
         self, scenario: str | Scenario, render_mode: str | None = None, **base_kwargs: Any
     ) -> None:
