@@ -170,7 +170,7 @@ def test_render_writes_a_video(trained_run, tmp_path):
         max_steps=20,
     )
     assert path.stat().st_size > 1000 and total > 0
-    with pytest.raises(M2TD3Error, match="must end in .mp4 or .gif"):
+    with pytest.raises(M2TD3Error, match=r"must end in \.mp4 or \.gif"):
         render_video(pd_controller, "InvertedPendulum-1", None, tmp_path / "v.avi")
 
 

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -90,7 +90,9 @@ class UncertainEnv(gym.Env):
 
     # The MuJoCo envs' render modes (checked by gymnasium.make before construction); the
     # instance takes the base env's full metadata, render_fps included.
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]
+    }
 
     def __init__(
         self, scenario: str | Scenario, render_mode: str | None = None, **base_kwargs: Any
