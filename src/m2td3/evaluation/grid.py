@@ -30,6 +30,7 @@ class GridEvaluation:
     returns: np.ndarray  # (P, E) undiscounted episode returns
     lengths: np.ndarray  # (P, E)
     reference_returns: np.ndarray  # (E,)
+    reference_lengths: np.ndarray  # (E,)
     points_per_dim: int
     seed: int
     meta: dict[str, Any] = field(default_factory=dict)
@@ -159,6 +160,7 @@ def evaluate_policy(
         returns=returns[:n_grid].reshape(len(grid), episodes),
         lengths=lengths[:n_grid].reshape(len(grid), episodes),
         reference_returns=returns[n_grid:],
+        reference_lengths=lengths[n_grid:],
         points_per_dim=int(points_per_dim),
         seed=int(seed),
     )
