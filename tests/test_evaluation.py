@@ -190,6 +190,7 @@ def _synthetic_run(
         returns,
         np.ones_like(returns, int),
         np.array([worst + 100.0, worst + 100.0]),
+        np.ones(2, int),
         points,
         0,
         {"step": 1000, "algorithm": algorithm},

@@ -91,6 +91,7 @@ class GridEvaluation:
                 returns=self.returns,
                 lengths=self.lengths,
                 reference_returns=self.reference_returns,
+                reference_lengths=self.reference_lengths,
             ),
         )
         write_json(path.with_suffix(".json"), self.summary())
@@ -101,7 +102,8 @@ class GridEvaluation:
         summary = read_json(path.with_suffix(".json"), "evaluation summary")
         try:
             with np.load(path.with_suffix(".npz"), allow_pickle=False) as data:
-                arrays = {k: data[k] for k in ("omegas", "returns", "lengths", "reference_returns")}
+                names = ("omegas", "returns", "lengths", "reference_returns", "reference_lengths")
+                arrays = {k: data[k] for k in names}
         except (FileNotFoundError, ValueError, KeyError, OSError) as error:
             raise M2TD3Error(f"corrupt or missing evaluation arrays {path}.npz: {error}") from None
         known = {
