@@ -101,6 +101,8 @@ def test_bootstrapping_stops_at_termination_only(terminated, value):
 
 
 def _maximin_probe(name, updates=3000, seed=0):
+    from m2td3.algorithms import preset_hyperparameters
+
     """r(a, ω) = -(a - ω³)², ω ∈ [0, 1], terminal. The worst case min_ω r is maximised at
     a* = 0.5 (value -0.25); the average over U(Ω) is maximised at a = E[ω³] = 1/4."""
     spec = EnvSpec(1, 1, 1.0, np.array([0.0]), np.array([1.0]), np.array([0.5]))
@@ -111,7 +113,14 @@ def _maximin_probe(name, updates=3000, seed=0):
     omega = rng.uniform(0, 1, size=(n, 1))
     reward = -((action[:, 0] - omega[:, 0] ** 3) ** 2)
     rows = _rows(spec, obs, action, reward, obs, np.ones(n), omega)
-    algorithm = make_algorithm(name, spec, PROBE_HP, 10_000)
+    hp = preset_hyperparameters("paper", name).replace(
+        hidden=PROBE_HP.hidden,
+        lr_actor=PROBE_HP.lr_actor,
+        lr_critic=PROBE_HP.lr_critic,
+        lr_omega=PROBE_HP.lr_omega,
+        start_steps=0,
+    )
+    algorithm = make_algorithm(name, spec, hp, 10_000)
     state = _fit(algorithm, rows, updates, seed)
     return float(np.asarray(algorithm.act(state.nets.actor, np.ones((1, 1), np.float32)))[0, 0])
 

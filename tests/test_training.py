@@ -46,7 +46,7 @@ def _without_rates(records):
     return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]
 
 
-@pytest.mark.parametrize("algorithm", ["td3", "dr", "m2td3", "soft-m2td3"])
+@pytest.mark.parametrize("algorithm", ["td3", "dr", "m2td3", "soft-m2td3", "m2ddpg", "m3ddpg"])
 def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     run = tmp_path / "run"
     result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)
@@ -61,7 +61,7 @@ def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     assert [r["step"] for r in train_logs] == list(range(100, 601, 100))
     assert all(np.isfinite(r["critic_loss"]) for r in train_logs)
     assert episodes and all(0.1 <= e["omega"][0] <= 3.0 for e in episodes)
-    if algorithm.endswith("m2td3"):
+    if algorithm in ("m2td3", "soft-m2td3", "m2ddpg"):
         assert np.array(train_logs[-1]["candidate_omega"]).shape == (5, 1)
         assert abs(sum(train_logs[-1]["candidate_prob"]) - 1) < 1e-5
     if algorithm == "td3":  # trained at the reference parameter only

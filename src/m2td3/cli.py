@@ -46,7 +46,9 @@ def scenarios() -> None:
 @app.command()
 def train(
     scenario: Annotated[str | None, typer.Option(help="Scenario name, e.g. Hopper-2.")] = None,
-    algorithm: Annotated[str | None, typer.Option(help="td3, dr, m2td3 or soft-m2td3.")] = None,
+    algorithm: Annotated[
+        str | None, typer.Option(help="td3, dr, m2td3, soft-m2td3, m2ddpg or m3ddpg.")
+    ] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of networks, noise and env.")] = None,
     steps: Annotated[
         int | None, typer.Option(help="Environment steps (default: the scenario's budget).")

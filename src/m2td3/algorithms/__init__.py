@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from m2td3.algorithms.base import Algorithm, Batch, EnvSpec, Hyperparameters, LearnerState
-from m2td3.algorithms.m2td3 import make_m2td3, make_soft_m2td3
+from m2td3.algorithms.m2td3 import make_m2ddpg, make_m2td3, make_soft_m2td3
+from m2td3.algorithms.m3ddpg import make_m3ddpg
 from m2td3.algorithms.presets import PRESETS, preset_hyperparameters
 from m2td3.algorithms.td3 import make_dr, make_td3
 from m2td3.errors import M2TD3Error
@@ -16,6 +17,8 @@ ALGORITHMS: dict[str, Callable[[EnvSpec, Hyperparameters, int], Algorithm]] = {
     "dr": make_dr,
     "m2td3": make_m2td3,
     "soft-m2td3": make_soft_m2td3,
+    "m2ddpg": make_m2ddpg,
+    "m3ddpg": make_m3ddpg,
 }
 
 

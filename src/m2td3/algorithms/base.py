@@ -37,6 +37,7 @@ class Hyperparameters:
     policy_delay: int = 2
     start_steps: int = 100_000
     hidden: tuple[int, ...] = (256, 256)
+    n_critics: int = 2  # 2: TD3's clipped double Q; 1: DDPG
     # Behaviour and target-smoothing noise of the action (× max_action).
     action_noise: float = 0.1
     target_action_noise: float = 0.2
@@ -57,9 +58,11 @@ class Hyperparameters:
     refresh_at: Literal["actor_update", "episode_start"] = "actor_update"
     refreshed_probability: Literal["uniform", "mean_of_others"] = "uniform"
     timeout_is_terminal: bool = False
+    # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).
+    adversary_step: float = 0.1
 
     def __post_init__(self) -> None:
-        positive_ints = ("batch_size", "buffer_size", "policy_delay", "n_candidates")
+        positive_ints = ("batch_size", "buffer_size", "policy_delay", "n_candidates", "n_critics")
         for name in positive_ints:
             if int(getattr(self, name)) < 1:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")

@@ -43,8 +43,18 @@ class ActorStep(Protocol):
 class Parts:
     """Networks, optimisers and the shared maths of one learner, bound to an env spec."""
 
-    def __init__(self, spec: EnvSpec, hp: Hyperparameters, total_steps: int, use_omega: bool):
+    def __init__(
+        self,
+        spec: EnvSpec,
+        hp: Hyperparameters,
+        total_steps: int,
+        use_omega: bool,
+        omega_target: Callable[..., jax.Array] | None = None,
+    ):
+        """``omega_target(parts, nets, batch, next_action, key, step)`` gives the ω of the
+        critic's target (default: TD3-style smoothing, :meth:`smoothed_omega`)."""
         self.spec, self.hp, self.total_steps, self.use_omega = spec, hp, total_steps, use_omega
+        self.omega_target = omega_target or Parts.smoothed_omega
         self.actor = Actor(spec.action_dim, float(spec.max_action), tuple(hp.hidden))
         self.critic = Critic(tuple(hp.hidden))
         self.actor_tx = optax.adam(hp.lr_actor)
@@ -87,7 +97,7 @@ class Parts:
         critic = jnp.stack(
             [
                 self.critic_flat.ravel(self.critic.init(k, self._example_critic_input))
-                for k in jax.random.split(k_critic, 2)
+                for k in jax.random.split(k_critic, self.hp.n_critics)
             ]
         )
         return Networks(
@@ -104,8 +114,8 @@ class Parts:
         """μ_θ(s) from the flat parameter vector."""
         return self.actor.apply(self.actor_flat.unravel(actor_flat), obs)
 
-    def twin_q(self, critic_flat: jax.Array, inputs: jax.Array) -> jax.Array:
-        """(Q_φ1, Q_φ2) on critic inputs: shape (2, batch)."""
+    def critics_q(self, critic_flat: jax.Array, inputs: jax.Array) -> jax.Array:
+        """(Q_φ1, …, Q_φn) on critic inputs: shape (n_critics, batch)."""
         return jax.vmap(lambda row: self.critic.apply(self.critic_flat.unravel(row), inputs))(
             critic_flat
         )
@@ -120,8 +130,8 @@ class Parts:
     def smoothed_targets(
         self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
-        """Alg. 3 lines 2-3: ã = clip_A(μ_θ'(s') + clip(N(0, Σ̃_a))) and
-        ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω))) (ω unchanged when the critic does not take it)."""
+        """Alg. 3 lines 2-3: ã = clip_A(μ_θ'(s') + clip(N(0, Σ̃_a))) and the target ω
+        (ω unchanged when the critic does not take it)."""
         hp, max_action = self.hp, float(self.spec.max_action)
         k_action, k_omega = jax.random.split(key)
         noise = jax.random.normal(k_action, batch.action.shape) * (
@@ -135,26 +145,31 @@ class Parts:
         )
         next_omega = batch.omega
         if self.use_omega:
-            bound = hp.target_omega_clip * self.omega_length
-            eps = jax.random.normal(k_omega, batch.omega.shape) * self.target_omega_std(step)
-            next_omega = jnp.clip(
-                batch.omega + jnp.clip(eps, -bound, bound), self.omega_low, self.omega_high
-            )
+            next_omega = self.omega_target(self, nets, batch, next_action, k_omega, step)
         return next_action, next_omega
+
+    def smoothed_omega(
+        self, nets: Networks, batch: Batch, next_action: jax.Array, key: jax.Array, step: jax.Array
+    ) -> jax.Array:
+        """Alg. 3 line 3: ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω), ±target_omega_clip·len))."""
+        bound = self.hp.target_omega_clip * self.omega_length
+        eps = jax.random.normal(key, batch.omega.shape) * self.target_omega_std(step)
+        return jnp.clip(batch.omega + jnp.clip(eps, -bound, bound), self.omega_low, self.omega_high)
 
     def critic_step(
         self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
     ) -> tuple[Networks, jax.Array]:
-        """Alg. 3: smoothed clipped double-Q target y = r + γ(1 - h) min_j Q'_j, MSE on both."""
+        """Alg. 3: y = r + γ(1 - h) min_j Q'_j(s', ã, ω̃') (clipped double Q with two critics,
+        DDPG's target with one), MSE summed over the critics."""
         hp = self.hp
         next_action, next_omega = self.smoothed_targets(nets, batch, key, step)
-        target_q = self.twin_q(
+        target_q = self.critics_q(
             nets.critic_target, self.critic_inputs(batch.next_obs, next_action, next_omega)
         ).min(axis=0)
         y = jax.lax.stop_gradient(batch.reward + hp.gamma * (1.0 - batch.terminated) * target_q)
 
         def loss_fn(params: Any) -> jax.Array:
-            q = self.twin_q(params, self.critic_inputs(batch.obs, batch.action, batch.omega))
+            q = self.critics_q(params, self.critic_inputs(batch.obs, batch.action, batch.omega))
             return jnp.mean((q - y) ** 2, axis=1).sum()
 
         loss, grads = jax.value_and_grad(loss_fn)(nets.critic)

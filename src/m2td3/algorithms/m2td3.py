@@ -218,3 +218,9 @@ def make_m2td3(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorith
 
 def make_soft_m2td3(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
     return _make("soft-m2td3", True, spec, hp, total_steps)
+
+
+def make_m2ddpg(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
+    """M2-DDPG: M2TD3's candidates, refresh, frequencies and sampler on a DDPG learner (its
+    defaults, presets.DDPG: one critic, no target smoothing, no delayed update)."""
+    return _make("m2ddpg", False, spec, hp, total_steps)

@@ -52,8 +52,8 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q_φ(x) on the concatenated input x = (s, a) or (s, a, ω); output shape (batch,).
 
-    Twin critics are two parameter vectors of this module stacked on a leading axis of 2 and
-    applied with ``jax.vmap`` (learner.Parts.twin_q), so Q_φ1 alone costs one critic, not two.
+    Twin critics are parameter vectors of this module stacked on a leading axis (2 for TD3) and
+    applied with ``jax.vmap`` (learner.Parts.critics_q), so Q_φ1 alone costs one critic.
     """
 
     hidden: Sequence[int] = (256, 256)

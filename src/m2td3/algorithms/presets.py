@@ -21,21 +21,35 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # a refreshed candidate takes the mean of the other probabilities.
             "refresh_at": "episode_start",
             "refreshed_probability": "mean_of_others",
-            # Σ̃_ω = 0.2 · len/2, constant.
-            "target_omega_std": 0.1,
             # Time-limit ends are stored as terminal (done = terminated or truncated).
             "timeout_is_terminal": True,
         },
-        # M2TD3: Σ_ω stays at 0.5·len (its decay is never called).
-        "m2td3": {"omega_std_decay_fraction": 0.0},
+        # M2TD3: Σ_ω stays at 0.5·len (its decay is never called); Σ̃_ω = 0.2·len/2, constant.
+        "m2td3": {"omega_std_decay_fraction": 0.0, "target_omega_std": 0.1},
         # SoftM2TD3: Σ_ω decays to 0.05·len over the whole run.
-        "soft-m2td3": {"omega_std_decay_fraction": 1.0},
+        "soft-m2td3": {"omega_std_decay_fraction": 1.0, "target_omega_std": 0.1},
     },
 }
+
+#: What defines a DDPG-based method (seed §C): one critic, no target smoothing, no delay.
+#: Applied before the preset, so ``--set`` can still change any of them.
+DDPG = {
+    "n_critics": 1,
+    "policy_delay": 1,
+    "target_action_noise": 0.0,
+    "target_omega_std_factor": 0.0,
+}
+ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"m2ddpg": DDPG, "m3ddpg": DDPG}
 
 
 def preset_hyperparameters(preset: str, algorithm: str) -> Hyperparameters:
     if preset not in PRESETS:
         raise M2TD3Error(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
     table = PRESETS[preset]
-    return Hyperparameters().replace(**{**table.get("*", {}), **table.get(algorithm, {})})
+    return Hyperparameters().replace(
+        **{
+            **ALGORITHM_DEFAULTS.get(algorithm, {}),
+            **table.get("*", {}),
+            **table.get(algorithm, {}),
+        }
+    )

@@ -1,0 +1,77 @@
+"""M2-DDPG and M3DDPG: their distinguishing mechanisms on tiny inputs, and probe learning."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from test_m2td3_mechanisms import SMALL, SPEC_1D, _batch, _linear_critic
+from test_probes import _fit, _maximin_probe, _rows
+
+from m2td3.algorithms import EnvSpec, make_algorithm, preset_hyperparameters
+from m2td3.algorithms.learner import Parts
+from m2td3.algorithms.m3ddpg import adversarial_omega
+
+
+def test_m2ddpg_has_one_critic_no_smoothing_and_no_delay():
+    hp = preset_hyperparameters("paper", "m2ddpg").replace(**SMALL)
+    assert (hp.n_critics, hp.policy_delay, hp.target_action_noise) == (1, 1, 0.0)
+    algorithm = make_algorithm("m2ddpg", SPEC_1D, hp, 1000)
+    state = algorithm.init(jax.random.PRNGKey(0))
+    assert state.nets.critic.shape[0] == 1
+    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
+    nets = parts.init_networks(jax.random.PRNGKey(0))
+    batch = _batch(256, SPEC_1D, 2.0)
+    next_action, next_omega = parts.smoothed_targets(nets, batch, jax.random.PRNGKey(1), 10)
+    np.testing.assert_array_equal(
+        np.asarray(next_action), np.asarray(parts.policy(nets.actor_target, batch.next_obs))
+    )
+    np.testing.assert_array_equal(np.asarray(next_omega), np.asarray(batch.omega))
+    rows = np.random.default_rng(0).uniform(0, 1, (100, 2 + 1 + 1 + 2 + 1 + 1)).astype(np.float32)
+    for t in (1, 2, 3):  # the actor moves at every step, odd ones included
+        before = np.asarray(state.nets.actor).copy()
+        state, _ = algorithm.update(state, rows, np.int32(t), np.int32(1000))
+        assert not np.array_equal(before, np.asarray(state.nets.actor))
+
+
+def test_m3ddpg_adversarial_omega_lowers_the_target_q():
+    """With Q = a − ω the normalised descent step on ω is +ε·len, clipped to Ω."""
+    hp = preset_hyperparameters("paper", "m3ddpg").replace(**SMALL, adversary_step=0.1)
+    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
+    critic = _linear_critic(parts, 2)[:1]
+    obs = jnp.zeros((4, 2))
+    action = jnp.zeros((4, 1))
+    omega = jnp.array([[0.1], [2.0], [4.7], [5.0]])
+    worse = adversarial_omega(parts, critic, obs, action, omega)
+    np.testing.assert_allclose(np.asarray(worse)[:, 0], [0.6, 2.5, 5.0, 5.0], atol=1e-6)
+    q_before = np.asarray(parts.q1(critic, obs, action, omega))
+    q_after = np.asarray(parts.q1(critic, obs, action, worse))
+    assert np.all(q_after <= q_before) and np.all(q_after[:3] < q_before[:3])
+
+
+def test_m3ddpg_learns_the_bandit_optimum():
+    spec = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([1.0]), np.array([0.5]))
+    rng = np.random.default_rng(0)
+    n = 5000
+    obs = np.ones((n, 2))
+    action = rng.uniform(-1, 1, size=(n, 1))
+    rows = _rows(
+        spec,
+        obs,
+        action,
+        -((action[:, 0] - 0.3) ** 2),
+        obs,
+        np.ones(n),
+        rng.uniform(0, 1, size=(n, 1)),
+    )
+    hp = preset_hyperparameters("paper", "m3ddpg").replace(
+        hidden=(32, 32), lr_actor=1e-3, lr_critic=1e-3, start_steps=0
+    )
+    algorithm = make_algorithm("m3ddpg", spec, hp, 10_000)
+    state = _fit(algorithm, rows, 1500)
+    mu = np.asarray(algorithm.act(state.nets.actor, np.ones((8, 2), np.float32)))
+    assert np.abs(mu - 0.3).max() < 0.05
+
+
+def test_m2ddpg_learns_the_max_min_action():
+    assert abs(_maximin_probe("m2ddpg") - 0.5) < 0.1
