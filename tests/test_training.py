@@ -46,7 +46,9 @@ def _without_rates(records):
     return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]
 
 
-@pytest.mark.parametrize("algorithm", ["td3", "dr", "m2td3", "soft-m2td3", "m2ddpg", "m3ddpg"])
+@pytest.mark.parametrize(
+    "algorithm", ["td3", "dr", "m2td3", "soft-m2td3", "m2ddpg", "m3ddpg", "rarl-td3"]
+)
 def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     run = tmp_path / "run"
     result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)

@@ -47,7 +47,8 @@ def scenarios() -> None:
 def train(
     scenario: Annotated[str | None, typer.Option(help="Scenario name, e.g. Hopper-2.")] = None,
     algorithm: Annotated[
-        str | None, typer.Option(help="td3, dr, m2td3, soft-m2td3, m2ddpg or m3ddpg.")
+        str | None,
+        typer.Option(help="td3, dr, m2td3, soft-m2td3, m2ddpg, m3ddpg, rarl-ddpg or rarl-td3."),
     ] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of networks, noise and env.")] = None,
     steps: Annotated[

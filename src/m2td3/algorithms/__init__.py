@@ -8,6 +8,7 @@ from m2td3.algorithms.base import Algorithm, Batch, EnvSpec, Hyperparameters, Le
 from m2td3.algorithms.m2td3 import make_m2ddpg, make_m2td3, make_soft_m2td3
 from m2td3.algorithms.m3ddpg import make_m3ddpg
 from m2td3.algorithms.presets import PRESETS, preset_hyperparameters
+from m2td3.algorithms.rarl import make_rarl_ddpg, make_rarl_td3
 from m2td3.algorithms.td3 import make_dr, make_td3
 from m2td3.errors import M2TD3Error
 
@@ -19,6 +20,8 @@ ALGORITHMS: dict[str, Callable[[EnvSpec, Hyperparameters, int], Algorithm]] = {
     "soft-m2td3": make_soft_m2td3,
     "m2ddpg": make_m2ddpg,
     "m3ddpg": make_m3ddpg,
+    "rarl-ddpg": make_rarl_ddpg,
+    "rarl-td3": make_rarl_td3,
 }
 
 

@@ -60,9 +60,18 @@ class Hyperparameters:
     timeout_is_terminal: bool = False
     # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).
     adversary_step: float = 0.1
+    # RARL: protagonist and adversary learn in alternating phases of this many env steps.
+    rarl_phase_steps: int = 10_000
 
     def __post_init__(self) -> None:
-        positive_ints = ("batch_size", "buffer_size", "policy_delay", "n_candidates", "n_critics")
+        positive_ints = (
+            "batch_size",
+            "buffer_size",
+            "policy_delay",
+            "n_candidates",
+            "n_critics",
+            "rarl_phase_steps",
+        )
         for name in positive_ints:
             if int(getattr(self, name)) < 1:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")
@@ -207,6 +216,7 @@ class LearnerState:
     key: jax.Array
     critic_loss: jax.Array
     actor_loss: jax.Array
+    adversary: Any = None  # RARL: the adversary's own LearnerState
 
 
 @dataclass(frozen=True)
@@ -235,6 +245,12 @@ class Algorithm:
     update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]]
     begin_episode: Callable[[LearnerState], LearnerState]
     episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None]
+    #: RARL: ω for the next step, chosen by the adversary from the observation (host side).
+    step_omega: (
+        Callable[[LearnerState, np.ndarray, np.random.Generator, int], np.ndarray] | None
+    ) = None
+    #: RARL: the adversary policy's parameters as a Flax pytree (saved with each checkpoint).
+    adversary_params: Callable[[LearnerState], Any] | None = None
 
 
 def omega_std_fraction(hp: Hyperparameters, step: jax.Array | int, total_steps: int) -> jax.Array:

@@ -235,7 +235,13 @@ def assemble(
             lambda operand: operand,
             (nets, state.candidates, state.actor_loss),
         )
-        new_state = LearnerState(nets, candidates, key, critic_loss, actor_loss)
+        new_state = state.replace(
+            nets=nets,
+            candidates=candidates,
+            key=key,
+            critic_loss=critic_loss,
+            actor_loss=actor_loss,
+        )
         metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss}
         if candidates is not None:
             metrics |= {

@@ -106,6 +106,9 @@ class RunFiles:
     def policy(self, step: int) -> Path:
         return self.checkpoints / f"policy_{step:09d}.msgpack"
 
+    def adversary(self, step: int) -> Path:
+        return self.checkpoints / f"adversary_{step:09d}.msgpack"
+
     def policy_steps(self) -> list[int]:
         return sorted(int(p.stem.split("_")[1]) for p in self.checkpoints.glob("policy_*.msgpack"))
 
@@ -223,6 +226,9 @@ def train(
                     mean = np.asarray(algorithm.act(state.nets.actor, obs[None]))[0]
                     noise = rng.normal(0.0, hp.action_noise * max_action, size=mean.shape)
                     action = np.clip(mean + noise, low, high)
+                if algorithm.step_omega is not None:  # RARL: the adversary picks this step's ω
+                    omega = algorithm.step_omega(state, obs, rng, t)
+                    env.unwrapped.set_omega(omega)
                 next_obs, reward, terminated, truncated, _ = env.step(action.astype(np.float32))
                 stored_terminal = terminated or (truncated and hp.timeout_is_terminal)
                 buffer.add(obs, action, reward, next_obs, float(stored_terminal), omega)
@@ -240,6 +246,8 @@ def train(
                     )
                 if t % config.checkpoint_interval == 0 or t == config.steps:
                     save_pytree(files.policy(t), algorithm.actor_params(state))
+                    if algorithm.adversary_params is not None:
+                        save_pytree(files.adversary(t), algorithm.adversary_params(state))
                 if t % config.log_interval == 0 and metrics:
                     now = time.perf_counter()
                     values = jax.device_get(metrics)
