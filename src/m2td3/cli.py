@@ -48,7 +48,9 @@ def train(
     scenario: Annotated[str | None, typer.Option(help="Scenario name, e.g. Hopper-2.")] = None,
     algorithm: Annotated[
         str | None,
-        typer.Option(help="td3, dr, m2td3, soft-m2td3, m2ddpg, m3ddpg, rarl-ddpg or rarl-td3."),
+        typer.Option(
+            help="td3, dr, m2td3, soft-m2td3, m2ddpg, m3ddpg, rarl-ddpg, rarl-td3, rarl-trpo."
+        ),
     ] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of networks, noise and env.")] = None,
     steps: Annotated[

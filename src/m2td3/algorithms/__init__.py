@@ -25,6 +25,10 @@ ALGORITHMS: dict[str, Callable[[EnvSpec, Hyperparameters, int], Algorithm]] = {
 }
 
 
+#: On-policy methods run by training.onpolicy (they are not an ``Algorithm`` record).
+ON_POLICY = ("rarl-trpo",)
+
+
 def make_algorithm(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
     if name not in ALGORITHMS:
         raise M2TD3Error(f"unknown algorithm {name!r}; choose one of: {', '.join(ALGORITHMS)}")
@@ -33,6 +37,7 @@ def make_algorithm(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: i
 
 __all__ = [
     "ALGORITHMS",
+    "ON_POLICY",
     "PRESETS",
     "Algorithm",
     "Batch",

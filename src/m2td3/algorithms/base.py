@@ -62,6 +62,8 @@ class Hyperparameters:
     adversary_step: float = 0.1
     # RARL: protagonist and adversary learn in alternating phases of this many env steps.
     rarl_phase_steps: int = 10_000
+    # RARL (TRPO): environment steps (whole episodes, at least this many) per TRPO iteration.
+    trpo_batch_steps: int = 5_000
 
     def __post_init__(self) -> None:
         positive_ints = (
@@ -71,6 +73,7 @@ class Hyperparameters:
             "n_candidates",
             "n_critics",
             "rarl_phase_steps",
+            "trpo_batch_steps",
         )
         for name in positive_ints:
             if int(getattr(self, name)) < 1:

@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from m2td3.algorithms import ALGORITHMS, Hyperparameters, preset_hyperparameters
+from m2td3.algorithms import ALGORITHMS, ON_POLICY, Hyperparameters, preset_hyperparameters
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import get_scenario
 
@@ -45,10 +45,9 @@ class TrainConfig:
         """Resolve defaults: the preset's hyperparameters with ``overrides`` on top, and the
         scenario's budget and checkpoint interval."""
         info = get_scenario(scenario)
-        if algorithm not in ALGORITHMS:
-            raise M2TD3Error(
-                f"unknown algorithm {algorithm!r}; choose one of: {', '.join(ALGORITHMS)}"
-            )
+        if algorithm not in ALGORITHMS and algorithm not in ON_POLICY:
+            names = ", ".join([*ALGORITHMS, *ON_POLICY])
+            raise M2TD3Error(f"unknown algorithm {algorithm!r}; choose one of: {names}")
         hp = preset_hyperparameters(preset, algorithm).replace(**(overrides or {}))
         steps = info.budget_steps if steps is None else int(steps)
         interval = info.checkpoint_interval if checkpoint_interval is None else checkpoint_interval

@@ -18,7 +18,7 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from m2td3.algorithms import Algorithm, EnvSpec, LearnerState, make_algorithm
+from m2td3.algorithms import ON_POLICY, Algorithm, EnvSpec, LearnerState, make_algorithm
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import get_scenario
 from m2td3.scenarios.env import UncertainEnv
@@ -116,16 +116,15 @@ class RunFiles:
         return self.checkpoints / f"state_{step:09d}"
 
 
-def _save_state(
-    files: RunFiles, state: LearnerState, buffer: ReplayBuffer, loop: LoopState
-) -> None:
+def save_state(files: RunFiles, state: Any, loop: Any, buffer: ReplayBuffer | None = None) -> None:
     """Write a full training state into its own folder, then point ``state_latest.json`` at it
     (one atomic rename), then remove older state folders: a kill at any moment leaves one
-    complete state to resume from."""
+    complete state to resume from. ``loop`` is a dataclass of host-side progress."""
     folder = files.state_dir(loop.step)
     folder.mkdir(parents=True, exist_ok=True)
     save_pytree(folder / "learner.msgpack", state)
-    atomic_write(folder / "buffer.npz", buffer.save)
+    if buffer is not None:
+        atomic_write(folder / "buffer.npz", buffer.save)
     write_json(folder / "loop.json", dataclasses.asdict(loop))
     write_json(files.latest_state, {"step": loop.step, "folder": folder.name})
     for old in files.checkpoints.glob("state_*"):
@@ -157,6 +156,22 @@ def _check_finite(metrics: dict[str, Any], step: int, files: RunFiles) -> None:
             )
 
 
+def _open_run(files: RunFiles, config: TrainConfig, resume: bool) -> None:
+    """Check a resume against the saved config, or create the folder of a new run."""
+    if resume:
+        saved = TrainConfig.from_json(read_json(files.config, "run config"))
+        differing = saved.differences(config)
+        if differing:
+            raise M2TD3Error(
+                f"refusing to resume {files.root}: the config differs in {', '.join(differing)}"
+            )
+    else:
+        if files.config.exists():
+            raise M2TD3Error(f"{files.root} already holds a run; use --resume or another folder")
+        files.root.mkdir(parents=True, exist_ok=True)
+        write_json(files.config, config.to_json())
+
+
 def train(
     config: TrainConfig,
     run_dir: Path | None = None,
@@ -171,6 +186,20 @@ def train(
     simulate interruptions); the run stays resumable.
     """
     files = RunFiles(run_dir or default_run_dir(config))
+    _open_run(files, config, resume)
+    if config.algorithm in ON_POLICY:
+        from m2td3.training.onpolicy import train_rarl_trpo
+
+        env = gym.make(get_scenario(config.scenario).gym_id)
+        return train_rarl_trpo(
+            config,
+            files,
+            env,
+            env_spec(env),
+            resume=resume,
+            progress=progress,
+            stop_after=stop_after,
+        )
     env, algorithm = build(config)
     hp = config.hyperparameters
     spec = algorithm.spec
@@ -178,23 +207,9 @@ def train(
     state = algorithm.init(jax.random.PRNGKey(config.seed))
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
     loop = LoopState()
-
-    if resume:
-        saved = TrainConfig.from_json(read_json(files.config, "run config"))
-        differing = saved.differences(config)
-        if differing:
-            raise M2TD3Error(
-                f"refusing to resume {files.root}: the config differs in {', '.join(differing)}"
-            )
-        if files.latest_state.exists():
-            state, loop = _load_state(files, algorithm, buffer, state)
-            rng.bit_generator.state = loop.rng_state
-        # else: killed before the first state save; start over in the same folder.
-    else:
-        if files.config.exists():
-            raise M2TD3Error(f"{files.root} already holds a run; use --resume or another folder")
-        files.root.mkdir(parents=True, exist_ok=True)
-        write_json(files.config, config.to_json())
+    if resume and files.latest_state.exists():  # else: killed before the first state save
+        state, loop = _load_state(files, algorithm, buffer, state)
+        rng.bit_generator.state = loop.rng_state
 
     logger = RunLogger(files.root, resume_step=loop.step if resume else None)
     end = config.steps if stop_after is None else min(stop_after, config.steps)
@@ -278,7 +293,7 @@ def train(
                 loop.rng_state = rng.bit_generator.state
                 loop.wall_seconds += time.perf_counter() - started
                 started = time.perf_counter()
-                _save_state(files, state, buffer, loop)
+                save_state(files, state, loop, buffer)
                 logger.flush()
                 next_state_save = (loop.step // config.state_interval + 1) * config.state_interval
     finally:

@@ -1,0 +1,195 @@
+"""The on-policy loop of RARL (TRPO): alternating TRPO iterations of protagonist and adversary.
+
+Each iteration collects whole episodes (at least ``trpo_batch_steps`` steps) with both stochastic
+policies acting, the adversary choosing ω at every step, then one TRPO step of the agent whose
+turn it is (protagonist on even iterations on reward r, adversary on odd ones on -r; RARL's
+N_μ = N_ν = 1). Checkpoints, logs and the resumable state follow the off-policy run folder; the
+state is written at iteration ends, which are episode ends, so a resumed run is exact.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from m2td3.algorithms.rarl import action_to_omega
+from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig
+from m2td3.errors import M2TD3Error
+from m2td3.scenarios import MAX_EPISODE_STEPS
+from m2td3.training.config import TrainConfig
+from m2td3.training.logger import RunLogger
+from m2td3.training.storage import load_pytree, read_json, save_pytree, write_json
+
+
+@dataclass
+class OnPolicyLoop:
+    step: int = 0
+    episode: int = 0
+    iteration: int = 0
+    rng_state: dict[str, Any] | None = None
+
+
+def train_rarl_trpo(
+    config: TrainConfig, files, env, spec, *, resume: bool, progress: bool, stop_after: int | None
+):
+    from m2td3.training.loop import TrainResult, _Progress, episode_seed, save_state
+
+    hp = config.hyperparameters
+    trpo_config = TRPOConfig()
+    protagonist = TRPO(
+        spec.obs_dim, spec.action_dim, spec.max_action, tuple(hp.hidden), hp.gamma, trpo_config
+    )
+    adversary = TRPO(spec.obs_dim, spec.omega_dim, 1.0, tuple(hp.hidden), hp.gamma, trpo_config)
+    k_p, k_a = jax.random.split(jax.random.PRNGKey(config.seed))
+    state = {"protagonist": protagonist.init(k_p), "adversary": adversary.init(k_a)}
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
+    loop = OnPolicyLoop()
+    pointer = files.latest_state
+    if resume and pointer.exists():
+        folder = files.checkpoints / read_json(pointer, "training state pointer")["folder"]
+        state = load_pytree(folder / "learner.msgpack", state, "learner state")
+        loop = OnPolicyLoop(**read_json(folder / "loop.json", "loop state"))
+        rng.bit_generator.state = loop.rng_state
+
+    means = jax.jit(lambda p, a, obs: (protagonist.mean(p, obs), adversary.mean(a, obs)))
+    updates = {"protagonist": jax.jit(protagonist.update), "adversary": jax.jit(adversary.update)}
+    logger = RunLogger(files.root, resume_step=loop.step if resume else None)
+    bar = _Progress(config, loop.step) if progress else None
+    end = config.steps if stop_after is None else min(stop_after, config.steps)
+    max_action = spec.max_action
+    returns: list[float] = []
+    next_checkpoint = (loop.step // config.checkpoint_interval + 1) * config.checkpoint_interval
+    next_save = (loop.step // config.state_interval + 1) * config.state_interval
+    started, first_step = time.perf_counter(), loop.step
+    try:
+        while loop.step < end:
+            learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"
+            p_std = np.exp(np.asarray(protagonist.split(state["protagonist"].policy)[1]))
+            a_std = np.exp(np.asarray(adversary.split(state["adversary"].policy)[1]))
+            columns: dict[str, list] = {
+                k: [] for k in ("obs", "a_p", "a_adv", "reward", "next_obs", "terminated", "done")
+            }
+            collected = 0
+            while collected < hp.trpo_batch_steps and loop.step < end:
+                obs, _ = env.reset(seed=episode_seed(config.seed, loop.episode))
+                episode_return, done = 0.0, False
+                while not done and loop.step < end:
+                    mean_p, mean_a = means(
+                        state["protagonist"].policy,
+                        state["adversary"].policy,
+                        obs[None].astype(np.float32),
+                    )
+                    a_p = np.asarray(mean_p)[0] + p_std * rng.normal(size=p_std.shape)
+                    a_adv = np.asarray(mean_a)[0] + a_std * rng.normal(size=a_std.shape)
+                    env.unwrapped.set_omega(action_to_omega(spec, a_adv))
+                    next_obs, reward, terminated, truncated, _ = env.step(
+                        np.clip(a_p, -max_action, max_action).astype(np.float32)
+                    )
+                    done = terminated or truncated
+                    for name, value in (
+                        ("obs", obs),
+                        ("a_p", a_p),
+                        ("a_adv", a_adv),
+                        ("reward", reward),
+                        ("next_obs", next_obs),
+                        ("terminated", float(terminated)),
+                        ("done", float(done)),
+                    ):
+                        columns[name].append(value)
+                    obs = next_obs
+                    episode_return += float(reward)
+                    loop.step += 1
+                    collected += 1
+                if done:
+                    loop.episode += 1
+                    returns.append(episode_return)
+                    logger.log(
+                        "episode",
+                        loop.step,
+                        {"return": episode_return, "length": len(columns["obs"])},
+                    )
+            if not done:
+                if loop.step < config.steps:
+                    break  # interrupted (stop_after) mid-episode: resume redoes this batch
+                columns["done"][-1] = 1.0  # the run's budget ends mid-episode: bootstrap there
+            # Pad to one fixed length (a batch overruns by at most one episode) so the update
+            # compiles once; padded steps carry mask 0 and done 1.
+            size = hp.trpo_batch_steps + MAX_EPISODE_STEPS
+            arrays = {
+                k: _pad(np.array(v, np.float32), size, 1.0 if k == "done" else 0.0)
+                for k, v in columns.items()
+            }
+            sign = 1.0 if learner == "protagonist" else -1.0
+            rollout = Rollout(
+                obs=arrays["obs"],
+                reward=sign * arrays["reward"],
+                next_obs=arrays["next_obs"],
+                terminated=arrays["terminated"],
+                done=arrays["done"],
+                mask=_pad(np.ones(len(columns["obs"]), np.float32), size, 0.0),
+                action=arrays["a_p"] if learner == "protagonist" else arrays["a_adv"],
+            )
+            state[learner], info = updates[learner](state[learner], rollout)
+            info = jax.device_get(info)
+            if not all(np.isfinite(float(info[k])) for k in ("kl", "value_loss")):
+                raise M2TD3Error(
+                    f"non-finite TRPO statistics at step {loop.step}; stopped. "
+                    f"The last good checkpoint is kept in {files.checkpoints}"
+                )
+            loop.iteration += 1
+            rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
+            logger.log(
+                "train",
+                loop.step,
+                {
+                    **{k: float(v) for k, v in info.items()},
+                    "adversary_phase": int(learner == "adversary"),
+                    "steps_per_second": rate,
+                },
+            )
+            if bar:
+                bar.update(loop.step, rate, returns[-1] if returns else None)
+            finished = loop.step >= config.steps
+            if loop.step >= next_checkpoint or finished:
+                save_pytree(
+                    files.policy(loop.step), protagonist.actor_params(state["protagonist"].policy)
+                )
+                save_pytree(
+                    files.adversary(loop.step), adversary.actor_params(state["adversary"].policy)
+                )
+                next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
+                    config.checkpoint_interval
+                )
+            if loop.step >= next_save or finished:
+                loop.rng_state = rng.bit_generator.state
+                save_state(files, state, loop)
+                logger.flush()
+                next_save = (loop.step // config.state_interval + 1) * config.state_interval
+    finally:
+        logger.close()
+        if bar:
+            bar.close()
+        env.close()
+    if loop.step >= config.steps:
+        write_json(
+            files.summary,
+            {
+                "steps": loop.step,
+                "episodes": loop.episode,
+                "iterations": loop.iteration,
+                "last_episode_returns": returns[-10:],
+            },
+        )
+    rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
+    return TrainResult(files.root, state, None, loop.step, loop.episode, rate, returns)
+
+
+def _pad(array: np.ndarray, size: int, fill: float) -> jnp.ndarray:
+    padded = np.full((size, *array.shape[1:]), fill, np.float32)
+    padded[: len(array)] = array
+    return jnp.asarray(padded)

@@ -1,0 +1,157 @@
+"""TRPO maths (GAE, KL bound, line search, a bandit probe) and the RARL (TRPO) loop."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig, conjugate_gradient
+from m2td3.training.config import TrainConfig
+from m2td3.training.loop import RunFiles, train
+from m2td3.training.policy import load_policy
+
+
+def _learner(**config):
+    return TRPO(2, 1, 1.0, (16, 16), gamma=0.5, config=TRPOConfig(**config))
+
+
+def _rollout(obs, action, reward, done, terminated=None):
+    n = len(reward)
+    f = lambda x: jnp.asarray(np.asarray(x, np.float32))  # noqa: E731
+    return Rollout(
+        obs=f(obs),
+        action=f(action),
+        reward=f(reward),
+        next_obs=f(obs),
+        terminated=f(done if terminated is None else terminated),
+        done=f(done),
+        mask=jnp.ones(n),
+    )
+
+
+def test_conjugate_gradient_solves_a_small_system():
+    a = jnp.array([[4.0, 1.0], [1.0, 3.0]])
+    x = conjugate_gradient(lambda v: a @ v, jnp.array([1.0, 2.0]), 10)
+    np.testing.assert_allclose(np.asarray(a @ x), [1.0, 2.0], atol=1e-5)
+
+
+def test_gae_by_hand_with_a_zero_value_function():
+    """V ≡ 0, γ = λ = 0.5: A_t = r_t + 0.25·A_{t+1}, cut where an episode ends."""
+    learner = _learner(gae_lambda=0.5)
+    state = learner.init(jax.random.PRNGKey(0))
+    state = state.replace(value=jnp.zeros_like(state.value))
+    rollout = _rollout(np.ones((5, 2)), np.zeros((5, 1)), [1, 2, 3, 4, 5], [0, 0, 1, 0, 1])
+    advantages, returns = learner.advantages(state.value, rollout)
+    np.testing.assert_allclose(
+        np.asarray(advantages),
+        [1 + 0.25 * (2 + 0.25 * 3), 2 + 0.25 * 3, 3, 4 + 0.25 * 5, 5],
+        rtol=1e-6,
+    )
+    np.testing.assert_allclose(np.asarray(returns), np.asarray(advantages))
+
+
+def _bandit_batch(learner, policy, key, n=512):
+    obs = jnp.ones((n, 2))
+    action = learner.sample(policy, obs, key)
+    reward = -((action[:, 0] - 0.3) ** 2)
+    return obs, action, reward
+
+
+def test_policy_step_respects_the_kl_bound_and_improves_the_surrogate():
+    learner = _learner(max_kl=0.01)
+    state = learner.init(jax.random.PRNGKey(0))
+    obs, action, reward = _bandit_batch(learner, state.policy, jax.random.PRNGKey(1))
+    new, info = learner.policy_step(state.policy, obs, action, reward, jnp.ones(len(reward)))
+    assert bool(info["accepted"]) and float(info["surrogate_gain"]) > 0
+    kl = float(learner.kl(state.policy, new, obs, jnp.ones(len(reward))))
+    assert 0 < kl <= 0.01 + 1e-7
+    assert kl == pytest.approx(float(info["kl"]), rel=1e-5)
+
+
+def test_line_search_rejects_worsening_steps_and_backtracks_into_the_kl_radius():
+    learner = _learner(max_kl=0.01, backtrack_steps=20, backtrack_ratio=0.5)
+    state = learner.init(jax.random.PRNGKey(0))
+    obs, action, reward = _bandit_batch(learner, state.policy, jax.random.PRNGKey(1))
+    mask = jnp.ones(len(obs))
+    adv = (reward - reward.mean()) / reward.std()
+    old_lp = learner.log_prob(state.policy, obs, action)
+    objective = lambda p: learner.surrogate(p, obs, action, adv, old_lp, mask)  # noqa: E731
+    kl = lambda p: learner.kl(state.policy, p, obs, mask)  # noqa: E731
+    ascent = jax.grad(objective)(state.policy)
+    # A step against the gradient worsens the surrogate at every scale: rejected.
+    new, info = learner.line_search(state.policy, -1e-3 * ascent, objective, kl)
+    assert not bool(info["accepted"])
+    np.testing.assert_array_equal(np.asarray(new), np.asarray(state.policy))
+    # A far too long ascent step breaks the KL bound at first: the search halves it until
+    # it fits, and the accepted step satisfies the bound.
+    huge = 5.0 * ascent / jnp.linalg.norm(ascent)
+    assert float(kl(state.policy + huge)) > 0.01
+    new, info = learner.line_search(state.policy, huge, objective, kl)
+    assert bool(info["accepted"]) and float(kl(new)) <= 0.01
+    assert float(objective(new)) > float(objective(state.policy))
+    # Zero advantages: no step can improve, the policy stays.
+    new, info = learner.policy_step(state.policy, obs, action, jnp.zeros(len(obs)), mask)
+    assert not bool(info["accepted"])
+    np.testing.assert_array_equal(np.asarray(new), np.asarray(state.policy))
+
+
+def test_trpo_learns_the_bandit_optimum():
+    learner = _learner(max_kl=0.05)
+    state = learner.init(jax.random.PRNGKey(0))
+    update = jax.jit(learner.update)
+    key = jax.random.PRNGKey(3)
+    for _ in range(60):
+        key, sub = jax.random.split(key)
+        obs, action, reward = _bandit_batch(learner, state.policy, sub)
+        state, _ = update(state, _rollout(obs, action, reward, np.ones(len(reward))))
+    mean = float(learner.mean(state.policy, jnp.ones((1, 2)))[0, 0])
+    assert abs(mean - 0.3) < 0.1
+
+
+def _config(steps=2400, **extra):
+    return TrainConfig.create(
+        "InvertedPendulum-1",
+        "rarl-trpo",
+        seed=2,
+        steps=steps,
+        checkpoint_interval=1200,
+        state_interval=500,
+        overrides={"hidden": (16, 16), "trpo_batch_steps": 400, **extra},
+    )
+
+
+def _state_bytes(run):
+    files = RunFiles(run)
+    pointer = json.loads(files.latest_state.read_text())
+    return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
+
+
+def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
+    full = train(_config(), tmp_path / "full")
+    again = train(_config(), tmp_path / "again")
+    assert _state_bytes(full.run_dir) == _state_bytes(again.run_dir)
+    cut = tmp_path / "cut"
+    train(_config(), cut, stop_after=1500)
+    assert json.loads(RunFiles(cut).latest_state.read_text())["step"] < 1500
+    train(_config(), cut, resume=True)
+    assert _state_bytes(cut) == _state_bytes(full.run_dir)
+    files = RunFiles(full.run_dir)
+    assert files.summary.exists() and list(files.checkpoints.glob("adversary_*"))
+    act = load_policy(full.run_dir)
+    assert act(np.zeros(4)).shape == (1,)
+    phases = [
+        json.loads(line)["adversary_phase"]
+        for line in (full.run_dir / "metrics.jsonl").read_text().splitlines()
+        if json.loads(line)["kind"] == "train"
+    ]
+    assert phases[:4] == [0, 1, 0, 1]
+
+
+def test_trpo_hyperparameters_validate():
+    with pytest.raises(Exception, match="trpo_batch_steps"):
+        replace(_config().hyperparameters, trpo_batch_steps=0)
