@@ -27,7 +27,12 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="HalfCheetah-1")
-    parser.add_argument("--algorithms", nargs="+", default=["m2td3", "td3"])
+    parser.add_argument(
+        "--algorithms",
+        nargs="+",
+        default=["m2td3", "td3"],
+        help="names, or 'all' for every algorithm",
+    )
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--warmup", type=int, default=2000)
     args = parser.parse_args()

@@ -152,19 +152,18 @@ def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
     assert (victim_dir / "checkpoints" / "policy_000002500.msgpack").read_bytes() == ref_policy
 
 
-def test_cli_train_smoke_and_scenarios_table(tmp_path):
+@pytest.mark.parametrize("algorithm", ["dr", "m3ddpg", "rarl-trpo"])
+def test_cli_train_smoke_and_scenarios_table(tmp_path, algorithm):
+    settings = ["start_steps=150", "hidden=16,16", "trpo_batch_steps=100"]
     out = _cli(
         "train",
         "--scenario",
         "Hopper-1",
         "--algorithm",
-        "dr",
+        algorithm,
         "--steps",
         "300",
-        "--set",
-        "start_steps=150",
-        "--set",
-        "hidden=16,16",
+        *(arg for item in settings for arg in ("--set", item)),
         "--log-interval",
         "100",
         "--run-dir",
@@ -172,7 +171,7 @@ def test_cli_train_smoke_and_scenarios_table(tmp_path):
         "--no-progress",
     )
     assert out.returncode == 0, out.stderr
-    assert "dr on Hopper-1: 300 steps" in out.stdout
+    assert f"{algorithm} on Hopper-1: 300 steps" in out.stdout
     assert load_policy(tmp_path / "r").step == 300  # type: ignore[attr-defined]
     table = _cli("scenarios")
     assert table.returncode == 0

@@ -66,6 +66,7 @@ def train_rarl_trpo(
     next_checkpoint = (loop.step // config.checkpoint_interval + 1) * config.checkpoint_interval
     next_save = (loop.step // config.state_interval + 1) * config.state_interval
     started, first_step = time.perf_counter(), loop.step
+    window_time, window_step = started, loop.step
     try:
         while loop.step < end:
             learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"
@@ -142,7 +143,9 @@ def train_rarl_trpo(
                     f"The last good checkpoint is kept in {files.checkpoints}"
                 )
             loop.iteration += 1
-            rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
+            now = time.perf_counter()
+            rate = (loop.step - window_step) / max(now - window_time, 1e-9)  # this iteration
+            window_time, window_step = now, loop.step
             logger.log(
                 "train",
                 loop.step,
