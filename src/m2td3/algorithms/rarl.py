@@ -18,8 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2td3.algorithms.base import Algorithm, EnvSpec, Hyperparameters, LearnerState
-from m2td3.algorithms.learner import Parts, assemble
-from m2td3.algorithms.td3 import td3_actor_step
+from m2td3.algorithms.td3 import make_td3_learner
 
 
 def omega_to_action(spec: EnvSpec, omega):
@@ -30,21 +29,10 @@ def action_to_omega(spec: EnvSpec, action):
     return spec.omega_low + (np.clip(action, -1.0, 1.0) + 1.0) / 2.0 * spec.omega_length
 
 
-def _learner(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
-    parts = Parts(spec, hp, total_steps, use_omega=False)
-    return assemble(
-        name,
-        parts,
-        td3_actor_step(parts),
-        lambda key: None,
-        episode_omega=lambda state, rng, step: None,
-    )
-
-
 def make_rarl(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
-    protagonist = _learner(name, spec, hp, total_steps)
+    protagonist = make_td3_learner(name, spec, hp, total_steps)
     adversary_spec = dataclasses.replace(spec, action_dim=spec.omega_dim, max_action=1.0)
-    adversary = _learner(f"{name}-adversary", adversary_spec, hp, total_steps)
+    adversary = make_td3_learner(f"{name}-adversary", adversary_spec, hp, total_steps)
     low = jnp.asarray(spec.omega_low, jnp.float32)
     length = jnp.asarray(spec.omega_length, jnp.float32)
     obs_dim, act_dim = spec.obs_dim, spec.action_dim

@@ -27,15 +27,23 @@ def td3_actor_step(parts: Parts):
     return step
 
 
-def make_td3(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
+def make_td3_learner(
+    name: str,
+    spec: EnvSpec,
+    hp: Hyperparameters,
+    total_steps: int,
+    episode_omega=lambda state, rng, step: None,
+) -> Algorithm:
+    """A TD3 (or, with DDPG's defaults, DDPG) learner with a critic on (s, a)."""
     parts = Parts(spec, hp, total_steps, use_omega=False)
     return assemble(
-        "td3",
-        parts,
-        td3_actor_step(parts),
-        lambda key: None,
-        episode_omega=lambda state, rng, step: None,
+        name, parts, td3_actor_step(parts), lambda key: None, episode_omega=episode_omega
     )
+
+
+def make_td3(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
+    """TD3 at the reference ω (the env keeps its nominal parameters)."""
+    return make_td3_learner("td3", spec, hp, total_steps)
 
 
 def uniform_omega(spec: EnvSpec, rng: np.random.Generator) -> np.ndarray:
@@ -43,11 +51,7 @@ def uniform_omega(spec: EnvSpec, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_dr(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
-    parts = Parts(spec, hp, total_steps, use_omega=False)
-    return assemble(
-        "dr",
-        parts,
-        td3_actor_step(parts),
-        lambda key: None,
-        episode_omega=lambda state, rng, step: uniform_omega(spec, rng),
+    """Domain randomisation: TD3 with ω ~ U(Ω) drawn for every episode."""
+    return make_td3_learner(
+        "dr", spec, hp, total_steps, episode_omega=lambda state, rng, step: uniform_omega(spec, rng)
     )
