@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from m2td3.algorithms.adversarial import make_m2ddpg_adversarial, make_m2td3_adversarial
 from m2td3.algorithms.base import Algorithm, Batch, EnvSpec, Hyperparameters, LearnerState
 from m2td3.algorithms.m2td3 import make_m2ddpg, make_m2td3, make_soft_m2td3
 from m2td3.algorithms.m3ddpg import make_m3ddpg
@@ -22,6 +23,8 @@ ALGORITHMS: dict[str, Callable[[EnvSpec, Hyperparameters, int], Algorithm]] = {
     "m3ddpg": make_m3ddpg,
     "rarl-ddpg": make_rarl_ddpg,
     "rarl-td3": make_rarl_td3,
+    "m2td3-adv": make_m2td3_adversarial,
+    "m2ddpg-adv": make_m2ddpg_adversarial,
 }
 
 

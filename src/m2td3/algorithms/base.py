@@ -60,6 +60,8 @@ class Hyperparameters:
     timeout_is_terminal: bool = False
     # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).
     adversary_step: float = 0.1
+    # DR: draw ω at every step instead of every episode (random forces, Appendix J).
+    omega_per_step: bool = False
     # RARL: protagonist and adversary learn in alternating phases of this many env steps.
     rarl_phase_steps: int = 10_000
     # RARL (TRPO): environment steps (whole episodes, at least this many) per TRPO iteration.

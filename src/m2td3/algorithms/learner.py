@@ -51,8 +51,9 @@ class Parts:
         use_omega: bool,
         omega_target: Callable[..., jax.Array] | None = None,
     ):
-        """``omega_target(parts, nets, batch, next_action, key, step)`` gives the ω of the
-        critic's target (default: TD3-style smoothing, :meth:`smoothed_omega`)."""
+        """``omega_target(parts, nets, batch, next_action, key, step, extra)`` gives the ω of the
+        critic's target (default: TD3-style smoothing, :meth:`smoothed_omega`); ``extra`` is the
+        method's own learnable state (M2TD3's candidates, an adversary policy)."""
         self.spec, self.hp, self.total_steps, self.use_omega = spec, hp, total_steps, use_omega
         self.omega_target = omega_target or Parts.smoothed_omega
         self.actor = Actor(spec.action_dim, float(spec.max_action), tuple(hp.hidden))
@@ -128,7 +129,7 @@ class Parts:
         return self.hp.target_omega_std_factor * fraction * self.omega_length
 
     def smoothed_targets(
-        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
+        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array, extra: Any = None
     ) -> tuple[jax.Array, jax.Array]:
         """Alg. 3 lines 2-3: ã = clip_A(μ_θ'(s') + clip(N(0, Σ̃_a))) and the target ω
         (ω unchanged when the critic does not take it)."""
@@ -145,11 +146,17 @@ class Parts:
         )
         next_omega = batch.omega
         if self.use_omega:
-            next_omega = self.omega_target(self, nets, batch, next_action, k_omega, step)
+            next_omega = self.omega_target(self, nets, batch, next_action, k_omega, step, extra)
         return next_action, next_omega
 
     def smoothed_omega(
-        self, nets: Networks, batch: Batch, next_action: jax.Array, key: jax.Array, step: jax.Array
+        self,
+        nets: Networks,
+        batch: Batch,
+        next_action: jax.Array,
+        key: jax.Array,
+        step: jax.Array,
+        extra: Any = None,
     ) -> jax.Array:
         """Alg. 3 line 3: ω̃' = Π_Ω(ω + clip(N(0, Σ̃_ω), ±target_omega_clip·len))."""
         bound = self.hp.target_omega_clip * self.omega_length
@@ -157,12 +164,12 @@ class Parts:
         return jnp.clip(batch.omega + jnp.clip(eps, -bound, bound), self.omega_low, self.omega_high)
 
     def critic_step(
-        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array
+        self, nets: Networks, batch: Batch, key: jax.Array, step: jax.Array, extra: Any = None
     ) -> tuple[Networks, jax.Array]:
         """Alg. 3: y = r + γ(1 - h) min_j Q'_j(s', ã, ω̃') (clipped double Q with two critics,
         DDPG's target with one), MSE summed over the critics."""
         hp = self.hp
-        next_action, next_omega = self.smoothed_targets(nets, batch, key, step)
+        next_action, next_omega = self.smoothed_targets(nets, batch, key, step, extra)
         target_q = self.critics_q(
             nets.critic_target, self.critic_inputs(batch.next_obs, next_action, next_omega)
         ).min(axis=0)
@@ -215,7 +222,7 @@ def assemble(
     ) -> tuple[LearnerState, dict[str, jax.Array]]:
         batch = Batch.from_rows(rows, parts.spec)
         key, k_critic, k_actor = jax.random.split(state.key, 3)
-        nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step)
+        nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step, state.candidates)
 
         def with_actor(operand):
             nets, candidates, actor_loss = operand
@@ -243,7 +250,7 @@ def assemble(
             actor_loss=actor_loss,
         )
         metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss}
-        if candidates is not None:
+        if isinstance(candidates, Candidates):
             metrics |= {
                 "worst_candidate": candidates.worst,
                 "candidate_omega": parts.to_omega(candidates.logits),

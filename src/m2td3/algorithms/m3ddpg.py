@@ -30,7 +30,7 @@ def adversarial_omega(
     return jnp.clip(omega - step, parts.omega_low, parts.omega_high)
 
 
-def _target_omega(parts: Parts, nets: Networks, batch: Batch, next_action, key, step):
+def _target_omega(parts: Parts, nets: Networks, batch: Batch, next_action, key, step, extra):
     return jax.lax.stop_gradient(
         adversarial_omega(parts, nets.critic_target, batch.next_obs, next_action, batch.omega)
     )

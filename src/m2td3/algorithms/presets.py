@@ -39,7 +39,12 @@ DDPG = {
     "target_action_noise": 0.0,
     "target_omega_std_factor": 0.0,
 }
-ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"m2ddpg": DDPG, "m3ddpg": DDPG, "rarl-ddpg": DDPG}
+ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {
+    "m2ddpg": DDPG,
+    "m3ddpg": DDPG,
+    "rarl-ddpg": DDPG,
+    "m2ddpg-adv": DDPG,
+}
 
 
 def preset_hyperparameters(preset: str, algorithm: str) -> Hyperparameters:

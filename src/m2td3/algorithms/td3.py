@@ -6,6 +6,8 @@ mean_i Q_φ1(s_i, μ_θ(s_i)).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,7 +53,13 @@ def uniform_omega(spec: EnvSpec, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_dr(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
-    """Domain randomisation: TD3 with ω ~ U(Ω) drawn for every episode."""
-    return make_td3_learner(
+    """Domain randomisation: TD3 with ω ~ U(Ω) drawn for every episode (or every step with
+    ``omega_per_step``: random forces in the setting of Appendix J)."""
+    algorithm = make_td3_learner(
         "dr", spec, hp, total_steps, episode_omega=lambda state, rng, step: uniform_omega(spec, rng)
     )
+    if hp.omega_per_step:
+        algorithm = dataclasses.replace(
+            algorithm, step_omega=lambda state, obs, rng, step: uniform_omega(spec, rng)
+        )
+    return algorithm

@@ -15,6 +15,7 @@ from m2td3.scenarios.catalog import (
     Scenario,
     get_scenario,
 )
+from m2td3.scenarios.force import FORCE_SCENARIOS, ForceScenario
 from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
 
 _ENTRY_POINT = "m2td3.scenarios.env:UncertainEnv"
@@ -35,6 +36,14 @@ def register_scenario(scenario: Scenario) -> str:
 def _register_all() -> None:
     for scenario in SCENARIOS.values():
         register_scenario(scenario)
+    for force in FORCE_SCENARIOS.values():
+        if force.gym_id not in gym.registry:
+            gym.register(
+                id=force.gym_id,
+                entry_point="m2td3.scenarios.force:ForceEnv",
+                max_episode_steps=MAX_EPISODE_STEPS,
+                kwargs={"scenario": force.name},
+            )
     if "m2td3/Uncertain-v0" not in gym.registry:
         gym.register(
             id="m2td3/Uncertain-v0", entry_point=_ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS
@@ -46,8 +55,10 @@ _register_all()
 __all__ = [
     "ALL_GEOMS",
     "FLOOR",
+    "FORCE_SCENARIOS",
     "FRICTION_MAX_NOTE",
     "SCENARIOS",
+    "ForceScenario",
     "Parameter",
     "Scenario",
     "UncertaintySet",

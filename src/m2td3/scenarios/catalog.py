@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios.force import FORCE_SCENARIOS, ForceScenario
 from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
 
 #: Training budget and policy-checkpoint interval by dimension of Ω (the official code's).
@@ -216,11 +217,15 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
-def get_scenario(scenario: str | Scenario) -> Scenario:
-    """Look a scenario up by name (``"Hopper-2"``, or its Gymnasium id ``"m2td3/Hopper-2-v0"``)."""
-    if isinstance(scenario, Scenario):
+def get_scenario(scenario: str | Scenario | ForceScenario) -> Scenario | ForceScenario:
+    """Look a scenario up by name (``"Hopper-2"``, or its Gymnasium id ``"m2td3/Hopper-2-v0"``);
+    the force scenarios of Appendix J (``"HopperAdv"``) are found too."""
+    if isinstance(scenario, Scenario | ForceScenario):
         return scenario
     name = str(scenario).removeprefix("m2td3/").removesuffix("-v0")
+    if name in FORCE_SCENARIOS:
+        return FORCE_SCENARIOS[name]
     if name not in SCENARIOS:
-        raise M2TD3Error(f"unknown scenario {scenario!r}; choose one of: {', '.join(SCENARIOS)}")
+        names = ", ".join([*SCENARIOS, *FORCE_SCENARIOS])
+        raise M2TD3Error(f"unknown scenario {scenario!r}; choose one of: {names}")
     return SCENARIOS[name]

@@ -8,7 +8,7 @@ from typing import Any
 
 from m2td3.algorithms import ALGORITHMS, ON_POLICY, Hyperparameters, preset_hyperparameters
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import get_scenario
+from m2td3.scenarios import ForceScenario, get_scenario
 
 CONFIG_VERSION = 1
 
@@ -48,7 +48,10 @@ class TrainConfig:
         if algorithm not in ALGORITHMS and algorithm not in ON_POLICY:
             names = ", ".join([*ALGORITHMS, *ON_POLICY])
             raise M2TD3Error(f"unknown algorithm {algorithm!r}; choose one of: {names}")
-        hp = preset_hyperparameters(preset, algorithm).replace(**(overrides or {}))
+        overrides = dict(overrides or {})
+        if isinstance(info, ForceScenario) and algorithm == "dr":
+            overrides.setdefault("omega_per_step", True)  # DR = random forces at every step
+        hp = preset_hyperparameters(preset, algorithm).replace(**overrides)
         steps = info.budget_steps if steps is None else int(steps)
         interval = info.checkpoint_interval if checkpoint_interval is None else checkpoint_interval
         interval = min(int(interval), steps)
