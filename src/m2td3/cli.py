@@ -143,10 +143,44 @@ def evaluate(
     workers: Annotated[int | None, typer.Option(help="Worker processes (default: cores).")] = None,
     search: Annotated[bool, typer.Option(help="Search beyond the grid for a worse ω.")] = False,
     search_budget: Annotated[int, typer.Option(help="ω evaluations of the search.")] = 60,
+    adversary: Annotated[
+        bool, typer.Option(help="Force setting: the worst case against trained TD3 adversaries.")
+    ] = False,
+    adversary_steps: Annotated[
+        int, typer.Option(help="Training steps of each attack.")
+    ] = 2_000_000,
+    adversary_repeats: Annotated[int, typer.Option(help="Independent attacks.")] = 3,
+    record_every: Annotated[int, typer.Option(help="Record the return every N steps.")] = 100_000,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
 ) -> None:
-    """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5)."""
+    """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5).
+
+    With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
+    its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
+    record (default 30; 10 is cheaper)."""
     from m2td3.evaluation.runs import evaluate_run
+
+    if adversary:
+        from m2td3.evaluation.adversarial import estimate_adversarial_worst_case
+
+        for run_dir in run_dirs:
+            step = checkpoints if checkpoints == "last" else int(checkpoints)
+            result = estimate_adversarial_worst_case(
+                run_dir,
+                step,
+                adversary_repeats,
+                adversary_steps,
+                record_every,
+                episodes,
+                seed,
+                progress=progress,
+            )
+            console.print(
+                f"{result['algorithm']} on {result['scenario']} (seed {result['seed']}), step "
+                f"{result['checkpoint']:,}: reference {result['reference']:.1f}, worst case "
+                f"{result['worst']:.1f} over {result['repeats']} attacks"
+            )
+        return
 
     if checkpoints in ("last", "all"):
         chosen: str | list[int] = checkpoints

@@ -9,7 +9,7 @@ from m2td3.algorithms.base import Algorithm, Batch, EnvSpec, Hyperparameters, Le
 from m2td3.algorithms.m2td3 import make_m2ddpg, make_m2td3, make_soft_m2td3
 from m2td3.algorithms.m3ddpg import make_m3ddpg
 from m2td3.algorithms.presets import PRESETS, preset_hyperparameters
-from m2td3.algorithms.rarl import make_rarl_ddpg, make_rarl_td3
+from m2td3.algorithms.rarl import make_rarl_ddpg, make_rarl_td3, make_td3_attack
 from m2td3.algorithms.td3 import make_dr, make_td3
 from m2td3.errors import M2TD3Error
 
@@ -25,6 +25,7 @@ ALGORITHMS: dict[str, Callable[[EnvSpec, Hyperparameters, int], Algorithm]] = {
     "rarl-td3": make_rarl_td3,
     "m2td3-adv": make_m2td3_adversarial,
     "m2ddpg-adv": make_m2ddpg_adversarial,
+    "td3-attack": make_td3_attack,
 }
 
 

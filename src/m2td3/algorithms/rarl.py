@@ -29,7 +29,15 @@ def action_to_omega(spec: EnvSpec, action):
     return spec.omega_low + (np.clip(action, -1.0, 1.0) + 1.0) / 2.0 * spec.omega_length
 
 
-def make_rarl(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
+def make_rarl(
+    name: str,
+    spec: EnvSpec,
+    hp: Hyperparameters,
+    total_steps: int,
+    frozen_protagonist: bool = False,
+) -> Algorithm:
+    """``frozen_protagonist``: only the adversary ever learns (a worst-case attack on a trained
+    protagonist whose parameters are put into the initial state)."""
     protagonist = make_td3_learner(name, spec, hp, total_steps)
     adversary_spec = dataclasses.replace(spec, action_dim=spec.omega_dim, max_action=1.0)
     adversary = make_td3_learner(f"{name}-adversary", adversary_spec, hp, total_steps)
@@ -62,7 +70,7 @@ def make_rarl(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -
             )
             return state.replace(adversary=learned)
 
-        phase = (step - 1) // hp.rarl_phase_steps
+        phase = jnp.ones((), jnp.int32) if frozen_protagonist else (step - 1) // hp.rarl_phase_steps
         state = jax.lax.cond(phase % 2 == 0, protagonist_phase, adversary_phase, state)
         metrics = {
             "critic_loss": state.critic_loss,
@@ -95,6 +103,11 @@ def make_rarl(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -
 
 def make_rarl_td3(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
     return make_rarl("rarl-td3", spec, hp, total_steps)
+
+
+def make_td3_attack(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
+    """A fresh TD3 adversary trained against a fixed protagonist (Appendix J's worst case)."""
+    return make_rarl("td3-attack", spec, hp, total_steps, frozen_protagonist=True)
 
 
 def make_rarl_ddpg(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:

@@ -28,6 +28,8 @@ class TrainConfig:
     state_interval: int = 0
     log_interval: int = 1000
     hyperparameters: Hyperparameters = field(default_factory=Hyperparameters)
+    #: td3-attack: the attacked policy checkpoint, ``RUN_DIR@STEP`` (its parameters are frozen).
+    protagonist: str = ""
 
     @classmethod
     def create(
@@ -41,6 +43,7 @@ class TrainConfig:
         state_interval: int | None = None,
         log_interval: int = 1000,
         overrides: dict[str, Any] | None = None,
+        protagonist: str = "",
     ) -> TrainConfig:
         """Resolve defaults: the preset's hyperparameters with ``overrides`` on top, and the
         scenario's budget and checkpoint interval."""
@@ -65,6 +68,7 @@ class TrainConfig:
             state_interval=interval if state_interval is None else int(state_interval),
             log_interval=int(log_interval),
             hyperparameters=hp,
+            protagonist=protagonist,
         )
         config.validate()
         return config

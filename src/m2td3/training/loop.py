@@ -16,6 +16,7 @@ from typing import Any
 
 import gymnasium as gym
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from m2td3.algorithms import ON_POLICY, Algorithm, EnvSpec, LearnerState, make_algorithm
@@ -156,6 +157,17 @@ def _check_finite(metrics: dict[str, Any], step: int, files: RunFiles) -> None:
             )
 
 
+def _load_protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
+    """The flat actor vector of the checkpoint named by ``config.protagonist`` (RUN_DIR@STEP)."""
+    from m2td3.algorithms.learner import Parts
+
+    run_dir, _, step = config.protagonist.rpartition("@")
+    parts = Parts(algorithm.spec, config.hyperparameters, config.steps, use_omega=False)
+    template = parts.actor_flat.unravel(jnp.zeros(parts.actor_flat.size))
+    params = load_pytree(RunFiles(Path(run_dir)).policy(int(step)), template, "policy checkpoint")
+    return parts.actor_flat.ravel(params)
+
+
 def _open_run(files: RunFiles, config: TrainConfig, resume: bool) -> None:
     """Check a resume against the saved config, or create the folder of a new run."""
     if resume:
@@ -205,6 +217,8 @@ def train(
     spec = algorithm.spec
     buffer = ReplayBuffer(min(hp.buffer_size, config.steps), spec)
     state = algorithm.init(jax.random.PRNGKey(config.seed))
+    if config.protagonist:  # td3-attack: the attacked policy, frozen
+        state = state.replace(nets=state.nets.replace(actor=_load_protagonist(config, algorithm)))
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
     loop = LoopState()
     if resume and files.latest_state.exists():  # else: killed before the first state save
