@@ -220,9 +220,13 @@ def report(
     from m2td3.reporting.report import write_report
 
     result = write_report(paths, out)
-    console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
-    console.print(f"tables: {out / 'table.md'}, {out / 'table.csv'}")
-    console.print(f"figures ({len(result['figures'])}): {out}/")
+    if result["rows"]:
+        console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
+        console.print(f"tables: {out / 'table.md'}, {out / 'table.csv'}")
+        console.print(f"figures ({len(result['figures'])}): {out}/")
+    if result["adversarial_rows"]:
+        console.print((out / "table9.md").read_text())
+        console.print(f"force-setting table: {out / 'table9.md'}, {out / 'table9.csv'}")
 
 
 @app.command()

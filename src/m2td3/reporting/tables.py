@@ -28,29 +28,86 @@ class RunRecord:
     summary: dict[str, Any]  # evaluation/summary.json
 
 
-def find_runs(paths: list[Path]) -> list[RunRecord]:
-    """Evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
-    records = []
+def _run_folders(paths: list[Path]) -> list[Path]:
+    folders = []
     for path in paths:
         path = Path(path)
         if not path.exists():
             raise M2TD3Error(f"no such run or folder: {path}")
-        candidates = (
+        folders += (
             [path]
             if (path / "config.json").exists()
             else sorted(p for p in path.iterdir() if (p / "config.json").exists())
         )
-        for run in candidates:
-            summary_path = run / "evaluation" / "summary.json"
-            if not summary_path.exists():
-                continue
+    return folders
+
+
+def find_adversarial_runs(paths: list[Path]) -> list[RunRecord]:
+    """Runs among ``paths`` with an adversarial worst-case estimate (force setting)."""
+    records = []
+    for run in _run_folders(paths):
+        summary_path = run / "adversarial" / "summary.json"
+        if summary_path.exists():
+            summary = read_json(summary_path, "adversarial summary")
+            records.append(
+                RunRecord(
+                    run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
+                )
+            )
+    return records
+
+
+def adversarial_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
+    """The seed's Table 9: per environment × method, reference and worst case, avg ± s.e."""
+    groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
+    for record in records:
+        groups[(record.scenario, record.algorithm)].append(record)
+    rows = []
+    for (scenario, algorithm), group in sorted(groups.items()):
+        row: dict[str, Any] = {"scenario": scenario, "algorithm": algorithm, "seeds": len(group)}
+        for metric in ("reference", "worst"):
+            row[metric], row[f"{metric}_se"] = mean_and_standard_error(
+                [r.summary[metric] for r in group]
+            )
+        rows.append(row)
+    return rows
+
+
+def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
+    """Table 9 layout: one block per environment, methods as columns."""
+    methods = sorted({r["algorithm"] for r in rows})
+    lines = []
+    for scenario in sorted({r["scenario"] for r in rows}):
+        cells = {r["algorithm"]: r for r in rows if r["scenario"] == scenario}
+        lines += [
+            f"**{scenario}**",
+            "",
+            "| | " + " | ".join(methods) + " |",
+            "|---|" + "---|" * len(methods),
+        ]
+        for metric, label in (("reference", "reference"), ("worst", "worst-case")):
+            values = [
+                f"{cells[m][metric]:.1f} ± {cells[m][metric + '_se']:.1f}" if m in cells else "–"
+                for m in methods
+            ]
+            lines.append(f"| {label} | " + " | ".join(values) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def find_runs(paths: list[Path]) -> list[RunRecord]:
+    """Grid-evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
+    records = []
+    for run in _run_folders(paths):
+        summary_path = run / "evaluation" / "summary.json"
+        if summary_path.exists():
             summary = read_json(summary_path, "evaluation summary")
             records.append(
                 RunRecord(
                     run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
                 )
             )
-    if not records:
+    if not records and not find_adversarial_runs(paths):
         raise M2TD3Error(
             f"no evaluated run under {', '.join(map(str, paths))}; run `m2td3 evaluate` first"
         )
@@ -96,9 +153,9 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def csv_table(rows: list[dict[str, Any]]) -> str:
+def csv_table(rows: list[dict[str, Any]], metrics: tuple[str, ...] = METRICS) -> str:
     buffer = io.StringIO()
-    fields = ["scenario", "algorithm", "seeds", *(f for m in METRICS for f in (m, f"{m}_se"))]
+    fields = ["scenario", "algorithm", "seeds", *(f for m in metrics for f in (m, f"{m}_se"))]
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
