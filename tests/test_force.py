@@ -145,7 +145,7 @@ def test_force_setting_cli_train_attack_and_table9(tmp_path):
         assert out.returncode == 0, out.stderr
         return out.stdout
 
-    for algorithm in ("m2td3-adv", "dr"):
+    for algorithm in ("m2td3-adv", "dr", "m3ddpg"):
         cli(
             "train",
             "--scenario",

@@ -10,6 +10,8 @@ Episodes draw ω ~ U(Ω) as DR does. One critic, no target smoothing, no delay (
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -54,10 +56,15 @@ def make_m3ddpg(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorit
         actor, actor_opt = parts.apply_actor_grads(nets, grads)
         return actor, actor_opt, candidates, loss
 
-    return assemble(
+    algorithm = assemble(
         "m3ddpg",
         parts,
         actor_step,
         lambda key: None,
         episode_omega=lambda state, rng, step: uniform_omega(spec, rng),
     )
+    if hp.omega_per_step:  # the force setting: random forces while acting, as DR's
+        algorithm = dataclasses.replace(
+            algorithm, step_omega=lambda state, obs, rng, step: uniform_omega(spec, rng)
+        )
+    return algorithm

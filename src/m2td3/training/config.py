@@ -52,8 +52,9 @@ class TrainConfig:
             names = ", ".join([*ALGORITHMS, *ON_POLICY])
             raise M2TD3Error(f"unknown algorithm {algorithm!r}; choose one of: {names}")
         overrides = dict(overrides or {})
-        if isinstance(info, ForceScenario) and algorithm == "dr":
-            overrides.setdefault("omega_per_step", True)  # DR = random forces at every step
+        if isinstance(info, ForceScenario) and algorithm in ("dr", "m3ddpg"):
+            # Forces are drawn at every step while acting (DR: "random forces").
+            overrides.setdefault("omega_per_step", True)
         hp = preset_hyperparameters(preset, algorithm).replace(**overrides)
         steps = info.budget_steps if steps is None else int(steps)
         interval = info.checkpoint_interval if checkpoint_interval is None else checkpoint_interval
