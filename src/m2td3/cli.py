@@ -271,6 +271,48 @@ def render(
 
 
 @app.command()
+def sweep(
+    preset: Annotated[str | None, typer.Option(help="table1, table7, table8 or table9.")] = None,
+    algorithms: Annotated[str | None, typer.Option(help="Comma-separated algorithms.")] = None,
+    scenarios: Annotated[str | None, typer.Option(help="Comma-separated scenarios.")] = None,
+    seeds: Annotated[str, typer.Option(help="Seeds: 0-9, or 0,3,5.")] = "0",
+    scale: Annotated[float, typer.Option(help="Budget scale for quick looks (e.g. 0.01).")] = 1.0,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes per grid point.")] = 30,
+    root: Annotated[Path, typer.Option(help="Folder of the sweep's runs.")] = Path("runs/sweep"),
+    workers: Annotated[int, typer.Option(help="Jobs at a time (one thread each).")] = 1,
+    retries: Annotated[int, typer.Option(help="Retries of a failing job.")] = 1,
+) -> None:
+    """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
+    from m2td3.experiments.sweep import expand, parse_seeds, preset_jobs, progress_line, run_sweep
+
+    if preset:
+        jobs = preset_jobs(preset, scale, episodes)
+    elif algorithms and scenarios:
+        jobs = expand(
+            algorithms.split(","),
+            scenarios.split(","),
+            parse_seeds(seeds),
+            scale,
+            episodes=episodes,
+        )
+    else:
+        raise M2TD3Error("give --preset, or --algorithms and --scenarios")
+    result = run_sweep(
+        jobs, root, workers, retries, on_update=lambda r: console.print(progress_line(r, workers))
+    )
+    for status in result.statuses:
+        if status.status == "failed":
+            console.print(
+                f"[red]failed[/] {status.job['scenario']} {status.job['algorithm']} "
+                f"seed {status.job['seed']} after {status.attempts} attempts:\n"
+                f"{status.error}"
+            )
+    console.print(f"report: {root / 'report'}/")
+    if result.count("failed"):
+        raise typer.Exit(code=1)
+
+
+@app.command()
 def demo(
     scenario: Annotated[str, typer.Option(help="A small scenario.")] = "InvertedPendulum-1",
     steps: Annotated[int, typer.Option(help="Training steps.")] = 20_000,

@@ -1,0 +1,1 @@
+"""Experiment sweeps over algorithms × scenarios × seeds."""
