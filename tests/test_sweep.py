@@ -34,16 +34,27 @@ def test_preset_expansion_has_the_right_jobs_and_budgets():
 
 
 def _jobs():
-    return expand(["dr"], ["InvertedPendulum-1"], [0, 1], scale=0.0005, episodes=1,
-                  overrides={"hidden": "8,8"})
+    return expand(
+        ["dr"],
+        ["InvertedPendulum-1"],
+        [0, 1],
+        scale=0.0005,
+        episodes=1,
+        overrides={"hidden": "8,8"},
+    )
 
 
 def test_sweep_runs_resumes_skips_and_reports(tmp_path):
     jobs = _jobs()
     assert jobs[0].steps == 1000
     # seed 1 was interrupted mid-run: its folder holds a partial, resumable run
-    config = TrainConfig.create("InvertedPendulum-1", "dr", seed=1, steps=1000,
-                                overrides={"start_steps": 100, "hidden": (8, 8)})
+    config = TrainConfig.create(
+        "InvertedPendulum-1",
+        "dr",
+        seed=1,
+        steps=1000,
+        overrides={"start_steps": 100, "hidden": (8, 8)},
+    )
     train(config, tmp_path / jobs[1].name, stop_after=600)
     result = run_sweep(jobs, tmp_path, workers=2, retries=0)
     assert [s.status for s in result.statuses] == ["done", "done"]
@@ -58,9 +69,23 @@ def test_sweep_runs_resumes_skips_and_reports(tmp_path):
 
 
 def test_failing_jobs_are_retried_then_reported(tmp_path):
-    bad = expand(["dr"], ["InvertedPendulum-1"], [0], scale=0.0005,
-                 overrides={"batch_size": "0"})
+    bad = expand(["dr"], ["InvertedPendulum-1"], [0], scale=0.0005, overrides={"batch_size": "0"})
     result = run_sweep(bad, tmp_path, retries=1)
     status = result.statuses[0]
     assert status.status == "failed" and status.attempts == 2
     assert "batch_size must be >= 1" in status.error
+
+
+def test_ray_backend_end_to_end_on_a_local_instance(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        jobs = _jobs()[:1]
+        result = run_sweep(jobs, tmp_path, retries=0, backend="ray")
+        assert [s.status for s in result.statuses] == ["done"]
+        assert (tmp_path / jobs[0].name / "evaluation" / "summary.json").exists()
+        assert run_sweep(jobs, tmp_path, backend="ray").statuses[0].status == "skipped"
+    finally:
+        ray.shutdown()
+    with pytest.raises(M2TD3Error, match="unknown backend 'slurm'; choose local or ray"):
+        run_sweep(jobs, tmp_path, backend="slurm")

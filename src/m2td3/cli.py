@@ -281,6 +281,10 @@ def sweep(
     root: Annotated[Path, typer.Option(help="Folder of the sweep's runs.")] = Path("runs/sweep"),
     workers: Annotated[int, typer.Option(help="Jobs at a time (one thread each).")] = 1,
     retries: Annotated[int, typer.Option(help="Retries of a failing job.")] = 1,
+    backend: Annotated[str, typer.Option(help="local (process pool) or ray.")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address, e.g. auto.")] = None,
+    cpus_per_job: Annotated[float, typer.Option(help="Ray: CPUs per job.")] = 1.0,
+    gpus_per_job: Annotated[float, typer.Option(help="Ray: GPUs per job.")] = 0.0,
 ) -> None:
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.experiments.sweep import expand, parse_seeds, preset_jobs, progress_line, run_sweep

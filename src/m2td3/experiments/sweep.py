@@ -196,14 +196,29 @@ def _run_job(job: Job, root: Path, retries: int, status: JobStatus) -> JobStatus
     return status
 
 
+def _run_job_remote(job: Job, root: str, retries: int) -> JobStatus:
+    """The Ray task: the same job, on whichever node runs it (run folders on shared storage)."""
+    return _run_job(job, Path(root), retries, JobStatus(asdict(job)))
+
+
 def run_sweep(
     jobs: list[Job],
     root: Path,
     workers: int = 1,
     retries: int = 1,
     on_update: Callable[[SweepResult], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_job: float = 1.0,
+    gpus_per_job: float = 0.0,
 ) -> SweepResult:
-    """Run every job not yet done; returns the status of each."""
+    """Run every job not yet done; returns the status of each.
+
+    ``backend="local"``: ``workers`` jobs at a time on this machine. ``backend="ray"``: one Ray
+    task per job with ``cpus_per_job`` / ``gpus_per_job`` resources, on the cluster at
+    ``address`` (``"auto"``: the running one; None: a local instance started here)."""
+    if backend not in ("local", "ray"):
+        raise M2TD3Error(f"unknown backend {backend!r}; choose local or ray")
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     result = SweepResult(
@@ -218,6 +233,23 @@ def run_sweep(
 
     save()
     pending = [j for j in jobs if result.statuses[index[j.name]].status == "pending"]
+    if backend == "ray" and pending:
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        task = ray.remote(num_cpus=cpus_per_job, num_gpus=gpus_per_job)(_run_job_remote)
+        refs = {task.remote(job, str(root.resolve()), retries): job for job in pending}
+        for job in pending:
+            result.statuses[index[job.name]].status = "running"
+        save()
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            job = refs.pop(ready[0])
+            result.statuses[index[job.name]] = ray.get(ready[0])
+            _report(root)
+            save()
+        return result
     with ThreadPoolExecutor(max(1, workers)) as pool:
         futures = [
             pool.submit(_run_job, job, root, retries, result.statuses[index[job.name]])
