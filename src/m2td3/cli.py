@@ -302,7 +302,15 @@ def sweep(
     else:
         raise M2TD3Error("give --preset, or --algorithms and --scenarios")
     result = run_sweep(
-        jobs, root, workers, retries, on_update=lambda r: console.print(progress_line(r, workers))
+        jobs,
+        root,
+        workers,
+        retries,
+        on_update=lambda r: console.print(progress_line(r, workers)),
+        backend=backend,
+        address=address,
+        cpus_per_job=cpus_per_job,
+        gpus_per_job=gpus_per_job,
     )
     for status in result.statuses:
         if status.status == "failed":
