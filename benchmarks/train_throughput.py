@@ -43,15 +43,30 @@ def main() -> None:
     from m2td3.training.logger import read_metrics
     from m2td3.training.loop import train
 
+    # "all": every method of the ω setting (the force-setting ones: --scenario HalfCheetahAdv
+    # --algorithms m2td3-adv m2ddpg-adv).
+    every = [
+        "td3",
+        "dr",
+        "m2td3",
+        "soft-m2td3",
+        "m2ddpg",
+        "m3ddpg",
+        "rarl-ddpg",
+        "rarl-td3",
+        "rarl-trpo",
+    ]
+    names = every if args.algorithms == ["all"] else args.algorithms
     results = {}
-    for algorithm in args.algorithms:
+    for algorithm in names:
+        # RARL alternates every 1,000 steps here so both of its learners are timed.
         config = TrainConfig.create(
             args.scenario,
             algorithm,
             seed=0,
             steps=args.steps,
             log_interval=500,
-            overrides={"start_steps": 1000},
+            overrides={"start_steps": 1000, "rarl_phase_steps": 1000, "trpo_batch_steps": 1000},
         )
         with tempfile.TemporaryDirectory() as tmp:
             train(config, Path(tmp) / "run")
