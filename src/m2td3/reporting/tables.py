@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,13 +43,13 @@ def _run_folders(paths: list[Path]) -> list[Path]:
     return folders
 
 
-def find_adversarial_runs(paths: list[Path]) -> list[RunRecord]:
-    """Runs among ``paths`` with an adversarial worst-case estimate (force setting)."""
+def _records(paths: list[Path], kind: str) -> list[RunRecord]:
+    """Runs among ``paths`` whose ``kind/summary.json`` exists (kind: evaluation, adversarial)."""
     records = []
     for run in _run_folders(paths):
-        summary_path = run / "adversarial" / "summary.json"
+        summary_path = run / kind / "summary.json"
         if summary_path.exists():
-            summary = read_json(summary_path, "adversarial summary")
+            summary = read_json(summary_path, f"{kind} summary")
             records.append(
                 RunRecord(
                     run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
@@ -57,20 +58,32 @@ def find_adversarial_runs(paths: list[Path]) -> list[RunRecord]:
     return records
 
 
-def adversarial_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
-    """The seed's Table 9: per environment × method, reference and worst case, avg ± s.e."""
+def find_adversarial_runs(paths: list[Path]) -> list[RunRecord]:
+    """Runs among ``paths`` with an adversarial worst-case estimate (force setting)."""
+    return _records(paths, "adversarial")
+
+
+def _rows(
+    records: list[RunRecord], metrics: tuple[str, ...], value: Callable[[RunRecord, str], float]
+) -> list[dict[str, Any]]:
+    """One row per (scenario, algorithm): the number of seeds and mean ± s.e. of each metric."""
     groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
     for record in records:
         groups[(record.scenario, record.algorithm)].append(record)
     rows = []
     for (scenario, algorithm), group in sorted(groups.items()):
         row: dict[str, Any] = {"scenario": scenario, "algorithm": algorithm, "seeds": len(group)}
-        for metric in ("reference", "worst"):
+        for metric in metrics:
             row[metric], row[f"{metric}_se"] = mean_and_standard_error(
-                [r.summary[metric] for r in group]
+                [value(r, metric) for r in group]
             )
         rows.append(row)
     return rows
+
+
+def adversarial_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
+    """The seed's Table 9: per environment × method, reference and worst case, avg ± s.e."""
+    return _rows(records, ("reference", "worst"), lambda r, m: r.summary[m])
 
 
 def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
@@ -97,16 +110,7 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
 
 def find_runs(paths: list[Path]) -> list[RunRecord]:
     """Grid-evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
-    records = []
-    for run in _run_folders(paths):
-        summary_path = run / "evaluation" / "summary.json"
-        if summary_path.exists():
-            summary = read_json(summary_path, "evaluation summary")
-            records.append(
-                RunRecord(
-                    run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
-                )
-            )
+    records = _records(paths, "evaluation")
     if not records and not find_adversarial_runs(paths):
         raise M2TD3Error(
             f"no evaluated run under {', '.join(map(str, paths))}; run `m2td3 evaluate` first"
@@ -123,19 +127,8 @@ def mean_and_standard_error(values: list[float]) -> tuple[float, float]:
 
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
-    """One row per (scenario, algorithm): n seeds and mean ± s.e. of each metric."""
-    groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
-    for record in records:
-        groups[(record.scenario, record.algorithm)].append(record)
-    rows = []
-    for (scenario, algorithm), group in sorted(groups.items()):
-        row: dict[str, Any] = {"scenario": scenario, "algorithm": algorithm, "seeds": len(group)}
-        for metric in METRICS:
-            row[metric], row[f"{metric}_se"] = mean_and_standard_error(
-                [r.summary["last"][metric] for r in group]
-            )
-        rows.append(row)
-    return rows
+    """One row per (scenario, algorithm): n seeds and mean ± s.e. at the last checkpoint."""
+    return _rows(records, METRICS, lambda r, m: r.summary["last"][m])
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
