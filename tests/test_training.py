@@ -246,3 +246,33 @@ def test_non_finite_loss_stops_the_run_and_keeps_the_last_good_state(tmp_path):
     template = algorithm.init(np.zeros(2, np.uint32))
     state = load_pytree(files.checkpoints / pointer["folder"] / "learner.msgpack", template)
     assert np.all(np.isfinite(np.asarray(state.nets.critic)))
+
+
+def test_k_seeds_in_one_process_reproduce_single_seed_runs(tmp_path):
+    """K = 2 seeds with vmapped updates give each seed the run it gets alone (float tolerance),
+    and each folder is a normal, resumable single-seed run folder."""
+    from m2td3.training.loop import train_seeds
+
+    config = tiny_config(steps=500, seed=0)
+    batched = train_seeds(config, [3, 4], [tmp_path / "k3", tmp_path / "k4"])
+    for seed, result in zip((3, 4), batched):
+        alone = train(tiny_config(steps=500, seed=seed), tmp_path / f"alone{seed}")
+        np.testing.assert_allclose(
+            np.asarray(result.state.nets.actor),
+            np.asarray(alone.state.nets.actor),
+            rtol=1e-4,
+            atol=1e-5,
+        )
+        np.testing.assert_allclose(
+            np.asarray(result.state.nets.critic),
+            np.asarray(alone.state.nets.critic),
+            rtol=1e-4,
+            atol=1e-5,
+        )
+        assert RunFiles(result.run_dir).policy_steps() == RunFiles(alone.run_dir).policy_steps()
+        episodes = read_metrics(result.run_dir, "episode")
+        assert [e["length"] for e in episodes] == [
+            e["length"] for e in read_metrics(alone.run_dir, "episode")
+        ]
+        saved = json.loads((result.run_dir / "config.json").read_text())
+        assert saved["seed"] == seed

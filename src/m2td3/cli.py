@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -73,6 +74,10 @@ def train(
         Path | None, typer.Option(help="Continue the interrupted run in this folder.")
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    seeds: Annotated[
+        str | None,
+        typer.Option(help="Several seeds in one process (0-9 or 0,3,5), updates batched by vmap."),
+    ] = None,
 ) -> None:
     """Train one run and write its run folder (config, metrics, TensorBoard, checkpoints)."""
     from m2td3.training.config import TrainConfig
@@ -110,6 +115,25 @@ def train(
             **{k: v for k, v in given.items() if v is not None}, overrides=overrides
         )
         folder = run_dir
+    if seeds is not None:
+        from m2td3.experiments.sweep import parse_seeds
+        from m2td3.training.loop import default_run_dir, train_seeds
+
+        if resume is not None:
+            raise M2TD3Error("--seeds starts new runs; resume each seed's folder on its own")
+        chosen = parse_seeds(seeds)
+        folders = [
+            (run_dir / f"{config.scenario}__{config.algorithm}__s{s}")
+            if run_dir
+            else default_run_dir(dataclasses.replace(config, seed=s))
+            for s in chosen
+        ]
+        for result in train_seeds(config, chosen, folders, progress=progress):
+            console.print(
+                f"{result.run_dir.name}: {result.steps:,} "
+                f"steps, {result.episodes} episodes -> {result.run_dir}"
+            )
+        return
     result = run_training(config, folder, resume=resume is not None, progress=progress)
     console.print(
         f"{config.algorithm} on {config.scenario}: {result.steps:,} steps, "

@@ -196,6 +196,11 @@ class Parts:
         )
 
 
+def identity(state: LearnerState) -> LearnerState:
+    """``begin_episode`` of the methods that do nothing when an episode starts."""
+    return state
+
+
 def assemble(
     name: str,
     parts: Parts,
@@ -274,6 +279,6 @@ def assemble(
         act=jax.jit(act),
         actor_params=actor_params,
         update=jax.jit(update, donate_argnums=0),
-        begin_episode=jax.jit(begin_episode) if begin_episode else (lambda state: state),
+        begin_episode=jax.jit(begin_episode) if begin_episode else identity,
         episode_omega=episode_omega,
     )

@@ -10,6 +10,7 @@ import dataclasses
 import math
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2td3.algorithms import ON_POLICY, Algorithm, EnvSpec, LearnerState, make_algorithm
+from m2td3.algorithms.learner import identity
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import get_scenario
 from m2td3.scenarios.env import UncertainEnv
@@ -213,121 +215,241 @@ def train(
             stop_after=stop_after,
         )
     env, algorithm = build(config)
-    hp = config.hyperparameters
-    spec = algorithm.spec
-    buffer = ReplayBuffer(min(hp.buffer_size, config.steps), spec)
-    state = algorithm.init(jax.random.PRNGKey(config.seed))
-    if config.protagonist:  # td3-attack: the attacked policy, frozen
-        state = state.replace(nets=state.nets.replace(actor=_load_protagonist(config, algorithm)))
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
-    loop = LoopState()
-    if resume and files.latest_state.exists():  # else: killed before the first state save
-        state, loop = _load_state(files, algorithm, buffer, state)
-        rng.bit_generator.state = loop.rng_state
+    run = SeedRun(config, files, algorithm, env, resume, stop_after, progress)
+    state = _drive([run], algorithm)
+    return run.result(state)
 
-    logger = RunLogger(files.root, resume_step=loop.step if resume else None)
-    end = config.steps if stop_after is None else min(stop_after, config.steps)
-    bar = _Progress(config, loop.step) if progress else None
-    max_action = spec.max_action
-    low, high = env.action_space.low, env.action_space.high
-    metrics: dict[str, Any] = {}
-    returns: list[float] = []
-    next_state_save = (loop.step // config.state_interval + 1) * config.state_interval
-    started, started_step = time.perf_counter(), loop.step
-    session_start = started
-    window_time, window_step = started, loop.step
 
-    try:
-        while loop.step < end:
-            # Episode start (Alg. 2 lines 8-9 and 16-17): ω ~ α_t, s ~ p⁰_ω.
-            state = algorithm.begin_episode(state)
-            omega = algorithm.episode_omega(state, rng, loop.step + 1)
-            options = None if omega is None else {"omega": omega}
-            obs, _ = env.reset(seed=episode_seed(config.seed, loop.episode), options=options)
-            omega = env.unwrapped.omega
-            episode_return, episode_length, done = 0.0, 0, False
-            while not done and loop.step < end:
-                loop.step += 1
-                t = loop.step
-                if t <= hp.start_steps:  # eq. (10): uniform actions during warm-up
-                    action = rng.uniform(low, high)
-                else:
-                    mean = np.asarray(algorithm.act(state.nets.actor, obs[None]))[0]
-                    noise = rng.normal(0.0, hp.action_noise * max_action, size=mean.shape)
-                    action = np.clip(mean + noise, low, high)
-                if algorithm.step_omega is not None:  # RARL: the adversary picks this step's ω
-                    omega = algorithm.step_omega(state, obs, rng, t)
-                    env.unwrapped.set_omega(omega)
-                next_obs, reward, terminated, truncated, _ = env.step(action.astype(np.float32))
-                stored_terminal = terminated or (truncated and hp.timeout_is_terminal)
-                buffer.add(obs, action, reward, next_obs, float(stored_terminal), omega)
-                obs = next_obs
-                episode_return += float(reward)
-                episode_length += 1
-                done = terminated or truncated
+def train_seeds(
+    config: TrainConfig, seeds: list[int], run_dirs: list[Path], *, progress: bool = False
+) -> list[TrainResult]:
+    """Train K independent seeds in one process: their K environments step together and
+    their learner updates run as one ``vmap``-ped call (on a GPU, K seeds cost little more than
+    one). Each seed's run folder is the one it would get if trained alone; resume a seed with
+    ``train(..., resume=True)`` on its folder."""
+    if len(seeds) != len(run_dirs) or len(set(seeds)) != len(seeds):
+        raise M2TD3Error("give one run folder per seed, and distinct seeds")
+    if config.algorithm in ON_POLICY:
+        raise M2TD3Error(f"{config.algorithm} is on-policy; train its seeds one at a time")
+    runs, algorithm = [], None
+    for seed, run_dir in zip(seeds, run_dirs):
+        seed_config = dataclasses.replace(config, seed=int(seed))
+        files = RunFiles(run_dir)
+        _open_run(files, seed_config, resume=False)
+        env, algorithm = build(seed_config)
+        runs.append(SeedRun(seed_config, files, algorithm, env, False, None, progress=False))
+    states = _drive(runs, algorithm, batched=True)
+    return [run.result(jax.tree.map(lambda x, k=k: x[k], states)) for k, run in enumerate(runs)]
 
-                if buffer.size >= hp.batch_size:  # Alg. 2 lines 21-27
-                    state, metrics = algorithm.update(
-                        state,
-                        buffer.sample(rng, hp.batch_size),
-                        np.int32(t),
-                        np.int32(loop.last_episode_length),
-                    )
-                if t % config.checkpoint_interval == 0 or t == config.steps:
-                    save_pytree(files.policy(t), algorithm.actor_params(state))
-                    if algorithm.adversary_params is not None:
-                        save_pytree(files.adversary(t), algorithm.adversary_params(state))
-                if t % config.log_interval == 0 and metrics:
-                    now = time.perf_counter()
-                    values = jax.device_get(metrics)
-                    _check_finite(values, t, files)
-                    values["steps_per_second"] = (t - window_step) / max(now - window_time, 1e-9)
-                    window_time, window_step = now, t
-                    logger.log("train", t, values)
-                    if bar:
-                        bar.update(t, values["steps_per_second"], returns[-1] if returns else None)
 
-            if done:
-                loop.episode += 1
-                loop.last_episode_length = episode_length
-                returns.append(episode_return)
-                logger.log(
-                    "episode",
-                    loop.step,
-                    {
-                        "return": episode_return,
-                        "length": episode_length,
-                        "omega": omega,
-                    },
-                )
-            finished = loop.step >= config.steps
-            if finished or (done and loop.step >= next_state_save):
-                if metrics:
-                    _check_finite(jax.device_get(metrics), loop.step, files)
-                loop.rng_state = rng.bit_generator.state
-                loop.wall_seconds += time.perf_counter() - started
-                started = time.perf_counter()
-                save_state(files, state, loop, buffer)
-                logger.flush()
-                next_state_save = (loop.step // config.state_interval + 1) * config.state_interval
-    finally:
-        logger.close()
-        if bar:
-            bar.close()
-        env.close()
+class SeedRun:
+    """One seed's share of the loop: its environment, replay buffer, host RNG, progress,
+    checkpoints and logs. The driver (:func:`_drive`) owns the learner state and the calls."""
 
-    rate = (loop.step - started_step) / max(time.perf_counter() - session_start, 1e-9)
-    if loop.step >= config.steps:
-        write_json(
-            files.summary,
-            {
-                "steps": loop.step,
-                "episodes": loop.episode,
-                "wall_seconds": loop.wall_seconds,
-                "last_episode_returns": returns[-10:],
-            },
+    def __init__(
+        self,
+        config: TrainConfig,
+        files: RunFiles,
+        algorithm: Algorithm,
+        env: gym.Env,
+        resume: bool,
+        stop_after: int | None,
+        progress: bool,
+    ):
+        self.config, self.files, self.algorithm, self.env = config, files, algorithm, env
+        self.hp = hp = config.hyperparameters
+        self.buffer = ReplayBuffer(min(hp.buffer_size, config.steps), algorithm.spec)
+        state = algorithm.init(jax.random.PRNGKey(config.seed))
+        if config.protagonist:  # td3-attack: the attacked policy, frozen
+            state = state.replace(
+                nets=state.nets.replace(actor=_load_protagonist(config, algorithm))
+            )
+        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
+        self.loop = LoopState()
+        if resume and files.latest_state.exists():  # else: killed before the first state save
+            state, self.loop = _load_state(files, algorithm, self.buffer, state)
+            self.rng.bit_generator.state = self.loop.rng_state
+        self.initial_state = state
+        self.logger = RunLogger(files.root, resume_step=self.loop.step if resume else None)
+        self.end = config.steps if stop_after is None else min(stop_after, config.steps)
+        self.bar = _Progress(config, self.loop.step) if progress else None
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.returns: list[float] = []
+        self.metrics: Any = None  # this seed's metrics of the last update (device arrays)
+        self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
+        self.started = self.session_start = time.perf_counter()
+        self.started_step = self.loop.step
+        self.window_time, self.window_step = self.started, self.loop.step
+        self.in_episode = self.done = False
+        self.obs: np.ndarray | None = None
+        self.omega: np.ndarray | None = None
+        self.episode_return, self.episode_length = 0.0, 0
+
+    def start_episode(self, state: LearnerState) -> LearnerState:
+        """Alg. 2 lines 8-9 and 16-17: ω ~ α_t, s ~ p⁰_ω."""
+        state = self.algorithm.begin_episode(state)
+        omega = self.algorithm.episode_omega(state, self.rng, self.loop.step + 1)
+        options = None if omega is None else {"omega": omega}
+        seed = episode_seed(self.config.seed, self.loop.episode)
+        self.obs, _ = self.env.reset(seed=seed, options=options)
+        self.omega = self.env.unwrapped.omega
+        self.episode_return, self.episode_length = 0.0, 0
+        self.in_episode, self.done = True, False
+        return state
+
+    def step(self, t: int, mean: np.ndarray | None, state: Any) -> None:
+        """Act (eq. 10), interact, store (Alg. 2 lines 12-14). ``state()`` gives this seed's
+        learner state, only needed when the adversary picks ω every step."""
+        hp = self.hp
+        if t <= hp.start_steps:  # uniform actions during warm-up
+            action = self.rng.uniform(self.low, self.high)
+        else:
+            noise = self.rng.normal(
+                0.0, hp.action_noise * self.algorithm.spec.max_action, size=mean.shape
+            )
+            action = np.clip(mean + noise, self.low, self.high)
+        if self.algorithm.step_omega is not None:  # RARL: the adversary picks this step's ω
+            self.omega = self.algorithm.step_omega(state(), self.obs, self.rng, t)
+            self.env.unwrapped.set_omega(self.omega)
+        next_obs, reward, terminated, truncated, _ = self.env.step(action.astype(np.float32))
+        stored_terminal = terminated or (truncated and hp.timeout_is_terminal)
+        self.buffer.add(self.obs, action, reward, next_obs, float(stored_terminal), self.omega)
+        self.obs = next_obs
+        self.episode_return += float(reward)
+        self.episode_length += 1
+        self.loop.step = t
+        self.done = terminated or truncated
+
+    def sample(self) -> np.ndarray | None:
+        if self.buffer.size < self.hp.batch_size:  # Alg. 2: learning starts with a mini-batch
+            return None
+        return self.buffer.sample(self.rng, self.hp.batch_size)
+
+    def after_step(self, t: int, state: Any) -> None:
+        """Checkpoints and logs of step t; then the episode's end and the full state."""
+        config = self.config
+        if t % config.checkpoint_interval == 0 or t == config.steps:
+            current = state()
+            save_pytree(self.files.policy(t), self.algorithm.actor_params(current))
+            if self.algorithm.adversary_params is not None:
+                save_pytree(self.files.adversary(t), self.algorithm.adversary_params(current))
+        if t % config.log_interval == 0 and self.metrics is not None:
+            now = time.perf_counter()
+            values = self.metrics()
+            _check_finite(values, t, self.files)
+            values["steps_per_second"] = (t - self.window_step) / max(now - self.window_time, 1e-9)
+            self.window_time, self.window_step = now, t
+            self.logger.log("train", t, values)
+            if self.bar:
+                last = self.returns[-1] if self.returns else None
+                self.bar.update(t, values["steps_per_second"], last)
+        if self.done:
+            self.loop.episode += 1
+            self.loop.last_episode_length = self.episode_length
+            self.returns.append(self.episode_return)
+            self.logger.log(
+                "episode",
+                t,
+                {"return": self.episode_return, "length": self.episode_length, "omega": self.omega},
+            )
+            self.in_episode = False
+        finished = t >= config.steps
+        if finished or (self.done and t >= self.next_state_save):
+            if self.metrics is not None:
+                _check_finite(self.metrics(), t, self.files)
+            self.loop.rng_state = self.rng.bit_generator.state
+            self.loop.wall_seconds += time.perf_counter() - self.started
+            self.started = time.perf_counter()
+            save_state(self.files, state(), self.loop, self.buffer)
+            self.logger.flush()
+            self.next_state_save = (t // config.state_interval + 1) * config.state_interval
+
+    def close(self) -> None:
+        self.logger.close()
+        if self.bar:
+            self.bar.close()
+        self.env.close()
+
+    def result(self, state: LearnerState) -> TrainResult:
+        loop = self.loop
+        rate = (loop.step - self.started_step) / max(time.perf_counter() - self.session_start, 1e-9)
+        if loop.step >= self.config.steps:
+            write_json(
+                self.files.summary,
+                {
+                    "steps": loop.step,
+                    "episodes": loop.episode,
+                    "wall_seconds": loop.wall_seconds,
+                    "last_episode_returns": self.returns[-10:],
+                },
+            )
+        return TrainResult(
+            self.files.root, state, self.algorithm, loop.step, loop.episode, rate, self.returns
         )
-    return TrainResult(files.root, state, algorithm, loop.step, loop.episode, rate, returns)
+
+
+def _drive(runs: list[SeedRun], algorithm: Algorithm, batched: bool = False) -> Any:
+    """The loop (Alg. 2) over one seed, or over K seeds in lockstep with batched calls."""
+    if batched:
+        states = jax.tree.map(lambda *xs: jnp.stack(xs), *[r.initial_state for r in runs])
+        act = jax.jit(jax.vmap(algorithm.act))
+        update = jax.jit(jax.vmap(algorithm.update, in_axes=(0, 0, None, 0)), donate_argnums=0)
+    else:
+        states, act, update = runs[0].initial_state, algorithm.act, algorithm.update
+    box: dict[str, Any] = {"states": states}
+
+    def seed_state(k: int) -> Callable[[], Any]:
+        if not batched:
+            return lambda: box["states"]
+        return lambda: jax.tree.map(lambda x: x[k], box["states"])
+
+    def seed_metrics(metrics: dict[str, Any], k: int) -> Callable[[], dict[str, Any]]:
+        if not batched:
+            return lambda: jax.device_get(metrics)
+        return lambda: {name: value[k] for name, value in jax.device_get(metrics).items()}
+
+    t, end = runs[0].loop.step, runs[0].end
+    start_steps = algorithm.hp.start_steps
+    try:
+        while t < end:
+            for k, run in enumerate(runs):
+                if not run.in_episode:
+                    state = run.start_episode(seed_state(k)())
+                    if algorithm.begin_episode is not identity:  # e.g. the official refresh
+                        box["states"] = _put(box["states"], k, state, batched)
+            t += 1
+            means = None
+            if t > start_steps:
+                obs = np.stack([run.obs for run in runs])
+                if batched:
+                    means = np.asarray(act(box["states"].nets.actor, obs[:, None]))[:, 0]
+                else:
+                    means = np.asarray(act(box["states"].nets.actor, obs))
+            for k, run in enumerate(runs):
+                run.step(t, None if means is None else means[k], seed_state(k))
+            rows = [run.sample() for run in runs]
+            if rows[0] is not None:  # Alg. 2 lines 21-27
+                lengths = np.array([r.loop.last_episode_length for r in runs], np.int32)
+                if batched:
+                    box["states"], metrics = update(
+                        box["states"], np.stack(rows), np.int32(t), lengths
+                    )
+                else:
+                    box["states"], metrics = update(box["states"], rows[0], np.int32(t), lengths[0])
+                for k, run in enumerate(runs):
+                    run.metrics = seed_metrics(metrics, k)
+            for k, run in enumerate(runs):
+                run.after_step(t, seed_state(k))
+    finally:
+        for run in runs:
+            run.close()
+    return box["states"]
+
+
+def _put(states: Any, k: int, state: Any, batched: bool) -> Any:
+    if not batched:
+        return state
+    return jax.tree.map(lambda stacked, one: stacked.at[k].set(one), states, state)
 
 
 class _Progress:
