@@ -166,6 +166,7 @@ class JobStatus:
 @dataclass
 class SweepResult:
     statuses: list[JobStatus] = field(default_factory=list)
+    started: float = field(default_factory=time.time)
 
     def count(self, status: str) -> int:
         return sum(s.status == status for s in self.statuses)
@@ -288,7 +289,9 @@ def progress_line(result: SweepResult, workers: int) -> str:
     if done:
         mean = sum(s.seconds for s in done) / len(done)
         left = (total - finished) * mean / max(workers, 1)
-        line += f"; ~{left / 60:.0f} min left"
+        steps = sum(s.job["steps"] for s in done)
+        rate = steps / max(time.time() - result.started, 1e-9)
+        line += f"; {rate:,.0f} env-steps/s over the sweep; ~{left / 60:.0f} min left"
     return line
 
 
