@@ -276,3 +276,27 @@ def test_k_seeds_in_one_process_reproduce_single_seed_runs(tmp_path):
         ]
         saved = json.loads((result.run_dir / "config.json").read_text())
         assert saved["seed"] == seed
+
+
+def test_cli_trains_several_seeds_in_one_process(tmp_path):
+    out = _cli(
+        "train",
+        "--scenario",
+        "InvertedPendulum-1",
+        "--seeds",
+        "0-1",
+        "--steps",
+        "200",
+        "--set",
+        "start_steps=100",
+        "--set",
+        "hidden=8,8",
+        "--run-dir",
+        str(tmp_path),
+        "--no-progress",
+    )
+    assert out.returncode == 0, out.stderr
+    for seed in (0, 1):
+        folder = tmp_path / f"InvertedPendulum-1__m2td3__s{seed}"
+        assert json.loads((folder / "config.json").read_text())["seed"] == seed
+        assert load_policy(folder).step == 200  # type: ignore[attr-defined]
