@@ -1,12 +1,19 @@
-"""Opt-in learning check (not in CI): TD3, DR and M2TD3 on InvertedPendulum-1, reduced budget.
+"""Opt-in learning study (not in CI): variants × seeds on one scenario at a reduced budget.
 
-    python benchmarks/learning_check.py [--steps 100000] [--start-steps 10000] [--seeds 0 1 2]
-        [--parallel 2] [--out runs/learning_check]
+    python benchmarks/learning_check.py --scenario InvertedPendulum-1 --steps 100000 \\
+        --start-steps 10000 --seeds 0-4 --variant td3 --variant dr --variant m2td3 \\
+        --variant m2td3:paper:omega_input=normalized --parallel 2 --out runs/study_ip
 
-Each (algorithm, seed) trains with ``--steps`` environment steps (``start_steps`` uniform warm-up),
-then its last checkpoint is evaluated on the full grid (10 points × 30 episodes). Runs execute as
-separate processes, ``--parallel`` at a time, one thread each; finished runs are skipped and
-interrupted ones resumed. Prints the report table; the last line is JSON.
+A variant is ``ALGORITHM[:PRESET][:NAME=VALUE,...]`` (preset default ``paper``; the overrides are
+``--set`` assignments). Each variant trains all its seeds in **one process** (``m2td3 train
+--seeds``: K environments in lockstep, one vmapped update), ``--parallel`` variants at a time, one
+thread each. Then the last checkpoint of every seed is evaluated on the full grid (10 points per
+dimension × 30 episodes). Finished seeds are skipped and interrupted ones resumed one by one.
+
+Writes ``OUT/table.md`` and ``OUT/results.json``: per variant R_worst, R_average, R_ref (avg ± s.e.
+and per seed), each seed's worst ω, the first training step at which an episode return reached
+``--target-return`` (if given), and the training-return learning curves (``OUT/curves.png``).
+The last printed line is JSON.
 """
 
 from __future__ import annotations
@@ -17,71 +24,221 @@ import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
+import numpy as np
+
+ENV = {
+    **os.environ,
+    "OMP_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+CLI = [sys.executable, "-m", "m2td3.cli"]
 
 
-def job(out: Path, algorithm: str, seed: int, steps: int, start_steps: int) -> Path:
-    run = out / f"InvertedPendulum-1__{algorithm}__s{seed}"
-    cli = [sys.executable, "-m", "m2td3.cli"]
-    if not (run / "summary.json").exists():
-        if (run / "config.json").exists():
-            args = ["train", "--resume", str(run)]
-        else:
-            args = [
-                "train",
-                "--scenario",
-                "InvertedPendulum-1",
-                "--algorithm",
-                algorithm,
-                "--seed",
-                str(seed),
-                "--steps",
-                str(steps),
-                "--checkpoint-interval",
-                str(steps // 4),
-                "--set",
-                f"start_steps={start_steps}",
-                "--run-dir",
-                str(run),
-            ]
-        subprocess.run([*cli, *args, "--no-progress"], check=True, env=ENV)
-    subprocess.run(
-        [*cli, "evaluate", str(run), "--workers", "1", "--no-progress"], check=True, env=ENV
-    )
-    return run
+@dataclass(frozen=True)
+class Variant:
+    algorithm: str
+    preset: str
+    overrides: tuple[str, ...]
+
+    @classmethod
+    def parse(cls, text: str) -> Variant:
+        fields = text.split(":")
+        if not 1 <= len(fields) <= 3 or not fields[0]:
+            raise SystemExit(f"--variant expects ALGORITHM[:PRESET][:NAME=VALUE,...], got {text!r}")
+        preset = fields[1] if len(fields) > 1 and fields[1] else "paper"
+        overrides = tuple(o for o in fields[2].split(",") if o) if len(fields) > 2 else ()
+        return cls(fields[0], preset, overrides)
+
+    @property
+    def label(self) -> str:
+        label = self.algorithm if self.preset == "paper" else f"{self.algorithm} ({self.preset})"
+        return label + (f" [{', '.join(self.overrides)}]" if self.overrides else "")
+
+    @property
+    def folder(self) -> str:
+        name = "__".join([self.algorithm, self.preset, *self.overrides])
+        return name.replace("=", "-").replace(",", "_")
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        first, last = (int(v) for v in text.split("-"))
+        return list(range(first, last + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def seed_dir(out: Path, scenario: str, variant: Variant, seed: int) -> Path:
+    return out / variant.folder / f"{scenario}__{variant.algorithm}__s{seed}"
+
+
+def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) -> list[Path]:
+    """All seeds of a variant in one process; any interrupted seed resumed on its own."""
+    runs = [seed_dir(args.out, args.scenario, variant, s) for s in seeds]
+    if not any((run / "config.json").exists() for run in runs):
+        sets = [f"start_steps={args.start_steps}", *variant.overrides]
+        command = [
+            *CLI,
+            "train",
+            "--scenario",
+            args.scenario,
+            "--algorithm",
+            variant.algorithm,
+            "--preset",
+            variant.preset,
+            "--seeds",
+            ",".join(map(str, seeds)),
+            "--steps",
+            str(args.steps),
+            "--checkpoint-interval",
+            str(args.steps // 4),
+            *[item for assignment in sets for item in ("--set", assignment)],
+            "--run-dir",
+            str(args.out / variant.folder),
+            "--no-progress",
+        ]
+        subprocess.run(command, check=True, env=ENV)
+    for run in runs:
+        if not (run / "summary.json").exists():
+            subprocess.run([*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV)
+    for run in runs:
+        subprocess.run(
+            [*CLI, "evaluate", str(run), "--workers", "1", "--no-progress"], check=True, env=ENV
+        )
+    return runs
+
+
+def mean_se(values: list[float]) -> tuple[float, float]:
+    array = np.asarray(values, float)
+    se = float(array.std(ddof=1) / np.sqrt(len(array))) if len(array) > 1 else float("nan")
+    return float(array.mean()), se
+
+
+def episodes(run: Path) -> list[dict]:
+    from m2td3.training.logger import read_metrics
+
+    return read_metrics(run, "episode")
+
+
+def first_step_reaching(run: Path, target: float) -> int | None:
+    return next((int(e["step"]) for e in episodes(run) if e["return"] >= target), None)
+
+
+def variant_result(variant: Variant, runs: list[Path], target: float | None) -> dict:
+    seeds = []
+    for run in runs:
+        last = json.loads((run / "evaluation" / "summary.json").read_text())["last"]
+        seeds.append(
+            {
+                "seed": int(run.name.rsplit("__s", 1)[1]),
+                "worst": last["worst"],
+                "average": last["average"],
+                "reference": last["reference"],
+                "worst_omega": last["worst_omega"],
+                "first_step_reaching_target": (
+                    None if target is None else first_step_reaching(run, target)
+                ),
+            }
+        )
+    result = {"variant": variant.label, "seeds": seeds}
+    for metric in ("worst", "average", "reference"):
+        result[metric], result[f"{metric}_se"] = mean_se([s[metric] for s in seeds])
+    return result
+
+
+def markdown(results: list[dict], target: float | None) -> str:
+    def cell(value: float, se: float) -> str:
+        return f"{value:.1f}" if np.isnan(se) else f"{value:.1f} ± {se:.1f}"
+
+    lines = [
+        "| variant | seeds | R_worst | R_average | R_ref |",
+        "|---|---|---|---|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r['variant']} | {len(r['seeds'])} | "
+            + " | ".join(cell(r[m], r[f"{m}_se"]) for m in ("worst", "average", "reference"))
+            + " |"
+        )
+    header = "| variant | seed | R_worst | R_average | R_ref | worst ω |"
+    if target is not None:
+        header += f" first step with return ≥ {target:g} |"
+    lines += ["", header, "|" + "---|" * (header.count("|") - 1)]
+    for r in results:
+        for s in r["seeds"]:
+            omega = ", ".join(f"{w:.3g}" for w in s["worst_omega"])
+            row = (
+                f"| {r['variant']} | {s['seed']} | {s['worst']:.1f} | {s['average']:.1f} | "
+                f"{s['reference']:.1f} | ({omega}) |"
+            )
+            if target is not None:
+                reached = s["first_step_reaching_target"]
+                row += f" {'not reached' if reached is None else f'{reached:,}'} |"
+            lines.append(row)
+    return "\n".join(lines)
+
+
+def plot_curves(results: list[dict], runs: dict[str, list[Path]], path: Path) -> None:
+    """Training episode return against steps: per variant, the mean over seeds of a moving
+    average (window 10 episodes), interpolated on a common step grid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in results:
+        curves = []
+        grid = None
+        for run in runs[r["variant"]]:
+            records = episodes(run)
+            steps = np.array([e["step"] for e in records], float)
+            returns = np.array([e["return"] for e in records], float)
+            if len(returns) >= 10:
+                returns = np.convolve(returns, np.ones(10) / 10, mode="same")
+            grid = np.linspace(0, steps.max(), 200) if grid is None else grid
+            curves.append(np.interp(grid, steps, returns))
+        ax.plot(grid, np.mean(curves, axis=0), label=r["variant"])
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("training episode return (mean over seeds)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="InvertedPendulum-1")
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--start-steps", type=int, default=10_000)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--algorithms", nargs="+", default=["td3", "dr", "m2td3"])
+    parser.add_argument("--seeds", default="0-4")
+    parser.add_argument("--variant", action="append", default=None)
+    parser.add_argument("--target-return", type=float, default=None)
     parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/learning_check"))
     args = parser.parse_args()
-    jobs = [(a, s) for a in args.algorithms for s in args.seeds]
+    variants = [Variant.parse(v) for v in args.variant or ["td3", "dr", "m2td3"]]
+    seeds = parse_seeds(args.seeds)
     with ThreadPoolExecutor(args.parallel) as pool:
-        runs = list(
-            pool.map(lambda j: job(args.out, j[0], j[1], args.steps, args.start_steps), jobs)
-        )
-    from m2td3.reporting.report import write_report
-
-    result = write_report(runs, args.out / "report")
-    print(result["markdown"])
-    print(
-        json.dumps(
-            {
-                "benchmark": "learning_check",
-                "scenario": "InvertedPendulum-1",
-                "steps": args.steps,
-                "start_steps": args.start_steps,
-                "rows": result["rows"],
-            }
-        )
-    )
+        all_runs = list(pool.map(lambda v: train_variant(args, v, seeds), variants))
+    results = [variant_result(v, r, args.target_return) for v, r in zip(variants, all_runs)]
+    table = markdown(results, args.target_return)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(table + "\n")
+    plot_curves(results, {v.label: r for v, r in zip(variants, all_runs)}, args.out / "curves.png")
+    summary = {
+        "benchmark": "learning_check",
+        "scenario": args.scenario,
+        "steps": args.steps,
+        "start_steps": args.start_steps,
+        "results": results,
+    }
+    (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(table)
+    print(json.dumps(summary))
 
 
 if __name__ == "__main__":

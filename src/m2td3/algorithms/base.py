@@ -50,6 +50,8 @@ class Hyperparameters:
     omega_std_start: float = 0.5
     omega_std_end: float = 0.05
     omega_std_decay_fraction: float = 0.5
+    # Where the decay starts: step 0 (paper) or the end of the warm-up T_rand (official SoftM2TD3).
+    omega_std_decay_from: Literal["run_start", "warmup_end"] = "run_start"
     # Target ω noise: target_omega_std_factor · Σ_ω, or a constant fraction if target_omega_std.
     target_omega_std_factor: float = 2.0
     target_omega_std: float | None = None
@@ -58,6 +60,14 @@ class Hyperparameters:
     refresh_at: Literal["actor_update", "episode_start"] = "actor_update"
     refreshed_probability: Literal["uniform", "mean_of_others"] = "uniform"
     timeout_is_terminal: bool = False
+    # False (official code, D1): no learning of any kind (critic, actor, candidates, refresh, p)
+    # while t <= T_rand; True (paper): updates start with the first full mini-batch.
+    learn_during_warmup: bool = True
+    # False (official code, D7): the replay buffer keeps μ(s) + noise unclipped (the env gets the
+    # clipped action); True (paper): the clipped action is stored.
+    store_clipped_action: bool = True
+    # How ω enters the critic: raw ω (paper and official code) or Ω mapped onto [-1, 1]^d.
+    omega_input: Literal["raw", "normalized"] = "raw"
     # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).
     adversary_step: float = 0.1
     # DR: draw ω at every step instead of every episode (random forces, Appendix J).
@@ -82,6 +92,10 @@ class Hyperparameters:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.omega_std_decay_fraction <= 1.0:
             raise M2TD3Error("hyperparameter omega_std_decay_fraction must lie in [0, 1]")
+        if self.omega_std_decay_from not in ("run_start", "warmup_end"):
+            raise M2TD3Error("omega_std_decay_from must be 'run_start' or 'warmup_end'")
+        if self.omega_input not in ("raw", "normalized"):
+            raise M2TD3Error("omega_input must be 'raw' or 'normalized'")
         if self.refresh_at not in ("actor_update", "episode_start"):
             raise M2TD3Error("refresh_at must be 'actor_update' or 'episode_start'")
         if self.refreshed_probability not in ("uniform", "mean_of_others"):
@@ -259,10 +273,13 @@ class Algorithm:
 
 
 def omega_std_fraction(hp: Hyperparameters, step: jax.Array | int, total_steps: int) -> jax.Array:
-    """Σ_ω / len at ``step``: linear from start to end over the first decay_fraction of the run,
-    then constant (paper: 0.5 → 0.05 at half of the run)."""
+    """Σ_ω / len at ``step``: linear from start to end over decay_fraction × total_steps steps
+    counted from step 0 (paper: 0.5 → 0.05 at half of the run) or from T_rand (the official
+    SoftM2TD3 lowers Σ_ω in every training call, and training starts at T_rand), then constant."""
     decay_steps = hp.omega_std_decay_fraction * total_steps
     if decay_steps <= 0:
         return jnp.asarray(hp.omega_std_start, jnp.float32)
-    progress = jnp.clip(jnp.asarray(step, jnp.float32) / decay_steps, 0.0, 1.0)
+    origin = hp.start_steps if hp.omega_std_decay_from == "warmup_end" else 0
+    elapsed = jnp.asarray(step, jnp.float32) - origin
+    progress = jnp.clip(elapsed / decay_steps, 0.0, 1.0)
     return hp.omega_std_start + (hp.omega_std_end - hp.omega_std_start) * progress

@@ -84,7 +84,13 @@ class Parts:
         return jnp.log(fraction) - jnp.log1p(-fraction)
 
     def critic_inputs(self, obs: jax.Array, action: jax.Array, omega: jax.Array) -> jax.Array:
-        parts = [obs, action, omega] if self.use_omega else [obs, action]
+        """(s, a, ω) as the critic sees them; with ``omega_input=normalized`` ω enters as its
+        affine image in [-1, 1]^d (everything outside the critic stays in ω units)."""
+        if not self.use_omega:
+            return jnp.concatenate([obs, action], axis=-1)
+        if self.hp.omega_input == "normalized":
+            omega = 2.0 * (omega - self.omega_low) / self.omega_length - 1.0
+        parts = [obs, action, omega]
         return jnp.concatenate(parts, axis=-1)
 
     def q1(self, critic_flat: jax.Array, obs: jax.Array, action: jax.Array, omega: jax.Array):

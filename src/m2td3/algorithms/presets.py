@@ -23,11 +23,21 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "refreshed_probability": "mean_of_others",
             # Time-limit ends are stored as terminal (done = terminated or truncated).
             "timeout_is_terminal": True,
+            # D1: trainer.py trains only when step >= start_steps, and get_omega() (the refresh)
+            # is first called after T_rand: nothing is learned during the warm-up.
+            "learn_during_warmup": False,
+            # D7: get_action() returns μ(s) + noise unclipped and add_memory() stores it.
+            "store_clipped_action": False,
         },
         # M2TD3: Σ_ω stays at 0.5·len (its decay is never called); Σ̃_ω = 0.2·len/2, constant.
         "m2td3": {"omega_std_decay_fraction": 0.0, "target_omega_std": 0.1},
-        # SoftM2TD3: Σ_ω decays to 0.05·len over the whole run.
-        "soft-m2td3": {"omega_std_decay_fraction": 1.0, "target_omega_std": 0.1},
+        # D2, SoftM2TD3: _update_omega_std() in every train() call, i.e. from T_rand on, by
+        # (0.5 - 0.05)·len / (max_steps / 2): 0.05·len at T_rand + max_steps/2, then constant.
+        "soft-m2td3": {
+            "omega_std_decay_fraction": 0.5,
+            "omega_std_decay_from": "warmup_end",
+            "target_omega_std": 0.1,
+        },
     },
 }
 

@@ -287,8 +287,10 @@ class SeedRun:
 
     def start_episode(self, state: LearnerState) -> LearnerState:
         """Alg. 2 lines 8-9 and 16-17: ω ~ α_t, s ~ p⁰_ω."""
-        state = self.algorithm.begin_episode(state)
-        omega = self.algorithm.episode_omega(state, self.rng, self.loop.step + 1)
+        first_step = self.loop.step + 1
+        if self.learns_at(first_step):  # official code (D1): no refresh during the warm-up
+            state = self.algorithm.begin_episode(state)
+        omega = self.algorithm.episode_omega(state, self.rng, first_step)
         options = None if omega is None else {"omega": omega}
         seed = episode_seed(self.config.seed, self.loop.episode)
         self.obs, _ = self.env.reset(seed=seed, options=options)
@@ -301,6 +303,7 @@ class SeedRun:
         """Act (eq. 10), interact, store (Alg. 2 lines 12-14). ``state()`` gives this seed's
         learner state, only needed when the adversary picks ω every step."""
         hp = self.hp
+        stored_action = None
         if t <= hp.start_steps:  # uniform actions during warm-up
             action = self.rng.uniform(self.low, self.high)
         else:
@@ -308,19 +311,30 @@ class SeedRun:
                 0.0, hp.action_noise * self.algorithm.spec.max_action, size=mean.shape
             )
             action = np.clip(mean + noise, self.low, self.high)
+            if not hp.store_clipped_action:  # official code (D7): store μ(s) + noise as drawn
+                stored_action = mean + noise
         if self.algorithm.step_omega is not None:  # RARL: the adversary picks this step's ω
             self.omega = self.algorithm.step_omega(state(), self.obs, self.rng, t)
             self.env.unwrapped.set_omega(self.omega)
         next_obs, reward, terminated, truncated, _ = self.env.step(action.astype(np.float32))
         stored_terminal = terminated or (truncated and hp.timeout_is_terminal)
-        self.buffer.add(self.obs, action, reward, next_obs, float(stored_terminal), self.omega)
+        stored_action = action if stored_action is None else stored_action
+        self.buffer.add(
+            self.obs, stored_action, reward, next_obs, float(stored_terminal), self.omega
+        )
         self.obs = next_obs
         self.episode_return += float(reward)
         self.episode_length += 1
         self.loop.step = t
         self.done = terminated or truncated
 
-    def sample(self) -> np.ndarray | None:
+    def learns_at(self, t: int) -> bool:
+        """Whether step t learns: always (paper), or only after T_rand (official code, D1)."""
+        return self.hp.learn_during_warmup or t > self.hp.start_steps
+
+    def sample(self, t: int) -> np.ndarray | None:
+        if not self.learns_at(t):
+            return None
         if self.buffer.size < self.hp.batch_size:  # Alg. 2: learning starts with a mini-batch
             return None
         return self.buffer.sample(self.rng, self.hp.batch_size)
@@ -427,7 +441,7 @@ def _drive(runs: list[SeedRun], algorithm: Algorithm, batched: bool = False) -> 
                     means = np.asarray(act(box["states"].nets.actor, obs))
             for k, run in enumerate(runs):
                 run.step(t, None if means is None else means[k], seed_state(k))
-            rows = [run.sample() for run in runs]
+            rows = [run.sample(t) for run in runs]
             if rows[0] is not None:  # Alg. 2 lines 21-27
                 lengths = np.array([r.loop.last_episode_length for r in runs], np.int32)
                 if batched:
