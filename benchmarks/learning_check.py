@@ -102,7 +102,9 @@ def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) 
         subprocess.run(command, check=True, env=ENV)
     for run in runs:
         if not (run / "summary.json").exists():
-            subprocess.run([*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV)
+            subprocess.run(
+                [*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV
+            )
     for run in runs:
         subprocess.run(
             [*CLI, "evaluate", str(run), "--workers", "1", "--no-progress"], check=True, env=ENV
