@@ -490,7 +490,10 @@ def interval_figure(stats: RobustStatistics, path: Path) -> Path:
         ax.set_title("IQM" if statistic == "iqm" else "mean")
         ax.set_xlabel(_score_name(stats))
         ax.grid(alpha=0.3, axis="x")
-        ax.margins(x=0.08)
+        # Bars are sticky at their left ends, so margins() would not pad: set the limits.
+        lowest, highest = min(e.low for e in estimates), max(e.high for e in estimates)
+        pad = 0.08 * (highest - lowest) if highest > lowest else 0.05 * max(abs(highest), 1.0)
+        ax.set_xlim(lowest - pad, highest + pad)
     axes[0].set_yticks(range(len(names)), names)
     axes[0].invert_yaxis()  # first algorithm on top, as in the table
     figure.suptitle(
