@@ -119,7 +119,7 @@ def mean_se(values: list[float]) -> tuple[float, float]:
 
 
 def episodes(run: Path) -> list[dict]:
-    from m2td3.training.logger import read_metrics
+    from m2td3.run_folder import read_metrics
 
     return read_metrics(run, "episode")
 

@@ -24,7 +24,7 @@ os.environ.update({k: ENV[k] for k in ("OMP_NUM_THREADS", "XLA_FLAGS")})
 
 
 def _rate(run_dir: Path, after: int) -> float:
-    from m2td3.training.logger import read_metrics
+    from m2td3.run_folder import read_metrics
 
     windows = [r for r in read_metrics(run_dir, "train") if r["step"] > after]
     return len(windows) / sum(1.0 / r["steps_per_second"] for r in windows)
@@ -80,7 +80,7 @@ def main() -> None:
             print(
                 f"{workers} worker(s): {results[f'workers_{workers}']} env-steps/s", file=sys.stderr
             )
-        from m2td3.training.config import TrainConfig
+        from m2td3.run_folder import TrainConfig
         from m2td3.training.loop import train_seeds
 
         for k in args.ks:

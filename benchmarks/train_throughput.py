@@ -39,8 +39,7 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
-    from m2td3.training.config import TrainConfig
-    from m2td3.training.logger import read_metrics
+    from m2td3.run_folder import TrainConfig, read_metrics
     from m2td3.training.loop import train
 
     # "all": every method of the ω setting (the force-setting ones: --scenario HalfCheetahAdv

@@ -16,10 +16,9 @@ from m2td3.evaluation.runs import evaluate_run, grid_path
 from m2td3.evaluation.search import search_worst_case
 from m2td3.reporting.report import write_report
 from m2td3.reporting.tables import aggregate, find_runs
+from m2td3.run_folder import TrainConfig, write_json
 from m2td3.scenarios import SCENARIOS
-from m2td3.training.config import TrainConfig
 from m2td3.training.loop import train
-from m2td3.training.storage import write_json
 
 
 def pd_controller(obs: np.ndarray) -> np.ndarray:
@@ -160,7 +159,7 @@ def test_evaluate_run_bad_input(trained_run, tmp_path):
 
 def test_render_writes_a_video(trained_run, tmp_path):
     from m2td3.evaluation.render import render_video
-    from m2td3.training.policy import load_policy
+    from m2td3.run_folder import load_policy
 
     path, total = render_video(
         load_policy(trained_run),

@@ -8,9 +8,8 @@ from test_probes import _rows
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
 from m2td3.algorithms.rarl import action_to_omega, omega_to_action
-from m2td3.training.config import TrainConfig
-from m2td3.training.logger import read_metrics
-from m2td3.training.loop import RunFiles, train
+from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
+from m2td3.training.loop import train
 
 SPEC = EnvSpec(2, 1, 1.0, np.array([1.0]), np.array([3.0]), np.array([2.0]))
 HP = Hyperparameters(
@@ -65,7 +64,7 @@ def test_rarl_run_saves_the_adversary_and_sets_omega_every_step(tmp_path):
         overrides={"start_steps": 100, "hidden": (16, 16), "rarl_phase_steps": 150},
     )
     train(config, tmp_path / "run")
-    files = RunFiles(tmp_path / "run")
+    files = RunFolder(tmp_path / "run")
     assert sorted(p.name for p in files.checkpoints.glob("adversary_*")) == [
         "adversary_000000200.msgpack",
         "adversary_000000400.msgpack",

@@ -8,7 +8,7 @@ import pytest
 
 from m2td3.errors import M2TD3Error
 from m2td3.experiments.sweep import PRESETS, expand, parse_seeds, preset_jobs, run_sweep
-from m2td3.training.config import TrainConfig
+from m2td3.run_folder import TrainConfig
 from m2td3.training.loop import train
 
 

@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 
 from m2td3.errors import M2TD3Error
-from m2td3.training.config import TrainConfig
-from m2td3.training.logger import read_metrics
-from m2td3.training.loop import RunFiles, train
-from m2td3.training.policy import load_policy
+from m2td3.run_folder import RunFolder, TrainConfig, load_policy, read_metrics
+from m2td3.training.loop import train
 
 TINY = {"start_steps": 200, "hidden": (32, 32), "buffer_size": 5000}
 
@@ -37,8 +35,8 @@ def tiny_config(algorithm="m2td3", scenario="InvertedPendulum-1", steps=900, **k
 
 
 def _final_state_bytes(run_dir: Path) -> bytes:
-    files = RunFiles(run_dir)
-    pointer = json.loads(files.latest_state.read_text())
+    files = RunFolder(run_dir)
+    pointer = json.loads(files.state_pointer.read_text())
     return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
 
 
@@ -52,7 +50,7 @@ def _without_rates(records):
 def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     run = tmp_path / "run"
     result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)
-    files = RunFiles(run)
+    files = RunFolder(run)
     assert result.steps == 600 and files.summary.exists()
     config = json.loads(files.config.read_text())
     assert config["algorithm"] == algorithm and config["hyperparameters"]["hidden"] == [32, 32]
@@ -88,7 +86,7 @@ def test_resume_after_interruption_equals_the_uninterrupted_run(tmp_path):
     cut = tmp_path / "cut"
     partial = train(tiny_config(), cut, stop_after=620)  # dies mid-run, after a state save
     assert partial.steps == 620
-    saved_step = json.loads(RunFiles(cut).latest_state.read_text())["step"]
+    saved_step = json.loads(RunFolder(cut).state_pointer.read_text())["step"]
     assert 250 <= saved_step < 620
     resumed = train(tiny_config(), cut, resume=True)
     assert resumed.steps == 900
@@ -236,11 +234,11 @@ def test_non_finite_loss_stops_the_run_and_keeps_the_last_good_state(tmp_path):
         M2TD3Error, match=r"(critic|actor)_loss is -?(nan|inf) at step \d+; stopped"
     ):
         train(config, run)
-    files = RunFiles(run)
-    pointer = json.loads(files.latest_state.read_text())
+    files = RunFolder(run)
+    pointer = json.loads(files.state_pointer.read_text())
     assert pointer["step"] < 120  # saved before learning diverged
+    from m2td3.run_folder import load_pytree
     from m2td3.training.loop import build
-    from m2td3.training.storage import load_pytree
 
     _, algorithm = build(config)
     template = algorithm.init(np.zeros(2, np.uint32))
@@ -269,7 +267,7 @@ def test_k_seeds_in_one_process_reproduce_single_seed_runs(tmp_path):
             rtol=1e-4,
             atol=1e-5,
         )
-        assert RunFiles(result.run_dir).policy_steps() == RunFiles(alone.run_dir).policy_steps()
+        assert RunFolder(result.run_dir).policy_steps() == RunFolder(alone.run_dir).policy_steps()
         episodes = read_metrics(result.run_dir, "episode")
         assert [e["length"] for e in episodes] == [
             e["length"] for e in read_metrics(alone.run_dir, "episode")

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig, conjugate_gradient
-from m2td3.training.config import TrainConfig
-from m2td3.training.loop import RunFiles, train
-from m2td3.training.policy import load_policy
+from m2td3.run_folder import RunFolder, TrainConfig, load_policy
+from m2td3.training.loop import train
 
 
 def _learner(**config):
@@ -126,8 +125,8 @@ def _config(steps=2400, **extra):
 
 
 def _state_bytes(run):
-    files = RunFiles(run)
-    pointer = json.loads(files.latest_state.read_text())
+    files = RunFolder(run)
+    pointer = json.loads(files.state_pointer.read_text())
     return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
 
 
@@ -137,10 +136,10 @@ def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
     assert _state_bytes(full.run_dir) == _state_bytes(again.run_dir)
     cut = tmp_path / "cut"
     train(_config(), cut, stop_after=1500)
-    assert json.loads(RunFiles(cut).latest_state.read_text())["step"] < 1500
+    assert json.loads(RunFolder(cut).state_pointer.read_text())["step"] < 1500
     train(_config(), cut, resume=True)
     assert _state_bytes(cut) == _state_bytes(full.run_dir)
-    files = RunFiles(full.run_dir)
+    files = RunFolder(full.run_dir)
     assert files.summary.exists() and list(files.checkpoints.glob("adversary_*"))
     act = load_policy(full.run_dir)
     assert act(np.zeros(4)).shape == (1,)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -10,6 +9,7 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from m2td3.algorithms.base import Hyperparameters
@@ -80,9 +80,8 @@ def train(
     ] = None,
 ) -> None:
     """Train one run and write its run folder (config, metrics, TensorBoard, checkpoints)."""
-    from m2td3.training.config import TrainConfig
+    from m2td3.run_folder import RunFolder, TrainConfig, read_config
     from m2td3.training.loop import train as run_training
-    from m2td3.training.storage import read_json
 
     given = {
         "scenario": scenario,
@@ -96,7 +95,7 @@ def train(
     }
     overrides = dict(Hyperparameters.parse(item) for item in set_ or [])
     if resume is not None:
-        saved = TrainConfig.from_json(read_json(resume / "config.json", "run config"))
+        saved = read_config(RunFolder(resume))
         changed = {k: v for k, v in given.items() if v is not None and getattr(saved, k) != v}
         changed |= {
             f"hyperparameters.{k}": v
@@ -117,15 +116,16 @@ def train(
         folder = run_dir
     if seeds is not None:
         from m2td3.experiments.sweep import parse_seeds
-        from m2td3.training.loop import default_run_dir, train_seeds
+        from m2td3.run_folder import default_run_dir, run_name
+        from m2td3.training.loop import train_seeds
 
         if resume is not None:
             raise M2TD3Error("--seeds starts new runs; resume each seed's folder on its own")
         chosen = parse_seeds(seeds)
         folders = [
-            (run_dir / f"{config.scenario}__{config.algorithm}__s{s}")
+            (run_dir / run_name(config.scenario, config.algorithm, s))
             if run_dir
-            else default_run_dir(dataclasses.replace(config, seed=s))
+            else default_run_dir(config.scenario, config.algorithm, s)
             for s in chosen
         ]
         for result in train_seeds(config, chosen, folders, progress=progress):
@@ -142,15 +142,17 @@ def train(
 
 
 def _results_table(title: str, rows: list[dict]) -> Table:
+    from m2td3.reporting.tables import cell
+
     table = Table(title=title)
     for column in ("scenario", "algorithm", "seeds", "R_worst", "R_average", "R_ref"):
         table.add_column(column)
     for row in rows:
         table.add_row(
             row["scenario"],
-            row["algorithm"],
+            escape(row["algorithm"]),  # a label such as "m2td3 [omega_input=normalized]"
             str(row["seeds"]),
-            *(f"{row[m]:.1f} ± {row[m + '_se']:.1f}" for m in ("worst", "average", "reference")),
+            *(cell(row[m], row[m + "_se"]) for m in ("worst", "average", "reference")),
         )
     return table
 
@@ -242,15 +244,19 @@ def report(
 ) -> None:
     """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs."""
     from m2td3.reporting.report import write_report
+    from m2td3.run_folder import ReportFolder
 
     result = write_report(paths, out)
+    files = ReportFolder(out)
     if result["rows"]:
         console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
-        console.print(f"tables: {out / 'table.md'}, {out / 'table.csv'}")
+        console.print(f"tables: {files.table_md}, {files.table_csv}")
         console.print(f"figures ({len(result['figures'])}): {out}/")
     if result["adversarial_rows"]:
-        console.print((out / "table9.md").read_text())
-        console.print(f"force-setting table: {out / 'table9.md'}, {out / 'table9.csv'}")
+        console.print(files.table9_md.read_text())
+        console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
+    for item in result["left_out"]:
+        console.print(f"left out {item.run_dir}: {item.reason}")
 
 
 @app.command()
@@ -266,19 +272,17 @@ def render(
 ) -> None:
     """Write a video of the policy at ω (offscreen rendering, MUJOCO_GL=egl by default)."""
     from m2td3.evaluation.render import render_video
-    from m2td3.evaluation.runs import evaluation_dir, run_config
-    from m2td3.training.policy import load_policy
-    from m2td3.training.storage import read_json
+    from m2td3.evaluation.runs import read_evaluation_summary
+    from m2td3.run_folder import RunFolder, exclusive, load_policy, read_config
 
-    config = run_config(run_dir)
+    run = RunFolder(run_dir)
+    config = read_config(run)
     if (omega is None) == (not worst):
         raise M2TD3Error("give exactly one of --omega VALUES or --worst")
+    if checkpoint != "last" and not checkpoint.isdigit():
+        raise M2TD3Error(f"--checkpoint takes last or a step number, got {checkpoint!r}")
     if worst:
-        summary = read_json(
-            evaluation_dir(run_dir) / "summary.json",
-            "evaluation summary (run `m2td3 evaluate` first)",
-        )
-        value = np.asarray(summary["last"]["worst_omega"])
+        value = np.asarray(read_evaluation_summary(run)["last"]["worst_omega"])
     else:
         try:
             value = np.array([float(v) for v in omega.split(",")])
@@ -287,10 +291,11 @@ def render(
     from m2td3.scenarios import get_scenario
 
     value = get_scenario(config.scenario).uncertainty_set.validate(value)
-    policy = load_policy(run_dir, checkpoint if checkpoint == "last" else int(checkpoint))
+    policy = load_policy(run, checkpoint if checkpoint == "last" else int(checkpoint))
     label = "_".join(f"{v:.3g}" for v in value)
-    path = out or Path(run_dir) / "videos" / f"omega_{label}.mp4"
-    path, total = render_video(policy, config.scenario, value, path, seed)
+    path = out or run.video(label)
+    with exclusive(run.lock_file, "run folder"):
+        path, total = render_video(policy, config.scenario, value, path, seed)
     console.print(f"wrote {path} (return {total:.1f} at ω = {value.tolist()})")
 
 
@@ -361,8 +366,8 @@ def demo(
 
     from m2td3.evaluation.runs import evaluate_run
     from m2td3.reporting.report import write_report
+    from m2td3.run_folder import RunFolder, TrainConfig
     from m2td3.scenarios import get_scenario
-    from m2td3.training.config import TrainConfig
     from m2td3.training.loop import train as run_training
 
     config = TrainConfig.create(
@@ -376,9 +381,7 @@ def demo(
     shutil.rmtree(run_dir, ignore_errors=True)
     result = run_training(config, run_dir, progress=True)
     omega_set = get_scenario(scenario).uncertainty_set
-    omega_hat = omega_set.low + omega_set.length / (
-        1.0 + np.exp(-np.asarray(result.state.candidates.logits))
-    )
+    omega_hat = result.algorithm.omega_hat(result.state)
     probs = np.asarray(result.state.candidates.probs)
     table = Table(title=f"Worst-case candidates ω̂_k after {result.steps:,} steps")
     for column in ("k", *omega_set.names, "p_k"):
@@ -387,7 +390,7 @@ def demo(
         table.add_row(str(k), *(f"{v:.3f}" for v in omega_hat[k]), f"{probs[k]:.3f}")
     console.print(table)
     evaluate_run(run_dir, "all", 10, episodes, seed=0, progress=True)
-    out = Path(run_dir) / "report"
+    out = RunFolder(run_dir).report
     reported = write_report([run_dir], out)
     console.print(
         _results_table(

@@ -7,6 +7,7 @@ Nothing here imports an environment, a file or a logger (DESIGN.md boundaries).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -78,7 +79,24 @@ class Hyperparameters:
     trpo_batch_steps: int = 5_000
 
     def __post_init__(self) -> None:
-        positive_ints = (
+        """Every value checked once, here: a bad hyperparameter never reaches a run folder."""
+        kinds = {f.name: f.default for f in dataclasses.fields(self)}
+        for name, default in kinds.items():
+            value = getattr(self, name)
+            if isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise M2TD3Error(f"hyperparameter {name} must be true or false, got {value!r}")
+            elif isinstance(default, int):
+                if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                    raise M2TD3Error(f"hyperparameter {name} must be an integer, got {value!r}")
+            elif default is None or isinstance(default, float):
+                if value is None and default is None:
+                    continue
+                if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                    raise M2TD3Error(f"hyperparameter {name} must be a number, got {value!r}")
+                if not math.isfinite(value):
+                    raise M2TD3Error(f"hyperparameter {name} must be finite, got {value!r}")
+        at_least_one = (
             "batch_size",
             "buffer_size",
             "policy_delay",
@@ -87,21 +105,67 @@ class Hyperparameters:
             "rarl_phase_steps",
             "trpo_batch_steps",
         )
-        for name in positive_ints:
-            if int(getattr(self, name)) < 1:
+        for name in at_least_one:
+            if getattr(self, name) < 1:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.omega_std_decay_fraction <= 1.0:
-            raise M2TD3Error("hyperparameter omega_std_decay_fraction must lie in [0, 1]")
-        if self.omega_std_decay_from not in ("run_start", "warmup_end"):
-            raise M2TD3Error("omega_std_decay_from must be 'run_start' or 'warmup_end'")
-        if self.omega_input not in ("raw", "normalized"):
-            raise M2TD3Error("omega_input must be 'raw' or 'normalized'")
-        if self.refresh_at not in ("actor_update", "episode_start"):
-            raise M2TD3Error("refresh_at must be 'actor_update' or 'episode_start'")
-        if self.refreshed_probability not in ("uniform", "mean_of_others"):
-            raise M2TD3Error("refreshed_probability must be 'uniform' or 'mean_of_others'")
-        if not 0.0 < self.tau <= 1.0 or not 0.0 <= self.gamma <= 1.0:
-            raise M2TD3Error("tau must lie in (0, 1] and gamma in [0, 1]")
+        if self.start_steps < 0:
+            raise M2TD3Error(f"hyperparameter start_steps must be >= 0, got {self.start_steps}")
+        if not self.hidden or any(
+            isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 1 for w in self.hidden
+        ):
+            raise M2TD3Error(
+                f"hyperparameter hidden must be layer widths >= 1 such as 256,256; got "
+                f"{','.join(map(str, self.hidden)) or 'nothing'}"
+            )
+        for name in ("lr_actor", "lr_critic", "lr_omega"):
+            if getattr(self, name) <= 0:
+                raise M2TD3Error(f"hyperparameter {name} must be > 0, got {getattr(self, name)}")
+        non_negative = (
+            "action_noise",
+            "target_action_noise",
+            "target_action_clip",
+            "distance_threshold",
+            "omega_std_start",
+            "omega_std_end",
+            "target_omega_std_factor",
+            "target_omega_std",
+            "target_omega_clip",
+            "adversary_step",
+        )
+        for name in non_negative:
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise M2TD3Error(f"hyperparameter {name} must be >= 0, got {value}")
+        for name in ("probability_threshold", "omega_std_decay_fraction", "gamma"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise M2TD3Error(
+                    f"hyperparameter {name} must lie in [0, 1], got {getattr(self, name)}"
+                )
+        if not 0.0 < self.tau <= 1.0:
+            raise M2TD3Error(f"hyperparameter tau must lie in (0, 1], got {self.tau}")
+        choices = {
+            "omega_std_decay_from": ("run_start", "warmup_end"),
+            "omega_input": ("raw", "normalized"),
+            "refresh_at": ("actor_update", "episode_start"),
+            "refreshed_probability": ("uniform", "mean_of_others"),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise M2TD3Error(
+                    f"hyperparameter {name} must be one of {', '.join(allowed)}; "
+                    f"got {getattr(self, name)!r}"
+                )
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Hyperparameters:
+        """The hyperparameters of a saved config: every field present, no unknown one."""
+        names = set(cls.field_names())
+        missing, unknown = sorted(names - set(data)), sorted(set(data) - names)
+        if missing or unknown:
+            parts = [f"missing {', '.join(missing)}"] if missing else []
+            parts += [f"unknown {', '.join(unknown)}"] if unknown else []
+            raise M2TD3Error(f"hyperparameters: {'; '.join(parts)}")
+        return cls(**data)
 
     @classmethod
     def field_names(cls) -> list[str]:
@@ -248,8 +312,12 @@ class Algorithm:
     - ``update(state, rows, step, last_episode_length) -> (state, metrics)``: all the learning
       work of one environment step in one compiled call (critic; every ``policy_delay`` steps the
       actor, candidates and targets).
-    - ``begin_episode(state) -> state``: work done at each episode start (the official code's
-      refresh); identity otherwise.
+    - ``on_episode_start(state) -> state`` or None: work done at each episode start (the
+      official code's refresh); None for the methods that do nothing then.
+    - ``actor_template()`` / ``actor_vector(params)``: the policy's parameter pytree (zeros) and
+      its flat vector form (e.g. to load a frozen protagonist into ``state.nets.actor``).
+    - ``q1(state, obs, action, omega)``: the critic Q_φ1 the actor is trained on.
+    - ``omega_hat(state)``: the worst-case candidates ω̂_k in ω units, or None.
     - ``episode_omega(state, rng, step) -> ω or None``: the episode's ω (None: the env's reference).
     """
 
@@ -262,7 +330,11 @@ class Algorithm:
     act: Callable[[Any, jax.Array], jax.Array]
     actor_params: Callable[[LearnerState], Any]
     update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]]
-    begin_episode: Callable[[LearnerState], LearnerState]
+    on_episode_start: Callable[[LearnerState], LearnerState] | None
+    actor_template: Callable[[], Any]
+    actor_vector: Callable[[Any], jax.Array]
+    q1: Callable[[LearnerState, jax.Array, jax.Array, jax.Array], jax.Array]
+    omega_hat: Callable[[LearnerState], np.ndarray | None]
     episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None]
     #: RARL: ω for the next step, chosen by the adversary from the observation (host side).
     step_omega: (

@@ -202,18 +202,13 @@ class Parts:
         )
 
 
-def identity(state: LearnerState) -> LearnerState:
-    """``begin_episode`` of the methods that do nothing when an episode starts."""
-    return state
-
-
 def assemble(
     name: str,
     parts: Parts,
     actor_step: ActorStep,
     init_candidates: Callable[[jax.Array], Candidates | None],
     episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None],
-    begin_episode: Callable[[LearnerState], LearnerState] | None = None,
+    on_episode_start: Callable[[LearnerState], LearnerState] | None = None,
 ) -> Algorithm:
     """Build the :class:`Algorithm` record: jitted ``update`` with the TD3 schedule."""
     hp = parts.hp
@@ -275,6 +270,14 @@ def assemble(
     def actor_params(state: LearnerState) -> Any:
         return parts.actor_flat.unravel(state.nets.actor)
 
+    def omega_hat(state: LearnerState) -> np.ndarray | None:
+        if not isinstance(state.candidates, Candidates):
+            return None
+        return np.asarray(parts.to_omega(state.candidates.logits))
+
+    def q1(state: LearnerState, obs: jax.Array, action: jax.Array, omega: jax.Array):
+        return parts.q1(state.nets.critic, obs, action, omega)
+
     return Algorithm(
         name=name,
         hp=hp,
@@ -285,6 +288,10 @@ def assemble(
         act=jax.jit(act),
         actor_params=actor_params,
         update=jax.jit(update, donate_argnums=0),
-        begin_episode=jax.jit(begin_episode) if begin_episode else identity,
+        on_episode_start=jax.jit(on_episode_start) if on_episode_start else None,
+        actor_template=lambda: parts.actor_flat.unravel(jnp.zeros(parts.actor_flat.size)),
+        actor_vector=parts.actor_flat.ravel,
+        q1=jax.jit(q1),
+        omega_hat=omega_hat,
         episode_omega=episode_omega,
     )

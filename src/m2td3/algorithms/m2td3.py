@@ -206,7 +206,7 @@ def _make(name: str, soft: bool, spec: EnvSpec, hp: Hyperparameters, total_steps
         candidates.actor_step,
         candidates.init,
         episode_omega=candidates.episode_omega,
-        begin_episode=(
+        on_episode_start=(
             candidates.refresh_at_episode_start if hp.refresh_at == "episode_start" else None
         ),
     )

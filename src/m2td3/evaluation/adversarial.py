@@ -10,26 +10,31 @@ measured records are kept, so an interrupted estimate continues where it stopped
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from m2td3.algorithms.networks import Actor
 from m2td3.algorithms.rarl import action_to_omega
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import rollout_seed
+from m2td3.run_folder import (
+    Policy,
+    RunFolder,
+    TrainConfig,
+    env_spec,
+    exclusive,
+    load_adversary,
+    load_policy,
+    read_config,
+    write_json,
+)
+from m2td3.run_folder.files import read_json
 from m2td3.scenarios import ForceScenario, get_scenario
-from m2td3.training.config import TrainConfig
-from m2td3.training.loop import RunFiles, env_spec, train
-from m2td3.training.policy import load_policy, policy_checkpoints
-from m2td3.training.storage import load_pytree, read_json, write_json
-
-Policy = Callable[[np.ndarray], np.ndarray]
+from m2td3.training.loop import train  # the attacks are training runs of their own
 
 
 def returns_under_adversary(
@@ -58,16 +63,6 @@ def returns_under_adversary(
     return totals
 
 
-def load_adversary(
-    attack_dir: Path, step: int, hidden: tuple[int, ...], obs_dim: int, force_dim: int
-) -> Policy:
-    actor = Actor(force_dim, 1.0, hidden)
-    template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, obs_dim)))
-    params = load_pytree(RunFiles(attack_dir).adversary(step), template, "adversary checkpoint")
-    forward = jax.jit(actor.apply)
-    return lambda obs: np.asarray(forward(params, np.asarray(obs, np.float32)))
-
-
 def estimate_adversarial_worst_case(
     run_dir: Path,
     checkpoint: int | str = "last",
@@ -79,24 +74,47 @@ def estimate_adversarial_worst_case(
     overrides: dict[str, Any] | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
-    run_dir = Path(run_dir)
-    config = TrainConfig.from_json(read_json(RunFiles(run_dir).config, "run config"))
+    run = RunFolder(run_dir)
+    config = read_config(run)
     scenario = get_scenario(config.scenario)
     if not isinstance(scenario, ForceScenario):
         raise M2TD3Error(
             f"{config.scenario} is not an adversarial-force scenario; use the grid "
             "evaluation (m2td3 evaluate without --adversary)"
         )
-    available = policy_checkpoints(run_dir)
-    if not available:
-        raise M2TD3Error(f"run {run_dir} has no policy checkpoint")
-    step = available[-1] if checkpoint == "last" else int(checkpoint)
-    if step not in available:
-        raise M2TD3Error(f"run {run_dir} has no checkpoint at step {step}; available: {available}")
+    (step,) = run.resolve_checkpoints("last" if checkpoint == "last" else int(checkpoint))
     if repeats < 1 or steps < 1 or record_every < 1 or episodes < 1:
         raise M2TD3Error("repeats, steps, record_every and episodes must all be >= 1")
-    protagonist = load_policy(run_dir, step)
-    root = run_dir / "adversarial"
+    with exclusive(run.lock_file, "run folder"):
+        return _estimate(
+            run,
+            config,
+            scenario,
+            step,
+            repeats,
+            steps,
+            record_every,
+            episodes,
+            seed,
+            overrides,
+            progress,
+        )
+
+
+def _estimate(
+    run: RunFolder,
+    config: TrainConfig,
+    scenario: ForceScenario,
+    step: int,
+    repeats: int,
+    steps: int,
+    record_every: int,
+    episodes: int,
+    seed: int,
+    overrides: dict[str, Any] | None,
+    progress: bool,
+) -> dict[str, Any]:
+    protagonist = load_policy(run, step)
     hidden = tuple(config.hyperparameters.hidden)
     obs_dim = gym.make(scenario.gym_id).observation_space.shape[0]
     reference = float(
@@ -104,7 +122,7 @@ def estimate_adversarial_worst_case(
     )
     attacks = []
     for m in range(repeats):
-        attack_dir = root / f"attack_{m}"
+        attack_run = run.attack(m)
         attack = TrainConfig.create(
             scenario.name,
             "td3-attack",
@@ -112,31 +130,37 @@ def estimate_adversarial_worst_case(
             steps=steps,
             checkpoint_interval=record_every,
             overrides={"hidden": hidden, **(overrides or {})},
-            protagonist=f"{run_dir.resolve()}@{step}",
+            protagonist=f"{run.root.resolve()}@{step}",
         )
-        finished = (attack_dir / "summary.json").exists()
-        if not finished:
-            train(
-                attack, attack_dir, resume=(attack_dir / "config.json").exists(), progress=progress
+        if attack_run.is_run() and read_config(attack_run).differences(attack):
+            # The attack was trained against another protagonist or budget: never reuse it.
+            print(f"retraining attack {m}: its config differs from this request", file=sys.stderr)
+            shutil.rmtree(attack_run.root)
+        if not attack_run.finished():
+            train(attack, attack_run.root, resume=attack_run.is_run(), progress=progress)
+        records = _records(run, m, protagonist.sha256)
+        for t in attack_run.adversary_steps():
+            adversary = load_adversary(attack_run, t, hidden, obs_dim, scenario.dim)
+            key = f"{t}"
+            if key in records and records[key].get("adversary_sha256") == adversary.sha256:
+                continue
+            value = returns_under_adversary(protagonist, adversary, scenario.name, episodes, seed)
+            records[key] = {
+                "return": float(value.mean()),
+                "adversary_sha256": adversary.sha256,
+            }
+            write_json(
+                run.attack_records(m),
+                {"protagonist_sha256": protagonist.sha256, "records": records},
             )
-        records_path = attack_dir / "records.json"
-        records = {
-            int(k): v for k, v in (read_json(records_path) if records_path.exists() else {}).items()
-        }
-        for t in sorted(
-            int(p.stem.split("_")[1])
-            for p in (attack_dir / "checkpoints").glob("adversary_*.msgpack")
-        ):
-            if t not in records:
-                adversary = load_adversary(attack_dir, t, hidden, obs_dim, scenario.dim)
-                records[t] = float(
-                    returns_under_adversary(
-                        protagonist, adversary, scenario.name, episodes, seed
-                    ).mean()
-                )
-                write_json(records_path, {str(k): v for k, v in sorted(records.items())})
         attacks.append(
-            {"attack": m, "records": [{"step": t, "return": r} for t, r in sorted(records.items())]}
+            {
+                "attack": m,
+                "records": [
+                    {"step": int(t), "return": r["return"]}
+                    for t, r in sorted(records.items(), key=lambda item: int(item[0]))
+                ],
+            }
         )
     worst = worst_of([[r["return"] for r in a["records"]] for a in attacks])
     summary = {
@@ -144,6 +168,7 @@ def estimate_adversarial_worst_case(
         "algorithm": config.algorithm,
         "seed": config.seed,
         "checkpoint": step,
+        "policy_sha256": protagonist.sha256,
         "reference": reference,
         "worst": worst,
         "repeats": repeats,
@@ -152,8 +177,23 @@ def estimate_adversarial_worst_case(
         "episodes": episodes,
         "attacks": attacks,
     }
-    write_json(root / "summary.json", summary)
+    write_json(run.adversarial_summary, summary)
     return summary
+
+
+def _records(run: RunFolder, attack: int, protagonist_sha256: str) -> dict[str, dict]:
+    """An attack's measured returns, kept only if measured against this very protagonist."""
+    path = run.attack_records(attack)
+    if not path.exists():
+        return {}
+    try:
+        data = read_json(path, "attack records")
+    except M2TD3Error:
+        return {}
+    if not isinstance(data, dict) or data.get("protagonist_sha256") != protagonist_sha256:
+        return {}
+    records = data.get("records")
+    return records if isinstance(records, dict) else {}
 
 
 def worst_of(records: list[list[float]]) -> float:

@@ -1,43 +1,67 @@
 """Evaluation of a training run's checkpoints: learning curves of R_worst / R_average / R_ref.
 
-Results go to ``RUN_DIR/evaluation/``: ``grid_<step>.npz|json`` per checkpoint (skipped when it
-exists with the same settings, so an interrupted evaluation resumes), ``search_<step>.json`` for a
-worst-case search, and ``summary.json`` with the curves.
+Results go to the run's evaluation folder (``RunFolder.grid``, ``.search``,
+``.evaluation_summary``). Every cached result is keyed by the scenario, the checkpoint step and
+the SHA-256 of the policy file it was computed from, plus the evaluation settings: a cached grid
+is reused only when all of them match, so a swapped or retrained policy is always re-evaluated
+(and the reason is reported through ``notice``).
 """
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.grid import GridEvaluation, evaluate_policy
 from m2td3.evaluation.search import search_worst_case
-from m2td3.training.config import TrainConfig
-from m2td3.training.loop import RunFiles
-from m2td3.training.policy import load_policy, policy_checkpoints
-from m2td3.training.storage import atomic_write, read_json, write_json
+from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
+from m2td3.run_folder.files import read_json, write_json
+from m2td3.run_folder.layout import Checkpoints
 
 
-def evaluation_dir(run_dir: Path) -> Path:
-    return Path(run_dir) / "evaluation"
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr)
 
 
-def grid_path(run_dir: Path, step: int) -> Path:
-    return evaluation_dir(run_dir) / f"grid_{step:09d}"
+def cache_key(scenario: str, step: int, policy_sha256: str, settings: dict[str, int]) -> dict:
+    """What a cached evaluation must match to be reused."""
+    return {"scenario": scenario, "step": step, "policy_sha256": policy_sha256, **settings}
 
 
-def run_config(run_dir: Path) -> TrainConfig:
-    if not Path(run_dir).is_dir():
-        raise M2TD3Error(f"no run folder at {run_dir}")
-    return TrainConfig.from_json(read_json(RunFiles(run_dir).config, "run config"))
+SETTINGS = ("points_per_dim", "episodes", "seed")
+
+
+def _load_cached(
+    run: RunFolder, step: int, key: dict[str, Any], notice: Callable[[str], None]
+) -> GridEvaluation | None:
+    path = run.grid(step)
+    if not path.with_suffix(".json").exists():
+        return None
+    try:
+        cached = GridEvaluation.load(path)
+    except M2TD3Error as error:
+        notice(f"re-evaluating step {step}: the cached grid is unreadable ({error})")
+        return None
+    found = {**cached.summary(), **cached.meta}
+    differing = [name for name, value in key.items() if found.get(name) != value]
+    if not differing:
+        return cached
+    if not set(differing) & set(SETTINGS):  # the same request, but another policy or scenario
+        notice(
+            f"re-evaluating step {step} of {run.root}: the cached grid differs in "
+            f"{', '.join(differing)}"
+        )
+    return None
 
 
 def evaluate_run(
     run_dir: Path,
-    checkpoints: Literal["last", "all"] | list[int] = "last",
+    checkpoints: Checkpoints = "last",
     points_per_dim: int = 10,
     episodes: int = 30,
     seed: int = 0,
@@ -45,52 +69,75 @@ def evaluate_run(
     search: bool = False,
     search_budget: int = 60,
     progress: bool = False,
+    notice: Callable[[str], None] = _stderr,
 ) -> dict[str, Any]:
     """Evaluate the chosen checkpoints of a run; returns (and writes) the summary."""
-    run_dir = Path(run_dir)
-    config = run_config(run_dir)
-    available = policy_checkpoints(run_dir)
-    if not available:
-        raise M2TD3Error(f"run {run_dir} has no policy checkpoint to evaluate")
-    if checkpoints == "last":
-        steps = [available[-1]]
-    elif checkpoints == "all":
-        steps = available
-    else:
-        missing = sorted(set(checkpoints) - set(available))
-        if missing:
-            raise M2TD3Error(
-                f"run {run_dir} has no checkpoint at {missing}; available: {available}"
-            )
-        steps = sorted(checkpoints)
-    settings = {"points_per_dim": int(points_per_dim), "episodes": int(episodes), "seed": int(seed)}
-    results: dict[int, GridEvaluation] = {}
-    for step in steps:
-        path = grid_path(run_dir, step)
-        if path.with_suffix(".json").exists():
-            cached = GridEvaluation.load(path)
-            if {k: cached.summary()[k] for k in settings} == settings:
-                results[step] = cached
-                continue
-        evaluation = evaluate_policy(
-            load_policy(run_dir, step),
-            config.scenario,
+    run = RunFolder(run_dir)
+    config = read_config(run)
+    steps = run.resolve_checkpoints(checkpoints)
+    with exclusive(run.lock_file, "run folder"):
+        return _evaluate(
+            run,
+            config,
+            steps,
             points_per_dim,
             episodes,
             seed,
             workers,
+            search,
+            search_budget,
             progress,
+            notice,
         )
-        evaluation.meta = {"step": step, "algorithm": config.algorithm, "train_seed": config.seed}
-        evaluation.save(path)
+
+
+def _evaluate(
+    run,
+    config,
+    steps,
+    points_per_dim,
+    episodes,
+    seed,
+    workers,
+    search,
+    search_budget,
+    progress,
+    notice,
+) -> dict[str, Any]:
+    settings = {"points_per_dim": int(points_per_dim), "episodes": int(episodes), "seed": int(seed)}
+    run.evaluation.mkdir(parents=True, exist_ok=True)
+    _check_writable(run.evaluation)
+    results: dict[int, GridEvaluation] = {}
+    keys: dict[int, dict[str, Any]] = {}
+    for step in steps:
+        policy = load_policy(run, step)
+        key = keys[step] = cache_key(config.scenario, step, policy.sha256, settings)
+        cached = _load_cached(run, step, key, notice)
+        if cached is not None:
+            results[step] = cached
+            continue
+        evaluation = evaluate_policy(
+            policy, config.scenario, points_per_dim, episodes, seed, workers, progress
+        )
+        evaluation.meta = {
+            "step": step,
+            "policy_sha256": policy.sha256,
+            "algorithm": config.algorithm,
+            "train_seed": config.seed,
+        }
+        evaluation.save(run.grid(step))
         results[step] = evaluation
 
-    summary_path = evaluation_dir(run_dir) / "summary.json"
-    previous = read_json(summary_path) if summary_path.exists() else {}
-    curve = {
+    previous = _previous_summary(run)
+    current = {s: run.verify(run.policy(s), "policy checkpoint") for s in run.policy_steps()}
+    curve = {  # earlier points stay only while their policy file is unchanged
         int(c["step"]): c
         for c in previous.get("checkpoints", [])
-        if all(c.get(k) == v for k, v in settings.items())
+        if isinstance(c, dict)
+        and isinstance(c.get("step"), int)
+        and all(c.get(k) == v for k, v in settings.items())
+        and c.get("scenario", config.scenario) == config.scenario
+        and c.get("policy_sha256") == current.get(c["step"])
     }
     for step, evaluation in results.items():
         curve[step] = {
@@ -99,21 +146,26 @@ def evaluate_run(
             "average": evaluation.average,
             "reference": evaluation.reference,
             "worst_omega": evaluation.worst_omega.tolist(),
+            "scenario": config.scenario,
+            "policy_sha256": keys[step]["policy_sha256"],
             **settings,
         }
-    last = results[steps[-1]]
+    last_step = steps[-1]
+    old_search = previous.get("search")
+    keep_search = isinstance(old_search, dict) and old_search.get("key") == keys[last_step]
     summary: dict[str, Any] = {
         "scenario": config.scenario,
         "algorithm": config.algorithm,
         "seed": config.seed,
         "preset": config.preset,
         "checkpoints": [curve[s] for s in sorted(curve)],
-        "last": curve[steps[-1]],
-        "search": previous.get("search"),
+        "last": curve[last_step],
+        "search": old_search if keep_search else None,
     }
     if search:
+        last = results[last_step]
         result = search_worst_case(
-            load_policy(run_dir, steps[-1]),
+            load_policy(run, last_step),
             config.scenario,
             last.worst_omega,
             last.worst,
@@ -122,10 +174,59 @@ def evaluate_run(
             seed,
             workers,
         )
-        summary["search"] = {"step": steps[-1], **result.summary()}
+        summary["search"] = {"step": last_step, "key": keys[last_step], **result.summary()}
         atomic_write(
-            evaluation_dir(run_dir) / f"search_{steps[-1]:09d}.npz",
+            run.search(last_step),
             lambda f: np.savez(f, omegas=result.evaluated_omegas, values=result.evaluated_values),
         )
-    write_json(summary_path, summary)
+    write_json(run.evaluation_summary, summary)
     return summary
+
+
+def _previous_summary(run: RunFolder) -> dict[str, Any]:
+    """The earlier summary, if readable; a damaged one is rebuilt from the grids."""
+    if not run.evaluation_summary.exists():
+        return {}
+    try:
+        data = read_json(run.evaluation_summary, "evaluation summary")
+    except M2TD3Error:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _check_writable(folder: Path) -> None:
+    """Fail before a long evaluation, not after it, when results cannot be written."""
+    probe = folder / ".write-probe"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise M2TD3Error(
+            f"cannot write evaluation results into {folder}: {error.strerror}"
+        ) from None
+
+
+def read_evaluation_summary(run: RunFolder) -> dict[str, Any]:
+    """The evaluation summary of a run, validated: ``last`` with finite numbers and ω."""
+    data = read_json(run.evaluation_summary, "evaluation summary (run `m2td3 evaluate` first)")
+    last = data.get("last") if isinstance(data, dict) else None
+    if not isinstance(last, dict):
+        raise M2TD3Error(
+            f"corrupt evaluation summary {run.evaluation_summary}: 'last' is missing; "
+            "run `m2td3 evaluate` again"
+        )
+    for name in ("worst", "average", "reference"):
+        value = last.get(name)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+            raise M2TD3Error(
+                f"corrupt evaluation summary {run.evaluation_summary}: {name!r} is not a number; "
+                "run `m2td3 evaluate` again"
+            )
+    omega = last.get("worst_omega")
+    if not isinstance(omega, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in omega
+    ):
+        raise M2TD3Error(
+            f"corrupt evaluation summary {run.evaluation_summary}: 'worst_omega' is not a vector"
+        )
+    return data

@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
+from m2td3.run_folder import RunFolder, run_name, write_json
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
-from m2td3.training.storage import write_json
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -55,18 +55,19 @@ class Job:
 
     @property
     def name(self) -> str:
-        return f"{self.scenario}__{self.algorithm}__s{self.seed}"
+        return run_name(self.scenario, self.algorithm, self.seed)
 
     def done(self, root: Path) -> bool:
-        folder = root / self.name
-        kind = "adversarial" if self.adversary_steps else "evaluation"
-        return (folder / kind / "summary.json").exists()
+        run = RunFolder(root / self.name)
+        summary = run.adversarial_summary if self.adversary_steps else run.evaluation_summary
+        return summary.exists()
 
     def commands(self, root: Path) -> list[list[str]]:
-        folder = root / self.name
-        if (folder / "summary.json").exists():
+        run = RunFolder(root / self.name)
+        folder = run.root
+        if run.finished():
             train: list[str] = []
-        elif (folder / "config.json").exists():
+        elif run.is_run():
             train = ["train", "--resume", str(folder)]
         else:
             train = [

@@ -13,14 +13,14 @@ import numpy as np
 
 from m2td3.evaluation.grid import GridEvaluation
 from m2td3.reporting.tables import RunRecord
+from m2td3.run_folder import ReportFolder, read_metrics
 from m2td3.scenarios import get_scenario
-from m2td3.training.logger import read_metrics
 
 
 def _by_scenario(records: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
     groups: dict[str, dict[str, list[RunRecord]]] = defaultdict(lambda: defaultdict(list))
     for record in records:
-        groups[record.scenario][record.algorithm].append(record)
+        groups[record.scenario][record.label].append(record)
     return groups
 
 
@@ -59,7 +59,7 @@ def learning_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
         fig.tight_layout()
-        paths.append(_save(fig, out_dir / f"learning_curves_{scenario}.png"))
+        paths.append(_save(fig, ReportFolder(out_dir).figure("learning_curves", scenario)))
     return paths
 
 
@@ -67,7 +67,7 @@ def _last_grids(group: list[RunRecord]) -> list[GridEvaluation]:
     grids = []
     for record in group:
         step = record.summary["last"]["step"]
-        grids.append(GridEvaluation.load(record.run_dir / "evaluation" / f"grid_{step:09d}"))
+        grids.append(GridEvaluation.load(record.run.grid(step)))
     return grids
 
 
@@ -129,7 +129,7 @@ def omega_landscapes(records: list[RunRecord], out_dir: Path) -> list[Path]:
             axs[0].legend(fontsize=8)
         fig.suptitle(f"{scenario}: return over Ω (last checkpoint)")
         fig.tight_layout()
-        paths.append(_save(fig, out_dir / f"omega_landscape_{scenario}.png"))
+        paths.append(_save(fig, ReportFolder(out_dir).figure("omega_landscape", scenario)))
     return paths
 
 
@@ -137,7 +137,9 @@ def candidate_traces(records: list[RunRecord], out_dir: Path) -> list[Path]:
     """ω̂_k and p_k over training for every run that has candidates (seed Fig. 7)."""
     paths = []
     for record in records:
-        logs = [r for r in read_metrics(record.run_dir, "train") if "candidate_omega" in r]
+        if not record.run.metrics.is_file():
+            continue  # the training log was deleted: no trace to draw
+        logs = [r for r in read_metrics(record.run, "train") if "candidate_omega" in r]
         if not logs:
             continue
         steps = np.array([r["step"] for r in logs])
@@ -159,8 +161,7 @@ def candidate_traces(records: list[RunRecord], out_dir: Path) -> list[Path]:
         axs[d].set_xlabel("environment steps")
         fig.suptitle(f"{record.scenario}, {record.algorithm}, seed {record.seed}: candidates")
         fig.tight_layout()
-        name = f"candidates_{record.scenario}_{record.algorithm}_s{record.seed}.png"
-        paths.append(_save(fig, out_dir / name))
+        paths.append(_save(fig, ReportFolder(out_dir).figure("candidates", record.run_dir.name)))
     return paths
 
 

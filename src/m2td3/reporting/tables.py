@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -13,66 +14,143 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.training.storage import read_json
+from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
+from m2td3.run_folder.files import read_json
+from m2td3.scenarios import get_scenario
 
 METRICS = ("worst", "average", "reference")
+#: Evaluation settings a table row states when they are not the protocol's (SPEC §5).
+PROTOCOL = {"points_per_dim": 10, "episodes": 30, "seed": 0}
 
 
 @dataclass
 class RunRecord:
     """What a report needs of one evaluated run."""
 
+    run: RunFolder
+    config: TrainConfig
+    summary: dict[str, Any]  # the evaluation (or adversarial) summary
+    label: str = ""  # the row it belongs to: algorithm plus whatever differs from the defaults
+
+    @property
+    def run_dir(self) -> Path:
+        return self.run.root
+
+    @property
+    def scenario(self) -> str:
+        return self.config.scenario
+
+    @property
+    def algorithm(self) -> str:
+        return self.config.algorithm
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
+
+
+@dataclass
+class LeftOut:
     run_dir: Path
-    scenario: str
-    algorithm: str
-    seed: int
-    summary: dict[str, Any]  # evaluation/summary.json
+    reason: str
 
 
-def _run_folders(paths: list[Path]) -> list[Path]:
-    folders = []
-    for path in paths:
-        path = Path(path)
-        if not path.exists():
-            raise M2TD3Error(f"no such run or folder: {path}")
-        folders += (
-            [path]
-            if (path / "config.json").exists()
-            else sorted(p for p in path.iterdir() if (p / "config.json").exists())
-        )
-    return folders
+def configuration_label(config: TrainConfig, evaluation: dict[str, Any] | None) -> str:
+    """The algorithm, then every way the run differs from its defaults: preset, hyperparameters
+    that differ from the preset's, a budget other than the scenario's, evaluation settings other
+    than the protocol's. Runs with the same label (and scenario) form one table row."""
+    default = TrainConfig.create(config.scenario, config.algorithm, preset=config.preset)
+    label = config.algorithm
+    if config.preset != "paper":
+        label += f" ({config.preset})"
+    changed = [
+        f"{name.removeprefix('hyperparameters.')}={_value(config, name)}"
+        for name in default.differences(config)
+        if name.startswith("hyperparameters.")
+    ]
+    if changed:
+        label += f" [{', '.join(changed)}]"
+    notes = []
+    if config.steps != get_scenario(config.scenario).budget_steps:
+        notes.append(f"{_steps(config.steps)} steps")
+    if config.protagonist:
+        notes.append(f"against {config.protagonist}")
+    if evaluation is not None:
+        settings = {k: evaluation.get(k) for k in PROTOCOL}
+        if settings != PROTOCOL:
+            notes.append(
+                f"eval {settings['points_per_dim']} pts × {settings['episodes']} ep, "
+                f"seed {settings['seed']}"
+            )
+    return label + (f", {', '.join(notes)}" if notes else "")
 
 
-def _records(paths: list[Path], kind: str) -> list[RunRecord]:
-    """Runs among ``paths`` whose ``kind/summary.json`` exists (kind: evaluation, adversarial)."""
-    records = []
-    for run in _run_folders(paths):
-        summary_path = run / kind / "summary.json"
-        if summary_path.exists():
+def _value(config: TrainConfig, name: str) -> str:
+    value = getattr(config.hyperparameters, name.removeprefix("hyperparameters."))
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def _steps(steps: int) -> str:
+    if steps % 1_000_000 == 0:
+        return f"{steps // 1_000_000}M"
+    return f"{steps // 1000}k" if steps % 1000 == 0 else f"{steps:,}"
+
+
+def collect(paths: list[Path], kind: str) -> tuple[list[RunRecord], list[LeftOut]]:
+    """Runs among ``paths`` with an evaluation (``kind="evaluation"``) or adversarial summary,
+    labelled by configuration; runs that cannot be reported are returned with the reason. Two
+    runs of one seed in one row are never averaged: the first (by path) is kept."""
+    records, left_out = [], []
+    for run in run_folders(paths):
+        summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
+        if not summary_path.exists():
+            continue
+        try:
+            config = read_config(run)
             summary = read_json(summary_path, f"{kind} summary")
-            records.append(
-                RunRecord(
-                    run, summary["scenario"], summary["algorithm"], int(summary["seed"]), summary
+            evaluation = summary.get("last") if kind == "evaluation" else None
+            _check_numbers(summary, kind, summary_path)
+            label = configuration_label(config, evaluation)
+        except M2TD3Error as error:
+            left_out.append(LeftOut(run.root, str(error)))
+            continue
+        records.append(RunRecord(run, config, summary, label))
+    seen: dict[tuple[str, str, int], Path] = {}
+    kept = []
+    for record in records:
+        key = (record.scenario, record.label, record.seed)
+        if key in seen:
+            left_out.append(
+                LeftOut(
+                    record.run_dir,
+                    f"a second run of seed {record.seed} in one row (kept {seen[key]})",
                 )
             )
-    return records
+            continue
+        seen[key] = record.run_dir
+        kept.append(record)
+    return kept, left_out
 
 
-def find_adversarial_runs(paths: list[Path]) -> list[RunRecord]:
-    """Runs among ``paths`` with an adversarial worst-case estimate (force setting)."""
-    return _records(paths, "adversarial")
+def _check_numbers(summary: Any, kind: str, path: Path) -> None:
+    block = summary.get("last") if isinstance(summary, dict) and kind == "evaluation" else summary
+    names = METRICS if kind == "evaluation" else ("reference", "worst")
+    if not isinstance(block, dict) or not all(
+        isinstance(block.get(m), int | float) and not isinstance(block.get(m), bool) for m in names
+    ):
+        raise M2TD3Error(f"corrupt {kind} summary {path}: {', '.join(names)} must be numbers")
 
 
 def _rows(
     records: list[RunRecord], metrics: tuple[str, ...], value: Callable[[RunRecord, str], float]
 ) -> list[dict[str, Any]]:
-    """One row per (scenario, algorithm): the number of seeds and mean ± s.e. of each metric."""
+    """One row per (scenario, configuration label): the number of seeds and mean ± s.e."""
     groups: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
     for record in records:
-        groups[(record.scenario, record.algorithm)].append(record)
+        groups[(record.scenario, record.label)].append(record)
     rows = []
-    for (scenario, algorithm), group in sorted(groups.items()):
-        row: dict[str, Any] = {"scenario": scenario, "algorithm": algorithm, "seeds": len(group)}
+    for (scenario, label), group in sorted(groups.items()):
+        row: dict[str, Any] = {"scenario": scenario, "algorithm": label, "seeds": len(group)}
         for metric in metrics:
             row[metric], row[f"{metric}_se"] = mean_and_standard_error(
                 [value(r, metric) for r in group]
@@ -100,7 +178,7 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
         ]
         for metric, label in (("reference", "reference"), ("worst", "worst-case")):
             values = [
-                f"{cells[m][metric]:.1f} ± {cells[m][metric + '_se']:.1f}" if m in cells else "–"
+                cell(cells[m][metric], cells[m][metric + "_se"]) if m in cells else "–"
                 for m in methods
             ]
             lines.append(f"| {label} | " + " | ".join(values) + " |")
@@ -108,22 +186,33 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def find_runs(paths: list[Path]) -> list[RunRecord]:
+def find_runs(paths: list[Path]) -> tuple[list[RunRecord], list[LeftOut]]:
     """Grid-evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
-    records = _records(paths, "evaluation")
-    if not records and not find_adversarial_runs(paths):
+    records, left_out = collect(paths, "evaluation")
+    adversarial, _ = collect(paths, "adversarial")
+    if not records and not adversarial:
         raise M2TD3Error(
             f"no evaluated run under {', '.join(map(str, paths))}; run `m2td3 evaluate` first"
         )
-    return records
+    return records, left_out
+
+
+def find_adversarial_runs(paths: list[Path]) -> tuple[list[RunRecord], list[LeftOut]]:
+    """Runs among ``paths`` with an adversarial worst-case estimate (force setting)."""
+    return collect(paths, "adversarial")
 
 
 def mean_and_standard_error(values: list[float]) -> tuple[float, float]:
-    """Mean and standard error (sample std / √n); the error is 0 for a single value."""
+    """Mean and standard error (sample std / √n); NaN for a single value (n ≥ 2 is needed)."""
     array = np.asarray(values, float)
     if array.size < 2:
-        return float(array.mean()), 0.0
+        return float(array.mean()), float("nan")
     return float(array.mean()), float(array.std(ddof=1) / np.sqrt(array.size))
+
+
+def cell(value: float, se: float) -> str:
+    """``mean ± s.e.``, or the value alone when there is one seed (no standard error)."""
+    return f"{value:.1f}" if math.isnan(se) else f"{value:.1f} ± {se:.1f}"
 
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
@@ -137,7 +226,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for row in rows:
-        cells = [f"{row[m]:.1f} ± {row[f'{m}_se']:.1f}" for m in METRICS]
+        cells = [cell(row[m], row[f"{m}_se"]) for m in METRICS]
         lines.append(
             f"| {row['scenario']} | {row['algorithm']} | {row['seeds']} | "
             + " | ".join(cells)

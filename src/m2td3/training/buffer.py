@@ -55,13 +55,14 @@ class ReplayBuffer:
     def save(self, file: BinaryIO) -> None:
         np.savez(file, rows=self.rows[: self.size], cursor=np.int64(self.cursor))
 
-    def load(self, path) -> None:
-        with np.load(path, allow_pickle=False) as data:
-            rows = data["rows"]
-            if rows.shape[1] != self.rows.shape[1] or len(rows) > self.capacity:
-                raise ValueError(
-                    f"buffer rows have shape {rows.shape}, expected width "
-                    f"{self.rows.shape[1]} and at most {self.capacity} rows"
-                )
-            self.rows[: len(rows)] = rows
-            self.size, self.cursor = len(rows), int(data["cursor"])
+    def restore(self, rows: np.ndarray, cursor: np.ndarray) -> None:
+        """Refill from the arrays :meth:`save` wrote (read with run_folder.files.load_npz)."""
+        if rows.ndim != 2 or rows.shape[1] != self.rows.shape[1] or len(rows) > self.capacity:
+            raise ValueError(
+                f"buffer rows have shape {rows.shape}, expected width "
+                f"{self.rows.shape[1]} and at most {self.capacity} rows"
+            )
+        if cursor.shape != () or not 0 <= int(cursor) < max(self.capacity, 1):
+            raise ValueError(f"buffer cursor {cursor} outside [0, {self.capacity})")
+        self.rows[: len(rows)] = rows
+        self.size, self.cursor = len(rows), int(cursor)

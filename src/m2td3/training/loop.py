@@ -1,59 +1,56 @@
 """The one off-policy training loop (seed Alg. 2) shared by every algorithm.
 
-The loop owns the environment, the replay buffer, the host RNG, checkpoints and logs; the
-algorithm is only its pure functions (``act``, ``update``, ``begin_episode``, ``episode_omega``).
+The loop owns the environments, the replay buffers, the host RNGs, checkpoints and logs; the
+algorithm is only its pure functions (``act``, ``update``, ``on_episode_start``,
+``episode_omega``). One seed and K seeds in lockstep run the same loop: the difference (plain or
+``vmap``-ped calls over stacked states) lives behind the small :class:`Learners` interface.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import math
-import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from m2td3.algorithms import ON_POLICY, Algorithm, EnvSpec, LearnerState, make_algorithm
-from m2td3.algorithms.learner import identity
+from m2td3.algorithms import ON_POLICY, Algorithm, LearnerState, make_algorithm
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import get_scenario
-from m2td3.scenarios.env import UncertainEnv
-from m2td3.training.buffer import ReplayBuffer
-from m2td3.training.config import TrainConfig
-from m2td3.training.logger import RunLogger
-from m2td3.training.storage import (
-    atomic_write,
-    load_pytree,
-    read_json,
-    save_pytree,
-    write_json,
+from m2td3.run_folder import (
+    RunFolder,
+    RunLogger,
+    TrainConfig,
+    default_run_dir,
+    env_spec,
+    exclusive,
+    load_actor_params,
+    load_state,
+    read_config,
+    save_state,
 )
+from m2td3.run_folder.files import all_finite
+from m2td3.scenarios import get_scenario
+from m2td3.training.buffer import ReplayBuffer
+from m2td3.training.common import (
+    TrainResult,
+    episode_seed,
+    finished_result,
+    last_finite_checkpoint,
+    open_run,
+    save_checkpoint,
+    stop_if_not_finite,
+    write_summary,
+)
+from m2td3.training.progress import Progress
 
 #: T_last before the first episode ends (Alg. 4 line 12; seed Appendix A).
 FIRST_EPISODE_LENGTH = 1000
-
-
-def env_spec(env: gym.Env) -> EnvSpec:
-    base: UncertainEnv = env.unwrapped
-    space = env.action_space
-    if not (np.all(space.high == space.high.flat[0]) and np.all(space.low == -space.high)):
-        raise M2TD3Error("the action space must be a symmetric box with one bound for every entry")
-    omega = base.uncertainty_set
-    return EnvSpec(
-        obs_dim=int(np.prod(env.observation_space.shape)),
-        action_dim=int(np.prod(space.shape)),
-        max_action=float(space.high.flat[0]),
-        omega_low=omega.low,
-        omega_high=omega.high,
-        omega_reference=omega.reference,
-    )
 
 
 def build(config: TrainConfig) -> tuple[gym.Env, Algorithm]:
@@ -62,16 +59,6 @@ def build(config: TrainConfig) -> tuple[gym.Env, Algorithm]:
         config.algorithm, env_spec(env), config.hyperparameters, config.steps
     )
     return env, algorithm
-
-
-def default_run_dir(config: TrainConfig, root: Path = Path("runs")) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path(root) / f"{config.scenario}__{config.algorithm}__s{config.seed}__{stamp}"
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """Each episode's env reset seed, derived so a resumed run needs no env RNG state."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
 @dataclass
@@ -85,105 +72,284 @@ class LoopState:
     wall_seconds: float = 0.0
 
 
-@dataclass
-class TrainResult:
-    run_dir: Path
-    state: LearnerState
-    algorithm: Algorithm
-    steps: int
-    episodes: int
-    steps_per_second: float
-    episode_returns: list[float]
+# -- the learner states of one seed or of K seeds ------------------------------------------------
+class Learners(Protocol):
+    """The learner state(s) the loop drives, seen per seed k."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """μ_θ for every seed: obs (K, obs_dim) -> actions (K, action_dim)."""
+
+    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
+        """One update of every seed: rows (K, batch, width), T_last per seed (K,)."""
+
+    def state(self, k: int) -> LearnerState: ...
+    def set_state(self, k: int, state: LearnerState) -> None: ...
+    def metrics(self, k: int) -> dict[str, Any] | None:
+        """Seed k's metrics of the last update (host values), None before the first."""
 
 
-class RunFiles:
-    """The layout of a run folder (DESIGN.md)."""
+class OneSeed:
+    def __init__(self, algorithm: Algorithm, state: LearnerState):
+        self.algorithm, self.current = algorithm, state
+        self.last: dict[str, jax.Array] | None = None
 
-    def __init__(self, run_dir: Path):
-        self.root = Path(run_dir)
-        self.config = self.root / "config.json"
-        self.checkpoints = self.root / "checkpoints"
-        self.latest_state = self.checkpoints / "state_latest.json"
-        self.summary = self.root / "summary.json"
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self.algorithm.act(self.current.nets.actor, obs))
 
-    def policy(self, step: int) -> Path:
-        return self.checkpoints / f"policy_{step:09d}.msgpack"
+    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
+        self.current, self.last = self.algorithm.update(
+            self.current, rows[0], np.int32(step), lengths[0]
+        )
 
-    def adversary(self, step: int) -> Path:
-        return self.checkpoints / f"adversary_{step:09d}.msgpack"
+    def state(self, k: int) -> LearnerState:
+        return self.current
 
-    def policy_steps(self) -> list[int]:
-        return sorted(int(p.stem.split("_")[1]) for p in self.checkpoints.glob("policy_*.msgpack"))
+    def set_state(self, k: int, state: LearnerState) -> None:
+        self.current = state
 
-    def state_dir(self, step: int) -> Path:
-        return self.checkpoints / f"state_{step:09d}"
-
-
-def save_state(files: RunFiles, state: Any, loop: Any, buffer: ReplayBuffer | None = None) -> None:
-    """Write a full training state into its own folder, then point ``state_latest.json`` at it
-    (one atomic rename), then remove older state folders: a kill at any moment leaves one
-    complete state to resume from. ``loop`` is a dataclass of host-side progress."""
-    folder = files.state_dir(loop.step)
-    folder.mkdir(parents=True, exist_ok=True)
-    save_pytree(folder / "learner.msgpack", state)
-    if buffer is not None:
-        atomic_write(folder / "buffer.npz", buffer.save)
-    write_json(folder / "loop.json", dataclasses.asdict(loop))
-    write_json(files.latest_state, {"step": loop.step, "folder": folder.name})
-    for old in files.checkpoints.glob("state_*"):
-        if old.is_dir() and old != folder:
-            shutil.rmtree(old, ignore_errors=True)
+    def metrics(self, k: int) -> dict[str, Any] | None:
+        return None if self.last is None else jax.device_get(self.last)
 
 
-def _load_state(
-    files: RunFiles, algorithm: Algorithm, buffer: ReplayBuffer, template: LearnerState
-):
-    pointer = read_json(files.latest_state, "training state pointer (nothing to resume)")
-    folder = files.checkpoints / pointer["folder"]
-    state = load_pytree(folder / "learner.msgpack", template, "learner state")
-    try:
-        buffer.load(folder / "buffer.npz")
-    except (FileNotFoundError, ValueError, KeyError, OSError) as error:
-        raise M2TD3Error(f"corrupt or missing replay buffer in {folder}: {error}") from None
-    loop = LoopState(**read_json(folder / "loop.json", "loop state"))
-    return state, loop
+class SeedBatch:
+    """K seeds' states stacked on a leading axis; one vmapped act and update for all."""
+
+    def __init__(self, algorithm: Algorithm, states: list[LearnerState]):
+        self.stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        self._act = jax.jit(jax.vmap(algorithm.act))
+        self._update = jax.jit(
+            jax.vmap(algorithm.update, in_axes=(0, 0, None, 0)), donate_argnums=0
+        )
+        self.last: dict[str, jax.Array] | None = None
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self._act(self.stacked.nets.actor, obs[:, None]))[:, 0]
+
+    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
+        self.stacked, self.last = self._update(self.stacked, rows, np.int32(step), lengths)
+
+    def state(self, k: int) -> LearnerState:
+        return jax.tree.map(lambda x: x[k], self.stacked)
+
+    def set_state(self, k: int, state: LearnerState) -> None:
+        self.stacked = jax.tree.map(lambda all_, one: all_.at[k].set(one), self.stacked, state)
+
+    def metrics(self, k: int) -> dict[str, Any] | None:
+        if self.last is None:
+            return None
+        return {name: value[k] for name, value in jax.device_get(self.last).items()}
 
 
-def _check_finite(metrics: dict[str, Any], step: int, files: RunFiles) -> None:
-    for name in ("critic_loss", "actor_loss"):
-        value = float(metrics[name])
-        if not math.isfinite(value):
-            raise M2TD3Error(
-                f"{name} is {value} at step {step}; stopped. The last good checkpoint is kept in "
-                f"{files.checkpoints}"
+# -- one seed's share of the loop ----------------------------------------------------------------
+class SeedRun:
+    """One seed's environment, replay buffer, host RNG, progress, checkpoints and logs."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        run: RunFolder,
+        algorithm: Algorithm,
+        env: gym.Env,
+        resume: bool,
+        stop_after: int | None,
+        progress: bool,
+    ):
+        self.config, self.run, self.algorithm, self.env = config, run, algorithm, env
+        self.hp = hp = config.hyperparameters
+        self.buffer = ReplayBuffer(min(hp.buffer_size, config.steps), algorithm.spec)
+        state = algorithm.init(jax.random.PRNGKey(config.seed))
+        if config.protagonist:  # td3-attack: the attacked policy, frozen
+            state = state.replace(nets=state.nets.replace(actor=protagonist(config, algorithm)))
+        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
+        self.loop = LoopState()
+        if resume:
+            saved = load_state(run, state, LoopState, self.buffer)
+            if saved is not None:  # else: killed before the first state save
+                state, self.loop = saved
+                self.rng.bit_generator.state = self.loop.rng_state
+        self.initial_state = state
+        self.logger = RunLogger(run, resume_step=self.loop.step if resume else None)
+        self.end = config.steps if stop_after is None else min(stop_after, config.steps)
+        self.bar = Progress(config, self.loop.step) if progress else None
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.returns: list[float] = []
+        self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
+        self.started = self.session_start = time.perf_counter()
+        self.started_step = self.loop.step
+        self.window_time, self.window_step = self.started, self.loop.step
+        self.in_episode = self.done = False
+        self.obs: np.ndarray | None = None
+        self.omega: np.ndarray | None = None
+        self.episode_return, self.episode_length = 0.0, 0
+
+    def learns_at(self, t: int) -> bool:
+        """Whether step t learns: always (paper), or only after T_rand (official code, D1)."""
+        return self.hp.learn_during_warmup or t > self.hp.start_steps
+
+    def start_episode(self, state: LearnerState) -> LearnerState:
+        """Alg. 2 lines 8-9 and 16-17: ω ~ α_t, s ~ p⁰_ω (and the method's episode-start
+        work, e.g. the official refresh, which D1 skips during the warm-up)."""
+        first_step = self.loop.step + 1
+        if self.algorithm.on_episode_start is not None and self.learns_at(first_step):
+            state = self.algorithm.on_episode_start(state)
+        omega = self.algorithm.episode_omega(state, self.rng, first_step)
+        options = None if omega is None else {"omega": omega}
+        seed = episode_seed(self.config.seed, self.loop.episode)
+        self.obs, _ = self.env.reset(seed=seed, options=options)
+        self.omega = self.env.unwrapped.omega
+        self.episode_return, self.episode_length = 0.0, 0
+        self.in_episode, self.done = True, False
+        return state
+
+    def behaviour_action(self, t: int, mean: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 10: (the action sent to the env, the action stored in the buffer)."""
+        if t <= self.hp.start_steps:  # uniform actions during warm-up
+            action = self.rng.uniform(self.low, self.high)
+            return action, action
+        std = self.hp.action_noise * self.algorithm.spec.max_action
+        drawn = mean + self.rng.normal(0.0, std, size=mean.shape)
+        sent = np.clip(drawn, self.low, self.high)
+        return sent, (sent if self.hp.store_clipped_action else drawn)  # official code: D7
+
+    def step(self, t: int, sent: np.ndarray, stored: np.ndarray) -> None:
+        """Interact and store (Alg. 2 lines 12-14)."""
+        next_obs, reward, terminated, truncated, _ = self.env.step(sent.astype(np.float32))
+        stored_terminal = terminated or (truncated and self.hp.timeout_is_terminal)
+        self.buffer.add(self.obs, stored, reward, next_obs, float(stored_terminal), self.omega)
+        self.obs = next_obs
+        self.episode_return += float(reward)
+        self.episode_length += 1
+        self.loop.step = t
+        self.done = terminated or truncated
+
+    def set_step_omega(self, omega: np.ndarray) -> None:
+        """RARL: the adversary's ω for this step."""
+        self.omega = omega
+        self.env.unwrapped.set_omega(omega)
+
+    def sample(self, t: int) -> np.ndarray | None:
+        if not self.learns_at(t):
+            return None
+        if self.buffer.size < self.hp.batch_size:  # Alg. 2: learning starts with a mini-batch
+            return None
+        return self.buffer.sample(self.rng, self.hp.batch_size)
+
+    def checkpoint_due(self, t: int) -> bool:
+        return t % self.config.checkpoint_interval == 0 or t == self.config.steps
+
+    def save_checkpoint(self, t: int, state: LearnerState) -> None:
+        save_checkpoint(
+            self.run, self.run.policy(t), self.algorithm.actor_params(state), t, "policy"
+        )
+        if self.algorithm.adversary_params is not None:
+            params = self.algorithm.adversary_params(state)
+            save_checkpoint(self.run, self.run.adversary(t), params, t, "adversary")
+
+    def log_due(self, t: int) -> bool:
+        return t % self.config.log_interval == 0
+
+    def log_training(self, t: int, metrics: dict[str, Any]) -> None:
+        stop_if_not_finite(metrics, t, self.run)
+        now = time.perf_counter()
+        metrics = {
+            **metrics,
+            "steps_per_second": (t - self.window_step) / max(now - self.window_time, 1e-9),
+        }
+        self.window_time, self.window_step = now, t
+        self.logger.log("train", t, metrics)
+        if self.bar:
+            self.bar.update(
+                t, metrics["steps_per_second"], self.returns[-1] if self.returns else None
             )
 
+    def end_episode(self, t: int) -> None:
+        self.loop.episode += 1
+        self.loop.last_episode_length = self.episode_length
+        self.returns.append(self.episode_return)
+        record = {"return": self.episode_return, "length": self.episode_length, "omega": self.omega}
+        self.logger.log("episode", t, record)
+        self.in_episode = False
 
-def _load_protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
-    """The flat actor vector of the checkpoint named by ``config.protagonist`` (RUN_DIR@STEP)."""
-    from m2td3.algorithms.learner import Parts
+    def state_save_due(self, t: int) -> bool:
+        """At the end, and at the first episode end after every ``state_interval`` steps."""
+        return t >= self.config.steps or (self.done and t >= self.next_state_save)
 
-    run_dir, _, step = config.protagonist.rpartition("@")
-    parts = Parts(algorithm.spec, config.hyperparameters, config.steps, use_omega=False)
-    template = parts.actor_flat.unravel(jnp.zeros(parts.actor_flat.size))
-    params = load_pytree(RunFiles(Path(run_dir)).policy(int(step)), template, "policy checkpoint")
-    return parts.actor_flat.ravel(params)
-
-
-def _open_run(files: RunFiles, config: TrainConfig, resume: bool) -> None:
-    """Check a resume against the saved config, or create the folder of a new run."""
-    if resume:
-        saved = TrainConfig.from_json(read_json(files.config, "run config"))
-        differing = saved.differences(config)
-        if differing:
+    def save_state(self, t: int, state: LearnerState) -> None:
+        if not all_finite(state.nets):
             raise M2TD3Error(
-                f"refusing to resume {files.root}: the config differs in {', '.join(differing)}"
+                f"the learner's parameters are non-finite at step {t}; stopped without saving "
+                f"({last_finite_checkpoint(self.run)})"
             )
-    else:
-        if files.config.exists():
-            raise M2TD3Error(f"{files.root} already holds a run; use --resume or another folder")
-        files.root.mkdir(parents=True, exist_ok=True)
-        write_json(files.config, config.to_json())
+        self.loop.rng_state = self.rng.bit_generator.state
+        self.loop.wall_seconds += time.perf_counter() - self.started
+        self.started = time.perf_counter()
+        save_state(self.run, state, self.loop, self.buffer, flush_logs=self.logger.flush)
+        self.next_state_save = (t // self.config.state_interval + 1) * self.config.state_interval
+
+    def close(self) -> None:
+        self.logger.close()
+        if self.bar:
+            self.bar.close()
+        self.env.close()
+
+    def result(self, state: LearnerState) -> TrainResult:
+        loop = self.loop
+        if loop.step >= self.config.steps and not self.run.finished():
+            write_summary(
+                self.run, steps=loop.step, episodes=loop.episode, wall_seconds=loop.wall_seconds
+            )
+        rate = (loop.step - self.started_step) / max(time.perf_counter() - self.session_start, 1e-9)
+        return TrainResult(
+            self.run.root, state, self.algorithm, loop.step, loop.episode, rate, self.returns
+        )
+
+
+def protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
+    """The flat actor vector of the checkpoint named by ``config.protagonist`` (RUN_DIR@STEP),
+    which must be an existing run folder and one of its checkpoints."""
+    run_dir, sep, step = config.protagonist.rpartition("@")
+    if not sep or not step.isdigit() or not RunFolder(Path(run_dir)).is_run():
+        raise M2TD3Error(
+            f"protagonist {config.protagonist!r} must be RUN_DIR@STEP naming an existing run "
+            "folder and one of its checkpoints"
+        )
+    run = RunFolder(Path(run_dir))
+    (found,) = run.resolve_checkpoints(int(step))
+    template = algorithm.actor_template()
+    params = load_actor_params(run, found, template, "protagonist checkpoint")
+    return algorithm.ravel_actor(params)
+
+
+# -- the loop -------------------------------------------------------------------------------------
+def _drive(runs: list[SeedRun], learners: Learners) -> None:
+    """Alg. 2 over the seeds in lockstep: act, step, update, then each seed's bookkeeping."""
+    t, end = runs[0].loop.step, runs[0].end
+    hp = runs[0].hp
+    step_omega = runs[0].algorithm.step_omega
+    while t < end:
+        for k, run in enumerate(runs):
+            if not run.in_episode:
+                learners.set_state(k, run.start_episode(learners.state(k)))
+        t += 1
+        means = learners.act(np.stack([run.obs for run in runs])) if t > hp.start_steps else None
+        for k, run in enumerate(runs):
+            sent, stored = run.behaviour_action(t, None if means is None else means[k])
+            if step_omega is not None:  # RARL: the adversary picks this step's ω
+                run.set_step_omega(step_omega(learners.state(k), run.obs, run.rng, t))
+            run.step(t, sent, stored)
+        rows = [run.sample(t) for run in runs]
+        if rows[0] is not None:  # Alg. 2 lines 21-27
+            lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
+            learners.update(np.stack(rows), t, lengths)
+        for k, run in enumerate(runs):
+            if run.checkpoint_due(t):
+                run.save_checkpoint(t, learners.state(k))
+            if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
+                run.log_training(t, metrics)
+            if run.done:
+                run.end_episode(t)
+            if run.state_save_due(t):
+                run.save_state(t, learners.state(k))
 
 
 def train(
@@ -194,30 +360,36 @@ def train(
     progress: bool = False,
     stop_after: int | None = None,
 ) -> TrainResult:
-    """Train (or resume) one run; returns the final learner state.
+    """Train (or resume) one run; returns the final learner state. A finished run's resume
+    changes nothing.
 
     ``stop_after`` ends the loop early at that step without finishing the run (used to
     simulate interruptions); the run stays resumable.
     """
-    files = RunFiles(run_dir or default_run_dir(config))
-    _open_run(files, config, resume)
-    if config.algorithm in ON_POLICY:
-        from m2td3.training.onpolicy import train_rarl_trpo
+    run = RunFolder(run_dir or default_run_dir(config.scenario, config.algorithm, config.seed))
+    with exclusive(run.lock_file, "run folder"):
+        finished = open_run(run, config, resume)
+        if finished and config.algorithm in ON_POLICY:
+            return finished_result(run, None, None)
+        if finished:
+            env, algorithm = build(config)
+            env.close()
+            saved = load_state(run, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
+            return finished_result(run, None if saved is None else saved[0], algorithm)
+        if config.algorithm in ON_POLICY:
+            from m2td3.training.onpolicy import train_rarl_trpo
 
-        env = gym.make(get_scenario(config.scenario).gym_id)
-        return train_rarl_trpo(
-            config,
-            files,
-            env,
-            env_spec(env),
-            resume=resume,
-            progress=progress,
-            stop_after=stop_after,
-        )
-    env, algorithm = build(config)
-    run = SeedRun(config, files, algorithm, env, resume, stop_after, progress)
-    state = _drive([run], algorithm)
-    return run.result(state)
+            return train_rarl_trpo(
+                config, run, resume=resume, progress=progress, stop_after=stop_after
+            )
+        env, algorithm = build(config)
+        seed_run = SeedRun(config, run, algorithm, env, resume, stop_after, progress)
+        learners = OneSeed(algorithm, seed_run.initial_state)
+        try:
+            _drive([seed_run], learners)
+        finally:
+            seed_run.close()
+        return seed_run.result(learners.state(0))
 
 
 def train_seeds(
@@ -226,274 +398,34 @@ def train_seeds(
     """Train K independent seeds in one process: their K environments step together and
     their learner updates run as one ``vmap``-ped call (on a GPU, K seeds cost little more than
     one). Each seed's run folder is the one it would get if trained alone; resume a seed with
-    ``train(..., resume=True)`` on its folder."""
+    ``train(..., resume=True)`` on its folder. Every folder is checked before any is created."""
     if len(seeds) != len(run_dirs) or len(set(seeds)) != len(seeds):
         raise M2TD3Error("give one run folder per seed, and distinct seeds")
     if config.algorithm in ON_POLICY:
         raise M2TD3Error(f"{config.algorithm} is on-policy; train its seeds one at a time")
-    runs, algorithm = [], None
-    for seed, run_dir in zip(seeds, run_dirs):
-        seed_config = dataclasses.replace(config, seed=int(seed))
-        files = RunFiles(run_dir)
-        _open_run(files, seed_config, resume=False)
-        env, algorithm = build(seed_config)
-        runs.append(SeedRun(seed_config, files, algorithm, env, False, None, progress=False))
-    states = _drive(runs, algorithm, batched=True)
-    return [run.result(jax.tree.map(lambda x, k=k: x[k], states)) for k, run in enumerate(runs)]
+    from m2td3.training.common import check_new_run_folder
+
+    folders = [RunFolder(d) for d in run_dirs]
+    for folder in folders:
+        check_new_run_folder(folder)
+    with contextlib.ExitStack() as locks:
+        for folder in folders:
+            locks.enter_context(exclusive(folder.lock_file, "run folder"))
+        runs, algorithm = [], None
+        for seed, folder in zip(seeds, folders):
+            seed_config = dataclasses.replace(config, seed=int(seed))
+            open_run(folder, seed_config, resume=False)
+            env, algorithm = build(seed_config)
+            runs.append(SeedRun(seed_config, folder, algorithm, env, False, None, progress=False))
+        learners = SeedBatch(algorithm, [run.initial_state for run in runs])
+        try:
+            _drive(runs, learners)
+        finally:
+            for run in runs:
+                run.close()
+        return [run.result(learners.state(k)) for k, run in enumerate(runs)]
 
 
-class SeedRun:
-    """One seed's share of the loop: its environment, replay buffer, host RNG, progress,
-    checkpoints and logs. The driver (:func:`_drive`) owns the learner state and the calls."""
-
-    def __init__(
-        self,
-        config: TrainConfig,
-        files: RunFiles,
-        algorithm: Algorithm,
-        env: gym.Env,
-        resume: bool,
-        stop_after: int | None,
-        progress: bool,
-    ):
-        self.config, self.files, self.algorithm, self.env = config, files, algorithm, env
-        self.hp = hp = config.hyperparameters
-        self.buffer = ReplayBuffer(min(hp.buffer_size, config.steps), algorithm.spec)
-        state = algorithm.init(jax.random.PRNGKey(config.seed))
-        if config.protagonist:  # td3-attack: the attacked policy, frozen
-            state = state.replace(
-                nets=state.nets.replace(actor=_load_protagonist(config, algorithm))
-            )
-        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
-        self.loop = LoopState()
-        if resume and files.latest_state.exists():  # else: killed before the first state save
-            state, self.loop = _load_state(files, algorithm, self.buffer, state)
-            self.rng.bit_generator.state = self.loop.rng_state
-        self.initial_state = state
-        self.logger = RunLogger(files.root, resume_step=self.loop.step if resume else None)
-        self.end = config.steps if stop_after is None else min(stop_after, config.steps)
-        self.bar = _Progress(config, self.loop.step) if progress else None
-        self.low, self.high = env.action_space.low, env.action_space.high
-        self.returns: list[float] = []
-        self.metrics: Any = None  # this seed's metrics of the last update (device arrays)
-        self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
-        self.started = self.session_start = time.perf_counter()
-        self.started_step = self.loop.step
-        self.window_time, self.window_step = self.started, self.loop.step
-        self.in_episode = self.done = False
-        self.obs: np.ndarray | None = None
-        self.omega: np.ndarray | None = None
-        self.episode_return, self.episode_length = 0.0, 0
-
-    def start_episode(self, state: LearnerState) -> LearnerState:
-        """Alg. 2 lines 8-9 and 16-17: ω ~ α_t, s ~ p⁰_ω."""
-        first_step = self.loop.step + 1
-        if self.learns_at(first_step):  # official code (D1): no refresh during the warm-up
-            state = self.algorithm.begin_episode(state)
-        omega = self.algorithm.episode_omega(state, self.rng, first_step)
-        options = None if omega is None else {"omega": omega}
-        seed = episode_seed(self.config.seed, self.loop.episode)
-        self.obs, _ = self.env.reset(seed=seed, options=options)
-        self.omega = self.env.unwrapped.omega
-        self.episode_return, self.episode_length = 0.0, 0
-        self.in_episode, self.done = True, False
-        return state
-
-    def step(self, t: int, mean: np.ndarray | None, state: Any) -> None:
-        """Act (eq. 10), interact, store (Alg. 2 lines 12-14). ``state()`` gives this seed's
-        learner state, only needed when the adversary picks ω every step."""
-        hp = self.hp
-        stored_action = None
-        if t <= hp.start_steps:  # uniform actions during warm-up
-            action = self.rng.uniform(self.low, self.high)
-        else:
-            noise = self.rng.normal(
-                0.0, hp.action_noise * self.algorithm.spec.max_action, size=mean.shape
-            )
-            action = np.clip(mean + noise, self.low, self.high)
-            if not hp.store_clipped_action:  # official code (D7): store μ(s) + noise as drawn
-                stored_action = mean + noise
-        if self.algorithm.step_omega is not None:  # RARL: the adversary picks this step's ω
-            self.omega = self.algorithm.step_omega(state(), self.obs, self.rng, t)
-            self.env.unwrapped.set_omega(self.omega)
-        next_obs, reward, terminated, truncated, _ = self.env.step(action.astype(np.float32))
-        stored_terminal = terminated or (truncated and hp.timeout_is_terminal)
-        stored_action = action if stored_action is None else stored_action
-        self.buffer.add(
-            self.obs, stored_action, reward, next_obs, float(stored_terminal), self.omega
-        )
-        self.obs = next_obs
-        self.episode_return += float(reward)
-        self.episode_length += 1
-        self.loop.step = t
-        self.done = terminated or truncated
-
-    def learns_at(self, t: int) -> bool:
-        """Whether step t learns: always (paper), or only after T_rand (official code, D1)."""
-        return self.hp.learn_during_warmup or t > self.hp.start_steps
-
-    def sample(self, t: int) -> np.ndarray | None:
-        if not self.learns_at(t):
-            return None
-        if self.buffer.size < self.hp.batch_size:  # Alg. 2: learning starts with a mini-batch
-            return None
-        return self.buffer.sample(self.rng, self.hp.batch_size)
-
-    def after_step(self, t: int, state: Any) -> None:
-        """Checkpoints and logs of step t; then the episode's end and the full state."""
-        config = self.config
-        if t % config.checkpoint_interval == 0 or t == config.steps:
-            current = state()
-            save_pytree(self.files.policy(t), self.algorithm.actor_params(current))
-            if self.algorithm.adversary_params is not None:
-                save_pytree(self.files.adversary(t), self.algorithm.adversary_params(current))
-        if t % config.log_interval == 0 and self.metrics is not None:
-            now = time.perf_counter()
-            values = self.metrics()
-            _check_finite(values, t, self.files)
-            values["steps_per_second"] = (t - self.window_step) / max(now - self.window_time, 1e-9)
-            self.window_time, self.window_step = now, t
-            self.logger.log("train", t, values)
-            if self.bar:
-                last = self.returns[-1] if self.returns else None
-                self.bar.update(t, values["steps_per_second"], last)
-        if self.done:
-            self.loop.episode += 1
-            self.loop.last_episode_length = self.episode_length
-            self.returns.append(self.episode_return)
-            self.logger.log(
-                "episode",
-                t,
-                {"return": self.episode_return, "length": self.episode_length, "omega": self.omega},
-            )
-            self.in_episode = False
-        finished = t >= config.steps
-        if finished or (self.done and t >= self.next_state_save):
-            if self.metrics is not None:
-                _check_finite(self.metrics(), t, self.files)
-            self.loop.rng_state = self.rng.bit_generator.state
-            self.loop.wall_seconds += time.perf_counter() - self.started
-            self.started = time.perf_counter()
-            save_state(self.files, state(), self.loop, self.buffer)
-            self.logger.flush()
-            self.next_state_save = (t // config.state_interval + 1) * config.state_interval
-
-    def close(self) -> None:
-        self.logger.close()
-        if self.bar:
-            self.bar.close()
-        self.env.close()
-
-    def result(self, state: LearnerState) -> TrainResult:
-        loop = self.loop
-        rate = (loop.step - self.started_step) / max(time.perf_counter() - self.session_start, 1e-9)
-        if loop.step >= self.config.steps:
-            write_json(
-                self.files.summary,
-                {
-                    "steps": loop.step,
-                    "episodes": loop.episode,
-                    "wall_seconds": loop.wall_seconds,
-                    "last_episode_returns": self.returns[-10:],
-                },
-            )
-        return TrainResult(
-            self.files.root, state, self.algorithm, loop.step, loop.episode, rate, self.returns
-        )
-
-
-def _drive(runs: list[SeedRun], algorithm: Algorithm, batched: bool = False) -> Any:
-    """The loop (Alg. 2) over one seed, or over K seeds in lockstep with batched calls."""
-    if batched:
-        states = jax.tree.map(lambda *xs: jnp.stack(xs), *[r.initial_state for r in runs])
-        act = jax.jit(jax.vmap(algorithm.act))
-        update = jax.jit(jax.vmap(algorithm.update, in_axes=(0, 0, None, 0)), donate_argnums=0)
-    else:
-        states, act, update = runs[0].initial_state, algorithm.act, algorithm.update
-    box: dict[str, Any] = {"states": states}
-
-    def seed_state(k: int) -> Callable[[], Any]:
-        if not batched:
-            return lambda: box["states"]
-        return lambda: jax.tree.map(lambda x: x[k], box["states"])
-
-    def seed_metrics(metrics: dict[str, Any], k: int) -> Callable[[], dict[str, Any]]:
-        if not batched:
-            return lambda: jax.device_get(metrics)
-        return lambda: {name: value[k] for name, value in jax.device_get(metrics).items()}
-
-    t, end = runs[0].loop.step, runs[0].end
-    start_steps = algorithm.hp.start_steps
-    try:
-        while t < end:
-            for k, run in enumerate(runs):
-                if not run.in_episode:
-                    state = run.start_episode(seed_state(k)())
-                    if algorithm.begin_episode is not identity:  # e.g. the official refresh
-                        box["states"] = _put(box["states"], k, state, batched)
-            t += 1
-            means = None
-            if t > start_steps:
-                obs = np.stack([run.obs for run in runs])
-                if batched:
-                    means = np.asarray(act(box["states"].nets.actor, obs[:, None]))[:, 0]
-                else:
-                    means = np.asarray(act(box["states"].nets.actor, obs))
-            for k, run in enumerate(runs):
-                run.step(t, None if means is None else means[k], seed_state(k))
-            rows = [run.sample(t) for run in runs]
-            if rows[0] is not None:  # Alg. 2 lines 21-27
-                lengths = np.array([r.loop.last_episode_length for r in runs], np.int32)
-                if batched:
-                    box["states"], metrics = update(
-                        box["states"], np.stack(rows), np.int32(t), lengths
-                    )
-                else:
-                    box["states"], metrics = update(box["states"], rows[0], np.int32(t), lengths[0])
-                for k, run in enumerate(runs):
-                    run.metrics = seed_metrics(metrics, k)
-            for k, run in enumerate(runs):
-                run.after_step(t, seed_state(k))
-    finally:
-        for run in runs:
-            run.close()
-    return box["states"]
-
-
-def _put(states: Any, k: int, state: Any, batched: bool) -> Any:
-    if not batched:
-        return state
-    return jax.tree.map(lambda stacked, one: stacked.at[k].set(one), states, state)
-
-
-class _Progress:
-    """A rich progress bar with env-steps/s and the latest episode return."""
-
-    def __init__(self, config: TrainConfig, completed: int):
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        self.progress = Progress(
-            TextColumn(f"{config.algorithm} on {config.scenario} (seed {config.seed})"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TextColumn("{task.fields[ret]}"),
-            TimeRemainingColumn(),
-        )
-        self.task = self.progress.add_task(
-            "train", total=config.steps, completed=completed, rate="", ret=""
-        )
-        self.progress.start()
-
-    def update(self, step: int, rate: float, last_return: float | None) -> None:
-        ret = "" if last_return is None else f"return {last_return:.1f}"
-        self.progress.update(self.task, completed=step, rate=f"{rate:.0f} steps/s", ret=ret)
-
-    def close(self) -> None:
-        self.progress.stop()
+def read_train_config(run_dir: Path) -> TrainConfig:
+    """The saved config of a run folder (for ``train --resume``)."""
+    return read_config(RunFolder(run_dir))

@@ -20,10 +20,16 @@ import numpy as np
 from m2td3.algorithms.rarl import action_to_omega
 from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import MAX_EPISODE_STEPS
-from m2td3.training.config import TrainConfig
-from m2td3.training.logger import RunLogger
-from m2td3.training.storage import load_pytree, read_json, save_pytree, write_json
+from m2td3.run_folder import RunFolder, RunLogger, TrainConfig, env_spec, load_state, save_state
+from m2td3.scenarios import MAX_EPISODE_STEPS, get_scenario
+from m2td3.training.common import (
+    TrainResult,
+    episode_seed,
+    last_finite_checkpoint,
+    save_checkpoint,
+    write_summary,
+)
+from m2td3.training.progress import Progress
 
 
 @dataclass
@@ -35,10 +41,12 @@ class OnPolicyLoop:
 
 
 def train_rarl_trpo(
-    config: TrainConfig, files, env, spec, *, resume: bool, progress: bool, stop_after: int | None
-):
-    from m2td3.training.loop import TrainResult, _Progress, episode_seed, save_state
+    config: TrainConfig, files: RunFolder, *, resume: bool, progress: bool, stop_after: int | None
+) -> TrainResult:
+    import gymnasium as gym
 
+    env = gym.make(get_scenario(config.scenario).gym_id)
+    spec = env_spec(env)
     hp = config.hyperparameters
     trpo_config = TRPOConfig()
     protagonist = TRPO(
@@ -49,17 +57,15 @@ def train_rarl_trpo(
     state = {"protagonist": protagonist.init(k_p), "adversary": adversary.init(k_a)}
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([config.seed, 1])))
     loop = OnPolicyLoop()
-    pointer = files.latest_state
-    if resume and pointer.exists():
-        folder = files.checkpoints / read_json(pointer, "training state pointer")["folder"]
-        state = load_pytree(folder / "learner.msgpack", state, "learner state")
-        loop = OnPolicyLoop(**read_json(folder / "loop.json", "loop state"))
+    saved = load_state(files, state, OnPolicyLoop) if resume else None
+    if saved is not None:
+        state, loop = saved
         rng.bit_generator.state = loop.rng_state
 
     means = jax.jit(lambda p, a, obs: (protagonist.mean(p, obs), adversary.mean(a, obs)))
     updates = {"protagonist": jax.jit(protagonist.update), "adversary": jax.jit(adversary.update)}
-    logger = RunLogger(files.root, resume_step=loop.step if resume else None)
-    bar = _Progress(config, loop.step) if progress else None
+    logger = RunLogger(files, resume_step=loop.step if resume else None)
+    bar = Progress(config, loop.step) if progress else None
     end = config.steps if stop_after is None else min(stop_after, config.steps)
     max_action = spec.max_action
     returns: list[float] = []
@@ -139,8 +145,8 @@ def train_rarl_trpo(
             info = jax.device_get(info)
             if not all(np.isfinite(float(info[k])) for k in ("kl", "value_loss")):
                 raise M2TD3Error(
-                    f"non-finite TRPO statistics at step {loop.step}; stopped. "
-                    f"The last good checkpoint is kept in {files.checkpoints}"
+                    f"non-finite TRPO statistics at step {loop.step}; stopped "
+                    f"({last_finite_checkpoint(files)})"
                 )
             loop.iteration += 1
             now = time.perf_counter()
@@ -159,35 +165,26 @@ def train_rarl_trpo(
                 bar.update(loop.step, rate, returns[-1] if returns else None)
             finished = loop.step >= config.steps
             if loop.step >= next_checkpoint or finished:
-                save_pytree(
-                    files.policy(loop.step), protagonist.actor_params(state["protagonist"].policy)
-                )
-                save_pytree(
-                    files.adversary(loop.step), adversary.actor_params(state["adversary"].policy)
-                )
+                for what, path, learner_, agent in (
+                    ("policy", files.policy(loop.step), protagonist, "protagonist"),
+                    ("adversary", files.adversary(loop.step), adversary, "adversary"),
+                ):
+                    params = learner_.actor_params(state[agent].policy)
+                    save_checkpoint(files, path, params, loop.step, what)
                 next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
                     config.checkpoint_interval
                 )
             if loop.step >= next_save or finished:
                 loop.rng_state = rng.bit_generator.state
-                save_state(files, state, loop)
-                logger.flush()
+                save_state(files, state, loop, flush_logs=logger.flush)
                 next_save = (loop.step // config.state_interval + 1) * config.state_interval
     finally:
         logger.close()
         if bar:
             bar.close()
         env.close()
-    if loop.step >= config.steps:
-        write_json(
-            files.summary,
-            {
-                "steps": loop.step,
-                "episodes": loop.episode,
-                "iterations": loop.iteration,
-                "last_episode_returns": returns[-10:],
-            },
-        )
+    if loop.step >= config.steps and not files.finished():
+        write_summary(files, steps=loop.step, episodes=loop.episode, iterations=loop.iteration)
     rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
     return TrainResult(files.root, state, None, loop.step, loop.episode, rate, returns)
 

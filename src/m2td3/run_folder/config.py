@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,6 +79,24 @@ class TrainConfig:
         for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
             if getattr(self, name) < 1:
                 raise M2TD3Error(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise M2TD3Error(f"seed must be >= 0, got {self.seed}")
+        get_scenario(self.scenario)
+        if self.algorithm not in ALGORITHMS and self.algorithm not in ON_POLICY:
+            names = ", ".join([*ALGORITHMS, *ON_POLICY])
+            raise M2TD3Error(f"unknown algorithm {self.algorithm!r}; choose one of: {names}")
+        hp = self.hyperparameters
+        if self.algorithm not in ON_POLICY:
+            if hp.batch_size > self.steps:
+                raise M2TD3Error(
+                    f"hyperparameter batch_size={hp.batch_size} exceeds the run's {self.steps} "
+                    "steps: no update would ever run; lower batch_size or raise --steps"
+                )
+            if not hp.learn_during_warmup and self.steps - hp.start_steps < 1:
+                raise M2TD3Error(
+                    f"start_steps={hp.start_steps} leaves none of the {self.steps} steps to "
+                    "learn from (this preset learns only after the warm-up); lower start_steps"
+                )
 
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -85,27 +104,65 @@ class TrainConfig:
         return {"version": CONFIG_VERSION, **data}
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> TrainConfig:
+    def from_json(cls, data: Any, source: str = "config.json") -> TrainConfig:
+        """The config saved by :meth:`to_json`; any missing key or wrong type is one error line
+        naming ``source``."""
+        if not isinstance(data, dict):
+            raise M2TD3Error(f"corrupt run config {source}: expected a JSON object")
         data = dict(data)
         version = data.pop("version", None)
         if version != CONFIG_VERSION:
             raise M2TD3Error(
-                f"config version {version!r} is not supported (expected {CONFIG_VERSION})"
+                f"run config {source}: version {version!r} is not supported "
+                f"(expected {CONFIG_VERSION})"
             )
-        hp = dict(data.pop("hyperparameters"))
-        hp["hidden"] = tuple(hp["hidden"])
+        expected = {f.name: f for f in dataclasses.fields(cls)}
+        if set(data) != set(expected):
+            missing = sorted(set(expected) - set(data))
+            extra = sorted(set(data) - set(expected))
+            detail = "; ".join(
+                part
+                for part in (
+                    f"missing {', '.join(missing)}" if missing else "",
+                    f"unknown {', '.join(extra)}" if extra else "",
+                )
+                if part
+            )
+            raise M2TD3Error(f"corrupt run config {source}: {detail}")
+        for name in ("steps", "checkpoint_interval", "state_interval", "log_interval", "seed"):
+            if not isinstance(data[name], int) or isinstance(data[name], bool):
+                raise M2TD3Error(f"corrupt run config {source}: {name} must be an integer")
+        for name in ("scenario", "algorithm", "preset", "protagonist"):
+            if not isinstance(data[name], str):
+                raise M2TD3Error(f"corrupt run config {source}: {name} must be a string")
+        hp = data.pop("hyperparameters")
+        if not isinstance(hp, dict):
+            raise M2TD3Error(f"corrupt run config {source}: hyperparameters must be an object")
+        hp = dict(hp)
         try:
-            return cls(**data, hyperparameters=Hyperparameters(**hp))
-        except TypeError as error:
-            raise M2TD3Error(f"config.json does not match this version of m2td3: {error}") from None
+            hp["hidden"] = tuple(hp["hidden"])
+            config = cls(**data, hyperparameters=Hyperparameters.from_json(hp))
+        except (KeyError, TypeError, ValueError) as error:
+            raise M2TD3Error(f"corrupt run config {source}: {error}") from None
+        except M2TD3Error as error:
+            raise M2TD3Error(f"run config {source}: {error}") from None
+        config.validate()
+        return config
 
     def differences(self, other: TrainConfig) -> list[str]:
         """Names of the fields (``hyperparameters.x`` for nested ones) that differ."""
         mine, theirs = self.to_json(), other.to_json()
-        names = [k for k in mine if k != "hyperparameters" and mine[k] != theirs[k]]
+        names = [k for k in mine if k != "hyperparameters" and not _same(mine[k], theirs[k])]
         names += [
             f"hyperparameters.{k}"
             for k in mine["hyperparameters"]
-            if mine["hyperparameters"][k] != theirs["hyperparameters"][k]
+            if not _same(mine["hyperparameters"][k], theirs["hyperparameters"][k])
         ]
         return names
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality that treats NaN as equal to itself (a saved NaN must match its own config)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b

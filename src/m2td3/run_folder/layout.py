@@ -1,0 +1,238 @@
+"""Every path of a run folder, its naming, checkpoint resolution and the checksum manifest.
+
+::
+
+    RUN/config.json                      the resolved configuration (TrainConfig)
+    RUN/metrics.jsonl, RUN/tensorboard/  training logs
+    RUN/summary.json                     written when training finishes
+    RUN/.lock                            held by the one process writing the folder
+    RUN/checkpoints/policy_<step>.msgpack, adversary_<step>.msgpack
+    RUN/checkpoints/state_<step>/        learner.msgpack, buffer.npz, loop.json
+    RUN/checkpoints/state_latest.json    points at the complete state folder
+    RUN/checkpoints/manifest.json        SHA-256 of every checkpoint and state file
+    RUN/evaluation/grid_<step>.npz|json, search_<step>.npz, summary.json
+    RUN/adversarial/attack_<m>/ (a run folder of its own), records.json, summary.json
+    RUN/videos/, RUN/report/
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Literal
+
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder.files import read_json, read_json_object, sha256_of, write_json
+
+STEP_DIGITS = 9
+_CHECKPOINT = re.compile(r"^(policy|adversary)_(\d{9})\.msgpack$")
+_STATE = re.compile(r"^state_(\d{9})$")
+
+Checkpoints = Literal["last", "all"] | list[int] | int
+
+
+def run_name(scenario: str, algorithm: str, seed: int, stamp: str | None = None) -> str:
+    """``<scenario>__<algorithm>__s<seed>`` (a sweep's job, a seed of ``--seeds``), with a time
+    stamp for a run started without ``--run-dir``."""
+    name = f"{scenario}__{algorithm}__s{seed}"
+    return name if stamp is None else f"{name}__{stamp}"
+
+
+def default_run_dir(scenario: str, algorithm: str, seed: int, root: Path = Path("runs")) -> Path:
+    return Path(root) / run_name(scenario, algorithm, seed, time.strftime("%Y%m%d-%H%M%S"))
+
+
+class RunFolder:
+    """The layout of one run folder. Paths only; no file is read or written on construction."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.config = self.root / "config.json"
+        self.metrics = self.root / "metrics.jsonl"
+        self.tensorboard = self.root / "tensorboard"
+        self.summary = self.root / "summary.json"
+        self.lock_file = self.root / ".lock"
+        self.checkpoints = self.root / "checkpoints"
+        self.state_pointer = self.checkpoints / "state_latest.json"
+        self.manifest_file = self.checkpoints / "manifest.json"
+        self.evaluation = self.root / "evaluation"
+        self.evaluation_summary = self.evaluation / "summary.json"
+        self.adversarial = self.root / "adversarial"
+        self.adversarial_summary = self.adversarial / "summary.json"
+        self.videos = self.root / "videos"
+        self.report = self.root / "report"
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.root)!r})"
+
+    # -- what kind of folder -------------------------------------------------------------------
+    def is_run(self) -> bool:
+        return self.config.is_file()
+
+    def finished(self) -> bool:
+        return self.summary.is_file()
+
+    def evaluated(self) -> bool:
+        return self.evaluation_summary.is_file()
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def policy(self, step: int) -> Path:
+        return self.checkpoints / f"policy_{step:0{STEP_DIGITS}d}.msgpack"
+
+    def adversary(self, step: int) -> Path:
+        return self.checkpoints / f"adversary_{step:0{STEP_DIGITS}d}.msgpack"
+
+    def _steps(self, kind: str) -> list[int]:
+        if not self.checkpoints.is_dir():
+            return []
+        steps = []
+        for path in self.checkpoints.iterdir():
+            match = _CHECKPOINT.match(path.name)  # stray names (policy_abc.msgpack) are ignored
+            if match and match.group(1) == kind and path.is_file():
+                steps.append(int(match.group(2)))
+        return sorted(steps)
+
+    def policy_steps(self) -> list[int]:
+        return self._steps("policy")
+
+    def adversary_steps(self) -> list[int]:
+        return self._steps("adversary")
+
+    def resolve_checkpoints(self, which: Checkpoints) -> list[int]:
+        """``last``, ``all``, one step or a list of steps -> existing policy steps, ascending."""
+        if not self.root.is_dir():
+            raise M2TD3Error(f"no run folder at {self.root}")
+        available = self.policy_steps()
+        if not available:
+            raise M2TD3Error(f"run {self.root} has no policy checkpoint yet")
+        if which == "last":
+            return [available[-1]]
+        if which == "all":
+            return available
+        wanted = [which] if isinstance(which, int) else list(which)
+        missing = sorted(set(wanted) - set(available))
+        if not wanted or missing:
+            raise M2TD3Error(
+                f"run {self.root} has no checkpoint at step {', '.join(map(str, missing))}; "
+                f"choose last, all or steps among {', '.join(map(str, available))}"
+            )
+        return sorted(set(wanted))
+
+    # -- full training states ------------------------------------------------------------------
+    def state_dir(self, step: int) -> Path:
+        return self.checkpoints / f"state_{step:0{STEP_DIGITS}d}"
+
+    def state_dirs(self) -> list[Path]:
+        if not self.checkpoints.is_dir():
+            return []
+        return sorted(p for p in self.checkpoints.iterdir() if _STATE.match(p.name) and p.is_dir())
+
+    def latest_state_dir(self) -> Path | None:
+        """The state folder named by the pointer (None: no state saved yet); the name must be a
+        state folder inside this run's checkpoints."""
+        if not self.state_pointer.exists():
+            return None
+        pointer = read_json_object(
+            self.state_pointer, "training state pointer", {"step": int, "folder": str}
+        )
+        name = pointer["folder"]
+        if not _STATE.match(name) or not (self.checkpoints / name).is_dir():
+            raise M2TD3Error(
+                f"corrupt training state pointer {self.state_pointer}: {name!r} is not a state "
+                f"folder inside {self.checkpoints}"
+            )
+        return self.checkpoints / name
+
+    def point_at_state(self, step: int) -> None:
+        write_json(self.state_pointer, {"step": step, "folder": self.state_dir(step).name})
+
+    # -- evaluations ---------------------------------------------------------------------------
+    def grid(self, step: int) -> Path:
+        """Stem of ``grid_<step>.npz`` and ``grid_<step>.json``."""
+        return self.evaluation / f"grid_{step:0{STEP_DIGITS}d}"
+
+    def search(self, step: int) -> Path:
+        return self.evaluation / f"search_{step:0{STEP_DIGITS}d}.npz"
+
+    def attack(self, index: int) -> RunFolder:
+        return RunFolder(self.adversarial / f"attack_{index}")
+
+    def attack_records(self, index: int) -> Path:
+        return self.adversarial / f"attack_{index}" / "records.json"
+
+    def video(self, label: str) -> Path:
+        return self.videos / f"omega_{label}.mp4"
+
+    # -- checksums -----------------------------------------------------------------------------
+    def manifest(self) -> dict[str, str]:
+        if not self.manifest_file.exists():
+            return {}
+        data = read_json(self.manifest_file, "checksum manifest")
+        if not isinstance(data, dict) or not all(isinstance(v, str) for v in data.values()):
+            raise M2TD3Error(f"corrupt checksum manifest {self.manifest_file}")
+        return data
+
+    def _key(self, path: Path) -> str:
+        return Path(path).relative_to(self.root).as_posix()
+
+    def record(self, paths: Iterable[Path], drop: Iterable[Path] = ()) -> None:
+        """Add the SHA-256 of freshly written files (and forget removed ones)."""
+        manifest = self.manifest()
+        for path in drop:
+            prefix = self._key(path)
+            manifest = {k: v for k, v in manifest.items() if not k.startswith(prefix)}
+        for path in paths:
+            manifest[self._key(path)] = sha256_of(path)
+        write_json(self.manifest_file, dict(sorted(manifest.items())))
+
+    def verify(self, path: Path, what: str) -> str:
+        """The file's SHA-256, checked against the manifest (files of runs made before the
+        manifest existed are accepted unchecked)."""
+        path = Path(path)
+        if not path.is_file():
+            raise M2TD3Error(f"missing {what}: {path}")
+        digest = sha256_of(path)
+        expected = self.manifest().get(self._key(path))
+        if expected is not None and expected != digest:
+            raise M2TD3Error(
+                f"{what} {path} is corrupt: its SHA-256 differs from the one recorded when it was "
+                f"written ({self.manifest_file}); restore it from a copy or retrain"
+            )
+        return digest
+
+
+class ReportFolder:
+    """The files ``m2td3 report`` writes (``--out``, or ``RUN/report`` for the demo)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.lock_file = self.root / ".lock"
+        self.table_md = self.root / "table.md"
+        self.table_csv = self.root / "table.csv"
+        self.table9_md = self.root / "table9.md"
+        self.table9_csv = self.root / "table9.csv"
+        self.stats_md = self.root / "stats.md"
+        self.stats_csv = self.root / "stats.csv"
+
+    def figure(self, kind: str, subject: str) -> Path:
+        """``<kind>_<subject>.png``, e.g. learning_curves_Hopper-1.png."""
+        return self.root / f"{kind}_{subject}.png"
+
+
+def run_folders(paths: list[Path]) -> list[RunFolder]:
+    """Run folders among ``paths``: each path a run folder or a folder holding run folders."""
+    found = []
+    for path in paths:
+        path = Path(path)
+        if not path.exists():
+            raise M2TD3Error(f"no such run or folder: {path}")
+        if not path.is_dir():
+            raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
+        folder = RunFolder(path)
+        if folder.is_run():
+            found.append(folder)
+        else:
+            found += [RunFolder(p) for p in sorted(path.iterdir()) if RunFolder(p).is_run()]
+    return found

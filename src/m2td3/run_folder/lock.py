@@ -1,0 +1,78 @@
+"""One writer per run folder: an exclusive ``fcntl.flock`` on ``RUN/.lock``.
+
+The kernel releases a flock when its process dies, so the lock of a killed process is simply
+taken over; the file holds the PID of the holder for the error message. Within one process the
+lock is re-entrant (a demo trains, then evaluates the same folder).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from m2td3.errors import M2TD3Error
+
+_held: dict[Path, tuple[int, int]] = {}  # resolved lock path -> (fd, depth)
+
+
+def holder_pid(lock_file: Path) -> int | None:
+    try:
+        text = Path(lock_file).read_text().strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def is_locked(lock_file: Path) -> bool:
+    """Whether another live process holds the lock (never blocks)."""
+    path = Path(lock_file).resolve()
+    if path in _held or not path.exists():
+        return False
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+@contextlib.contextmanager
+def exclusive(lock_file: Path, what: str) -> Iterator[None]:
+    """Hold the lock for the block, or fail at once naming the PID that holds it."""
+    path = Path(lock_file).resolve()
+    if path in _held:
+        fd, depth = _held[path]
+        _held[path] = (fd, depth + 1)
+        try:
+            yield
+        finally:
+            fd, depth = _held[path]
+            _held[path] = (fd, depth - 1)
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        raise M2TD3Error(f"cannot write {what} {path.parent}: {error.strerror or error}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        pid = holder_pid(path)
+        who = f"process {pid}" if pid else "another process"
+        raise M2TD3Error(
+            f"{what} {path.parent} is in use by {who} (lock {path}); wait for it to end or stop it"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _held[path] = (fd, 1)
+    try:
+        yield
+    finally:
+        _held.pop(path, None)
+        os.close(fd)  # closing the descriptor releases the flock

@@ -1,0 +1,117 @@
+"""Trained policies (and force-setting adversaries) as plain functions ``act(obs) -> action``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from m2td3.algorithms.base import EnvSpec
+from m2td3.algorithms.networks import Actor
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder.config import TrainConfig
+from m2td3.run_folder.files import all_finite, load_pytree, read_json
+from m2td3.run_folder.layout import RunFolder
+from m2td3.scenarios import get_scenario
+
+#: A policy as the evaluation sees it: a batch (or one) of observations -> action(s).
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def env_spec(env: gym.Env) -> EnvSpec:
+    """What a learner needs of an uncertain env: shapes, the action bound and Ω."""
+    base = env.unwrapped
+    space = env.action_space
+    if not (np.all(space.high == space.high.flat[0]) and np.all(space.low == -space.high)):
+        raise M2TD3Error("the action space must be a symmetric box with one bound for every entry")
+    omega = base.uncertainty_set
+    return EnvSpec(
+        obs_dim=int(np.prod(env.observation_space.shape)),
+        action_dim=int(np.prod(space.shape)),
+        max_action=float(space.high.flat[0]),
+        omega_low=omega.low,
+        omega_high=omega.high,
+        omega_reference=omega.reference,
+    )
+
+
+def scenario_spec(scenario: str) -> EnvSpec:
+    env = gym.make(get_scenario(scenario).gym_id)
+    try:
+        return env_spec(env)
+    finally:
+        env.close()
+
+
+def read_config(run: RunFolder | Path) -> TrainConfig:
+    run = run if isinstance(run, RunFolder) else RunFolder(run)
+    if not run.root.is_dir():
+        raise M2TD3Error(f"no run folder at {run.root}")
+    return TrainConfig.from_json(read_json(run.config, "run config"), str(run.config))
+
+
+def _frozen_actor(
+    path: Path, run: RunFolder, actor: Actor, obs_dim: int, what: str
+) -> tuple[Callable, object]:
+    run.verify(path, what)
+    template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
+    params = load_pytree(path, template, what)
+    if not all_finite(params):
+        raise M2TD3Error(f"{what} {path} holds non-finite parameters; it cannot be evaluated")
+    return jax.jit(actor.apply), params
+
+
+def _as_function(forward: Callable, params: object, obs_dim: int, what: str) -> Policy:
+    def act(obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, np.float32)
+        if obs.shape[-1] != obs_dim:
+            raise M2TD3Error(f"observation must have {obs_dim} entries, got {obs.shape[-1]}")
+        single = obs.ndim == 1
+        out = np.asarray(forward(params, obs[None] if single else obs))
+        if not np.all(np.isfinite(out)):
+            raise M2TD3Error(f"the {what} produced a non-finite action")
+        return out[0] if single else out
+
+    return act
+
+
+def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Policy:
+    """The deterministic policy μ_θ of a run at a checkpoint step (or ``"last"``), its file
+    verified against the manifest. ``act.step`` and ``act.sha256`` name the checkpoint."""
+    run = run_dir if isinstance(run_dir, RunFolder) else RunFolder(run_dir)
+    config = read_config(run)
+    (step,) = run.resolve_checkpoints("last" if checkpoint == "last" else int(checkpoint))
+    spec = scenario_spec(config.scenario)
+    actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
+    path = run.policy(step)
+    forward, params = _frozen_actor(path, run, actor, spec.obs_dim, "policy checkpoint")
+    act = _as_function(forward, params, spec.obs_dim, f"policy {path}")
+    act.step = step  # type: ignore[attr-defined]
+    act.sha256 = run.verify(path, "policy checkpoint")  # type: ignore[attr-defined]
+    return act
+
+
+def load_adversary(
+    attack: RunFolder, step: int, hidden: tuple[int, ...], obs_dim: int, force_dim: int
+) -> Policy:
+    """A trained force adversary ξ: ``obs -> a ∈ [-1, 1]^force_dim``."""
+    path = attack.adversary(step)
+    actor = Actor(force_dim, 1.0, hidden)
+    forward, params = _frozen_actor(path, attack, actor, obs_dim, "adversary checkpoint")
+    act = _as_function(forward, params, obs_dim, f"adversary {path}")
+    act.sha256 = attack.verify(path, "adversary checkpoint")  # type: ignore[attr-defined]
+    return act
+
+
+def load_actor_params(run: RunFolder, step: int, template: object, what: str) -> object:
+    """A policy checkpoint's parameters into ``template`` (a frozen protagonist)."""
+    path = run.policy(step)
+    run.verify(path, what)
+    params = load_pytree(path, template, what)
+    if not all_finite(params):
+        raise M2TD3Error(f"{what} {path} holds non-finite parameters")
+    return params
