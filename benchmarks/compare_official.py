@@ -1,0 +1,497 @@
+"""Opt-in comparison (not in CI): the authors' M2TD3 agent against ours with ``official-code``.
+
+    python benchmarks/compare_official.py --official-dir /tmp/official-M2TD3 \\
+        --scenario HalfCheetah-1 --steps 100000 --start-steps 10000 --seeds 0,1,2 \\
+        --out runs/compare_official
+
+``--official-dir`` is a checkout of akimotolab/M2TD3 that the user fetched separately (it is never
+copied into this repository). It needs PyTorch: ``pip install -e '.[official]'``. Only the agent
+class is imported from it (``M2TD3/m2td3.py`` or ``SOFT_M2TD3/soft_m2td3.py`` with their
+``utils/``); their ``trainer.py`` (which imports their vendored old gym, mujoco-py and hydra) is
+not. Its loop is re-stated here, on OUR scenario environment
+(``gymnasium.make("m2td3/<name>-v0")``):
+
+- uniform actions and ω from their ``rand_state`` while ``step <= start_steps``, then
+  ``agent.get_action(s)`` and, at each episode start, ``agent.get_omega()`` (trainer.py 115-144,
+  164-171); ω is clipped to Ω;
+- ``set_current_episode_len`` with the length of the previous episode (1000 before the first),
+  ``add_memory`` of the action as the agent returned it (unclipped), ``agent.train(step)`` when
+  ``step >= start_steps``, ``done = terminated or truncated`` (old gym's TimeLimit), steps counted
+  from 0 and the run ending after the step ``step == max_steps`` (trainer.py 160-219);
+- their seeding: ``torch.manual_seed(seed)`` and ``np.random.RandomState(seed)`` before the agent
+  is built, and every episode reset with the run seed (``env.seed(seed)`` on a fresh env per
+  episode, trainer.py 208-217), so every training episode starts from the same initial state;
+- their checkpoints: the policy at every ``evaluate_interval`` step and at the last step, here as
+  ``.npz`` of the ``state_dict`` arrays (no pickle); the final one is what is evaluated.
+
+The shim (environment-specific adaptation, nothing else): the environment is ours, not their
+XML-rewriting ``make_env``; ω is set by ``reset(options={"omega": ω})``; the env receives the action
+clipped to A (``--official-env-action unclipped`` sends it as drawn, as their old gym did, where the
+simulator clamps the control but the control cost sees the unclipped action); the device is the
+CPU. Their config values are read from the checkout's ``configs/*.yaml`` (``default.yaml``, the
+algorithm's and the scenario's environment file, whose Ω must equal ours), with ``start_steps``,
+``max_steps`` and the seed overridden. Diagnostic switches (defaults are their code as it is):
+``--official-action-noise per-dimension`` draws the behaviour noise independently per action
+dimension instead of their one scalar for all dimensions; ``--official-reset-seed per-episode``
+resets every episode with a seed of its own.
+
+Ours is trained with ``m2td3 train --preset official-code --set start_steps=T --seeds ...`` (the
+same seeds, budget and T_rand; the seeds in one process, one thread). Both final policies are then
+evaluated on our grid (``m2td3.evaluation.grid.evaluate_policy``: 10 points per dimension × 30
+episodes, the same evaluation seed). Writes ``OUT/<agent>/s<seed>/evaluation.{npz,json}`` and
+``OUT/table.md``; prints the table (R_worst / R_average / R_ref, avg ± s.e. and per seed) and, last,
+one JSON line. Finished parts (an evaluation that exists) are skipped when rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+THREADS_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+os.environ.update(THREADS_ENV)
+
+import gymnasium as gym  # noqa: E402
+
+import m2td3  # noqa: E402,F401  (registers the m2td3/<scenario>-v0 ids)
+from m2td3.evaluation.grid import GridEvaluation, evaluate_policy  # noqa: E402
+from m2td3.scenarios import get_scenario  # noqa: E402
+
+#: Our scenario -> (their algorithm config, class module, class name) and environment config.
+OFFICIAL_ALGORITHMS = {
+    "m2td3": ("m2td3", "M2TD3.m2td3", "M2TD3"),
+    "soft-m2td3": ("soft_m2td3", "SOFT_M2TD3.soft_m2td3", "SoftM2TD3"),
+}
+OFFICIAL_ENVIRONMENTS = {
+    "Ant-1": "Antv2-1_3",
+    "HalfCheetah-1": "HalfCheetahv2-1_4",
+    "Hopper-1": "Hopperv2-1_3",
+    "HumanoidStandup-1": "HumanoidStandupv2-1_16",
+    "InvertedPendulum-1": "InvertedPendulumv2-1_31",
+    "SmallHalfCheetah-1": "HalfCheetahv2-1_3",
+    "SmallHopper-1": "Hopperv2-1_2",
+    "Walker-1": "Walker2dv2-1_4",
+}
+AGENTS = ("official", "ours")
+
+
+def _number(value: Any) -> Any:
+    """PyYAML reads ``1e5`` and ``3e-4`` as strings (YAML 1.1 wants a dot); OmegaConf, which
+    their code uses, reads them as floats. Do the same."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    if isinstance(value, dict):
+        return {k: _number(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_number(v) for v in value]
+    return value
+
+
+def official_config(
+    official_dir: Path, scenario: str, algorithm: str, steps: int, start_steps: int, seed: int
+) -> dict[str, Any]:
+    """Their hydra config, composed by hand from the checkout's yaml files."""
+    import yaml
+
+    if scenario not in OFFICIAL_ENVIRONMENTS:
+        raise SystemExit(f"--scenario: one of {', '.join(OFFICIAL_ENVIRONMENTS)}, got {scenario!r}")
+    if algorithm not in OFFICIAL_ALGORITHMS:
+        raise SystemExit(f"--algorithm: one of {', '.join(OFFICIAL_ALGORITHMS)}, got {algorithm!r}")
+    configs = official_dir / "configs"
+
+    def load(relative: str) -> dict[str, Any]:
+        path = configs / relative
+        if not path.exists():
+            raise SystemExit(f"{path} not found: is --official-dir a checkout of M2TD3?")
+        return _number(yaml.safe_load(path.read_text()))
+
+    default = load("default.yaml")
+    config = {
+        "network": default["network"],
+        "system": {**default["system"], "seed": int(seed), "device": "cpu"},
+        "algorithm": load(f"algorithm/{OFFICIAL_ALGORITHMS[algorithm][0]}.yaml"),
+        "environment": load(f"environment/{OFFICIAL_ENVIRONMENTS[scenario]}.yaml"),
+        "evaluation": load("evaluation/eval.yaml"),
+    }
+    config["algorithm"]["start_steps"] = int(start_steps)
+    config["algorithm"]["max_steps"] = int(steps)
+    omega = get_scenario(scenario).uncertainty_set
+    theirs = config["environment"]
+    if not (
+        np.allclose(theirs["change_param_min"], omega.low)
+        and np.allclose(theirs["change_param_max"], omega.high)
+    ):
+        raise SystemExit(
+            f"their Ω [{theirs['change_param_min']}, {theirs['change_param_max']}] differs from "
+            f"{scenario}'s [{omega.low.tolist()}, {omega.high.tolist()}]"
+        )
+    return config
+
+
+def import_official(official_dir: Path, algorithm: str):
+    """The agent class only; their ``utils`` package comes along (it has no ``__init__``)."""
+    import importlib
+
+    sys.path.insert(0, str(official_dir.resolve()))
+    _, module, name = OFFICIAL_ALGORITHMS[algorithm]
+    return getattr(importlib.import_module(module), name)
+
+
+def save_official_policy(agent: Any, path: Path) -> None:
+    state = {k: v.detach().cpu().numpy() for k, v in agent.policy_network.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **state)
+    tmp.replace(path)
+
+
+def load_official_policy(
+    official_dir: Path, path: Path, dims: tuple[int, int, float], network: dict[str, Any]
+):
+    """The saved policy (their ``PolicyNetwork``) as ``act(obs_batch) -> action_batch``, no noise.
+    ``dims`` is (obs_dim, action_dim, max_action)."""
+    import torch
+
+    sys.path.insert(0, str(official_dir.resolve()))
+    from utils.network import PolicyNetwork
+
+    obs_dim, action_dim, max_action = dims
+    policy = PolicyNetwork(
+        obs_dim,
+        action_dim,
+        int(network["policy_hidden_num"]),
+        int(network["policy_hidden_size"]),
+        max_action,
+        torch.device("cpu"),
+    )
+    with np.load(path, allow_pickle=False) as data:
+        policy.load_state_dict({k: torch.from_numpy(data[k]) for k in data.files})
+    policy.eval()
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            batch = torch.as_tensor(np.asarray(obs, np.float32)).view(-1, obs_dim)
+            out = policy(batch).numpy()
+        return out[0] if np.ndim(obs) == 1 else out
+
+    return act
+
+
+def train_official(args: argparse.Namespace, seed: int, folder: Path) -> Path:
+    """Their trainer's loop (trainer.py ``Trainer.main`` / ``interact``) on our environment."""
+    import torch
+
+    torch.set_num_threads(1)
+    config = official_config(
+        args.official_dir, args.scenario, args.algorithm, args.steps, args.start_steps, seed
+    )
+    agent_class = import_official(args.official_dir, args.algorithm)
+    env = gym.make(get_scenario(args.scenario).gym_id)
+    low, high = env.action_space.low, env.action_space.high
+    omega_low = np.array(config["environment"]["change_param_min"], np.float64)
+    omega_high = np.array(config["environment"]["change_param_max"], np.float64)
+    start_steps = config["algorithm"]["start_steps"]
+    max_steps = config["algorithm"]["max_steps"]
+    interval = int(config["evaluation"]["evaluate_interval"])
+    max_episode_steps = env.spec.max_episode_steps
+
+    torch.manual_seed(seed)  # trainer.py 37-38
+    rand_state = np.random.RandomState(seed)
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    agent = agent_class(
+        config, obs_dim, action_dim, len(omega_low), float(high[0]), rand_state, torch.device("cpu")
+    )
+
+    def behaviour_action(obs: np.ndarray) -> np.ndarray:
+        if args.official_action_noise == "shared":  # their get_action: one scalar for all dims
+            return agent.get_action(obs)
+        mean = agent.get_action(obs, greedy=True)
+        return (mean + rand_state.normal(0.0, agent.policy_std, size=mean.shape)).astype(np.float32)
+
+    step, episode_len, episode, returns = 0, max_episode_steps, 0, []
+    started = time.perf_counter()
+    finished = False
+    while not finished:
+        agent.set_current_episode_len(episode_len)  # trainer.py 205-207
+        episode_len = 0
+        if step <= start_steps:
+            omega = rand_state.uniform(omega_low, omega_high, size=len(omega_low))
+        else:
+            omega = agent.get_omega()[0]
+        omega = np.clip(omega, omega_low, omega_high)
+        reset_seed = seed if args.official_reset_seed == "fixed" else seed * 100_003 + episode
+        obs, _ = env.reset(seed=int(reset_seed), options={"omega": omega})
+        total = 0.0
+        for _ in range(max_episode_steps):  # trainer.py interact()
+            if step <= start_steps:
+                action = rand_state.uniform(low, high, size=low.shape).astype(low.dtype)
+            else:
+                action = behaviour_action(obs)
+            sent = np.clip(action, low, high) if args.official_env_action == "clipped" else action
+            next_obs, reward, terminated, truncated, _ = env.step(sent)
+            done = terminated or truncated
+            agent.add_memory(obs, action, next_obs, reward, done, omega)
+            if step >= start_steps:
+                agent.train(step)
+            obs = next_obs
+            total += float(reward)
+            if step % interval == 0 or step >= max_steps:
+                save_official_policy(agent, folder / "policies" / f"policy-{step}.npz")
+            if step >= max_steps:
+                finished = True
+                break
+            step += 1
+            episode_len += 1  # noqa: SIM113 (counted as trainer.py counts it)
+            if done:
+                break
+        episode += 1
+        if not finished:
+            returns.append(total)
+        if args.verbose and episode % 20 == 0:
+            rate = step / (time.perf_counter() - started)
+            print(f"  official s{seed}: step {step}, return {total:.1f}, {rate:.0f} steps/s")
+    env.close()
+    (folder / "train.json").write_text(
+        json.dumps(
+            {
+                "steps": step,
+                "episodes": episode,
+                "wall_seconds": time.perf_counter() - started,
+                "episode_returns": returns,
+            }
+        )
+    )
+    return folder / "policies" / f"policy-{step}.npz"
+
+
+def train_ours(args: argparse.Namespace, seeds: list[int], root: Path) -> None:
+    """``m2td3 train --preset official-code`` for all seeds, in one process."""
+    command = [
+        sys.executable,
+        "-m",
+        "m2td3.cli",
+        "train",
+        "--scenario",
+        args.scenario,
+        "--algorithm",
+        args.algorithm,
+        "--preset",
+        "official-code",
+        "--steps",
+        str(args.steps),
+        "--set",
+        f"start_steps={args.start_steps}",
+        "--seeds",
+        ",".join(map(str, seeds)),
+        "--run-dir",
+        str(root),
+        "--no-progress",
+    ]
+    print("  " + " ".join(command[2:]), flush=True)
+    subprocess.run(command, check=True, env={**os.environ, **THREADS_ENV})
+
+
+def ours_run_dir(args: argparse.Namespace, seed: int) -> Path:
+    return (
+        args.out
+        / "ours"
+        / "runs"
+        / f"{get_scenario(args.scenario).name}__{args.algorithm}__s{seed}"
+    )
+
+
+def load_ours(run_dir: Path):
+    try:  # the module moved between releases of this repository
+        from m2td3.run_folder.policy import load_policy
+    except ImportError:
+        from m2td3.training.policy import load_policy
+    return load_policy(run_dir, "last")
+
+
+def evaluate(args: argparse.Namespace, act, path: Path, meta: dict[str, Any]) -> GridEvaluation:
+    result = evaluate_policy(
+        act,
+        args.scenario,
+        points_per_dim=args.points,
+        episodes=args.episodes,
+        seed=args.eval_seed,
+        workers=args.workers,
+    )
+    result.meta.update(meta)
+    result.save(path)
+    return result
+
+
+def mean_se(values: list[float]) -> tuple[float, float]:
+    v = np.asarray(values, float)
+    se = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
+    return float(v.mean()), se
+
+
+def table(rows: dict[str, dict[int, dict[str, Any]]], seeds: list[int]) -> str:
+    lines = [
+        "| agent | R_worst | R_average | R_ref | worst ω |",
+        "|---|---|---|---|---|",
+    ]
+    for agent, by_seed in rows.items():
+        cells = []
+        for metric in ("worst", "average", "reference"):
+            m, se = mean_se([by_seed[s][metric] for s in seeds])
+            cells.append(f"{m:.0f} ± {se:.0f}")
+        worst = "; ".join(", ".join(f"{w:.2f}" for w in by_seed[s]["worst_omega"]) for s in seeds)
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {worst} |")
+    lines += ["", "| agent | seed | R_worst | R_average | R_ref |", "|---|---|---|---|---|"]
+    for agent, by_seed in rows.items():
+        for s in seeds:
+            r = by_seed[s]
+            lines.append(
+                f"| {agent} | {s} | {r['worst']:.1f} | {r['average']:.1f} | {r['reference']:.1f} |"
+            )
+    return "\n".join(lines)
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        first, last = (int(v) for v in text.split("-"))
+        return list(range(first, last + 1))
+    return [int(v) for v in text.split(",") if v]
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--official-dir", type=Path, required=True)
+    parser.add_argument("--scenario", default="HalfCheetah-1")
+    parser.add_argument("--algorithm", default="m2td3", choices=sorted(OFFICIAL_ALGORITHMS))
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--start-steps", type=int, default=10_000)
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--agents", default="official,ours", help="official, ours or both")
+    parser.add_argument("--points", type=int, default=10, help="grid points per dimension")
+    parser.add_argument("--episodes", type=int, default=30, help="episodes per grid point")
+    parser.add_argument("--eval-seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="evaluation processes")
+    parser.add_argument("--out", type=Path, default=Path("runs/compare_official"))
+    parser.add_argument(
+        "--official-action-noise", choices=("shared", "per-dimension"), default="shared"
+    )
+    parser.add_argument("--official-reset-seed", choices=("fixed", "per-episode"), default="fixed")
+    parser.add_argument(
+        "--official-env-action", choices=("clipped", "unclipped"), default="clipped"
+    )
+    parser.add_argument("--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    args.scenario = get_scenario(args.scenario).name
+    if not (args.official_dir / "configs").is_dir():
+        raise SystemExit(f"--official-dir {args.official_dir}: no configs/ (a checkout of M2TD3?)")
+    agents = [a for a in args.agents.split(",") if a]
+    if not agents or any(a not in AGENTS for a in agents):
+        raise SystemExit(f"--agents: a comma list of {', '.join(AGENTS)}, got {args.agents!r}")
+    seeds = parse_seeds(args.seeds)
+    settings = {
+        "scenario": args.scenario,
+        "algorithm": args.algorithm,
+        "steps": args.steps,
+        "start_steps": args.start_steps,
+        "official_action_noise": args.official_action_noise,
+        "official_reset_seed": args.official_reset_seed,
+        "official_env_action": args.official_env_action,
+    }
+    rows: dict[str, dict[int, dict[str, Any]]] = {}
+    probe = gym.make(get_scenario(args.scenario).gym_id)
+    dims = (
+        probe.observation_space.shape[0],
+        probe.action_space.shape[0],
+        float(probe.action_space.high[0]),
+    )
+    probe.close()
+
+    if "official" in agents:
+        rows["official"] = {}
+        for seed in seeds:
+            folder = args.out / "official" / f"s{seed}"
+            path = folder / "evaluation"
+            if not path.with_suffix(".json").exists():
+                print(f"official agent, seed {seed}: training", flush=True)
+                folder.mkdir(parents=True, exist_ok=True)
+                final = train_official(args, seed, folder)
+                network = official_config(
+                    args.official_dir,
+                    args.scenario,
+                    args.algorithm,
+                    args.steps,
+                    args.start_steps,
+                    seed,
+                )["network"]
+                act = load_official_policy(args.official_dir, final, dims, network)
+                print(f"official agent, seed {seed}: evaluating {final.name}", flush=True)
+                evaluate(args, act, path, {"agent": "official", "train_seed": seed, **settings})
+            rows["official"][seed] = GridEvaluation.load(path).summary()
+    if "ours" in agents:
+        rows["ours"] = {}
+        missing = [
+            s for s in seeds if not (args.out / "ours" / f"s{s}" / "evaluation.json").exists()
+        ]
+        untrained = [s for s in missing if not (ours_run_dir(args, s) / "summary.json").exists()]
+        if untrained:
+            print(f"ours (official-code), seeds {untrained}: training", flush=True)
+            train_ours(args, untrained, args.out / "ours" / "runs")
+        for seed in seeds:
+            path = args.out / "ours" / f"s{seed}" / "evaluation"
+            if seed in missing:
+                act = load_ours(ours_run_dir(args, seed))
+                print(f"ours, seed {seed}: evaluating step {act.step}", flush=True)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                evaluate(args, act, path, {"agent": "ours", "train_seed": seed, **settings})
+            rows["ours"][seed] = GridEvaluation.load(path).summary()
+
+    text = table(rows, seeds)
+    header = (
+        f"{args.algorithm} on {args.scenario}, {args.steps:,} steps, T_rand {args.start_steps:,}, "
+        f"seeds {seeds}; grid {args.points}/dim × {args.episodes} episodes, eval seed "
+        f"{args.eval_seed}; official shim: noise {args.official_action_noise}, reset seed "
+        f"{args.official_reset_seed}, env action {args.official_env_action}"
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(header + "\n\n" + text + "\n")
+    print(header)
+    print(text)
+    result = {
+        **settings,
+        "seeds": seeds,
+        "points_per_dim": args.points,
+        "episodes": args.episodes,
+        "eval_seed": args.eval_seed,
+        "agents": {
+            agent: {
+                metric: {
+                    "mean": mean_se([by_seed[s][metric] for s in seeds])[0],
+                    "se": mean_se([by_seed[s][metric] for s in seeds])[1],
+                    "per_seed": [by_seed[s][metric] for s in seeds],
+                }
+                for metric in ("worst", "average", "reference")
+            }
+            | {"worst_omega": [by_seed[s]["worst_omega"] for s in seeds]}
+            for agent, by_seed in rows.items()
+        },
+    }
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
