@@ -64,10 +64,12 @@ def learning_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
 
 
 def _last_grids(group: list[RunRecord]) -> list[GridEvaluation]:
+    """The last checkpoint's grid of each run that still has it (cached grids may be deleted)."""
     grids = []
     for record in group:
-        step = record.summary["last"]["step"]
-        grids.append(GridEvaluation.load(record.run.grid(step)))
+        path = record.run.grid(record.summary["last"]["step"])
+        if path.with_suffix(".json").exists():
+            grids.append(GridEvaluation.load(path))
     return grids
 
 
@@ -77,9 +79,12 @@ def omega_landscapes(records: list[RunRecord], out_dir: Path) -> list[Path]:
     paths = []
     for scenario, algorithms in _by_scenario(records).items():
         omega_set = get_scenario(scenario).uncertainty_set
-        names = sorted(algorithms)
-        means = {a: np.array([g.point_means for g in _last_grids(algorithms[a])]) for a in names}
-        n = len(_last_grids(algorithms[names[0]])[0].omegas)
+        grids = {a: _last_grids(group) for a, group in algorithms.items()}
+        names = sorted(a for a in grids if grids[a])
+        if not names:
+            continue
+        means = {a: np.array([g.point_means for g in grids[a]]) for a in names}
+        n = len(grids[names[0]][0].omegas)
         points = round(n ** (1 / omega_set.dim))
         axes_values = omega_set.grid_axes(points)
         if omega_set.dim == 1:
