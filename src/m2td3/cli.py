@@ -115,6 +115,8 @@ def train(
         )
         folder = run_dir
     if seeds is not None:
+        if seed is not None:
+            raise M2TD3Error("give --seed or --seeds, not both")
         from m2td3.experiments.sweep import parse_seeds
         from m2td3.run_folder import default_run_dir, run_name
         from m2td3.training.loop import train_seeds
@@ -184,8 +186,12 @@ def evaluate(
     With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
     record (default 30; 10 is cheaper)."""
-    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
 
+    check_evaluation_settings(points, episodes, seed, workers, search_budget)
+    for run_dir in run_dirs:
+        if not run_dir.is_dir():
+            raise M2TD3Error(f"no run folder at {run_dir}")
     if adversary:
         from m2td3.evaluation.adversarial import estimate_adversarial_worst_case
 
@@ -208,15 +214,7 @@ def evaluate(
             )
         return
 
-    if checkpoints in ("last", "all"):
-        chosen: str | list[int] = checkpoints
-    else:
-        try:
-            chosen = [int(v) for v in checkpoints.split(",") if v]
-        except ValueError:
-            raise M2TD3Error(
-                f"--checkpoints takes last, all or comma-separated steps, got {checkpoints!r}"
-            ) from None
+    chosen = parse_checkpoints(checkpoints)
     for run_dir in run_dirs:
         summary = evaluate_run(
             run_dir, chosen, points, episodes, seed, workers, search, search_budget, progress
@@ -401,12 +399,27 @@ def demo(
     console.print(f"run folder: {result.run_dir} ({result.steps_per_second:.0f} env-steps/s)")
 
 
+def parse_checkpoints(text: str) -> str | list[int]:
+    """``last``, ``all`` or comma-separated steps such as ``100000,200000``."""
+    if text in ("last", "all"):
+        return text
+    parts = [part.strip() for part in text.split(",")]
+    if not parts or not all(part.isdigit() for part in parts):
+        raise M2TD3Error(f"--checkpoints takes last, all or comma-separated steps, got {text!r}")
+    return [int(part) for part in parts]
+
+
 def main() -> None:
-    """Console entry point: a bad input prints one line and exits with status 2."""
+    """Console entry point: a bad input prints one line and exits with status 2; so does a
+    folder that cannot be written (read-only, full disk)."""
     try:
         app()
     except M2TD3Error as error:
         print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as error:  # permissions, a full disk: say which file, never a traceback
+        where = f" {error.filename}" if error.filename else ""
+        print(f"error: cannot write{where}: {error.strerror or error}", file=sys.stderr)
         sys.exit(2)
 
 

@@ -59,6 +59,22 @@ def _load_cached(
     return None
 
 
+def check_evaluation_settings(
+    points_per_dim: int, episodes: int, seed: int, workers: int | None, search_budget: int = 1
+) -> None:
+    """One line for any evaluation setting out of range, before any work."""
+    for name, value, low in (
+        ("--points", points_per_dim, 1),
+        ("--episodes", episodes, 1),
+        ("--seed", seed, 0),
+        ("--search-budget", search_budget, 1),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise M2TD3Error(f"{name} must be an integer >= {low}, got {value!r}")
+    if workers is not None and (isinstance(workers, bool) or workers < 1):
+        raise M2TD3Error(f"--workers must be >= 1 (or left out: one per core), got {workers}")
+
+
 def evaluate_run(
     run_dir: Path,
     checkpoints: Checkpoints = "last",
@@ -72,6 +88,7 @@ def evaluate_run(
     notice: Callable[[str], None] = _stderr,
 ) -> dict[str, Any]:
     """Evaluate the chosen checkpoints of a run; returns (and writes) the summary."""
+    check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
     run = RunFolder(run_dir)
     config = read_config(run)
     steps = run.resolve_checkpoints(checkpoints)

@@ -11,10 +11,15 @@ moment with nothing lost or redone.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import ctypes
 import os
+import re
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -24,6 +29,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, run_name, write_json
+from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
@@ -162,6 +168,58 @@ class JobStatus:
     attempts: int = 0
     error: str = ""
     seconds: float = 0.0
+    pid: int | None = None  # the running command's process (local backend)
+    started_at: str = ""  # when the job started (local time, ISO 8601)
+
+
+def validate_jobs(jobs: list[Job]) -> None:
+    """Every job's algorithm, scenario, seed, budget, overrides and evaluation settings are
+    checked before the first job starts (a bad one would otherwise fail, and be retried, late)."""
+    from m2td3.algorithms.base import Hyperparameters
+    from m2td3.run_folder import TrainConfig
+
+    if not jobs:
+        raise M2TD3Error("the sweep has no job; give at least one algorithm, scenario and seed")
+    checked: set[tuple] = set()
+    for job in jobs:
+        key = (job.algorithm, job.scenario, job.steps, job.overrides)
+        if job.episodes < 1:
+            raise M2TD3Error(f"--episodes must be >= 1, got {job.episodes}")
+        if job.seed < 0:
+            raise M2TD3Error(f"seeds must be >= 0, got {job.seed}")
+        if key in checked:
+            continue
+        overrides = dict(Hyperparameters.parse(f"{k}={v}") for k, v in job.overrides)
+        try:
+            TrainConfig.create(
+                job.scenario, job.algorithm, seed=job.seed, steps=job.steps, overrides=overrides
+            )
+        except M2TD3Error as error:
+            raise M2TD3Error(f"job {job.name}: {error}") from None
+        checked.add(key)
+
+
+#: Children of this sweep still running: killed with their process group when the sweep ends.
+_children: set[subprocess.Popen] = set()
+_children_lock = threading.Lock()
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGKILL when the sweep process dies, even by SIGKILL."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # the parent died between fork and prctl
+        os._exit(1)
+
+
+def kill_children() -> None:
+    with _children_lock:
+        for child in list(_children):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(child.pid, signal.SIGKILL)
+
+
+atexit.register(kill_children)
 
 
 @dataclass
@@ -173,22 +231,57 @@ class SweepResult:
         return sum(s.status == status for s in self.statuses)
 
 
-def _run_job(job: Job, root: Path, retries: int, status: JobStatus) -> JobStatus:
+def _command(command: list[str], env: dict[str, str], status: JobStatus) -> tuple[int, str]:
+    """One CLI command in its own process group that dies with the sweep."""
+    child = subprocess.Popen(
+        [sys.executable, "-m", "m2td3.cli", *command],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+    )
+    with _children_lock:
+        _children.add(child)
+    status.pid = child.pid
+    try:
+        output, _ = child.communicate()
+    finally:
+        with _children_lock:
+            _children.discard(child)
+        status.pid = None
+    return child.returncode, output
+
+
+def _run_job(
+    job: Job,
+    root: Path,
+    retries: int,
+    status: JobStatus,
+    on_start: Callable[[], None] = lambda: None,
+) -> JobStatus:
+    run = RunFolder(root / job.name)
+    if is_locked(run.lock_file):  # e.g. an orphan of a killed sweep: never a second writer
+        status.status = "failed"
+        status.error = f"{run.root} is in use by process {holder_pid(run.lock_file)}"
+        return status
     status.status = "running"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
+    status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    }
     started = time.time()
     while status.attempts <= retries:
         status.attempts += 1
         failed = None
         for command in job.commands(root):
-            out = subprocess.run(
-                [sys.executable, "-m", "m2td3.cli", *command],
-                env=env,
-                capture_output=True,
-                text=True,
-            )
-            if out.returncode != 0:
-                failed = (out.stderr or out.stdout).strip().splitlines()[-5:]
+            on_start()
+            code, output = _command(command, env, status)
+            if code != 0:
+                failed = output.strip().splitlines()[-5:]
                 break
         if failed is None and job.done(root):
             status.status, status.error = "done", ""
@@ -221,8 +314,14 @@ def run_sweep(
     ``address`` (``"auto"``: the running one; None: a local instance started here)."""
     if backend not in ("local", "ray"):
         raise M2TD3Error(f"unknown backend {backend!r}; choose local or ray")
+    if workers < 1 or retries < 0:
+        raise M2TD3Error(f"--workers must be >= 1 and --retries >= 0, got {workers}, {retries}")
+    validate_jobs(jobs)
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise M2TD3Error(f"cannot create the sweep folder {root}: {error.strerror}") from None
     result = SweepResult(
         [JobStatus(asdict(j), "skipped" if j.done(root) else "pending") for j in jobs]
     )
@@ -252,9 +351,9 @@ def run_sweep(
             _report(root)
             save()
         return result
-    with ThreadPoolExecutor(max(1, workers)) as pool:
+    with ThreadPoolExecutor(workers) as pool:
         futures = [
-            pool.submit(_run_job, job, root, retries, result.statuses[index[job.name]])
+            pool.submit(_run_job, job, root, retries, result.statuses[index[job.name]], save)
             for job in pending
         ]
         for future in as_completed(futures):
@@ -267,14 +366,21 @@ def run_sweep(
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``."""
+    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats."""
     seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            low, _, high = part.partition("-")
-            seeds += list(range(int(low), int(high or low) + 1))
-    except ValueError:
-        raise M2TD3Error(f"seeds take the form 0-9 or 0,3,5; got {text!r}") from None
+    usage = (
+        f"--seeds takes the form 0-9, 0,3,5 or 0-2,7 (seeds >= 0, ranges low-high); got {text!r}"
+    )
+    for part in text.split(","):
+        match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not match:
+            raise M2TD3Error(usage)
+        low, high = int(match.group(1)), int(match.group(2) or match.group(1))
+        if high < low:
+            raise M2TD3Error(usage)
+        seeds += range(low, high + 1)
+    if len(set(seeds)) != len(seeds):
+        raise M2TD3Error(f"--seeds {text!r} names a seed twice")
     return seeds
 
 

@@ -87,17 +87,27 @@ class UncertaintySet:
         return self.high - self.low
 
     def validate(self, omega: object) -> np.ndarray:
-        """Return ω as a float64 vector, or raise a one-line error. Never clips."""
-        try:
-            value = np.asarray(omega, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise M2TD3Error(
-                f"omega must be a sequence of {self.dim} numbers, got {omega!r}"
-            ) from None
-        if value.size != self.dim:
-            raise M2TD3Error(
-                f"omega must have {self.dim} value(s) ({', '.join(self.names)}), got {value.size}"
-            )
+        """Return ω as a float64 vector, or raise a one-line error. Never clips.
+
+        Accepted: a real-valued vector of shape (d,) (a scalar for 1-D Ω); not strings, not
+        booleans, not (d, 1) or (1, d) arrays."""
+        usage = f"omega must be a vector of {self.dim} number(s) ({', '.join(self.names)})"
+        if isinstance(omega, np.ndarray) or hasattr(omega, "__array__"):  # numpy, JAX
+            raw = np.asarray(omega)
+        else:  # lists, tuples, scalars: checked element by element
+            raw = np.asarray(omega, dtype=object)
+        if raw.dtype == object:
+            items = raw.reshape(-1)
+            if any(isinstance(v, bool | np.bool_ | str | bytes) for v in items) or not all(
+                isinstance(v, int | float | np.integer | np.floating) for v in items
+            ):
+                raise M2TD3Error(f"{usage}, got {omega!r}")
+        elif raw.dtype.kind not in "iuf":  # bool, str, complex arrays
+            raise M2TD3Error(f"{usage}, got {omega!r}")
+        scalar_ok = self.dim == 1 and raw.ndim == 0
+        if not scalar_ok and raw.shape != (self.dim,):
+            raise M2TD3Error(f"{usage}, got shape {raw.shape}")
+        value = np.asarray(raw, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(value)):
             raise M2TD3Error(f"omega must be finite, got {value.tolist()}")
         outside = (value < self.low) | (value > self.high)
