@@ -1,5 +1,5 @@
 import sys
 from pathlib import Path
 
-# Test modules share small helpers (probe data, hand-built critics) by importing each other.
+# Helpers shared by test modules (probe data, hand-built critics) live in tests/helpers.py.
 sys.path.insert(0, str(Path(__file__).parent))

@@ -5,8 +5,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from test_m2td3_mechanisms import SMALL, SPEC_1D, _batch, _linear_critic
-from test_probes import _fit, _maximin_probe, _rows
+from helpers import (
+    SMALL,
+    SPEC_1D,
+    fit,
+    linear_critic,
+    make_batch,
+    maximin_probe_action,
+    transition_rows,
+)
 
 from m2td3.algorithms import EnvSpec, make_algorithm, preset_hyperparameters
 from m2td3.algorithms.learner import Parts
@@ -21,7 +28,7 @@ def test_m2ddpg_has_one_critic_no_smoothing_and_no_delay():
     assert state.nets.critic.shape[0] == 1
     parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
     nets = parts.init_networks(jax.random.PRNGKey(0))
-    batch = _batch(256, SPEC_1D, 2.0)
+    batch = make_batch(256, SPEC_1D, 2.0)
     next_action, next_omega = parts.smoothed_targets(nets, batch, jax.random.PRNGKey(1), 10)
     np.testing.assert_array_equal(
         np.asarray(next_action), np.asarray(parts.policy(nets.actor_target, batch.next_obs))
@@ -38,7 +45,7 @@ def test_m3ddpg_adversarial_omega_lowers_the_target_q():
     """With Q = a − ω the normalised descent step on ω is +ε·len, clipped to Ω."""
     hp = preset_hyperparameters("paper", "m3ddpg").replace(**SMALL, adversary_step=0.1)
     parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
-    critic = _linear_critic(parts, 2)[:1]
+    critic = linear_critic(parts, 2)[:1]
     obs = jnp.zeros((4, 2))
     action = jnp.zeros((4, 1))
     omega = jnp.array([[0.1], [2.0], [4.7], [5.0]])
@@ -55,7 +62,7 @@ def test_m3ddpg_learns_the_bandit_optimum():
     n = 5000
     obs = np.ones((n, 2))
     action = rng.uniform(-1, 1, size=(n, 1))
-    rows = _rows(
+    rows = transition_rows(
         spec,
         obs,
         action,
@@ -68,10 +75,10 @@ def test_m3ddpg_learns_the_bandit_optimum():
         hidden=(32, 32), lr_actor=1e-3, lr_critic=1e-3, start_steps=0
     )
     algorithm = make_algorithm("m3ddpg", spec, hp, 10_000)
-    state = _fit(algorithm, rows, 1500)
+    state = fit(algorithm, rows, 1500)
     mu = np.asarray(algorithm.act(state.nets.actor, np.ones((8, 2), np.float32)))
     assert np.abs(mu - 0.3).max() < 0.05
 
 
 def test_m2ddpg_learns_the_max_min_action():
-    assert abs(_maximin_probe("m2ddpg") - 0.5) < 0.1
+    assert abs(maximin_probe_action("m2ddpg") - 0.5) < 0.1

@@ -6,15 +6,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import SMALL, SPEC_1D, SPEC_2D, linear_critic, make_batch
 
-from m2td3.algorithms import EnvSpec, Hyperparameters, preset_hyperparameters
-from m2td3.algorithms.base import Batch, omega_std_fraction
+from m2td3.algorithms import Hyperparameters, preset_hyperparameters
+from m2td3.algorithms.base import omega_std_fraction
 from m2td3.algorithms.learner import Parts
 from m2td3.algorithms.m2td3 import CandidateSet
 
-SPEC_1D = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([5.0]), np.array([1.0]))
-SPEC_2D = EnvSpec(2, 1, 1.0, np.array([0.0, 0.0]), np.array([5.0, 5.0]), np.array([1.0, 1.0]))
-SMALL = dict(hidden=(8, 8), start_steps=10)
+# test_force.py still imports these two from here; remove once it imports them from helpers.
+_batch, _linear_critic = make_batch, linear_critic
 
 
 def _candidates(spec, omegas, probs=None, worst=0, soft=False, **hp):
@@ -170,17 +170,18 @@ def test_mixture_sampler_follows_the_probabilities():
 @pytest.mark.parametrize(
     ("preset", "algorithm", "expected"),
     [
-        # paper: 0.5 → 0.05 linearly over the first half, then constant.
-        ("paper", "m2td3", [0.5, 0.275, 0.05, 0.05]),
-        ("paper", "soft-m2td3", [0.5, 0.275, 0.05, 0.05]),
-        # official code: M2TD3 never decays; SoftM2TD3 decays over the whole run.
-        ("official-code", "m2td3", [0.5, 0.5, 0.5, 0.5]),
-        ("official-code", "soft-m2td3", [0.5, 0.3875, 0.275, 0.05]),
+        # paper: 0.5 → 0.05 linearly over the first half of the run from step 0, then constant.
+        ("paper", "m2td3", [0.5, 0.41, 0.185, 0.05, 0.05]),
+        ("paper", "soft-m2td3", [0.5, 0.41, 0.185, 0.05, 0.05]),
+        # official code: M2TD3 never decays; SoftM2TD3 decays over half of the run counted from
+        # T_rand = 100 (D2): 0.5 until step 100, 0.05 from step 600 on.
+        ("official-code", "m2td3", [0.5, 0.5, 0.5, 0.5, 0.5]),
+        ("official-code", "soft-m2td3", [0.5, 0.5, 0.275, 0.05, 0.05]),
     ],
 )
 def test_omega_noise_schedule(preset, algorithm, expected):
-    hp = preset_hyperparameters(preset, algorithm)
-    got = [float(omega_std_fraction(hp, step, 1000)) for step in (0, 250, 500, 1000)]
+    hp = preset_hyperparameters(preset, algorithm).replace(start_steps=100)
+    got = [float(omega_std_fraction(hp, step, 1000)) for step in (0, 100, 350, 600, 1000)]
     np.testing.assert_allclose(got, expected, rtol=1e-6)
 
 
@@ -193,23 +194,11 @@ def test_target_omega_std_tracks_the_schedule_or_is_constant():
     np.testing.assert_allclose(np.asarray(official.target_omega_std(jnp.int32(900))), [0.5])
 
 
-def _batch(n, spec, omega_value, seed=0):
-    rng = np.random.default_rng(seed)
-    return Batch(
-        obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
-        action=jnp.zeros((n, spec.action_dim), jnp.float32),
-        reward=jnp.zeros((n,), jnp.float32),
-        next_obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
-        terminated=jnp.zeros((n,), jnp.float32),
-        omega=jnp.full((n, spec.omega_dim), omega_value, jnp.float32),
-    )
-
-
 def test_target_smoothing_noise_is_clipped_for_actions_and_omega():
     hp = Hyperparameters(**SMALL, target_action_noise=100.0, target_omega_std=100.0)
     parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
     nets = parts.init_networks(jax.random.PRNGKey(0))
-    batch = _batch(4000, SPEC_1D, 2.0)
+    batch = make_batch(4000, SPEC_1D, 2.0)
     next_action, next_omega = parts.smoothed_targets(nets, batch, jax.random.PRNGKey(1), 0)
     mean = np.asarray(parts.policy(nets.actor_target, batch.next_obs))
     shift = np.asarray(next_action) - mean
@@ -221,31 +210,6 @@ def test_target_smoothing_noise_is_clipped_for_actions_and_omega():
     # ω: ±0.25·len = ±1.25 around 2.0, inside Ω = [0, 5].
     deviation = np.abs(np.asarray(next_omega) - 2.0)
     assert np.all(deviation <= 1.25 + 1e-6) and np.mean(np.isclose(deviation, 1.25)) > 0.99
-
-
-def _linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
-    """Critic weights giving Q(s, a, ω) = a - ω on a ∈ [-1, 1], ω ∈ [0, 5] (ReLU-exact)."""
-    h1, h2 = parts.hp.hidden
-    n_in = obs_dim + 2
-    w0 = np.zeros((n_in, h1), np.float32)
-    b0 = np.zeros(h1, np.float32)
-    w0[obs_dim, 0], b0[0] = 1.0, 10.0  # unit 0: a + 10 > 0
-    w0[obs_dim + 1, 1] = 1.0  # unit 1: ω ≥ 0
-    w1 = np.zeros((h1, h2), np.float32)
-    w1[0, 0] = w1[1, 1] = 1.0
-    w2 = np.zeros((h2, 1), np.float32)
-    w2[0, 0], w2[1, 0] = 1.0, -1.0
-    tree = {
-        "params": {
-            "MLP_0": {
-                "dense_0": {"kernel": w0, "bias": b0},
-                "dense_1": {"kernel": w1, "bias": np.zeros(h2, np.float32)},
-                "dense_2": {"kernel": w2, "bias": np.array([-10.0], np.float32)},
-            }
-        }
-    }
-    flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
-    return jnp.stack([flat, flat])
 
 
 @pytest.mark.parametrize("soft", [False, True])
@@ -262,8 +226,8 @@ def test_maximin_step_directions_on_a_fixed_critic(soft):
         lr_actor=1e-2,
         lr_omega=1e-2,
     )
-    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=_linear_critic(parts, 2))
-    batch = _batch(64, SPEC_1D, 1.0)
+    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=linear_critic(parts, 2))
+    batch = make_batch(64, SPEC_1D, 1.0)
 
     def objective(actor, logits):
         return np.asarray(cset.candidate_means(nets, actor, logits, batch.obs))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-from test_probes import _rows
+from helpers import transition_rows
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
 from m2td3.algorithms.rarl import action_to_omega, omega_to_action
@@ -36,7 +36,9 @@ def test_phases_alternate_and_the_adversary_learns_to_minimise_the_reward():
     rng = np.random.default_rng(0)
     obs = np.ones((n, 2))
     omega = rng.uniform(1.0, 3.0, size=(n, 1))
-    rows = _rows(SPEC, obs, rng.uniform(-1, 1, (n, 1)), -omega[:, 0], obs, np.ones(n), omega)
+    rows = transition_rows(
+        SPEC, obs, rng.uniform(-1, 1, (n, 1)), -omega[:, 0], obs, np.ones(n), omega
+    )
     algorithm = make_algorithm("rarl-td3", SPEC, HP, 10_000)
     state = algorithm.init(jax.random.PRNGKey(1))
     for t in range(1, 1201):
@@ -65,10 +67,7 @@ def test_rarl_run_saves_the_adversary_and_sets_omega_every_step(tmp_path):
     )
     train(config, tmp_path / "run")
     files = RunFolder(tmp_path / "run")
-    assert sorted(p.name for p in files.checkpoints.glob("adversary_*")) == [
-        "adversary_000000200.msgpack",
-        "adversary_000000400.msgpack",
-    ]
+    assert files.adversary_steps() == files.policy_steps() == [200, 400]
     phases = [r["adversary_phase"] for r in read_metrics(tmp_path / "run", "train")]
     assert phases == [0, 1, 1, 0]  # steps 100..400 with phases of 150 steps
     assert config.hyperparameters.n_critics == 1  # DDPG learners

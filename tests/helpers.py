@@ -1,0 +1,109 @@
+"""Helpers shared by several test modules: tiny specs, hand-built replay rows and batches, a
+critic with a known Q, and a probe fit driven through a learner's pure functions."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm, preset_hyperparameters
+from m2td3.algorithms.base import Batch, transition_layout
+from m2td3.algorithms.learner import Parts
+
+#: obs 2-d, action 1-d in [-1, 1], ω ∈ [0, 5] with reference 1.
+SPEC_1D = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([5.0]), np.array([1.0]))
+SPEC_2D = EnvSpec(2, 1, 1.0, np.array([0.0, 0.0]), np.array([5.0, 5.0]), np.array([1.0, 1.0]))
+SMALL = dict(hidden=(8, 8), start_steps=10)
+
+PROBE_HP = Hyperparameters(
+    hidden=(32, 32), lr_actor=1e-3, lr_critic=1e-3, lr_omega=1e-2, start_steps=0
+)
+
+
+def transition_rows(spec, obs, action, reward, next_obs, terminated, omega) -> np.ndarray:
+    """Replay rows in the learners' layout (what the loop's buffer would hold)."""
+    layout = transition_layout(spec)
+    rows = np.zeros((len(obs), max(c.stop for c in layout.values())), np.float32)
+    for name, value in dict(
+        obs=obs,
+        action=action,
+        reward=reward[:, None],
+        next_obs=next_obs,
+        terminated=terminated[:, None],
+        omega=omega,
+    ).items():
+        rows[:, layout[name]] = value
+    return rows
+
+
+def fit(algorithm, rows: np.ndarray, updates: int, seed: int = 0):
+    """``updates`` learner updates on mini-batches drawn from fixed rows; the final state."""
+    state = algorithm.init(jax.random.PRNGKey(seed))
+    rng = np.random.default_rng(seed)
+    for t in range(1, updates + 1):
+        batch = rows[rng.integers(0, len(rows), size=algorithm.hp.batch_size)]
+        state, _ = algorithm.update(state, batch, np.int32(t), np.int32(1))
+    return state
+
+
+def maximin_probe_action(name: str, updates: int = 3000, seed: int = 0) -> float:
+    """The learned action on r(a, ω) = -(a - ω³)², ω ∈ [0, 1], terminal. The worst case
+    min_ω r is maximised at a* = 0.5 (value -0.25); the average over U(Ω) is maximised at
+    a = E[ω³] = 1/4."""
+    spec = EnvSpec(1, 1, 1.0, np.array([0.0]), np.array([1.0]), np.array([0.5]))
+    rng = np.random.default_rng(seed)
+    n = 20_000
+    obs = np.ones((n, 1))
+    action = rng.uniform(-1, 1, size=(n, 1))
+    omega = rng.uniform(0, 1, size=(n, 1))
+    reward = -((action[:, 0] - omega[:, 0] ** 3) ** 2)
+    rows = transition_rows(spec, obs, action, reward, obs, np.ones(n), omega)
+    hp = preset_hyperparameters("paper", name).replace(
+        hidden=PROBE_HP.hidden,
+        lr_actor=PROBE_HP.lr_actor,
+        lr_critic=PROBE_HP.lr_critic,
+        lr_omega=PROBE_HP.lr_omega,
+        start_steps=0,
+    )
+    algorithm = make_algorithm(name, spec, hp, 10_000)
+    state = fit(algorithm, rows, updates, seed)
+    return float(np.asarray(algorithm.act(state.nets.actor, np.ones((1, 1), np.float32)))[0, 0])
+
+
+def make_batch(n: int, spec: EnvSpec, omega_value: float, seed: int = 0) -> Batch:
+    """Random observations, zero actions and rewards, every ω equal to ``omega_value``."""
+    rng = np.random.default_rng(seed)
+    return Batch(
+        obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
+        action=jnp.zeros((n, spec.action_dim), jnp.float32),
+        reward=jnp.zeros((n,), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, spec.obs_dim)), jnp.float32),
+        terminated=jnp.zeros((n,), jnp.float32),
+        omega=jnp.full((n, spec.omega_dim), omega_value, jnp.float32),
+    )
+
+
+def linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
+    """Critic weights giving Q(s, a, ω) = a - ω on a ∈ [-1, 1], ω ∈ [0, 5] (ReLU-exact)."""
+    h1, h2 = parts.hp.hidden
+    n_in = obs_dim + 2
+    w0 = np.zeros((n_in, h1), np.float32)
+    b0 = np.zeros(h1, np.float32)
+    w0[obs_dim, 0], b0[0] = 1.0, 10.0  # unit 0: a + 10 > 0
+    w0[obs_dim + 1, 1] = 1.0  # unit 1: ω ≥ 0
+    w1 = np.zeros((h1, h2), np.float32)
+    w1[0, 0] = w1[1, 1] = 1.0
+    w2 = np.zeros((h2, 1), np.float32)
+    w2[0, 0], w2[1, 0] = 1.0, -1.0
+    tree = {
+        "params": {
+            "MLP_0": {
+                "dense_0": {"kernel": w0, "bias": b0},
+                "dense_1": {"kernel": w1, "bias": np.zeros(h2, np.float32)},
+                "dense_2": {"kernel": w2, "bias": np.array([-10.0], np.float32)},
+            }
+        }
+    }
+    flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
+    return jnp.stack([flat, flat])
