@@ -1,10 +1,15 @@
-"""Env-steps/s of a grid evaluation next to the raw MuJoCo stepping rate of this machine.
+"""Env-steps/s of a grid evaluation per wave size, next to the raw MuJoCo stepping rate.
 
     python benchmarks/eval_throughput.py [--scenario HalfCheetah-2] [--points 10] [--episodes 30]
+        [--workers N] [--wave-sizes 16,32,64,128,all] [--rounds 1] [--raw-seconds 5]
 
 The policy is an actor network with random weights (the same forward pass as a trained one).
-The raw rate steps bare ``mujoco.mj_step`` in one process per core with the scenario's frame skip,
-so it is the ceiling for stepping the same environments. The last line is JSON.
+The raw rate steps bare ``mujoco.mj_step`` in one process per worker with the scenario's frame
+skip, so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
+episode at once (the engine before waves). Each round measures, for every wave size in turn, the
+raw rate and then the evaluation, so that on a shared or loaded machine each ratio compares two
+rates measured under the same conditions; the reported figures are medians over rounds. The last
+line is JSON.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -55,11 +61,31 @@ def raw_rate(scenario: str, processes: int, seconds: float = 5.0) -> float:
     return sum(rates)
 
 
+def _wave_sizes(text: str) -> list[int | None]:
+    """``16,32,all`` -> [16, 32, None]; None is one wave with every episode."""
+    sizes: list[int | None] = []
+    for item in text.split(","):
+        item = item.strip()
+        if item == "all":
+            sizes.append(None)
+        elif item.isdigit() and int(item) >= 1:
+            sizes.append(int(item))
+        else:
+            raise argparse.ArgumentTypeError(
+                f"wave sizes are integers >= 1 or 'all', comma-separated; got {item!r}"
+            )
+    return sizes
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="HalfCheetah-2")
     parser.add_argument("--points", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--workers", type=int, default=None, help="default: one per core")
+    parser.add_argument("--wave-sizes", type=_wave_sizes, default=None, help="default: engine's")
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--raw-seconds", type=float, default=5.0)
     args = parser.parse_args()
 
     import jax
@@ -67,7 +93,7 @@ def main() -> None:
     import numpy as np
 
     from m2td3.algorithms.networks import Actor
-    from m2td3.evaluation.engine import default_workers
+    from m2td3.evaluation.engine import DEFAULT_WAVE_SIZE, default_workers
     from m2td3.evaluation.grid import evaluate_policy
     from m2td3.scenarios.env import UncertainEnv
 
@@ -79,21 +105,52 @@ def main() -> None:
     def act(obs):
         return np.asarray(forward(params, np.asarray(obs, np.float32)))
 
-    cores = default_workers()
-    start = time.perf_counter()
-    result = evaluate_policy(act, args.scenario, args.points, args.episodes)
-    elapsed = time.perf_counter() - start
-    steps = int(result.lengths.sum() + result.reference_lengths.sum())
-    eval_rate = steps / elapsed
-    raw = raw_rate(args.scenario, cores)
+    workers = args.workers or default_workers()
+    sizes = args.wave_sizes or [DEFAULT_WAVE_SIZE, None]
+    n_episodes = len(env.uncertainty_set.grid(args.points)) * args.episodes + args.episodes
+    load_before = os.getloadavg()
+    measured: dict[str, list[tuple[float, float]]] = {}  # wave -> [(eval rate, raw rate)]
+    reference = None
+    for _ in range(args.rounds):
+        for size in sizes:
+            raw = raw_rate(args.scenario, workers, args.raw_seconds)
+            start = time.perf_counter()
+            result = evaluate_policy(
+                act,
+                args.scenario,
+                args.points,
+                args.episodes,
+                workers=workers,
+                wave_size=size if size is not None else n_episodes,
+            )
+            elapsed = time.perf_counter() - start
+            if reference is None:
+                reference = result.returns
+            if not np.array_equal(result.returns, reference):
+                raise SystemExit(f"wave size {size}: returns differ from the first evaluation")
+            steps = int(result.lengths.sum() + result.reference_lengths.sum())
+            label = "all" if size is None else str(size)
+            measured.setdefault(label, []).append((steps / elapsed, raw))
+            print(
+                f"wave {label:>4}: {steps / elapsed:9,.0f} env-steps/s ({steps:,} steps in "
+                f"{elapsed:.1f} s); raw MuJoCo {raw:9,.0f} steps/s on {workers} processes; "
+                f"ratio {steps / elapsed / raw:.0%}",
+                file=sys.stderr,
+                flush=True,
+            )
+    waves = [
+        {
+            "wave_size": label,
+            "eval_env_steps_per_second": round(statistics.median(r for r, _ in runs)),
+            "raw_mujoco_steps_per_second": round(statistics.median(w for _, w in runs)),
+            "ratio": round(statistics.median(r / w for r, w in runs), 3),
+        }
+        for label, runs in measured.items()
+    ]
+    default = next((w for w in waves if w["wave_size"] == str(DEFAULT_WAVE_SIZE)), None)
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
-    print(
-        f"grid evaluation: {eval_rate:,.0f} env-steps/s ({steps:,} steps in {elapsed:.1f} s); "
-        f"raw MuJoCo: {raw:,.0f} steps/s on {cores} cores; ratio {eval_rate / raw:.0%}",
-        file=sys.stderr,
-    )
     print(
         json.dumps(
             {
@@ -101,10 +158,16 @@ def main() -> None:
                 "scenario": args.scenario,
                 "grid_points": len(result.omegas),
                 "episodes": args.episodes,
-                "eval_env_steps_per_second": round(eval_rate),
-                "raw_mujoco_steps_per_second": round(raw),
-                "ratio": round(eval_rate / raw, 3),
-                "cores": cores,
+                "workers": workers,
+                "rounds": args.rounds,
+                "waves": waves,
+                "best_wave_size": max(waves, key=lambda w: w["ratio"])["wave_size"],
+                "default_wave_size": DEFAULT_WAVE_SIZE,
+                "ratio_at_default": default["ratio"] if default else None,
+                "identical_returns_across_waves": True,
+                "load_average_before": [round(x, 2) for x in load_before],
+                "load_average_after": [round(x, 2) for x in os.getloadavg()],
+                "cores": default_workers(),
                 "commit": commit,
                 "machine": platform.machine(),
             }

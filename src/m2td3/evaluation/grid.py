@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.engine import Policy, rollout_seed, run_episodes
+from m2td3.evaluation.engine import Policy, check_wave_size, rollout_seed, run_episodes
+from m2td3.run_folder.files import atomic_write, load_npz, read_json_object, write_json
 from m2td3.scenarios import Scenario, get_scenario
-from m2td3.training.storage import atomic_write, read_json, write_json
 
 #: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
 REFERENCE_POINT = 1_000_000
@@ -99,13 +99,13 @@ class GridEvaluation:
     @classmethod
     def load(cls, path: Path) -> GridEvaluation:
         path = Path(path)
-        summary = read_json(path.with_suffix(".json"), "evaluation summary")
-        try:
-            with np.load(path.with_suffix(".npz"), allow_pickle=False) as data:
-                names = ("omegas", "returns", "lengths", "reference_returns", "reference_lengths")
-                arrays = {k: data[k] for k in names}
-        except (FileNotFoundError, ValueError, KeyError, OSError) as error:
-            raise M2TD3Error(f"corrupt or missing evaluation arrays {path}.npz: {error}") from None
+        summary = read_json_object(
+            path.with_suffix(".json"),
+            "evaluation summary",
+            {"scenario": str, "points_per_dim": int, "seed": int},
+        )
+        names = ("omegas", "returns", "lengths", "reference_returns", "reference_lengths")
+        arrays = load_npz(path.with_suffix(".npz"), "evaluation arrays", names)
         known = {
             "scenario",
             "worst",
@@ -133,15 +133,19 @@ def evaluate_policy(
     seed: int = 0,
     workers: int | None = None,
     progress: bool = False,
+    wave_size: int | None = None,
 ) -> GridEvaluation:
     """Evaluate ``act(obs_batch) -> action_batch`` on the scenario's grid (SPEC §5).
 
-    Every (grid point × episode) environment and the reference-parameter episodes run in
-    lockstep, deterministic (no exploration noise), up to the 1000-step time limit.
+    Every (grid point × episode) episode and the reference-parameter episodes run in lockstep,
+    deterministic (no exploration noise), up to the 1000-step time limit, ``wave_size`` episodes
+    per worker at a time (``None``: the engine's measured default); the returns are the same
+    bits for any wave size and number of workers.
     """
     info = get_scenario(scenario)
     if int(episodes) != episodes or episodes < 1:
         raise M2TD3Error(f"episodes must be an integer >= 1, got {episodes}")
+    wave_size = check_wave_size(wave_size)  # before a progress bar starts
     grid = info.uncertainty_set.grid(points_per_dim)
     omegas: list[np.ndarray | None] = []
     seeds: list[int] = []
@@ -152,9 +156,8 @@ def evaluate_policy(
     for e in range(episodes):
         omegas.append(None)
         seeds.append(rollout_seed(seed, REFERENCE_POINT, e))
-    returns, lengths = run_episodes(
-        act, info, omegas, seeds, workers, _bar(len(omegas), info.name) if progress else None
-    )
+    bar = _bar(len(omegas), info.name) if progress else None
+    returns, lengths = run_episodes(act, info, omegas, seeds, workers, bar, wave_size)
     n_grid = len(grid) * episodes
     return GridEvaluation(
         scenario=info.name,
