@@ -161,7 +161,9 @@ def _results_table(title: str, rows: list[dict]) -> Table:
 
 @app.command()
 def evaluate(
-    run_dirs: Annotated[list[Path], typer.Argument(help="Run folders to evaluate.")],
+    run_dirs: Annotated[
+        list[Path] | None, typer.Argument(help="Run folders to evaluate.", show_default=False)
+    ] = None,
     checkpoints: Annotated[
         str, typer.Option(help="last, all, or steps like 100000,200000.")
     ] = "last",
@@ -180,8 +182,18 @@ def evaluate(
     adversary_repeats: Annotated[int, typer.Option(help="Independent attacks.")] = 3,
     record_every: Annotated[int, typer.Option(help="Record the return every N steps.")] = 100_000,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
+    policy: Annotated[
+        str | None,
+        typer.Option(help="Evaluate any policy: MODULE:ATTR or path/to/file.py:ATTR (docs)."),
+    ] = None,
+    scenario: Annotated[str | None, typer.Option(help="With --policy: the scenario.")] = None,
+    out: Annotated[Path | None, typer.Option(help="With --policy: the results folder.")] = None,
+    label: Annotated[str | None, typer.Option(help="With --policy: its name in reports.")] = None,
 ) -> None:
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5).
+
+    With --policy MODULE:ATTR --scenario S: the same for any policy function (act(obs_batch) ->
+    action_batch, or a factory returning one), results in --out (default runs/external/<label>).
 
     With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
@@ -189,14 +201,35 @@ def evaluate(
     from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
 
     check_evaluation_settings(points, episodes, seed, workers, search_budget)
+    if policy is not None:
+        from m2td3.evaluation.external import evaluate_external
+
+        if run_dirs or scenario is None:
+            raise M2TD3Error("--policy evaluates one policy: give --scenario and no run folder")
+        name = label or policy.rpartition(":")[2]
+        folder = out or Path("runs") / "external" / f"{scenario}__{name}"
+        summary = evaluate_external(
+            policy, scenario, folder, name, points, episodes, seed, workers, search,
+            search_budget, progress,
+        )  # fmt: skip
+        _print_evaluation(summary, search)
+        console.print(f"results: {folder}")
+        return
+    if not run_dirs:
+        raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
     for run_dir in run_dirs:
         if not run_dir.is_dir():
             raise M2TD3Error(f"no run folder at {run_dir}")
+    chosen = parse_checkpoints(checkpoints)
     if adversary:
         from m2td3.evaluation.adversarial import estimate_adversarial_worst_case
 
+        if chosen == "all" or (isinstance(chosen, list) and len(chosen) != 1):
+            raise M2TD3Error(
+                "--adversary evaluates one checkpoint: give --checkpoints last or STEP"
+            )
+        step = chosen if chosen == "last" else chosen[0]
         for run_dir in run_dirs:
-            step = checkpoints if checkpoints == "last" else int(checkpoints)
             result = estimate_adversarial_worst_case(
                 run_dir,
                 step,
@@ -214,25 +247,28 @@ def evaluate(
             )
         return
 
-    chosen = parse_checkpoints(checkpoints)
     for run_dir in run_dirs:
         summary = evaluate_run(
             run_dir, chosen, points, episodes, seed, workers, search, search_budget, progress
         )
-        last = summary["last"]
+        _print_evaluation(summary, search)
+
+
+def _print_evaluation(summary: dict, search: bool) -> None:
+    last = summary["last"]
+    console.print(
+        f"{escape(summary['algorithm'])} on {summary['scenario']} (seed {summary['seed']}), step "
+        f"{last['step']:,}: R_worst {last['worst']:.1f} at ω = {last['worst_omega']}, "
+        f"R_average {last['average']:.1f}, R_ref {last['reference']:.1f}"
+    )
+    if search and summary.get("search"):
+        found = summary["search"]
+        verdict = "lower than" if found["improved_on_grid"] else "not lower than"
         console.print(
-            f"{summary['algorithm']} on {summary['scenario']} (seed {summary['seed']}), step "
-            f"{last['step']:,}: R_worst {last['worst']:.1f} at ω = {last['worst_omega']}, "
-            f"R_average {last['average']:.1f}, R_ref {last['reference']:.1f}"
+            f"  search ({found['method']}, {found['evaluations']} evaluations): lowest "
+            f"{found['best_value']:.1f} at ω = {np.round(found['best_omega'], 4).tolist()}, "
+            f"{verdict} the grid's worst {found['start_value']:.1f}"
         )
-        if search and summary.get("search"):
-            found = summary["search"]
-            verdict = "lower than" if found["improved_on_grid"] else "not lower than"
-            console.print(
-                f"  search ({found['method']}, {found['evaluations']} evaluations): lowest "
-                f"{found['best_value']:.1f} at ω = {np.round(found['best_omega'], 4).tolist()}, "
-                f"{verdict} the grid's worst {found['start_value']:.1f}"
-            )
 
 
 @app.command()

@@ -15,7 +15,7 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
-from m2td3.run_folder.files import read_json
+from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.scenarios import get_scenario
 
 METRICS = ("worst", "average", "reference")
@@ -28,25 +28,16 @@ class RunRecord:
     """What a report needs of one evaluated run."""
 
     run: RunFolder
-    config: TrainConfig
+    scenario: str
+    algorithm: str
+    seed: int
     summary: dict[str, Any]  # the evaluation (or adversarial) summary
     label: str = ""  # the row it belongs to: algorithm plus whatever differs from the defaults
+    config: TrainConfig | None = None  # None: a policy evaluated with `evaluate --policy`
 
     @property
     def run_dir(self) -> Path:
         return self.run.root
-
-    @property
-    def scenario(self) -> str:
-        return self.config.scenario
-
-    @property
-    def algorithm(self) -> str:
-        return self.config.algorithm
-
-    @property
-    def seed(self) -> int:
-        return self.config.seed
 
 
 @dataclass
@@ -75,14 +66,23 @@ def configuration_label(config: TrainConfig, evaluation: dict[str, Any] | None) 
         notes.append(f"{_steps(config.steps)} steps")
     if config.protagonist:
         notes.append(f"against {config.protagonist}")
-    if evaluation is not None:
-        settings = {k: evaluation.get(k) for k in PROTOCOL}
-        if settings != PROTOCOL:
-            notes.append(
-                f"eval {settings['points_per_dim']} pts × {settings['episodes']} ep, "
-                f"seed {settings['seed']}"
-            )
+    notes += (
+        [_evaluation_note(evaluation).removeprefix(", ")] if _evaluation_note(evaluation) else []
+    )
     return label + (f", {', '.join(notes)}" if notes else "")
+
+
+def _evaluation_note(evaluation: dict[str, Any] | None) -> str:
+    """``, eval 2 pts × 1 ep, seed 0`` when the settings are not the protocol's."""
+    if evaluation is None:
+        return ""
+    settings = {k: evaluation.get(k) for k in PROTOCOL}
+    if settings == PROTOCOL:
+        return ""
+    return (
+        f", eval {settings['points_per_dim']} pts × {settings['episodes']} ep, "
+        f"seed {settings['seed']}"
+    )
 
 
 def _value(config: TrainConfig, name: str) -> str:
@@ -106,15 +106,25 @@ def collect(paths: list[Path], kind: str) -> tuple[list[RunRecord], list[LeftOut
         if not summary_path.exists():
             continue
         try:
-            config = read_config(run)
             summary = read_json(summary_path, f"{kind} summary")
-            evaluation = summary.get("last") if kind == "evaluation" else None
             _check_numbers(summary, kind, summary_path)
-            label = configuration_label(config, evaluation)
+            evaluation = summary.get("last") if kind == "evaluation" else None
+            if run.is_external():
+                external = read_json_object(
+                    run.external, "external policy record", {"label": str, "scenario": str}
+                )
+                label = external["label"] + _evaluation_note(evaluation)
+                record = RunRecord(run, external["scenario"], external["label"], 0, summary, label)
+            else:
+                config = read_config(run)
+                label = configuration_label(config, evaluation)
+                record = RunRecord(
+                    run, config.scenario, config.algorithm, config.seed, summary, label, config
+                )
         except M2TD3Error as error:
             left_out.append(LeftOut(run.root, str(error)))
             continue
-        records.append(RunRecord(run, config, summary, label))
+        records.append(record)
     seen: dict[tuple[str, str, int], Path] = {}
     kept = []
     for record in records:

@@ -61,6 +61,7 @@ class RunFolder:
         self.evaluation_summary = self.evaluation / "summary.json"
         self.adversarial = self.root / "adversarial"
         self.adversarial_summary = self.adversarial / "summary.json"
+        self.external = self.root / "external.json"  # an evaluated policy from elsewhere
         self.videos = self.root / "videos"
         self.report = self.root / "report"
 
@@ -70,6 +71,10 @@ class RunFolder:
     # -- what kind of folder -------------------------------------------------------------------
     def is_run(self) -> bool:
         return self.config.is_file()
+
+    def is_external(self) -> bool:
+        """A folder of `m2td3 evaluate --policy MODULE:ATTR` (no training run behind it)."""
+        return self.external.is_file()
 
     def finished(self) -> bool:
         return self.summary.is_file()
@@ -231,8 +236,12 @@ def run_folders(paths: list[Path]) -> list[RunFolder]:
         if not path.is_dir():
             raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
         folder = RunFolder(path)
-        if folder.is_run():
+        if folder.is_run() or folder.is_external():
             found.append(folder)
         else:
-            found += [RunFolder(p) for p in sorted(path.iterdir()) if RunFolder(p).is_run()]
+            found += [
+                RunFolder(p)
+                for p in sorted(path.iterdir())
+                if RunFolder(p).is_run() or RunFolder(p).is_external()
+            ]
     return found
