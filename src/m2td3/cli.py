@@ -347,10 +347,23 @@ def sweep(
     backend: Annotated[str, typer.Option(help="local (process pool) or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address, e.g. auto.")] = None,
     cpus_per_job: Annotated[float, typer.Option(help="Ray: CPUs per job.")] = 1.0,
+    seeds_per_process: Annotated[
+        int | None,
+        typer.Option(help="Seeds trained together in one process (default: 4, measured best)."),
+    ] = None,
+    dry_run: Annotated[bool, typer.Option(help="Print the plan and its cost, then stop.")] = False,
     gpus_per_job: Annotated[float, typer.Option(help="Ray: GPUs per job.")] = 0.0,
 ) -> None:
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
-    from m2td3.experiments.sweep import expand, parse_seeds, preset_jobs, progress_line, run_sweep
+    from m2td3.experiments.sweep import (
+        expand,
+        parse_seeds,
+        plan,
+        preset_jobs,
+        progress_line,
+        run_sweep,
+        validate_jobs,
+    )
 
     if preset:
         jobs = preset_jobs(preset, scale, episodes)
@@ -364,6 +377,12 @@ def sweep(
         )
     else:
         raise M2TD3Error("give --preset, or --algorithms and --scenarios")
+    validate_jobs(jobs)
+    if workers < 1:
+        raise M2TD3Error(f"--workers must be >= 1, got {workers}")
+    console.print(plan(jobs, root, workers, seeds_per_process))
+    if dry_run:
+        return
     result = run_sweep(
         jobs,
         root,
@@ -373,6 +392,7 @@ def sweep(
         backend=backend,
         address=address,
         cpus_per_job=cpus_per_job,
+        seeds_per_process=seeds_per_process,
         gpus_per_job=gpus_per_job,
     )
     for status in result.statuses:

@@ -231,7 +231,7 @@ class SweepResult:
         return sum(s.status == status for s in self.statuses)
 
 
-def _command(command: list[str], env: dict[str, str], status: JobStatus) -> tuple[int, str]:
+def _command(command: list[str], env: dict[str, str], *statuses: JobStatus) -> tuple[int, str]:
     """One CLI command in its own process group that dies with the sweep."""
     child = subprocess.Popen(
         [sys.executable, "-m", "m2td3.cli", *command],
@@ -244,14 +244,76 @@ def _command(command: list[str], env: dict[str, str], status: JobStatus) -> tupl
     )
     with _children_lock:
         _children.add(child)
-    status.pid = child.pid
+    for status in statuses:
+        status.pid = child.pid
     try:
         output, _ = child.communicate()
     finally:
         with _children_lock:
             _children.discard(child)
-        status.pid = None
+        for status in statuses:
+            status.pid = None
     return child.returncode, output
+
+
+#: Seeds per training process when --seeds-per-process is not given: on this 2-core CPU one
+#: process of K = 4 seeds measured 380 env-steps/s against 245 for K = 1 (docs/results.md).
+AUTO_SEEDS_PER_PROCESS = 4
+ENV = {
+    "OMP_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+
+
+def group_jobs(jobs: list[Job], seeds_per_process: int) -> list[list[Job]]:
+    """Jobs that differ only in the seed, in groups of at most K (on-policy ones alone)."""
+    from m2td3.algorithms import ON_POLICY
+
+    by_config: dict[tuple, list[Job]] = {}
+    for job in jobs:
+        key = (job.algorithm, job.scenario, job.steps, job.overrides, job.adversary_steps,
+               job.episodes)  # fmt: skip
+        by_config.setdefault(key, []).append(job)
+    groups = []
+    for same in by_config.values():
+        k = 1 if same[0].algorithm in ON_POLICY else seeds_per_process
+        groups += [same[i : i + k] for i in range(0, len(same), k)]
+    return groups
+
+
+def _train_together(group: list[Job], root: Path, statuses: list[JobStatus]) -> None:
+    """The group's fresh seeds in one process (train --seeds, one vmapped update); seeds that
+    already have a folder, and any seed this leaves unfinished, go through _run_job alone."""
+    fresh = [
+        (job, status)
+        for job, status in zip(group, statuses)
+        if not (root / job.name).exists() and status.status == "pending"
+    ]
+    if len(fresh) < 2:
+        return
+    job = fresh[0][0]
+    command = [
+        "train", "--scenario", job.scenario, "--algorithm", job.algorithm,
+        "--seeds", ",".join(str(j.seed) for j, _ in fresh), "--steps", str(job.steps),
+        "--run-dir", str(root), "--no-progress",
+    ]  # fmt: skip
+    for key, value in job.overrides:
+        command += ["--set", f"{key}={value}"]
+    for _, status in fresh:
+        status.status = "running"
+        status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
+    _command(command, {**os.environ, **ENV}, *(status for _, status in fresh))
+    for _, status in fresh:
+        status.status = "pending"  # evaluated (or resumed, retried) by _run_job next
+
+
+def _run_group(
+    group: list[Job], root: Path, retries: int, statuses: list[JobStatus], on_start
+) -> list[JobStatus]:
+    if not any(is_locked(RunFolder(root / job.name).lock_file) for job in group):
+        on_start()
+        _train_together(group, root, statuses)
+    return [_run_job(job, root, retries, status, on_start) for job, status in zip(group, statuses)]
 
 
 def _run_job(
@@ -268,11 +330,7 @@ def _run_job(
         return status
     status.status = "running"
     status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
-    env = {
-        **os.environ,
-        "OMP_NUM_THREADS": "1",
-        "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-    }
+    env = {**os.environ, **ENV}
     started = time.time()
     while status.attempts <= retries:
         status.attempts += 1
@@ -306,6 +364,7 @@ def run_sweep(
     address: str | None = None,
     cpus_per_job: float = 1.0,
     gpus_per_job: float = 0.0,
+    seeds_per_process: int | None = None,
 ) -> SweepResult:
     """Run every job not yet done; returns the status of each.
 
@@ -316,6 +375,8 @@ def run_sweep(
         raise M2TD3Error(f"unknown backend {backend!r}; choose local or ray")
     if workers < 1 or retries < 0:
         raise M2TD3Error(f"--workers must be >= 1 and --retries >= 0, got {workers}, {retries}")
+    if seeds_per_process is not None and seeds_per_process < 1:
+        raise M2TD3Error(f"--seeds-per-process must be >= 1, got {seeds_per_process}")
     validate_jobs(jobs)
     root = Path(root)
     try:
@@ -351,10 +412,18 @@ def run_sweep(
             _report(root)
             save()
         return result
+    groups = group_jobs(pending, seeds_per_process or AUTO_SEEDS_PER_PROCESS)
     with ThreadPoolExecutor(workers) as pool:
         futures = [
-            pool.submit(_run_job, job, root, retries, result.statuses[index[job.name]], save)
-            for job in pending
+            pool.submit(
+                _run_group,
+                group,
+                root,
+                retries,
+                [result.statuses[index[j.name]] for j in group],
+                save,
+            )
+            for group in groups
         ]
         for future in as_completed(futures):
             future.result()
@@ -363,6 +432,37 @@ def run_sweep(
     if not pending:
         _report(root)
     return result
+
+
+#: Rates measured on the 2-core CPU of docs/results.md (M2TD3, HalfCheetah-1): aggregate
+#: training env-steps/s of one process by seeds per process, and grid-evaluation env-steps/s.
+MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
+MEASURED_EVAL_RATE = 24_100.0
+
+
+def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | None) -> str:
+    """What the sweep will do and roughly cost, printed before any work."""
+    todo = [job for job in jobs if not job.done(root)]
+    train_steps = sum(job.steps for job in todo)
+    eval_steps = 0
+    for job in todo:
+        info = get_scenario(job.scenario)
+        if job.adversary_steps:  # the attacks train, and records cost little
+            train_steps += 3 * job.adversary_steps
+            continue
+        checkpoints = max(job.steps // info.checkpoint_interval, 1) if job.steps else 1
+        points = 10**info.dim
+        eval_steps += checkpoints * (points + 1) * job.episodes * 1000  # at most 1000 per episode
+    k = seeds_per_process or AUTO_SEEDS_PER_PROCESS
+    per_process = MEASURED_TRAIN_RATE.get(k, MEASURED_TRAIN_RATE[4] * (k / 4) ** 0.5)
+    parallel = min(workers, os.cpu_count() or 1)
+    hours = (train_steps / (per_process * parallel) + eval_steps / MEASURED_EVAL_RATE) / 3600
+    return (
+        f"plan: {len(jobs)} jobs ({len(jobs) - len(todo)} already done), "
+        f"{train_steps:,} training env-steps, up to {eval_steps:,} evaluation env-steps; "
+        f"about {hours:,.1f} h with {workers} worker(s) × {k} seeds per process at the rates "
+        "measured on a 2-core CPU (docs/results.md)"
+    )
 
 
 def parse_seeds(text: str) -> list[int]:
