@@ -170,6 +170,50 @@ def candidate_traces(records: list[RunRecord], out_dir: Path) -> list[Path]:
     return paths
 
 
+def omega_curve_data(record: RunRecord) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+    """(checkpoint steps, the grid's values of each dimension j, per j an array (checkpoints,
+    points) of R(μ, ω) at each value of dimension j: the mean over the grid points sharing it)."""
+    steps, grids = [], []
+    for point in record.summary.get("checkpoints", []):
+        path = record.run.grid(point["step"])
+        if path.with_suffix(".json").exists():
+            steps.append(point["step"])
+            grids.append(GridEvaluation.load(path))
+    if not grids:
+        return [], [], []
+    omega_set = get_scenario(record.scenario).uncertainty_set
+    points = round(len(grids[0].omegas) ** (1 / omega_set.dim))
+    cubes = np.array([g.point_means.reshape((points,) * omega_set.dim) for g in grids])
+    marginals = []
+    for j in range(omega_set.dim):
+        others = tuple(a + 1 for a in range(omega_set.dim) if a != j)
+        marginals.append(cubes.mean(axis=others) if others else cubes)
+    return steps, omega_set.grid_axes(points), marginals
+
+
+def omega_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
+    """Seed Fig. 7 (upper panels): R(μ, ω) at the equally spaced ω of each dimension against
+    training steps, one line per ω, from the grid evaluation of every checkpoint."""
+    paths = []
+    for record in records:
+        steps, axes_values, marginals = omega_curve_data(record)
+        if len(steps) < 2:
+            continue  # one checkpoint is no curve
+        names = get_scenario(record.scenario).uncertainty_set.names
+        fig, axs = plt.subplots(1, len(names), figsize=(5 * len(names), 3.6), squeeze=False)
+        for j, ax in enumerate(axs[0]):
+            colors = plt.cm.viridis(np.linspace(0, 1, len(axes_values[j])))
+            for i, value in enumerate(axes_values[j]):
+                ax.plot(steps, marginals[j][:, i], color=colors[i], lw=1, label=f"{value:.3g}")
+            ax.set_xlabel("environment steps")
+            ax.set_ylabel(f"R(μ, ω) by {names[j]}")
+            ax.legend(fontsize=6, ncol=2, title=names[j], title_fontsize=7)
+        fig.suptitle(f"{record.scenario}, seed {record.seed}: {record.label}", fontsize=8)
+        fig.tight_layout()
+        paths.append(_save(fig, ReportFolder(out_dir).figure("omega_curves", record.run_dir.name)))
+    return paths
+
+
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.png")

@@ -5,7 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from m2td3.errors import M2TD3Error
-from m2td3.reporting.figures import candidate_traces, learning_curves, omega_landscapes
+from m2td3.reporting.figures import (
+    candidate_traces,
+    learning_curves,
+    omega_curves,
+    omega_landscapes,
+)
 from m2td3.reporting.tables import (
     adversarial_markdown,
     adversarial_rows,
@@ -46,6 +51,7 @@ def _write(paths, out_dir: Path, records, left_out) -> dict[str, object]:
             *learning_curves(records, out_dir),
             *omega_landscapes(records, out_dir),
             *candidate_traces(records, out_dir),
+            *omega_curves(records, out_dir),
         ]
     adversarial = adversarial_rows(find_adversarial_runs(paths)[0])
     if adversarial:
