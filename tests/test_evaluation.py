@@ -12,11 +12,19 @@ import pytest
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import rollout_seed, run_episodes
 from m2td3.evaluation.grid import REFERENCE_POINT, GridEvaluation, evaluate_policy
-from m2td3.evaluation.runs import evaluate_run, grid_path
+from m2td3.evaluation.runs import evaluate_run
 from m2td3.evaluation.search import search_worst_case
 from m2td3.reporting.report import write_report
 from m2td3.reporting.tables import aggregate, find_runs
-from m2td3.run_folder import TrainConfig, write_json
+from m2td3.run_folder import (
+    ReportFolder,
+    RunFolder,
+    TrainConfig,
+    read_json,
+    run_name,
+    write_bytes,
+    write_json,
+)
 from m2td3.scenarios import SCENARIOS
 from m2td3.training.loop import train
 
@@ -131,30 +139,31 @@ def trained_run(tmp_path_factory) -> Path:
 
 
 def test_evaluate_run_writes_curves_and_skips_finished_work(trained_run):
+    run = RunFolder(trained_run)
     summary = evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
     assert [c["step"] for c in summary["checkpoints"]] == [200, 400]
-    stored = GridEvaluation.load(grid_path(trained_run, 400))
+    stored = GridEvaluation.load(run.grid(400))
     assert summary["last"]["worst"] == stored.worst
     assert stored.meta["algorithm"] == "m2td3"
-    stamp = grid_path(trained_run, 200).with_suffix(".npz").stat().st_mtime_ns
+    stamp = run.grid(200).with_suffix(".npz").stat().st_mtime_ns
     evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
-    assert grid_path(trained_run, 200).with_suffix(".npz").stat().st_mtime_ns == stamp
-    on_disk = json.loads((trained_run / "evaluation" / "summary.json").read_text())
-    assert on_disk["last"]["step"] == 400
+    assert run.grid(200).with_suffix(".npz").stat().st_mtime_ns == stamp
+    assert read_json(run.evaluation_summary)["last"]["step"] == 400
 
 
 def test_evaluate_run_bad_input(trained_run, tmp_path):
     with pytest.raises(M2TD3Error, match="no run folder"):
         evaluate_run(tmp_path / "missing")
-    with pytest.raises(M2TD3Error, match=r"no checkpoint at \[7\]; available: \[200, 400\]"):
+    with pytest.raises(
+        M2TD3Error, match="has no checkpoint at step 7; choose last, all or steps among 200, 400"
+    ):
         evaluate_run(trained_run, [7])
-    broken = tmp_path / "broken"
-    broken.mkdir()
-    (broken / "config.json").write_text((trained_run / "config.json").read_text())
-    (broken / "checkpoints").mkdir()
-    (broken / "checkpoints" / "policy_000000100.msgpack").write_bytes(b"not msgpack")
+    broken = RunFolder(tmp_path / "broken")  # a config and one unreadable policy checkpoint
+    write_json(broken.config, read_json(RunFolder(trained_run).config))
+    broken.checkpoints.mkdir()
+    broken.policy(100).write_bytes(b"not msgpack")
     with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
-        evaluate_run(broken, points_per_dim=2, episodes=1)
+        evaluate_run(broken.root, points_per_dim=2, episodes=1)
 
 
 def test_render_writes_a_video(trained_run, tmp_path):
@@ -175,11 +184,12 @@ def test_render_writes_a_video(trained_run, tmp_path):
 
 def _synthetic_run(
     root: Path, scenario: str, algorithm: str, seed: int, worst: float, points: int = 3
-) -> Path:
-    """A run folder with an evaluation whose numbers are known."""
-    run = root / f"{scenario}__{algorithm}__s{seed}"
+) -> RunFolder:
+    """A 1000-step run folder with an evaluation (3 points per dim, 2 episodes) whose numbers
+    are known: grid point p has mean return worst + p, the reference worst + 100."""
+    run = RunFolder(root / run_name(scenario, algorithm, seed))
     config = TrainConfig.create(scenario, algorithm, seed=seed, steps=1000)
-    write_json(run / "config.json", config.to_json())
+    write_json(run.config, config.to_json())
     omega_set = SCENARIOS[scenario].uncertainty_set
     grid = omega_set.grid(points)
     returns = np.repeat((worst + np.arange(len(grid)))[:, None], 2, axis=1).astype(float)
@@ -194,13 +204,15 @@ def _synthetic_run(
         0,
         {"step": 1000, "algorithm": algorithm},
     )
-    evaluation.save(run / "evaluation" / "grid_000001000")
+    evaluation.save(run.grid(1000))
     curve = [
         {
             "step": s,
             "worst": worst * s / 1000,
             "average": evaluation.average * s / 1000,
             "reference": worst + 100.0,
+            "worst_omega": grid[0].tolist(),
+            "scenario": scenario,
             "points_per_dim": points,
             "episodes": 2,
             "seed": 0,
@@ -208,50 +220,62 @@ def _synthetic_run(
         for s in (500, 1000)
     ]
     write_json(
-        run / "evaluation" / "summary.json",
+        run.evaluation_summary,
         {
             "scenario": scenario,
             "algorithm": algorithm,
             "seed": seed,
+            "preset": "paper",
             "checkpoints": curve,
             "last": curve[-1],
             "search": None,
         },
     )
-    (run / "metrics.jsonl").write_text(
-        "".join(
-            json.dumps(
-                {
-                    "kind": "train",
-                    "step": s,
-                    "candidate_omega": [list(grid[0])] * 5,
-                    "candidate_prob": [0.2] * 5,
-                    "worst_candidate": 0,
-                }
-            )
-            + "\n"
-            for s in (500, 1000)
+    log = "".join(
+        json.dumps(
+            {
+                "kind": "train",
+                "step": s,
+                "candidate_omega": [list(grid[0])] * 5,
+                "candidate_prob": [0.2] * 5,
+                "worst_candidate": 0,
+            }
         )
+        + "\n"
+        for s in (500, 1000)
     )
+    write_bytes(run.metrics, log.encode())
     return run
+
+
+#: What a synthetic run's row label adds to the algorithm: its budget is not the scenario's and
+#: its evaluation is not the protocol's (10 points per dim, 30 episodes).
+SYNTHETIC = ", 1k steps, eval 3 pts × 2 ep, seed 0"
 
 
 def test_report_tables_from_synthetic_runs(tmp_path):
     for seed, worst in enumerate((10.0, 20.0, 30.0)):
         _synthetic_run(tmp_path, "Hopper-1", "m2td3", seed, worst)
     _synthetic_run(tmp_path, "Hopper-1", "dr", 0, 5.0)
-    rows = aggregate(find_runs([tmp_path]))
-    by_algorithm = {r["algorithm"]: r for r in rows}
-    m2 = by_algorithm["m2td3"]
+    records, left_out = find_runs([tmp_path])
+    assert len(records) == 4 and left_out == []
+    rows = aggregate(records)
+    by_label = {r["algorithm"]: r for r in rows}
+    assert set(by_label) == {"m2td3" + SYNTHETIC, "dr" + SYNTHETIC}
+    m2 = by_label["m2td3" + SYNTHETIC]
     assert m2["seeds"] == 3 and m2["worst"] == pytest.approx(20.0)
     assert m2["worst_se"] == pytest.approx(10.0 / np.sqrt(3))  # std 10, n = 3
     assert m2["reference"] == pytest.approx(120.0)
     assert m2["average"] == pytest.approx(20.0 + 1.0)  # 3 grid means: worst + 0, 1, 2
-    assert by_algorithm["dr"]["seeds"] == 1 and by_algorithm["dr"]["worst_se"] == 0.0
-    result = write_report([tmp_path], tmp_path / "report")
-    markdown = (tmp_path / "report" / "table.md").read_text()
-    assert "| Hopper-1 | m2td3 | 3 | 20.0 ± 5.8 | 21.0 ± 5.8 | 120.0 ± 5.8 |" in markdown
-    csv_lines = (tmp_path / "report" / "table.csv").read_text().splitlines()
+    dr = by_label["dr" + SYNTHETIC]
+    assert dr["seeds"] == 1 and np.isnan(dr["worst_se"])  # one seed: no standard error
+    report = ReportFolder(tmp_path / "report")
+    result = write_report([tmp_path], report.root)
+    markdown = report.table_md.read_text()
+    m2_line = f"| Hopper-1 | m2td3{SYNTHETIC} | 3 | 20.0 ± 5.8 | 21.0 ± 5.8 | 120.0 ± 5.8 |"
+    assert m2_line in markdown
+    assert f"| Hopper-1 | dr{SYNTHETIC} | 1 | 5.0 | 6.0 | 105.0 |" in markdown
+    csv_lines = report.table_csv.read_text().splitlines()
     assert csv_lines[0].startswith("scenario,algorithm,seeds,worst,worst_se")
     assert len(csv_lines) == 3
     assert all(path.stat().st_size > 5000 for path in result["figures"])
@@ -261,10 +285,10 @@ def test_report_tables_from_synthetic_runs(tmp_path):
 def test_landscape_figures_for_2d_and_3d(tmp_path, scenario):
     _synthetic_run(tmp_path, scenario, "m2td3", 0, 1.0)
     _synthetic_run(tmp_path, scenario, "dr", 0, 2.0)
-    result = write_report([tmp_path], tmp_path / "out")
-    names = {p.name for p in result["figures"]}
-    assert f"omega_landscape_{scenario}.png" in names
-    assert f"learning_curves_{scenario}.png" in names
+    report = ReportFolder(tmp_path / "out")
+    result = write_report([tmp_path], report.root)
+    assert report.figure("omega_landscape", scenario) in result["figures"]
+    assert report.figure("learning_curves", scenario) in result["figures"]
     assert all(p.stat().st_size > 5000 for p in result["figures"])
 
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig, conjugate_gradient
-from m2td3.run_folder import RunFolder, TrainConfig, load_policy
+from m2td3.run_folder import RunFolder, TrainConfig, load_policy, read_metrics
+from m2td3.run_folder.state import LEARNER
 from m2td3.training.loop import train
 
 
@@ -125,9 +126,7 @@ def _config(steps=2400, **extra):
 
 
 def _state_bytes(run):
-    files = RunFolder(run)
-    pointer = json.loads(files.state_pointer.read_text())
-    return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
+    return (RunFolder(run).latest_state_dir() / LEARNER).read_bytes()
 
 
 def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
@@ -140,14 +139,15 @@ def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
     train(_config(), cut, resume=True)
     assert _state_bytes(cut) == _state_bytes(full.run_dir)
     files = RunFolder(full.run_dir)
-    assert files.summary.exists() and list(files.checkpoints.glob("adversary_*"))
+    assert files.summary.exists()
+    # Saved at the end of the first TRPO iteration past each 1200-step interval (a batch of
+    # 400 steps overruns by up to one episode), and at the end of the run.
+    steps = files.policy_steps()
+    assert files.adversary_steps() == steps and len(steps) == 2
+    assert 1200 <= steps[0] < 1200 + 400 + 1000 and steps[1] == 2400
     act = load_policy(full.run_dir)
     assert act(np.zeros(4)).shape == (1,)
-    phases = [
-        json.loads(line)["adversary_phase"]
-        for line in (full.run_dir / "metrics.jsonl").read_text().splitlines()
-        if json.loads(line)["kind"] == "train"
-    ]
+    phases = [record["adversary_phase"] for record in read_metrics(full.run_dir, "train")]
     assert phases[:4] == [0, 1, 0, 1]
 
 
