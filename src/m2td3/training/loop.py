@@ -39,6 +39,7 @@ from m2td3.scenarios import get_scenario
 from m2td3.training.buffer import ReplayBuffer
 from m2td3.training.common import (
     TrainResult,
+    check_new_run_folder,
     episode_seed,
     finished_result,
     last_finite_checkpoint,
@@ -367,6 +368,8 @@ def train(
     simulate interruptions); the run stays resumable.
     """
     run = RunFolder(run_dir or default_run_dir(config.scenario, config.algorithm, config.seed))
+    if not resume:
+        check_new_run_folder(run)  # before the lock file would be created in it
     with exclusive(run.lock_file, "run folder"):
         finished = open_run(run, config, resume)
         if finished and config.algorithm in ON_POLICY:
@@ -403,8 +406,6 @@ def train_seeds(
         raise M2TD3Error("give one run folder per seed, and distinct seeds")
     if config.algorithm in ON_POLICY:
         raise M2TD3Error(f"{config.algorithm} is on-policy; train its seeds one at a time")
-    from m2td3.training.common import check_new_run_folder
-
     folders = [RunFolder(d) for d in run_dirs]
     for folder in folders:
         check_new_run_folder(folder)
