@@ -107,3 +107,25 @@ def linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
     }
     flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
     return jnp.stack([flat, flat])
+
+
+def fake_evaluated_run(root, name: str, config, worst: float, average=None, reference=None):
+    """A run folder with a config and an evaluation summary only (what a report reads)."""
+    from m2td3.run_folder import RunFolder, write_json
+
+    run = RunFolder(root / name)
+    write_json(run.config, config.to_json())
+    last = {
+        "step": config.steps,
+        "worst": worst,
+        "average": worst + 1 if average is None else average,
+        "reference": worst + 2 if reference is None else reference,
+        "worst_omega": [1.0],
+        "points_per_dim": 10,
+        "episodes": 30,
+        "seed": 0,
+    }
+    summary = {"scenario": config.scenario, "algorithm": config.algorithm, "seed": config.seed}
+    summary |= {"preset": config.preset, "checkpoints": [last], "last": last, "search": None}
+    write_json(run.evaluation_summary, summary)
+    return run.root

@@ -14,6 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from helpers import fake_evaluated_run
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
@@ -303,30 +304,17 @@ def test_paths_in_the_folder_must_stay_inside_it(finished, tmp_path):
         train(attack, tmp_path / "attack")
 
 
-def _fake_evaluated_run(root: Path, name: str, cfg: TrainConfig, worst: float) -> Path:
-    run = RunFolder(root / name)
-    write_json(run.config, cfg.to_json())
-    last = {"step": cfg.steps, "worst": worst, "average": worst + 1, "reference": worst + 2}
-    last |= {"worst_omega": [1.0], "points_per_dim": 10, "episodes": 30, "seed": 0}
-    summary = {"scenario": cfg.scenario, "algorithm": cfg.algorithm, "seed": cfg.seed}
-    summary |= {"preset": cfg.preset, "checkpoints": [last], "last": last, "search": None}
-    write_json(run.evaluation_summary, summary)
-    return run.root
-
-
 def test_two_configurations_under_one_root_are_two_rows_and_duplicates_are_left_out(tmp_path):
     def make(seed, preset="paper", steps=None, **hp):
         return TrainConfig.create(
             "InvertedPendulum-1", "m2td3", seed=seed, preset=preset, steps=steps, overrides=hp
         )
 
-    _fake_evaluated_run(tmp_path, "a0", make(0), 10.0)
-    _fake_evaluated_run(tmp_path, "a1", make(1), 20.0)
-    _fake_evaluated_run(
-        tmp_path, "b0", make(0, "official-code", 100_000, start_steps=10_000), 100.0
-    )
-    _fake_evaluated_run(tmp_path, "c0", make(0, omega_input="normalized"), 50.0)
-    _fake_evaluated_run(tmp_path, "dup", make(1), 999.0)  # a second run of seed 1
+    fake_evaluated_run(tmp_path, "a0", make(0), 10.0)
+    fake_evaluated_run(tmp_path, "a1", make(1), 20.0)
+    fake_evaluated_run(tmp_path, "b0", make(0, "official-code", 100_000, start_steps=10_000), 100.0)
+    fake_evaluated_run(tmp_path, "c0", make(0, omega_input="normalized"), 50.0)
+    fake_evaluated_run(tmp_path, "dup", make(1), 999.0)  # a second run of seed 1
     result = write_report([tmp_path], tmp_path / "report")
     rows = {row["algorithm"]: row for row in result["rows"]}
     assert set(rows) == {

@@ -275,12 +275,21 @@ def _print_evaluation(summary: dict, search: bool) -> None:
 def report(
     paths: Annotated[list[Path], typer.Argument(help="Evaluated run folders or their parents.")],
     out: Annotated[Path, typer.Option(help="Folder for tables and figures.")] = Path("reports"),
+    stats: Annotated[
+        str | None,
+        typer.Option(help="rliable: IQM, mean and P(improvement) with bootstrap CIs (extra)."),
+    ] = None,
+    bounds: Annotated[
+        list[str] | None,
+        typer.Option(help="With --stats: SCENARIO=LOW:HIGH normalisation (repeatable)."),
+    ] = None,
+    reps: Annotated[int, typer.Option(help="With --stats: bootstrap replicates.")] = 2000,
 ) -> None:
     """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs."""
     from m2td3.reporting.report import write_report
     from m2td3.run_folder import ReportFolder
 
-    result = write_report(paths, out)
+    result = write_report(paths, out, stats, _parse_bounds(bounds), reps)
     files = ReportFolder(out)
     if result["rows"]:
         console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
@@ -291,6 +300,26 @@ def report(
         console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
     for item in result["left_out"]:
         console.print(f"left out {item.run_dir}: {item.reason}")
+    if result.get("stats"):
+        console.print(result["stats"]["markdown"])
+        console.print(f"statistics: {files.stats_md}, {files.stats_csv}")
+
+
+def _parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]] | None:
+    """``SCENARIO=LOW:HIGH`` pairs of --bounds."""
+    if not items:
+        return None
+    bounds = {}
+    for item in items:
+        scenario, sep, pair = item.partition("=")
+        low, colon, high = pair.partition(":")
+        try:
+            bounds[scenario] = (float(low), float(high))
+            if not sep or not colon:
+                raise ValueError(item)
+        except ValueError:
+            raise M2TD3Error(f"--bounds takes SCENARIO=LOW:HIGH, got {item!r}") from None
+    return bounds
 
 
 @app.command()
