@@ -71,6 +71,39 @@ def test_no_force_equals_stock_gymnasium_and_forces_are_cleared():
     np.testing.assert_array_equal(env.omega, [0.0, 0.0])
 
 
+def test_a_force_given_on_reset_is_held_until_changed_and_reported_as_omega():
+    """reset(options={"omega": f}) pushes with f at every step, as set_force(f) before each step
+    would; it survives resets without options; set_force overrides it for one step only."""
+    actions = np.random.default_rng(2).uniform(-1, 1, (40, 3))
+    force = np.array([3.0, -2.0])
+    held = ForceEnv("HopperAdv")
+    _, info = held.reset(seed=4, options={"omega": force})
+    np.testing.assert_array_equal(info["omega"], force)  # the force the first step gets
+    pushed = ForceEnv("HopperAdv")
+    pushed.reset(seed=4)
+    calm = ForceEnv("HopperAdv")
+    calm.reset(seed=4)
+    for action in actions:
+        pushed.set_force(force)
+        expected = pushed.step(action)
+        out = held.step(action)
+        np.testing.assert_array_equal(out[0], expected[0])
+        np.testing.assert_array_equal(out[4]["omega"], force)
+        np.testing.assert_array_equal(out[4]["force"], force)  # the alias
+        unpushed = calm.step(action)
+    assert not np.array_equal(out[0], unpushed[0])
+    _, info = held.reset(seed=4)
+    np.testing.assert_array_equal(info["omega"], force)
+    held.set_force([0.0, 5.0])
+    np.testing.assert_array_equal(held.step(actions[0])[4]["omega"], [0.0, 5.0])
+    np.testing.assert_array_equal(held.step(actions[1])[4]["omega"], force)
+    _, info = held.reset(options={"omega": [0.0, 0.0]})
+    np.testing.assert_array_equal(info["omega"], [0.0, 0.0])
+    with pytest.raises(M2TD3Error, match=r"= 7 is outside \[-5, 5\]"):
+        held.reset(options={"omega": [7.0, 0.0]})
+    np.testing.assert_array_equal(held.omega, [0.0, 0.0])  # a refused force changes nothing
+
+
 def test_bad_forces_are_one_line_errors():
     env = ForceEnv("Walker2dAdv", max_force=2.0)
     with pytest.raises(M2TD3Error, match=r"must have 2 value\(s\) \(force x, force z\)"):

@@ -3,7 +3,11 @@ nominal equals stock Gymnasium, which model fields are written, env checker, det
 
 from __future__ import annotations
 
+import ast
+import graphlib
 import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import gymnasium as gym
 import mujoco
@@ -12,9 +16,24 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import m2td3  # noqa: F401  (registers the ids)
+import m2td3.scenarios as scenarios_package
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import SCENARIOS, Parameter, Scenario, get_scenario, register_scenario
+from m2td3.scenarios import (
+    SCENARIOS,
+    ForceEnv,
+    OmegaEnv,
+    Parameter,
+    Scenario,
+    get_scenario,
+    register_scenario,
+)
 from m2td3.scenarios.env import UncertainEnv
+from m2td3.scenarios.models import (
+    QUIET_MODEL_FILES,
+    explicit_inertia_xml,
+    gymnasium_model_file,
+    make_base_env,
+)
 
 NAMES = list(SCENARIOS)
 ROLLOUT_STEPS = 300  # long enough for a fallen Hopper to touch the floor with its body
@@ -286,3 +305,92 @@ def test_user_defined_uncertainty_set_without_editing_the_package():
     np.testing.assert_allclose(env.unwrapped.uncertainty_set.reference, [2.7814, 2.0], atol=1e-4)
     gym_id = register_scenario(scenario)
     assert gym.make(gym_id).unwrapped.uncertainty_set.dim == 2
+
+
+def _compiled_numbers(model: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """Every numeric array of the model, its options and its statistics."""
+    numbers = _model_arrays(model)
+    for group in ("opt", "stat"):
+        owner = getattr(model, group)
+        for attr in dir(owner):
+            value = getattr(owner, attr)
+            if not attr.startswith("_") and isinstance(value, (int, float, np.ndarray)):
+                numbers[f"{group}.{attr}"] = np.asarray(value).copy()
+    return numbers
+
+
+def test_shipped_half_cheetah_compiles_bit_identical_to_gymnasiums():
+    """The model loaded for every HalfCheetah scenario has no settotalmass attribute, yet every
+    compiled number (masses, inertias, frames, derived constants) equals the stock model's."""
+    stock = mujoco.MjModel.from_xml_path(str(gymnasium_model_file("half_cheetah.xml")))
+    shipped = mujoco.MjModel.from_xml_path(str(QUIET_MODEL_FILES["HalfCheetah-v5"]))
+    compiler = ET.parse(QUIET_MODEL_FILES["HalfCheetah-v5"]).getroot().find("compiler")
+    assert "settotalmass" not in compiler.attrib
+    ours = UncertainEnv("HalfCheetah-3").model
+    stock_numbers = _compiled_numbers(stock)
+    assert {"body_mass", "body_inertia", "body_iquat", "opt.timestep", "stat.meanmass"} <= set(
+        stock_numbers
+    )
+    assert stock.body_mass.sum() == pytest.approx(14.0)  # what settotalmass="14" asked for
+    for model in (shipped, ours):
+        numbers = _compiled_numbers(model)
+        assert numbers.keys() == stock_numbers.keys()
+        for name, value in stock_numbers.items():
+            np.testing.assert_array_equal(numbers[name], value, err_msg=name)
+            assert numbers[name].dtype == value.dtype, name
+
+
+def test_shipped_half_cheetah_is_regenerated_from_the_installed_gymnasium_file():
+    stock = gymnasium_model_file("half_cheetah.xml")
+    assert explicit_inertia_xml(stock) == QUIET_MODEL_FILES["HalfCheetah-v5"].read_text()
+
+
+def test_half_cheetah_scenarios_load_without_the_deprecation_warning(capfd):
+    mujoco.MjModel.from_xml_path(str(gymnasium_model_file("half_cheetah.xml")))
+    assert "settotalmass" in "".join(capfd.readouterr())  # the warning this test looks for
+    UncertainEnv("HalfCheetah-3")
+    gym.make("m2td3/SmallHalfCheetah-1-v0").reset(seed=0)
+    ForceEnv("HalfCheetahAdv")
+    out, err = capfd.readouterr()
+    assert "settotalmass" not in out + err
+    assert "WARNING" not in out + err
+    # a model file the user names is loaded as given
+    stock = str(gymnasium_model_file("half_cheetah.xml"))
+    assert make_base_env("HalfCheetah-v5", xml_file=stock).unwrapped.fullpath == stock
+
+
+def test_scenario_modules_import_each_other_without_a_cycle():
+    """Module-level and function-level imports between the modules of m2td3.scenarios form no
+    cycle (catalog and env once imported each other)."""
+    package = Path(scenarios_package.__file__).parent
+    graph = {}
+    for path in package.glob("*.py"):
+        if path.stem == "__init__":
+            continue
+        imported = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            else:
+                continue
+            for name in names:
+                if name.startswith("m2td3.scenarios."):
+                    imported.add(name.removeprefix("m2td3.scenarios.").split(".")[0])
+        graph[path.stem] = imported
+    assert {"catalog", "env", "force", "model_fields"} <= graph.keys()
+    assert "model_fields" in graph["catalog"] and "model_fields" in graph["env"]
+    tuple(graphlib.TopologicalSorter(graph).static_order())  # raises CycleError on a cycle
+
+
+def test_both_env_kinds_share_the_omega_env_protocol():
+    for env, omega in ((UncertainEnv("Hopper-2"), [2.0, 1.0]), (ForceEnv("HopperAdv"), [1.0, 0])):
+        assert isinstance(env, OmegaEnv)
+        assert env.uncertainty_set.dim == 2
+        env.set_omega(omega)
+        np.testing.assert_array_equal(env.omega, omega)
+        _, _, _, _, info = env.step(np.zeros(3))
+        np.testing.assert_array_equal(info["omega"], omega)
+    with pytest.raises(M2TD3Error, match="HopperAdv is an adversarial-force scenario"):
+        UncertainEnv("HopperAdv")

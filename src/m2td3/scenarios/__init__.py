@@ -1,7 +1,9 @@
 """Uncertain MuJoCo scenarios as a plain Gymnasium package.
 
 ``import m2td3`` registers every scenario as ``m2td3/<name>-v0`` (e.g. ``m2td3/Hopper-2-v0``) and
-a generic ``m2td3/Uncertain-v0`` that takes a user-defined ``scenario=Scenario(...)``.
+a generic ``m2td3/Uncertain-v0`` that takes a user-defined ``scenario=Scenario(...)``. Every id
+works with ``gymnasium.make`` and ``gymnasium.make_vec`` (``vectorization_mode="sync"`` or
+``"async"``; one ω per sub-env on reset, see :mod:`m2td3.scenarios.vector`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ from m2td3.scenarios.catalog import (
     Scenario,
     get_scenario,
 )
-from m2td3.scenarios.force import FORCE_SCENARIOS, ForceScenario
+from m2td3.scenarios.env import UncertainEnv
+from m2td3.scenarios.force import FORCE_SCENARIOS, ForceEnv, ForceScenario
+from m2td3.scenarios.omega_env import OmegaEnv
+from m2td3.scenarios.randomization import RandomOmega
 from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
 
 _ENTRY_POINT = "m2td3.scenarios.env:UncertainEnv"
@@ -57,10 +62,15 @@ __all__ = [
     "FLOOR",
     "FORCE_SCENARIOS",
     "FRICTION_MAX_NOTE",
+    "MAX_EPISODE_STEPS",
     "SCENARIOS",
+    "ForceEnv",
     "ForceScenario",
+    "OmegaEnv",
     "Parameter",
+    "RandomOmega",
     "Scenario",
+    "UncertainEnv",
     "UncertaintySet",
     "get_scenario",
     "register_scenario",

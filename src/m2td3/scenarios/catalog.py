@@ -16,6 +16,8 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios.force import FORCE_SCENARIOS, ForceScenario
+from m2td3.scenarios.model_fields import resolve_parameters
+from m2td3.scenarios.models import make_base_env
 from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
 
 #: Training budget and policy-checkpoint interval by dimension of Ω (the official code's).
@@ -72,9 +74,7 @@ class Scenario:
 
     def make_base(self, **kwargs: Any) -> gym.Env:
         """The bare v5 environment class (no TimeLimit), built as ``gymnasium.make`` would."""
-        spec = gym.spec(self.base_env_id)
-        creator = gym.envs.registration.load_env_creator(spec.entry_point)
-        return creator(**{**spec.kwargs, **self.base_kwargs, **kwargs})
+        return make_base_env(self.base_env_id, **{**self.base_kwargs, **kwargs})
 
     @property
     def uncertainty_set(self) -> UncertaintySet:
@@ -95,8 +95,6 @@ class Scenario:
 
 @functools.cache
 def _uncertainty_set(scenario: Scenario) -> UncertaintySet:
-    from m2td3.scenarios.env import resolve_parameters
-
     base = scenario.make_base()
     try:
         writers = resolve_parameters(base.unwrapped.model, scenario.parameters)

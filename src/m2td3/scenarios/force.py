@@ -4,10 +4,13 @@ Each step an adversary may push one body (the torso; the pole of InvertedPendulu
 bounded by ``max_force`` per component. Only components that can move the robot are exposed:
 x and z on the planar robots (a world-y force does nothing there) and x and y on Swimmer (it
 swims in the horizontal plane, so z does nothing). The force is given with :meth:`set_force` and
-acts during the next step only; it is zero without one and cleared on reset.
+acts during the next step only, or held from a reset with ``options={"omega": force}``; it is zero
+without either.
 
-So that the learners and the loop treat it like ω, the env also exposes the force box as its
-``uncertainty_set`` (reference: zero force) and ``set_omega`` as an alias of ``set_force``.
+So that the learners and the loop treat it like ω, the env is an
+:class:`~m2td3.scenarios.omega_env.OmegaEnv`: the force box is its ``uncertainty_set``
+(reference: zero force), ``set_omega`` is an alias of ``set_force`` and ``info["omega"]`` reports
+the force of each step.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import mujoco
 import numpy as np
 
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios.models import make_base_env
+from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.uncertainty import UncertaintySet
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -79,12 +84,19 @@ FORCE_SCENARIOS: dict[str, ForceScenario] = {
 }
 
 
-class ForceEnv(gym.Env):
-    """A MuJoCo v5 environment with a bounded adversarial force on one body."""
+class ForceEnv(OmegaEnv):
+    """A MuJoCo v5 environment with a bounded adversarial force on one body; ω is the force.
 
-    metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]
-    }
+    Two ways to push, both validated against the force box (never clipped):
+
+    - ``reset(options={"omega": f})`` holds the force ``f`` at every step from then on, across
+      resets, until changed (like a model-parameter ω); it starts at zero;
+    - :meth:`set_force` (and its alias :meth:`set_omega`) gives the force of the next step only,
+      in place of the held one: an adversary's push, cleared after that step and by reset.
+
+    ``info["omega"]`` (alias ``info["force"]``) reports the force of each step; on reset, the
+    force the first step will get.
+    """
 
     def __init__(
         self,
@@ -102,55 +114,50 @@ class ForceEnv(gym.Env):
                 )
             scenario = FORCE_SCENARIOS[name]
         self.scenario = scenario
-        spec = gym.spec(scenario.base_env_id)
-        creator = gym.envs.registration.load_env_creator(spec.entry_point)
-        self.base = creator(**{**spec.kwargs, **base_kwargs, "render_mode": render_mode})
-        self.model = self.base.unwrapped.model
+        base = make_base_env(scenario.base_env_id, render_mode=render_mode, **base_kwargs)
+        super().__init__(base, scenario.force_set(max_force), render_mode)
         self.body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, scenario.body)
         self.columns = np.array([AXES[a] for a in scenario.axes])
-        self.uncertainty_set = scenario.force_set(max_force)
         self.force_space = gym.spaces.Box(
             self.uncertainty_set.low.astype(np.float32),
             self.uncertainty_set.high.astype(np.float32),
         )
-        self.observation_space = self.base.observation_space
-        self.action_space = self.base.action_space
-        self.metadata = self.base.metadata
-        self.render_mode = render_mode
-        self._force = np.zeros(scenario.dim)
-
-    @property
-    def data(self) -> mujoco.MjData:
-        return self.base.unwrapped.data
+        self._held_force = np.zeros(scenario.dim)
+        self._next_step_force: np.ndarray | None = None
 
     @property
     def omega(self) -> np.ndarray:
-        return self._force.copy()
+        """The force of the next step: the one given by :meth:`set_force`, else the held one."""
+        force = self._held_force if self._next_step_force is None else self._next_step_force
+        return force.copy()
 
     def set_force(self, force: Any) -> None:
         """The force for the next step; shape (dim,), each component within ±max_force."""
-        self._force = self.uncertainty_set.validate(force)
+        self._next_step_force = self.uncertainty_set.validate(force)
 
-    set_omega = set_force
+    def set_omega(self, omega: Any) -> None:
+        """Alias of :meth:`set_force`: the learners pick a force every step."""
+        self.set_force(omega)
+
+    def _report(self, info: dict[str, Any], force: np.ndarray) -> dict[str, Any]:
+        info["omega"] = force
+        info["force"] = force.copy()  # the key of earlier versions
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self._force = np.zeros(self.scenario.dim)
+        held, base_options = self.split_reset_options(options)
+        if held is not None:
+            self._held_force = held
+        self._next_step_force = None
         self.data.xfrc_applied[:] = 0.0
-        obs, info = self.base.reset(seed=seed, options=options)
-        info["force"] = self.omega
-        return obs, info
+        obs, info = self.base.reset(seed=seed, options=base_options)
+        return obs, self._report(info, self.omega)
 
     def step(self, action: Any):
-        self.data.xfrc_applied[self.body, self.columns] = self._force
+        force = self.omega
+        self.data.xfrc_applied[self.body, self.columns] = force
         obs, reward, terminated, truncated, info = self.base.step(action)
-        info["force"] = self.omega
-        self.data.xfrc_applied[self.body, :] = 0.0  # a force acts for one step only
-        self._force = np.zeros(self.scenario.dim)
-        return obs, reward, terminated, truncated, info
-
-    def render(self) -> Any:
-        return self.base.render()
-
-    def close(self) -> None:
-        self.base.close()
+        self.data.xfrc_applied[self.body, :] = 0.0  # written afresh before every step
+        self._next_step_force = None
+        return obs, reward, terminated, truncated, self._report(info, force)

@@ -1,0 +1,78 @@
+"""Where each uncertain parameter lives in a compiled ``mujoco.MjModel``.
+
+Shared by the scenario table (which reads the reference values) and the environment (which writes
+ω), so neither has to import the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.scenarios.uncertainty import ALL_GEOMS, Parameter
+
+
+@dataclass(frozen=True)
+class ModelField:
+    """Where one parameter lives: ``array[index]`` of the compiled ``mujoco.MjModel``."""
+
+    model: mujoco.MjModel
+    kind: str
+    index: np.ndarray  # body id (mass) or geom ids (friction)
+
+    def read(self) -> float:
+        if self.kind == "mass":
+            return float(self.model.body_mass[self.index[0]])
+        return float(self.model.geom_friction[self.index[0], 0])
+
+    def write(self, value: float) -> None:
+        if self.kind == "mass":
+            self.model.body_mass[self.index[0]] = value
+        else:
+            self.model.geom_friction[self.index, 0] = value
+
+
+def _names(model: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
+    return [mujoco.mj_id2name(model, obj, i) or f"#{i}" for i in range(count)]
+
+
+def resolve_parameters(
+    model: mujoco.MjModel, parameters: tuple[Parameter, ...]
+) -> list[ModelField]:
+    """Map each parameter to its model field, by name where a name exists (else by index)."""
+    fields = []
+    for p in parameters:
+        if p.kind == "mass":
+            names = _names(model, mujoco.mjtObj.mjOBJ_BODY, model.nbody)
+            if isinstance(p.target, int):
+                if not 1 <= p.target < model.nbody:
+                    raise M2TD3Error(
+                        f"parameter {p.label!r}: body index {p.target} is out of range "
+                        f"1..{model.nbody - 1}"
+                    )
+                body = p.target
+            else:
+                body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.target)
+                if body < 1:
+                    raise M2TD3Error(
+                        f"parameter {p.label!r}: no body named {p.target!r}; bodies: "
+                        + ", ".join(names[1:])
+                    )
+            fields.append(ModelField(model, "mass", np.array([body])))
+        else:
+            if p.target == ALL_GEOMS:
+                geoms = np.arange(model.ngeom)
+            else:
+                geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, str(p.target))
+                if geom < 0:
+                    names = _names(model, mujoco.mjtObj.mjOBJ_GEOM, model.ngeom)
+                    raise M2TD3Error(
+                        f"parameter {p.label!r}: no geom named {p.target!r}; use '*' (all geoms) "
+                        "or one of: " + ", ".join(names)
+                    )
+                geoms = np.array([geom])
+            fields.append(ModelField(model, "friction", geoms))
+    return fields
