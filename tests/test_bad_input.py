@@ -3,6 +3,7 @@ nothing a sweep started outlives it."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -322,7 +323,7 @@ def test_a_full_disk_is_one_line(finished, tmp_path):
 
 _SWEEP = [
     sys.executable, "-m", "m2td3.cli", "sweep", "--algorithms", "td3", "--scenarios",
-    "InvertedPendulum-1", "--seeds", "0", "--scale", "0.5",
+    "InvertedPendulum-1", "--seeds", "0", "--scale", "0.05",
 ]  # fmt: skip
 
 
@@ -340,18 +341,19 @@ def test_killing_a_sweep_kills_its_jobs(tmp_path):
     sweep = subprocess.Popen([*_SWEEP, "--root", str(root)], env=ENV, stdout=subprocess.DEVNULL)
     status_file = root / "sweep.json"
     pid = None
-    for _ in range(600):  # wait until the job's process is recorded (no fixed sleep)
-        if status_file.exists():
-            with __import__("contextlib").suppress(json.JSONDecodeError):
-                jobs = json.loads(status_file.read_text())["jobs"]
-                pid = jobs[0].get("pid")
-        if pid:
-            break
-        time.sleep(0.1)
-    assert pid, "the sweep never started its job"
-    assert json.loads(status_file.read_text())["jobs"][0]["status"] == "running"
-    sweep.send_signal(signal.SIGKILL)
-    sweep.wait()
+    try:
+        for _ in range(600):  # wait until the job's process is recorded (no fixed sleep)
+            if status_file.exists():
+                with contextlib.suppress(json.JSONDecodeError):
+                    pid = json.loads(status_file.read_text())["jobs"][0].get("pid")
+            if pid:
+                break
+            time.sleep(0.1)
+        assert pid, "the sweep never started its job"
+        assert json.loads(status_file.read_text())["jobs"][0]["status"] == "running"
+    finally:
+        sweep.send_signal(signal.SIGKILL)
+        sweep.wait()
     for _ in range(100):
         if not _alive(pid):
             break
