@@ -77,6 +77,14 @@ def seed_dir(out: Path, scenario: str, variant: Variant, seed: int) -> Path:
 def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) -> list[Path]:
     """All seeds of a variant in one process; any interrupted seed resumed on its own."""
     runs = [seed_dir(args.out, args.scenario, variant, s) for s in seeds]
+    if args.at_step is not None:  # no training: evaluate the runs' checkpoint at that step
+        for run in runs:
+            subprocess.run(
+                [*CLI, "evaluate", str(run), "--checkpoints", str(args.at_step), "--workers", "1",
+                 "--no-progress"],
+                check=True, env=ENV,
+            )  # fmt: skip
+        return runs
     if not any((run / "config.json").exists() for run in runs):
         sets = [f"start_steps={args.start_steps}", *variant.overrides]
         command = [
@@ -124,11 +132,20 @@ def episodes(run: Path) -> list[dict]:
     return read_metrics(run, "episode")
 
 
-def first_step_reaching(run: Path, target: float) -> int | None:
-    return next((int(e["step"]) for e in episodes(run) if e["return"] >= target), None)
+def first_step_reaching(run: Path, target: float, until: int | None = None) -> int | None:
+    return next(
+        (
+            int(e["step"])
+            for e in episodes(run)
+            if e["return"] >= target and (until is None or e["step"] <= until)
+        ),
+        None,
+    )
 
 
-def variant_result(variant: Variant, runs: list[Path], target: float | None) -> dict:
+def variant_result(
+    variant: Variant, runs: list[Path], target: float | None, until: int | None = None
+) -> dict:
     seeds = []
     for run in runs:
         last = json.loads((run / "evaluation" / "summary.json").read_text())["last"]
@@ -140,7 +157,7 @@ def variant_result(variant: Variant, runs: list[Path], target: float | None) -> 
                 "reference": last["reference"],
                 "worst_omega": last["worst_omega"],
                 "first_step_reaching_target": (
-                    None if target is None else first_step_reaching(run, target)
+                    None if target is None else first_step_reaching(run, target, until)
                 ),
             }
         )
@@ -221,12 +238,20 @@ def main() -> None:
     parser.add_argument("--target-return", type=float, default=None)
     parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/learning_check"))
+    parser.add_argument(
+        "--at-step",
+        type=int,
+        default=None,
+        help="Train nothing; evaluate every run's checkpoint at this step (of --steps runs).",
+    )
     args = parser.parse_args()
     variants = [Variant.parse(v) for v in args.variant or ["td3", "dr", "m2td3"]]
     seeds = parse_seeds(args.seeds)
     with ThreadPoolExecutor(args.parallel) as pool:
         all_runs = list(pool.map(lambda v: train_variant(args, v, seeds), variants))
-    results = [variant_result(v, r, args.target_return) for v, r in zip(variants, all_runs)]
+    results = [
+        variant_result(v, r, args.target_return, args.at_step) for v, r in zip(variants, all_runs)
+    ]
     table = markdown(results, args.target_return)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(table + "\n")
@@ -236,6 +261,7 @@ def main() -> None:
         "scenario": args.scenario,
         "steps": args.steps,
         "start_steps": args.start_steps,
+        "evaluated_step": args.at_step or args.steps,
         "results": results,
     }
     (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")

@@ -56,9 +56,7 @@ def own_omega(env: gym.Env, omega: Any) -> Any:
         return omega
     rows = array.shape[0]
     position = sub_env_position(env)
-    if position is None:
-        if rows == 1:
-            return array[0]
+    if position is None:  # a plain env: (1, d) is refused like any other non-vector shape
         raise M2TD3Error(
             f"omega has shape {array.shape}: one row per sub-environment is for envs reset by "
             "a Gymnasium SyncVectorEnv or AsyncVectorEnv; give this env one ω of shape (d,)"

@@ -318,7 +318,7 @@ def protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
     (found,) = run.resolve_checkpoints(int(step))
     template = algorithm.actor_template()
     params = load_actor_params(run, found, template, "protagonist checkpoint")
-    return algorithm.ravel_actor(params)
+    return algorithm.actor_vector(params)
 
 
 # -- the loop -------------------------------------------------------------------------------------
