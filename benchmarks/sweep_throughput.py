@@ -19,7 +19,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
+ENV = {
+    **os.environ,
+    "OMP_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
 os.environ.update({k: ENV[k] for k in ("OMP_NUM_THREADS", "XLA_FLAGS")})
 
 
@@ -35,6 +39,10 @@ def main() -> None:
     parser.add_argument("--scenario", default="HalfCheetah-1")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument(
+        "--grouped", type=int, nargs="*", default=[2, 4],
+        help="K for the sweep's grouped configuration: 2 processes of K seeds each.",
+    )  # fmt: skip
     args = parser.parse_args()
     after = 3000
     common = [
@@ -96,6 +104,38 @@ def main() -> None:
             results[f"seeds_per_process_{k}"] = round(k * _rate(dirs[0], after), 1)
             print(
                 f"K = {k} seeds in one process: {results[f'seeds_per_process_{k}']} env-steps/s",
+                file=sys.stderr,
+            )
+        for k in args.grouped:  # what `m2td3 sweep --workers 2 --seeds-per-process K` runs
+            procs, firsts = [], []
+            for w in range(2):
+                root = Path(tmp) / f"g{k}_{w}"
+                seeds = ",".join(str(w * k + s) for s in range(k))
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            "-m",
+                            "m2td3.cli",
+                            "train",
+                            *common,
+                            "--seeds",
+                            seeds,
+                            "--run-dir",
+                            str(root),
+                        ],
+                        env=ENV,
+                        stdout=subprocess.DEVNULL,
+                    )  # fmt: skip
+                )
+                firsts.append(root / f"{args.scenario}__m2td3__s{w * k}")
+            for proc in procs:
+                proc.wait()
+            results[f"workers_2_seeds_per_process_{k}"] = round(
+                k * sum(_rate(d, after) for d in firsts), 1
+            )
+            print(
+                f"2 processes × K = {k}: {results[f'workers_2_seeds_per_process_{k}']} env-steps/s",
                 file=sys.stderr,
             )
     commit = subprocess.run(
