@@ -126,7 +126,7 @@ def main() -> None:
                         ],
                         env=ENV,
                         stdout=subprocess.DEVNULL,
-                    )  # fmt: skip
+                    )
                 )
                 firsts.append(root / f"{args.scenario}__m2td3__s{w * k}")
             for proc in procs:
