@@ -231,7 +231,12 @@ class SweepResult:
         return sum(s.status == status for s in self.statuses)
 
 
-def _command(command: list[str], env: dict[str, str], *statuses: JobStatus) -> tuple[int, str]:
+def _command(
+    command: list[str],
+    env: dict[str, str],
+    *statuses: JobStatus,
+    on_start: Callable[[], None] = lambda: None,
+) -> tuple[int, str]:
     """One CLI command in its own process group that dies with the sweep."""
     child = subprocess.Popen(
         [sys.executable, "-m", "m2td3.cli", *command],
@@ -246,6 +251,7 @@ def _command(command: list[str], env: dict[str, str], *statuses: JobStatus) -> t
         _children.add(child)
     for status in statuses:
         status.pid = child.pid
+    on_start()  # sweep.json now shows the job running, with its PID
     try:
         output, _ = child.communicate()
     finally:
@@ -281,7 +287,9 @@ def group_jobs(jobs: list[Job], seeds_per_process: int) -> list[list[Job]]:
     return groups
 
 
-def _train_together(group: list[Job], root: Path, statuses: list[JobStatus]) -> None:
+def _train_together(
+    group: list[Job], root: Path, statuses: list[JobStatus], on_start: Callable[[], None]
+) -> None:
     """The group's fresh seeds in one process (train --seeds, one vmapped update); seeds that
     already have a folder, and any seed this leaves unfinished, go through _run_job alone."""
     fresh = [
@@ -302,7 +310,7 @@ def _train_together(group: list[Job], root: Path, statuses: list[JobStatus]) -> 
     for _, status in fresh:
         status.status = "running"
         status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
-    _command(command, {**os.environ, **ENV}, *(status for _, status in fresh))
+    _command(command, {**os.environ, **ENV}, *(s for _, s in fresh), on_start=on_start)
     for _, status in fresh:
         status.status = "pending"  # evaluated (or resumed, retried) by _run_job next
 
@@ -311,8 +319,7 @@ def _run_group(
     group: list[Job], root: Path, retries: int, statuses: list[JobStatus], on_start
 ) -> list[JobStatus]:
     if not any(is_locked(RunFolder(root / job.name).lock_file) for job in group):
-        on_start()
-        _train_together(group, root, statuses)
+        _train_together(group, root, statuses, on_start)
     return [_run_job(job, root, retries, status, on_start) for job, status in zip(group, statuses)]
 
 
@@ -336,8 +343,7 @@ def _run_job(
         status.attempts += 1
         failed = None
         for command in job.commands(root):
-            on_start()
-            code, output = _command(command, env, status)
+            code, output = _command(command, env, status, on_start=on_start)
             if code != 0:
                 failed = output.strip().splitlines()[-5:]
                 break
