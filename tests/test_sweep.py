@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 from m2td3.errors import M2TD3Error
 from m2td3.experiments.sweep import PRESETS, expand, parse_seeds, preset_jobs, run_sweep
-from m2td3.run_folder import TrainConfig
+from m2td3.run_folder import ReportFolder, RunFolder, TrainConfig, read_json, run_name
 from m2td3.training.loop import train
 
 
@@ -29,7 +27,7 @@ def test_preset_expansion_has_the_right_jobs_and_budgets():
     with pytest.raises(M2TD3Error, match=r"scale must lie in \(0, 1\]"):
         expand(["td3"], ["Hopper-1"], [0], scale=2.0)
     assert parse_seeds("0-2,7") == [0, 1, 2, 7]
-    with pytest.raises(M2TD3Error, match="seeds take the form"):
+    with pytest.raises(M2TD3Error, match="--seeds takes the form 0-9, 0,3,5 or 0-2,7"):
         parse_seeds("a-b")
 
 
@@ -47,6 +45,8 @@ def _jobs():
 def test_sweep_runs_resumes_skips_and_reports(tmp_path):
     jobs = _jobs()
     assert jobs[0].steps == 1000
+    assert [j.name for j in jobs] == [run_name("InvertedPendulum-1", "dr", s) for s in (0, 1)]
+    runs = [RunFolder(tmp_path / j.name) for j in jobs]
     # seed 1 was interrupted mid-run: its folder holds a partial, resumable run
     config = TrainConfig.create(
         "InvertedPendulum-1",
@@ -55,25 +55,37 @@ def test_sweep_runs_resumes_skips_and_reports(tmp_path):
         steps=1000,
         overrides={"start_steps": 100, "hidden": (8, 8)},
     )
-    train(config, tmp_path / jobs[1].name, stop_after=600)
+    train(config, runs[1].root, stop_after=600)
     result = run_sweep(jobs, tmp_path, workers=2, retries=0)
     assert [s.status for s in result.statuses] == ["done", "done"]
-    assert json.loads((tmp_path / jobs[1].name / "summary.json").read_text())["steps"] == 1000
-    assert (tmp_path / "report" / "table.md").exists()
-    stamp = (tmp_path / jobs[0].name / "evaluation" / "summary.json").stat().st_mtime_ns
+    assert read_json(runs[1].summary)["steps"] == 1000
+    assert ReportFolder(tmp_path / "report").table_md.exists()  # the sweep's report
+    stamp = runs[0].evaluation_summary.stat().st_mtime_ns
     again = run_sweep(jobs, tmp_path, workers=2, retries=0)
     assert [s.status for s in again.statuses] == ["skipped", "skipped"]
-    assert (tmp_path / jobs[0].name / "evaluation" / "summary.json").stat().st_mtime_ns == stamp
-    recorded = json.loads((tmp_path / "sweep.json").read_text())["jobs"]
+    assert runs[0].evaluation_summary.stat().st_mtime_ns == stamp
+    recorded = read_json(tmp_path / "sweep.json")["jobs"]
     assert [j["status"] for j in recorded] == ["skipped", "skipped"]
 
 
-def test_failing_jobs_are_retried_then_reported(tmp_path):
+def test_a_bad_job_is_refused_before_any_job_starts(tmp_path):
     bad = expand(["dr"], ["InvertedPendulum-1"], [0], scale=0.0005, overrides={"batch_size": "0"})
-    result = run_sweep(bad, tmp_path, retries=1)
+    name = run_name("InvertedPendulum-1", "dr", 0)
+    with pytest.raises(M2TD3Error, match=f"job {name}: hyperparameter batch_size must be >= 1"):
+        run_sweep(_jobs() + bad, tmp_path, retries=1)
+    assert list(tmp_path.iterdir()) == []  # nothing was started
+
+
+def test_failing_jobs_are_retried_then_reported(tmp_path):
+    (job,) = _jobs()[:1]
+    blocked = tmp_path / job.name  # a folder that holds no run: training refuses it each time
+    blocked.mkdir()
+    (blocked / "notes.txt").write_text("not a run")
+    result = run_sweep([job], tmp_path, retries=1)
     status = result.statuses[0]
     assert status.status == "failed" and status.attempts == 2
-    assert "batch_size must be >= 1" in status.error
+    assert "is not empty and holds no run" in status.error
+    assert not RunFolder(blocked).is_run() and (blocked / "notes.txt").read_text() == "not a run"
 
 
 def test_ray_backend_end_to_end_on_a_local_instance(tmp_path):
@@ -83,7 +95,7 @@ def test_ray_backend_end_to_end_on_a_local_instance(tmp_path):
         jobs = _jobs()[:1]
         result = run_sweep(jobs, tmp_path, retries=0, backend="ray")
         assert [s.status for s in result.statuses] == ["done"]
-        assert (tmp_path / jobs[0].name / "evaluation" / "summary.json").exists()
+        assert RunFolder(tmp_path / jobs[0].name).evaluated()
         assert run_sweep(jobs, tmp_path, backend="ray").statuses[0].status == "skipped"
     finally:
         ray.shutdown()
