@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -92,35 +93,32 @@ def evaluate_run(
     run = RunFolder(run_dir)
     config = read_config(run)
     steps = run.resolve_checkpoints(checkpoints)
+    request = Request(
+        points_per_dim, episodes, seed, workers, search, search_budget, progress, notice
+    )
     with exclusive(run.lock_file, "run folder"):
-        return _evaluate(
-            run,
-            config,
-            steps,
-            points_per_dim,
-            episodes,
-            seed,
-            workers,
-            search,
-            search_budget,
-            progress,
-            notice,
-        )
+        return _evaluate(run, config, steps, request)
 
 
-def _evaluate(
-    run,
-    config,
-    steps,
-    points_per_dim,
-    episodes,
-    seed,
-    workers,
-    search,
-    search_budget,
-    progress,
-    notice,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Request:
+    """The settings of one :func:`evaluate_run` call."""
+
+    points_per_dim: int
+    episodes: int
+    seed: int
+    workers: int | None
+    search: bool
+    search_budget: int
+    progress: bool
+    notice: Callable[[str], None]
+
+
+def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dict[str, Any]:
+    """The work of :func:`evaluate_run`, under the folder's lock."""
+    points_per_dim, episodes, seed = request.points_per_dim, request.episodes, request.seed
+    workers, progress, notice = request.workers, request.progress, request.notice
+    search, search_budget = request.search, request.search_budget
     settings = {"points_per_dim": int(points_per_dim), "episodes": int(episodes), "seed": int(seed)}
     run.evaluation.mkdir(parents=True, exist_ok=True)
     _check_writable(run.evaluation)

@@ -31,7 +31,6 @@ from m2td3.run_folder import (
     exclusive,
     load_actor_params,
     load_state,
-    read_config,
     save_state,
 )
 from m2td3.run_folder.files import all_finite
@@ -425,8 +424,3 @@ def train_seeds(
             for run in runs:
                 run.close()
         return [run.result(learners.state(k)) for k, run in enumerate(runs)]
-
-
-def read_train_config(run_dir: Path) -> TrainConfig:
-    """The saved config of a run folder (for ``train --resume``)."""
-    return read_config(RunFolder(run_dir))
