@@ -106,7 +106,7 @@ def test_a_force_given_on_reset_is_held_until_changed_and_reported_as_omega():
 
 def test_bad_forces_are_one_line_errors():
     env = ForceEnv("Walker2dAdv", max_force=2.0)
-    with pytest.raises(M2TD3Error, match=r"must have 2 value\(s\) \(force x, force z\)"):
+    with pytest.raises(M2TD3Error, match=r"must be a vector of 2 number\(s\) \(force x, force z\)"):
         env.set_force([1.0])
     with pytest.raises(M2TD3Error, match=r"= 2.5 is outside \[-2, 2\]"):
         env.set_force([0.0, 2.5])

@@ -149,8 +149,8 @@ def test_wrong_row_counts_are_one_line_errors():
     env = UncertainEnv("Hopper-2")
     with pytest.raises(M2TD3Error, match=r"shape \(3, 2\): one row per sub-environment is for"):
         env.reset(options={"omega": HOPPER_OMEGAS})
-    _, info = env.reset(options={"omega": HOPPER_OMEGAS[:1]})  # one row is plain ω
-    np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS[0])
+    with pytest.raises(M2TD3Error, match=r"shape \(1, 2\)"):  # a plain env takes shape (d,)
+        env.reset(options={"omega": HOPPER_OMEGAS[:1]})
 
 
 @pytest.mark.parametrize("mode", MODES)
