@@ -5,7 +5,8 @@ One adversary policy ξ_θa(s) replaces the N candidates: its action a_a ∈ [-1
 units); its target uses the target policies, y = r + γ(1 - h) min_j Q'_j(s', μ'(s'), ξ'(s')) with
 TD3's smoothing on both actions (none for M2-DDPG). Every ``policy_delay`` steps the protagonist
 ascends and the adversary descends the same objective mean_i Q_φ1(s_i, μ(s_i), ξ(s_i)),
-simultaneously (eq. 17), and both targets follow by Polyak averaging.
+simultaneously (eq. 17), and both targets follow by Polyak averaging. The adversary policy lives
+in ``LearnerState.adversary`` (an :class:`AdversaryPolicy`).
 """
 
 from __future__ import annotations
@@ -16,20 +17,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax import struct
 
-from m2td3.algorithms.base import Algorithm, EnvSpec, Hyperparameters, LearnerState
+from m2td3.algorithms.base import (
+    AdversaryPolicy,
+    Algorithm,
+    EnvSpec,
+    Hyperparameters,
+    LearnerState,
+)
 from m2td3.algorithms.flat import Flattener
 from m2td3.algorithms.learner import Parts, assemble
 from m2td3.algorithms.networks import Actor
-from m2td3.algorithms.rarl import action_to_omega
-
-
-@struct.dataclass
-class AdversaryPolicy:
-    actor: jax.Array
-    actor_target: jax.Array
-    actor_opt: optax.OptState
+from m2td3.algorithms.omega_maps import action_to_omega
 
 
 class Adversary:
@@ -50,8 +49,8 @@ class Adversary:
         return self.actor.apply(self.flat.unravel(actor), obs)
 
     def force(self, action: jax.Array) -> jax.Array:
-        parts = self.parts
-        return parts.omega_low + (jnp.clip(action, -1.0, 1.0) + 1.0) / 2.0 * parts.omega_length
+        """The force ξ's action selects, in float32 (Ω's bounds as the critic sees them)."""
+        return action_to_omega(self.parts, action)
 
     def target_omega(self, parts, nets, batch, next_action, key, step, extra: AdversaryPolicy):
         """ξ'(s') with TD3's target smoothing on the adversary's action."""
@@ -95,7 +94,7 @@ def _make(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Al
     ) -> np.ndarray:
         if step <= hp.start_steps:
             return rng.uniform(spec.omega_low, spec.omega_high)
-        action = np.asarray(act_adversary(state.candidates.actor, obs[None]))[0]
+        action = np.asarray(act_adversary(state.adversary.actor, obs[None]))[0]
         return action_to_omega(spec, action + rng.normal(0.0, hp.action_noise, action.shape))
 
     algorithm = assemble(
@@ -104,11 +103,12 @@ def _make(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Al
         adversary.actor_step,
         adversary.init,
         episode_omega=lambda state, rng, step: None,
+        own_slot="adversary",
     )
     return dataclasses.replace(
         algorithm,
         step_omega=step_omega,
-        adversary_params=lambda state: adversary.flat.unravel(state.candidates.actor),
+        adversary_params=lambda state: adversary.flat.unravel(state.adversary.actor),
     )
 
 

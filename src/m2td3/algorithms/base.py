@@ -293,13 +293,24 @@ class Candidates:
 
 
 @struct.dataclass
+class AdversaryPolicy:
+    """m2td3-adv's adversary ξ_θa(s) (seed Appendix J): a policy (flat vector) with its target and
+    Adam state, learned on the protagonist's critic (it has no critic of its own)."""
+
+    actor: jax.Array
+    actor_target: jax.Array
+    actor_opt: Any  # optax state
+
+
+@struct.dataclass
 class LearnerState:
     nets: Networks
-    candidates: Candidates | None
+    candidates: Candidates | None  # the M2TD3 family's worst-case candidates; None otherwise
     key: jax.Array
     critic_loss: jax.Array
     actor_loss: jax.Array
-    adversary: Any = None  # RARL: the adversary's own LearnerState
+    #: RARL: the adversary's own learner (critic included); m2td3-adv: its adversary policy.
+    adversary: LearnerState | AdversaryPolicy | None = None
 
 
 @dataclass(frozen=True)

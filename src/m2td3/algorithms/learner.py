@@ -8,7 +8,7 @@ Polyak target update, all inside one jitted ``update``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -16,6 +16,7 @@ import numpy as np
 import optax
 
 from m2td3.algorithms.base import (
+    AdversaryPolicy,
     Algorithm,
     Batch,
     Candidates,
@@ -27,17 +28,24 @@ from m2td3.algorithms.base import (
 )
 from m2td3.algorithms.flat import Flattener
 from m2td3.algorithms.networks import Actor, Critic
+from m2td3.algorithms.omega_maps import omega_to_action
+
+#: A method's own learnable state, beside the networks: M2TD3's candidates, m2td3-adv's
+#: adversary policy, or nothing (TD3, DR, M3DDPG).
+MethodState = Candidates | AdversaryPolicy | None
 
 
 class ActorStep(Protocol):
+    """The method's actor step: (θ, its Adam state, the method's updated own state, loss)."""
+
     def __call__(
         self,
         nets: Networks,
-        candidates: Candidates | None,
+        own: MethodState,
         batch: Batch,
         key: jax.Array,
         last_episode_length: jax.Array,
-    ) -> tuple[Any, Any, Candidates | None, jax.Array]: ...
+    ) -> tuple[Any, Any, MethodState, jax.Array]: ...
 
 
 class Parts:
@@ -53,7 +61,8 @@ class Parts:
     ):
         """``omega_target(parts, nets, batch, next_action, key, step, extra)`` gives the ω of the
         critic's target (default: TD3-style smoothing, :meth:`smoothed_omega`); ``extra`` is the
-        method's own learnable state (M2TD3's candidates, an adversary policy)."""
+        method's own learnable state (:data:`MethodState`: M2TD3's candidates, an adversary
+        policy)."""
         self.spec, self.hp, self.total_steps, self.use_omega = spec, hp, total_steps, use_omega
         self.omega_target = omega_target or Parts.smoothed_omega
         self.actor = Actor(spec.action_dim, float(spec.max_action), tuple(hp.hidden))
@@ -89,7 +98,7 @@ class Parts:
         if not self.use_omega:
             return jnp.concatenate([obs, action], axis=-1)
         if self.hp.omega_input == "normalized":
-            omega = 2.0 * (omega - self.omega_low) / self.omega_length - 1.0
+            omega = omega_to_action(self, omega)
         parts = [obs, action, omega]
         return jnp.concatenate(parts, axis=-1)
 
@@ -206,21 +215,27 @@ def assemble(
     name: str,
     parts: Parts,
     actor_step: ActorStep,
-    init_candidates: Callable[[jax.Array], Candidates | None],
+    init_own: Callable[[jax.Array], MethodState],
     episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None],
     on_episode_start: Callable[[LearnerState], LearnerState] | None = None,
+    own_slot: Literal["candidates", "adversary"] = "candidates",
 ) -> Algorithm:
-    """Build the :class:`Algorithm` record: jitted ``update`` with the TD3 schedule."""
+    """Build the :class:`Algorithm` record: jitted ``update`` with the TD3 schedule.
+
+    ``init_own(key)`` makes the method's own learnable state, kept in the ``own_slot`` field of
+    :class:`LearnerState`; the critic's target (as ``extra``) and the actor step get it."""
     hp = parts.hp
 
     def init(key: jax.Array) -> LearnerState:
-        k_nets, k_cand, k_state = jax.random.split(key, 3)
+        k_nets, k_own, k_state = jax.random.split(key, 3)
+        slots: dict[str, MethodState] = {"candidates": None, "adversary": None}
+        slots[own_slot] = init_own(k_own)
         return LearnerState(
             nets=parts.init_networks(k_nets),
-            candidates=init_candidates(k_cand),
             key=k_state,
             critic_loss=jnp.zeros((), jnp.float32),
             actor_loss=jnp.zeros((), jnp.float32),
+            **slots,
         )
 
     def update(
@@ -228,35 +243,37 @@ def assemble(
     ) -> tuple[LearnerState, dict[str, jax.Array]]:
         batch = Batch.from_rows(rows, parts.spec)
         key, k_critic, k_actor = jax.random.split(state.key, 3)
-        nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step, state.candidates)
+        own = getattr(state, own_slot)
+        nets, critic_loss = parts.critic_step(state.nets, batch, k_critic, step, own)
 
         def with_actor(operand):
-            nets, candidates, actor_loss = operand
-            actor, actor_opt, candidates, actor_loss = actor_step(
-                nets, candidates, batch, k_actor, last_episode_length
+            nets, own, actor_loss = operand
+            actor, actor_opt, own, actor_loss = actor_step(
+                nets, own, batch, k_actor, last_episode_length
             )
             return (
                 parts.polyak(nets.replace(actor=actor, actor_opt=actor_opt)),
-                candidates,
+                own,
                 actor_loss,
             )
 
         # Alg. 2 line 24: the actor/candidate and target updates every T_freq steps.
-        nets, candidates, actor_loss = jax.lax.cond(
+        nets, own, actor_loss = jax.lax.cond(
             step % hp.policy_delay == 0,
             with_actor,
             lambda operand: operand,
-            (nets, state.candidates, state.actor_loss),
+            (nets, own, state.actor_loss),
         )
         new_state = state.replace(
             nets=nets,
-            candidates=candidates,
             key=key,
             critic_loss=critic_loss,
             actor_loss=actor_loss,
+            **{own_slot: own},
         )
         metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss}
-        if isinstance(candidates, Candidates):
+        if isinstance(new_state.candidates, Candidates):
+            candidates = new_state.candidates
             metrics |= {
                 "worst_candidate": candidates.worst,
                 "candidate_omega": parts.to_omega(candidates.logits),

@@ -157,15 +157,19 @@ class CandidateSet:
             omega = jnp.broadcast_to(parts.to_omega(logits[worst]), batch.omega.shape)
             return jnp.mean(parts.q1(nets.critic, batch.obs, action, omega))
 
-        value, (grad_theta, grad_logits) = jax.value_and_grad(worst_mean, argnums=(0, 1))(
-            nets.actor, cand.logits
-        )
-        if self.soft:  # Appendix B, eq. (8): θ ascends Σ_k p_k mean_i Q(s_i, μ(s_i), ω̂_k)
+        if self.soft:
+            # Appendix B, eq. (8): θ ascends Σ_k p_k mean_i Q(s_i, μ(s_i), ω̂_k); ω̂_k' still
+            # descends the worst candidate's mean, so only its ω-gradient is taken from it.
+            grad_logits = jax.grad(worst_mean, argnums=1)(nets.actor, cand.logits)
             value, grad_theta = jax.value_and_grad(
                 lambda theta: jnp.dot(
                     cand.probs, self.candidate_means(nets, theta, cand.logits, batch.obs)
                 )
             )(nets.actor)
+        else:
+            value, (grad_theta, grad_logits) = jax.value_and_grad(worst_mean, argnums=(0, 1))(
+                nets.actor, cand.logits
+            )
         # Alg. 4 lines 3-4: simultaneous ascent on θ and descent on ω̂_k'.
         actor, actor_opt = parts.apply_actor_grads(nets, jax.tree.map(jnp.negative, grad_theta))
         updates, opt = jax.vmap(self.tx.update)(grad_logits, cand.opt, cand.logits)
@@ -190,6 +194,8 @@ class CandidateSet:
         if step <= self.hp.start_steps:
             return rng.uniform(low, high)
         logits, probs = jax.device_get((state.candidates.logits, state.candidates.probs))
+        # ω̂ in float64 on the host, not Parts.to_omega (float32, l + len·sigmoid): that would
+        # round every episode's ω differently and so change every run's results bit for bit.
         omega_hat = low + (high - low) / (1.0 + np.exp(-np.asarray(logits, np.float64)))
         probs = np.asarray(probs, np.float64)
         k = rng.choice(self.n, p=probs / probs.sum())

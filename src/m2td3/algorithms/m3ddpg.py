@@ -41,7 +41,7 @@ def _target_omega(parts: Parts, nets: Networks, batch: Batch, next_action, key, 
 def make_m3ddpg(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
     parts = Parts(spec, hp, total_steps, use_omega=True, omega_target=_target_omega)
 
-    def actor_step(nets, candidates, batch, key, last_episode_length):
+    def actor_step(nets, own, batch, key, last_episode_length):
         action = parts.policy(nets.actor, batch.obs)
         worst = jax.lax.stop_gradient(
             adversarial_omega(parts, nets.critic, batch.obs, action, batch.omega)
@@ -54,7 +54,7 @@ def make_m3ddpg(spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorit
 
         loss, grads = jax.value_and_grad(loss_fn)(nets.actor)
         actor, actor_opt = parts.apply_actor_grads(nets, grads)
-        return actor, actor_opt, candidates, loss
+        return actor, actor_opt, own, loss  # no state of its own (None)
 
     algorithm = assemble(
         "m3ddpg",

@@ -18,15 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2td3.algorithms.base import Algorithm, EnvSpec, Hyperparameters, LearnerState
+from m2td3.algorithms.omega_maps import OmegaBox, action_to_omega, omega_to_action  # re-exported
 from m2td3.algorithms.td3 import make_td3_learner
-
-
-def omega_to_action(spec: EnvSpec, omega):
-    return 2.0 * (omega - spec.omega_low) / spec.omega_length - 1.0
-
-
-def action_to_omega(spec: EnvSpec, action):
-    return spec.omega_low + (np.clip(action, -1.0, 1.0) + 1.0) / 2.0 * spec.omega_length
 
 
 def make_rarl(
@@ -41,8 +34,10 @@ def make_rarl(
     protagonist = make_td3_learner(name, spec, hp, total_steps)
     adversary_spec = dataclasses.replace(spec, action_dim=spec.omega_dim, max_action=1.0)
     adversary = make_td3_learner(f"{name}-adversary", adversary_spec, hp, total_steps)
-    low = jnp.asarray(spec.omega_low, jnp.float32)
-    length = jnp.asarray(spec.omega_length, jnp.float32)
+    # Ω in float32 for the jitted row mapping (length rounded from float64, as it always was).
+    box = OmegaBox(
+        jnp.asarray(spec.omega_low, jnp.float32), jnp.asarray(spec.omega_length, jnp.float32)
+    )
     obs_dim, act_dim = spec.obs_dim, spec.action_dim
 
     def init(key: jax.Array) -> LearnerState:
@@ -55,7 +50,7 @@ def make_rarl(
         rest = rows[:, obs_dim + act_dim :]
         reward, tail = rest[:, :1], rest[:, 1:]
         omega = rows[:, -spec.omega_dim :]
-        return jnp.concatenate([obs, 2.0 * (omega - low) / length - 1.0, -reward, tail], axis=1)
+        return jnp.concatenate([obs, omega_to_action(box, omega), -reward, tail], axis=1)
 
     def update(state: LearnerState, rows, step, last_episode_length):
         def protagonist_phase(state):

@@ -17,14 +17,14 @@ from m2td3.algorithms.learner import Parts, assemble
 
 
 def td3_actor_step(parts: Parts):
-    def step(nets, candidates, batch, key, last_episode_length):
+    def step(nets, own, batch, key, last_episode_length):
         def loss_fn(actor_params):
             action = parts.policy(actor_params, batch.obs)
             return -jnp.mean(parts.q1(nets.critic, batch.obs, action, batch.omega))
 
         loss, grads = jax.value_and_grad(loss_fn)(nets.actor)
         actor, actor_opt = parts.apply_actor_grads(nets, grads)
-        return actor, actor_opt, candidates, loss
+        return actor, actor_opt, own, loss  # TD3 keeps no state of its own (None)
 
     return step
 
