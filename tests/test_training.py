@@ -3,7 +3,6 @@ interruption (in process and with SIGKILL), load_policy, the CLI, and every bad 
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,7 +14,18 @@ import numpy as np
 import pytest
 
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder import RunFolder, TrainConfig, load_policy, read_metrics
+from m2td3.run_folder import (
+    RunFolder,
+    TrainConfig,
+    load_policy,
+    load_pytree,
+    read_config,
+    read_json,
+    read_metrics,
+    run_name,
+    sha256_of,
+)
+from m2td3.run_folder.state import LEARNER
 from m2td3.training.loop import train
 
 TINY = {"start_steps": 200, "hidden": (32, 32), "buffer_size": 5000}
@@ -35,9 +45,12 @@ def tiny_config(algorithm="m2td3", scenario="InvertedPendulum-1", steps=900, **k
 
 
 def _final_state_bytes(run_dir: Path) -> bytes:
-    files = RunFolder(run_dir)
-    pointer = json.loads(files.state_pointer.read_text())
-    return (files.checkpoints / pointer["folder"] / "learner.msgpack").read_bytes()
+    return (RunFolder(run_dir).latest_state_dir() / LEARNER).read_bytes()
+
+
+def _saved_state_step(run_dir: Path) -> int:
+    """The step of the state the pointer names (what a resume starts from)."""
+    return read_json(RunFolder(run_dir).state_pointer)["step"]
 
 
 def _without_rates(records):
@@ -52,10 +65,14 @@ def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)
     files = RunFolder(run)
     assert result.steps == 600 and files.summary.exists()
-    config = json.loads(files.config.read_text())
+    config = read_json(files.config)
     assert config["algorithm"] == algorithm and config["hyperparameters"]["hidden"] == [32, 32]
     assert files.policy_steps() == [300, 600]
-    assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    assert list(files.tensorboard.glob("events.out.tfevents.*"))
+    # every checkpoint and the state's files are recorded with their SHA-256
+    manifest = files.manifest()
+    for path in (files.policy(300), files.policy(600), files.latest_state_dir() / LEARNER):
+        assert manifest[path.relative_to(run).as_posix()] == sha256_of(path)
     train_logs = read_metrics(run, "train")
     episodes = read_metrics(run, "episode")
     assert [r["step"] for r in train_logs] == list(range(100, 601, 100))
@@ -86,7 +103,7 @@ def test_resume_after_interruption_equals_the_uninterrupted_run(tmp_path):
     cut = tmp_path / "cut"
     partial = train(tiny_config(), cut, stop_after=620)  # dies mid-run, after a state save
     assert partial.steps == 620
-    saved_step = json.loads(RunFolder(cut).state_pointer.read_text())["step"]
+    saved_step = _saved_state_step(cut)
     assert 250 <= saved_step < 620
     resumed = train(tiny_config(), cut, resume=True)
     assert resumed.steps == 900
@@ -133,21 +150,21 @@ def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    pointer = victim_dir / "checkpoints" / "state_latest.json"
+    victim_run = RunFolder(victim_dir)
     deadline = time.time() + 300
     while time.time() < deadline and victim.poll() is None:
-        if pointer.exists() and json.loads(pointer.read_text())["step"] >= 750:
+        if victim_run.state_pointer.exists() and _saved_state_step(victim_dir) >= 750:
             break
         time.sleep(0.05)
     assert victim.poll() is None, "the run finished before it could be killed"
     os.kill(victim.pid, signal.SIGKILL)
     victim.wait()
-    assert not (victim_dir / "summary.json").exists()
+    assert not victim_run.finished()
     resumed = _cli("train", "--resume", str(victim_dir), "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
     assert _final_state_bytes(victim_dir) == _final_state_bytes(tmp_path / "ref")
-    ref_policy = (tmp_path / "ref" / "checkpoints" / "policy_000002500.msgpack").read_bytes()
-    assert (victim_dir / "checkpoints" / "policy_000002500.msgpack").read_bytes() == ref_policy
+    ref_policy = RunFolder(tmp_path / "ref").policy(2500).read_bytes()
+    assert victim_run.policy(2500).read_bytes() == ref_policy
 
 
 @pytest.mark.parametrize("algorithm", ["dr", "m3ddpg", "rarl-trpo"])
@@ -206,24 +223,38 @@ def test_resume_refuses_a_different_config_and_names_the_fields(tmp_path):
     with pytest.raises(M2TD3Error, match="config differs in steps"):
         train(tiny_config(steps=400), run, resume=True)
     missing = _cli("train", "--resume", str(tmp_path / "nope"), "--no-progress")
-    assert missing.returncode == 2 and "missing run config" in missing.stderr
+    assert missing.returncode == 2 and "no run folder at" in missing.stderr, missing.stderr
 
 
-def test_a_new_run_never_overwrites_an_existing_one(tmp_path):
+def test_a_new_run_goes_into_an_empty_or_new_folder_only(tmp_path):
     train(tiny_config(steps=150), tmp_path / "run")
-    with pytest.raises(M2TD3Error, match="already holds a run"):
+    with pytest.raises(M2TD3Error, match="already holds a run; use --resume or another folder"):
         train(tiny_config(steps=150), tmp_path / "run")
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "todo.txt").write_text("keep me")
+    with pytest.raises(M2TD3Error, match="is not empty and holds no run"):
+        train(tiny_config(steps=150), other)
+    assert not RunFolder(other).is_run() and (other / "todo.txt").read_text() == "keep me"
+    (tmp_path / "empty").mkdir()
+    assert train(tiny_config(steps=150), tmp_path / "empty").steps == 150
 
 
 def test_load_policy_errors(tmp_path):
     run = tmp_path / "run"
     train(tiny_config(steps=300), run)
-    with pytest.raises(M2TD3Error, match="no checkpoint at step 7; available: 300"):
+    files = RunFolder(run)
+    with pytest.raises(
+        M2TD3Error, match="has no checkpoint at step 7; choose last, all or steps among 300"
+    ):
         load_policy(run, 7)
-    (run / "checkpoints" / "policy_000000300.msgpack").write_bytes(b"\x00garbage")
+    files.policy(300).write_bytes(b"\x00garbage")
+    with pytest.raises(M2TD3Error, match=r"policy checkpoint .+ is corrupt: its SHA-256 differs"):
+        load_policy(run)
+    files.manifest_file.unlink()  # a run from before the manifest: the bytes are still checked
     with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
         load_policy(run)
-    with pytest.raises(M2TD3Error, match="missing run config"):
+    with pytest.raises(M2TD3Error, match="no run folder at"):
         load_policy(tmp_path / "elsewhere")
 
 
@@ -234,15 +265,12 @@ def test_non_finite_loss_stops_the_run_and_keeps_the_last_good_state(tmp_path):
         M2TD3Error, match=r"(critic|actor)_loss is -?(nan|inf) at step \d+; stopped"
     ):
         train(config, run)
-    files = RunFolder(run)
-    pointer = json.loads(files.state_pointer.read_text())
-    assert pointer["step"] < 120  # saved before learning diverged
-    from m2td3.run_folder import load_pytree
+    assert _saved_state_step(run) < 120  # saved before learning diverged
     from m2td3.training.loop import build
 
     _, algorithm = build(config)
     template = algorithm.init(np.zeros(2, np.uint32))
-    state = load_pytree(files.checkpoints / pointer["folder"] / "learner.msgpack", template)
+    state = load_pytree(RunFolder(run).latest_state_dir() / LEARNER, template)
     assert np.all(np.isfinite(np.asarray(state.nets.critic)))
 
 
@@ -272,8 +300,7 @@ def test_k_seeds_in_one_process_reproduce_single_seed_runs(tmp_path):
         assert [e["length"] for e in episodes] == [
             e["length"] for e in read_metrics(alone.run_dir, "episode")
         ]
-        saved = json.loads((result.run_dir / "config.json").read_text())
-        assert saved["seed"] == seed
+        assert read_config(result.run_dir).seed == seed
 
 
 def test_cli_trains_several_seeds_in_one_process(tmp_path):
@@ -295,6 +322,6 @@ def test_cli_trains_several_seeds_in_one_process(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     for seed in (0, 1):
-        folder = tmp_path / f"InvertedPendulum-1__m2td3__s{seed}"
-        assert json.loads((folder / "config.json").read_text())["seed"] == seed
+        folder = tmp_path / run_name("InvertedPendulum-1", "m2td3", seed)
+        assert read_config(folder).seed == seed
         assert load_policy(folder).step == 200  # type: ignore[attr-defined]
