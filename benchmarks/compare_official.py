@@ -319,7 +319,7 @@ def load_ours(run_dir: Path):
     try:  # the module moved between releases of this repository
         from m2td3.run_folder.policy import load_policy
     except ImportError:
-        from m2td3.training.policy import load_policy
+        from m2td3.run_folder import load_policy
     return load_policy(run_dir, "last")
 
 
@@ -337,9 +337,10 @@ def evaluate(args: argparse.Namespace, act, path: Path, meta: dict[str, Any]) ->
     return result
 
 
-def mean_se(values: list[float]) -> tuple[float, float]:
+def mean_se(values: list[float]) -> tuple[float, float | None]:
+    """Mean and standard error over seeds (None for a single seed)."""
     v = np.asarray(values, float)
-    se = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
+    se = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None
     return float(v.mean()), se
 
 
@@ -352,7 +353,7 @@ def table(rows: dict[str, dict[int, dict[str, Any]]], seeds: list[int]) -> str:
         cells = []
         for metric in ("worst", "average", "reference"):
             m, se = mean_se([by_seed[s][metric] for s in seeds])
-            cells.append(f"{m:.0f} ± {se:.0f}")
+            cells.append(f"{m:.0f}" if se is None else f"{m:.0f} ± {se:.0f}")
         worst = "; ".join(", ".join(f"{w:.2f}" for w in by_seed[s]["worst_omega"]) for s in seeds)
         lines.append(f"| {agent} | " + " | ".join(cells) + f" | {worst} |")
     lines += ["", "| agent | seed | R_worst | R_average | R_ref |", "|---|---|---|---|---|"]

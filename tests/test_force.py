@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -11,13 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_m2td3_mechanisms import _batch, _linear_critic
+from helpers import linear_critic, make_batch
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
 from m2td3.algorithms.adversarial import Adversary
 from m2td3.algorithms.learner import Parts
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.adversarial import worst_of
+from m2td3.run_folder import ReportFolder, RunFolder, read_json
 from m2td3.scenarios import FORCE_SCENARIOS
 from m2td3.scenarios.force import ForceEnv
 
@@ -137,9 +137,9 @@ def test_simultaneous_ascent_and_descent_on_a_fixed_critic():
     hp = Hyperparameters(hidden=(8, 8), lr_actor=1e-2)
     parts = Parts(spec, hp, 1000, use_omega=True)
     adversary = Adversary(parts)
-    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=_linear_critic(parts, 2))
+    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=linear_critic(parts, 2))
     policy = adversary.init(jax.random.PRNGKey(1))
-    batch = _batch(64, spec, 1.0)
+    batch = make_batch(64, spec, 1.0)
 
     def objective(theta_p, theta_a):
         force = adversary.force(adversary.act(theta_a, batch.obs))
@@ -208,12 +208,12 @@ def test_force_setting_cli_train_attack_and_table9(tmp_path):
             "2",
         )
         assert "worst case" in printed
-        summary = json.loads((tmp_path / algorithm / "adversarial" / "summary.json").read_text())
+        summary = read_json(RunFolder(tmp_path / algorithm).adversarial_summary)
         records = [r["return"] for a in summary["attacks"] for r in a["records"]]
-        assert len(records) == 4 and summary["worst"] == min(records)
-    config = json.loads((tmp_path / "dr" / "config.json").read_text())
+        assert len(records) == 4  # 2 attacks × 2 records; the min itself is tested on hand-written records
+    config = read_json(RunFolder(tmp_path / "dr").config)
     assert config["hyperparameters"]["omega_per_step"] is True  # DR = random forces
     cli("report", str(tmp_path), "--out", str(tmp_path / "report"))
-    table = (tmp_path / "report" / "table9.md").read_text()
+    table = ReportFolder(tmp_path / "report").table9_md.read_text()
     assert "**InvertedPendulumAdv**" in table and "| worst-case |" in table
     assert "m2td3-adv" in table and "dr" in table

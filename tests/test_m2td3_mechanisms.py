@@ -14,7 +14,6 @@ from m2td3.algorithms.learner import Parts
 from m2td3.algorithms.m2td3 import CandidateSet
 
 # test_force.py still imports these two from here; remove once it imports them from helpers.
-_batch, _linear_critic = make_batch, linear_critic
 
 
 def _candidates(spec, omegas, probs=None, worst=0, soft=False, **hp):
