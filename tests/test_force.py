@@ -210,7 +210,7 @@ def test_force_setting_cli_train_attack_and_table9(tmp_path):
         assert "worst case" in printed
         summary = read_json(RunFolder(tmp_path / algorithm).adversarial_summary)
         records = [r["return"] for a in summary["attacks"] for r in a["records"]]
-        assert len(records) == 4  # 2 attacks × 2 records; the min itself is tested on hand-written records
+        assert len(records) == 4  # 2 attacks × 2 records (min: tested by hand)
     config = read_json(RunFolder(tmp_path / "dr").config)
     assert config["hyperparameters"]["omega_per_step"] is True  # DR = random forces
     cli("report", str(tmp_path), "--out", str(tmp_path / "report"))
