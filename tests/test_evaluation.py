@@ -42,10 +42,18 @@ def test_grid_order_and_aggregates():
     omega_set = SCENARIOS["InvertedPendulum-2"].uncertainty_set
     np.testing.assert_array_equal(evaluation.omegas, omega_set.grid(3))
     assert evaluation.returns.shape == (9, 2) and evaluation.reference_returns.shape == (2,)
-    means = evaluation.returns.mean(axis=1)
-    assert evaluation.worst == means.min() and evaluation.average == pytest.approx(means.mean())
-    np.testing.assert_array_equal(evaluation.worst_omega, omega_set.grid(3)[means.argmin()])
-    assert evaluation.reference == pytest.approx(evaluation.reference_returns.mean())
+
+
+def test_aggregates_of_known_returns():
+    """R_worst, R_average, R_ref and the worst ω of returns written by hand."""
+    omegas = np.array([[1.0], [16.0], [31.0]])
+    returns = np.array([[10.0, 30.0], [1.0, 3.0], [4.0, 6.0]])  # point means 20, 2, 5
+    evaluation = GridEvaluation(
+        "InvertedPendulum-1", omegas, returns, np.ones_like(returns), np.array([7.0, 9.0]),
+        np.ones(2), points_per_dim=3, seed=0,
+    )  # fmt: skip
+    assert evaluation.worst == 2.0 and evaluation.average == pytest.approx(9.0)
+    assert evaluation.worst_omega.tolist() == [16.0] and evaluation.reference == 8.0
 
 
 def test_engine_equals_a_plain_loop_over_environments():

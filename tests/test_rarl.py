@@ -7,8 +7,10 @@ import numpy as np
 from helpers import transition_rows
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
+from m2td3.algorithms.base import transition_layout
 from m2td3.algorithms.rarl import action_to_omega, omega_to_action
-from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
+from m2td3.run_folder import RunFolder, TrainConfig, load_npz, read_metrics, scenario_spec
+from m2td3.run_folder.state import BUFFER
 from m2td3.training.loop import train
 
 SPEC = EnvSpec(2, 1, 1.0, np.array([1.0]), np.array([3.0]), np.array([2.0]))
@@ -71,7 +73,9 @@ def test_rarl_run_saves_the_adversary_and_sets_omega_every_step(tmp_path):
     phases = [r["adversary_phase"] for r in read_metrics(tmp_path / "run", "train")]
     assert phases == [0, 1, 1, 0]  # steps 100..400 with phases of 150 steps
     assert config.hyperparameters.n_critics == 1  # DDPG learners
-    episodes = read_metrics(tmp_path / "run", "episode")
-    omegas = np.array([e["omega"] for e in episodes])
-    assert np.all((omegas >= [0.1, 0.1]) & (omegas <= [3.0, 3.0]))
-    assert len({tuple(w) for w in omegas}) == len(omegas)  # a fresh ω at every step
+    # The ω stored with every transition (the final state's replay buffer), step by step.
+    stored = load_npz(files.latest_state_dir() / BUFFER, "replay buffer", ("rows",))["rows"]
+    omegas = stored[:, transition_layout(scenario_spec("Hopper-2"))["omega"]]
+    assert len(omegas) == 400 and np.all((omegas >= 0.1) & (omegas <= 3.0))
+    changed = np.any(omegas[1:] != omegas[:-1], axis=1)
+    assert changed.all()  # a fresh ω at every step, within episodes too (not per episode)

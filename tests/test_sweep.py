@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from m2td3.errors import M2TD3Error
-from m2td3.experiments.sweep import PRESETS, expand, parse_seeds, preset_jobs, run_sweep
+from m2td3.experiments.sweep import expand, parse_seeds, preset_jobs, run_sweep
 from m2td3.run_folder import ReportFolder, RunFolder, TrainConfig, read_json, run_name
 from m2td3.training.loop import train
 
@@ -16,7 +16,9 @@ def test_preset_expansion_has_the_right_jobs_and_budgets():
     budgets = {(j.scenario, j.steps) for j in table1}
     assert ("Hopper-1", 2_000_000) in budgets and ("Hopper-2", 4_000_000) in budgets
     assert ("Walker-3", 5_000_000) in budgets
-    assert {j.algorithm for j in table1} == set(PRESETS["table1"]["algorithms"])
+    # Seed Table 1's methods, written out here (not read from the PRESETS dict under test).
+    seed_table1 = {"m2td3", "soft-m2td3", "dr", "m2ddpg", "m3ddpg", "rarl-ddpg"}
+    assert {j.algorithm for j in table1} == seed_table1
     table9 = preset_jobs("table9", scale=0.01)
     assert len(table9) == 5 * 7 * 5
     assert all(j.steps == 20_000 and j.adversary_steps == 20_000 for j in table9)
