@@ -3,6 +3,10 @@ critic with a known Q, and a probe fit driven through a learner's pure functions
 
 from __future__ import annotations
 
+import contextlib
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -129,3 +133,29 @@ def fake_evaluated_run(root, name: str, config, worst: float, average=None, refe
     summary |= {"preset": config.preset, "checkpoints": [last], "last": last, "search": None}
     write_json(run.evaluation_summary, summary)
     return run.root
+
+
+_HOLD_LOCK = """
+import sys
+from m2td3.run_folder import exclusive
+with exclusive(sys.argv[1], "run folder"):
+    print("locked", flush=True)
+    sys.stdin.readline()
+"""
+
+
+@contextlib.contextmanager
+def lock_held_by_another_process(lock_file):
+    """Another live process holds ``lock_file`` for the block; yields that process."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(lock_file)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        yield holder
+    finally:
+        holder.kill()
+        holder.wait()

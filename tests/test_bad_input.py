@@ -16,6 +16,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import lock_held_by_another_process
 
 import m2td3  # noqa: F401  (registers the environments)
 from m2td3.cli import main
@@ -361,24 +362,10 @@ def test_killing_a_sweep_kills_its_jobs(tmp_path):
     assert not _alive(pid), "the job outlived its sweep"
 
 
-_HOLD = """
-import sys
-from m2td3.run_folder import exclusive
-with exclusive(sys.argv[1], "run folder"):
-    print("locked", flush=True)
-    sys.stdin.readline()
-"""
-
-
 def test_a_rerun_never_starts_a_job_whose_folder_is_locked(tmp_path):
     root = tmp_path / "sweep"
     lock = RunFolder(root / run_name("InvertedPendulum-1", "td3", 0)).lock_file
-    holder = subprocess.Popen(
-        [sys.executable, "-c", _HOLD, str(lock)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=ENV,
-    )  # fmt: skip
-    try:
-        assert holder.stdout.readline().strip() == "locked"
+    with lock_held_by_another_process(lock) as holder:
         out = subprocess.run(
             [*_SWEEP, "--root", str(root)], capture_output=True, text=True, env=ENV, timeout=300
         )
@@ -386,6 +373,3 @@ def test_a_rerun_never_starts_a_job_whose_folder_is_locked(tmp_path):
         status = json.loads((root / "sweep.json").read_text())["jobs"][0]
         assert status["status"] == "failed" and f"in use by process {holder.pid}" in status["error"]
         assert not RunFolder(lock.parent).is_run()
-    finally:
-        holder.kill()
-        holder.wait()

@@ -14,7 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from helpers import fake_evaluated_run
+from helpers import fake_evaluated_run, lock_held_by_another_process
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
@@ -255,29 +255,12 @@ def test_a_kill_during_the_final_save_is_cleaned_up_and_a_finished_resume_change
     assert changed == []
 
 
-_HOLD = """
-import sys, time
-from m2td3.run_folder import exclusive
-with exclusive(sys.argv[1], "run folder"):
-    print("locked", flush=True)
-    sys.stdin.readline()
-"""
-
-
 def test_a_second_writer_is_refused_naming_the_pid_and_a_dead_holder_is_taken_over(tmp_path):
     run_dir = tmp_path / "run"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", _HOLD, str(RunFolder(run_dir).lock_file)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=ENV,
-    )  # fmt: skip
-    try:
-        assert holder.stdout.readline().strip() == "locked"
+    with lock_held_by_another_process(RunFolder(run_dir).lock_file) as holder:
         with pytest.raises(M2TD3Error, match=f"in use by process {holder.pid}"):
             train(config(steps=200), run_dir)
         assert not RunFolder(run_dir).is_run()  # nothing was written
-    finally:
-        holder.kill()
-        holder.wait()
     train(config(steps=200), run_dir)  # the dead holder's lock is taken over
     with exclusive(RunFolder(run_dir).lock_file, "run folder"):  # re-entrant within a process
         evaluate_run(run_dir, "last", 2, 1, workers=1)
