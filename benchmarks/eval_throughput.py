@@ -7,9 +7,11 @@ The policy is an actor network with random weights (the same forward pass as a t
 The raw rate steps bare ``mujoco.mj_step`` in one process per worker with the scenario's frame
 skip, so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
 episode at once (the engine before waves). Each round measures, for every wave size in turn, the
-raw rate and then the evaluation, so that on a shared or loaded machine each ratio compares two
-rates measured under the same conditions; the reported figures are medians over rounds. The last
-line is JSON.
+raw rate, the evaluation and the raw rate again, so that on a shared or loaded machine each ratio
+compares rates measured under the same conditions. Besides wall-clock rates it reports CPU time
+per step (the evaluation's: this process and its workers; the raw loop's), which a loaded machine
+disturbs much less. Figures are medians over rounds; every evaluation must return the same bits.
+The last line is JSON.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -35,7 +38,7 @@ def _raw_worker(scenario: str, seconds: float, queue) -> None:
 
     env = UncertainEnv(scenario)
     model, data, skip = env.model, env.data, env.base.unwrapped.frame_skip
-    steps, start = 0, time.perf_counter()
+    steps, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         for _ in range(100):
             data.ctrl[:] = 0.0
@@ -43,10 +46,11 @@ def _raw_worker(scenario: str, seconds: float, queue) -> None:
         steps += 100
         if data.time > 20:
             mujoco.mj_resetData(model, data)
-    queue.put(steps / (time.perf_counter() - start))
+    queue.put((steps, time.perf_counter() - start, time.process_time() - cpu_start))
 
 
-def raw_rate(scenario: str, processes: int, seconds: float = 5.0) -> float:
+def raw_rate(scenario: str, processes: int, seconds: float = 5.0) -> tuple[float, float]:
+    """Steps/s of all processes together, and CPU seconds per step."""
     context = mp.get_context("spawn")
     queue = context.Queue()
     procs = [
@@ -55,10 +59,20 @@ def raw_rate(scenario: str, processes: int, seconds: float = 5.0) -> float:
     ]
     for p in procs:
         p.start()
-    rates = [queue.get() for _ in procs]
+    results = [queue.get() for _ in procs]
     for p in procs:
         p.join()
-    return sum(rates)
+    steps = sum(r[0] for r in results)
+    return sum(r[0] / r[1] for r in results), sum(r[2] for r in results) / steps
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (the evaluation's workers)."""
+    own, children = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _wave_sizes(text: str) -> list[int | None]:
@@ -93,7 +107,7 @@ def main() -> None:
     import numpy as np
 
     from m2td3.algorithms.networks import Actor
-    from m2td3.evaluation.engine import DEFAULT_WAVE_SIZE, default_workers
+    from m2td3.evaluation.engine import DEFAULT_WAVE_SIZE, POLICY_BLOCK, default_workers
     from m2td3.evaluation.grid import evaluate_policy
     from m2td3.scenarios.env import UncertainEnv
 
@@ -108,13 +122,14 @@ def main() -> None:
     workers = args.workers or default_workers()
     sizes = args.wave_sizes or [DEFAULT_WAVE_SIZE, None]
     n_episodes = len(env.uncertainty_set.grid(args.points)) * args.episodes + args.episodes
+    act(np.zeros((min(POLICY_BLOCK, n_episodes), env.observation_space.shape[0])))  # compile
     load_before = os.getloadavg()
-    measured: dict[str, list[tuple[float, float]]] = {}  # wave -> [(eval rate, raw rate)]
+    measured: dict[str, list[dict[str, float]]] = {}
     reference = None
     for _ in range(args.rounds):
         for size in sizes:
-            raw = raw_rate(args.scenario, workers, args.raw_seconds)
-            start = time.perf_counter()
+            raw_before, raw_cpu_before = raw_rate(args.scenario, workers, args.raw_seconds)
+            start, cpu_start = time.perf_counter(), _cpu_seconds()
             result = evaluate_policy(
                 act,
                 args.scenario,
@@ -123,27 +138,47 @@ def main() -> None:
                 workers=workers,
                 wave_size=size if size is not None else n_episodes,
             )
-            elapsed = time.perf_counter() - start
+            elapsed, cpu = time.perf_counter() - start, _cpu_seconds() - cpu_start
+            raw_after, raw_cpu_after = raw_rate(args.scenario, workers, args.raw_seconds)
             if reference is None:
                 reference = result.returns
             if not np.array_equal(result.returns, reference):
                 raise SystemExit(f"wave size {size}: returns differ from the first evaluation")
             steps = int(result.lengths.sum() + result.reference_lengths.sum())
+            raw = (raw_before + raw_after) / 2  # the raw rate bracketing this evaluation
+            raw_cpu = (raw_cpu_before + raw_cpu_after) / 2
+            run = {
+                "eval": steps / elapsed,
+                "raw": raw,
+                "ratio": steps / elapsed / raw,
+                "eval_cpu_us": cpu / steps * 1e6,
+                "raw_cpu_us": raw_cpu * 1e6,
+                "cpu_ratio": raw_cpu / (cpu / steps),
+            }
             label = "all" if size is None else str(size)
-            measured.setdefault(label, []).append((steps / elapsed, raw))
+            measured.setdefault(label, []).append(run)
             print(
-                f"wave {label:>4}: {steps / elapsed:9,.0f} env-steps/s ({steps:,} steps in "
-                f"{elapsed:.1f} s); raw MuJoCo {raw:9,.0f} steps/s on {workers} processes; "
-                f"ratio {steps / elapsed / raw:.0%}",
+                f"wave {label:>4}: {run['eval']:9,.0f} env-steps/s ({steps:,} steps in "
+                f"{elapsed:.1f} s); raw MuJoCo {raw:9,.0f} steps/s on {workers} processes "
+                f"(before {raw_before:,.0f}, after {raw_after:,.0f}); ratio {run['ratio']:.0%}; "
+                f"CPU per step {run['eval_cpu_us']:.1f} µs vs raw {run['raw_cpu_us']:.1f} µs "
+                f"(CPU ratio {run['cpu_ratio']:.0%})",
                 file=sys.stderr,
                 flush=True,
             )
+
+    def median(runs: list[dict[str, float]], key: str) -> float:
+        return statistics.median(r[key] for r in runs)
+
     waves = [
         {
             "wave_size": label,
-            "eval_env_steps_per_second": round(statistics.median(r for r, _ in runs)),
-            "raw_mujoco_steps_per_second": round(statistics.median(w for _, w in runs)),
-            "ratio": round(statistics.median(r / w for r, w in runs), 3),
+            "eval_env_steps_per_second": round(median(runs, "eval")),
+            "raw_mujoco_steps_per_second": round(median(runs, "raw")),
+            "ratio": round(median(runs, "ratio"), 3),
+            "eval_cpu_us_per_step": round(median(runs, "eval_cpu_us"), 1),
+            "raw_cpu_us_per_step": round(median(runs, "raw_cpu_us"), 1),
+            "cpu_ratio": round(median(runs, "cpu_ratio"), 3),
         }
         for label, runs in measured.items()
     ]
@@ -164,6 +199,8 @@ def main() -> None:
                 "best_wave_size": max(waves, key=lambda w: w["ratio"])["wave_size"],
                 "default_wave_size": DEFAULT_WAVE_SIZE,
                 "ratio_at_default": default["ratio"] if default else None,
+                "cpu_ratio_at_default": default["cpu_ratio"] if default else None,
+                "policy_block": POLICY_BLOCK,
                 "identical_returns_across_waves": True,
                 "load_average_before": [round(x, 2) for x in load_before],
                 "load_average_after": [round(x, 2) for x in os.getloadavg()],

@@ -25,6 +25,17 @@ def shape_sensitive_policy(obs: np.ndarray) -> np.ndarray:
     return np.tanh(obs[:, :3] + 1e-9 * np.sin(7.0 * len(obs) + rows))
 
 
+class RecordedShapes:
+    """:func:`shape_sensitive_policy`, remembering the shape of every batch it is called on."""
+
+    def __init__(self) -> None:
+        self.shapes: set[tuple[int, ...]] = set()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        self.shapes.add(np.shape(obs))
+        return shape_sensitive_policy(obs)
+
+
 def evaluate(act, wave_size: int, workers: int):
     return evaluate_policy(
         act, SCENARIO, POINTS, EPISODES, seed=3, workers=workers, wave_size=wave_size
@@ -32,8 +43,9 @@ def evaluate(act, wave_size: int, workers: int):
 
 
 def test_results_are_identical_for_any_wave_size_and_worker_count():
+    recorded = RecordedShapes()
     # All 15 episodes resident at once in one process: what the engine did before waves.
-    baseline = evaluate(shape_sensitive_policy, wave_size=100, workers=1)
+    baseline = evaluate(recorded, wave_size=100, workers=1)
     assert baseline.lengths.max() < 200  # short episodes
     assert len(np.unique(baseline.lengths)) > 3  # ragged ends inside every wave
     assert len(np.unique(baseline.returns)) == baseline.returns.size  # nothing trivially equal
@@ -44,11 +56,29 @@ def test_results_are_identical_for_any_wave_size_and_worker_count():
         for workers in (1, 2):
             if (wave_size, workers) == (100, 1):
                 continue
-            waves = evaluate(shape_sensitive_policy, wave_size, workers)
+            waves = evaluate(recorded, wave_size, workers)
             np.testing.assert_array_equal(waves.returns, baseline.returns)
             np.testing.assert_array_equal(waves.lengths, baseline.lengths)
             np.testing.assert_array_equal(waves.reference_returns, baseline.reference_returns)
             np.testing.assert_array_equal(waves.reference_lengths, baseline.reference_lengths)
+    assert recorded.shapes == {(15, 11)}  # fewer episodes than a policy block: one block
+
+
+def test_policy_blocks_keep_their_shape_and_rows_across_waves(monkeypatch):
+    """15 episodes in blocks of 4 rows (the last padded): waves of 3 episodes per worker straddle
+    blocks, and every call still has the block's shape."""
+    monkeypatch.setattr(engine, "POLICY_BLOCK", 4)
+    recorded = RecordedShapes()
+    baseline = evaluate(recorded, wave_size=100, workers=1)
+    for wave_size, workers in ((1, 1), (3, 1), (3, 2), (100, 2)):
+        waves = evaluate(recorded, wave_size, workers)
+        np.testing.assert_array_equal(waves.returns, baseline.returns)
+        np.testing.assert_array_equal(waves.reference_returns, baseline.reference_returns)
+        np.testing.assert_array_equal(waves.lengths, baseline.lengths)
+    assert recorded.shapes == {(4, 11)}
+    # The layout matters to this policy: 15-row calls give other bits.
+    monkeypatch.setattr(engine, "POLICY_BLOCK", 64)
+    assert not np.array_equal(evaluate(recorded, 100, 1).returns, baseline.returns)
 
 
 def test_a_jax_actor_gives_the_same_bits_in_any_wave():

@@ -9,14 +9,15 @@ the actions.
 The episodes are stepped in *waves*: a wave is a slice of ``wave_size`` episodes per worker, run
 to their ends (finished ones are no longer stepped) before the next wave starts on the same
 environments, re-parameterised with the next ω. A small wave keeps each worker's models and datas
-in its cache; all episodes resident at once spend most of a step waiting on memory.
+in its cache (issue 13, on an idle 2-core machine: 60-75 µs a step with all 3,030 episodes of a
+grid resident, 31 µs cache-hot) and makes only a wave's environments, not the grid's.
 
 Results do not depend on the number of workers or the wave size: each environment is seeded from
 (seed, point, episode) alone, a reused environment is reset exactly like a new one, and the policy
 always sees blocks of the same shape, ``min(POLICY_BLOCK, n)`` rows, with episode ``i`` at row
 ``i % block`` whatever else the block holds. This requires only that each action row be computed
-from its own observation row (as for any network without cross-batch layers): XLA's results for a
-row can depend on the batch shape and the row's position, never on the other rows' values.
+from its own observation row (as for any network without cross-batch layers): XLA's bits for a row
+may depend on the batch shape and the row's position (both seen on CPU), not on other rows' values.
 """
 
 from __future__ import annotations
@@ -40,11 +41,15 @@ from m2td3.scenarios import Parameter, Scenario, get_scenario
 
 Policy = Callable[[np.ndarray], np.ndarray]
 MIN_ENVS_PER_WORKER = 32
-#: Rows per policy call (fewer when there are fewer episodes); part of the results' definition,
-#: so it is a constant and not a tuning knob.
-POLICY_BLOCK = 256
-#: Episodes per worker in one wave, chosen with ``benchmarks/eval_throughput.py``.
-DEFAULT_WAVE_SIZE = 128
+#: Rows per policy call (fewer when there are fewer episodes). Part of the results' definition,
+#: so a constant, not a tuning knob. 64: a jitted actor's call costs ~70 µs plus ~3 µs a row on
+#: this project's 2-core CPU, and from 64 rows on, XLA gave the actor's rows the same bits as in a
+#: batch of thousands (smaller shapes use other kernels), so grids keep the all-at-once values.
+POLICY_BLOCK = 64
+#: Episodes per worker in one wave. 32 fills a 64-row policy block with two workers and keeps a
+#: worker's 32 HalfCheetah models and datas within its 2 MiB L2 (bare stepping cost rose from
+#: ~48 envs on); measured with ``benchmarks/eval_throughput.py``.
+DEFAULT_WAVE_SIZE = 32
 
 
 def rollout_seed(seed: int, point: int, episode: int) -> int:
@@ -75,6 +80,7 @@ class EnvChunk:
         self.gym_id = get_scenario(scenario).gym_id
         self._set_envs: list[gym.Env] = []  # given an ω at some reset
         self._reference_envs: list[gym.Env] = []  # never given an ω
+        self.envs: list[gym.Env] = []  # this wave's, in its order
         self.obs = np.zeros((0, 0))
         self.active = np.zeros(0, bool)
 
@@ -114,8 +120,8 @@ class EnvChunk:
             env.close()
 
 
-# The .npy header of each (dtype, shape) is made and parsed once: with numpy's own writer and
-# reader, the header costs more than stepping a few environments.
+# The .npy header of each (dtype, shape) is made and parsed once: numpy's own writer and parser
+# cost ~60 µs a message more (measured), about half an environment step, at every lockstep step.
 _HEADERS: dict[tuple[str, tuple[int, ...]], bytes] = {}
 _PARSED: dict[bytes, tuple[tuple[int, ...], np.dtype]] = {}
 
@@ -192,15 +198,19 @@ def _worker_main() -> None:
     """
     source, sink = sys.stdin.buffer, sys.stdout.buffer
     chunk = EnvChunk(_scenario_from_json(json.loads(source.readline())))
-    while line := source.readline():
-        wave = json.loads(line)
-        omegas = [None if w is None else np.asarray(w) for w in wave["omegas"]]
-        _write_array(sink, chunk.start(omegas, wave["seeds"]))
-        sink.flush()
-        while chunk.active.any():
-            _write_array(sink, _pack_step(*chunk.step(_read_array(source))))
+    try:
+        while line := source.readline():
+            wave = json.loads(line)
+            omegas = [None if w is None else np.asarray(w) for w in wave["omegas"]]
+            _write_array(sink, chunk.start(omegas, wave["seeds"]))
             sink.flush()
-    chunk.close()
+            while chunk.active.any():
+                _write_array(sink, _pack_step(*chunk.step(_read_array(source))))
+                sink.flush()
+    except (EOFError, BrokenPipeError):
+        pass  # the parent stopped in the middle of a wave (an error or an interrupt)
+    finally:
+        chunk.close()
 
 
 class _Worker:
@@ -288,6 +298,8 @@ def run_episodes(
     wave_size = check_wave_size(wave_size)
     n = len(omegas)
     info = get_scenario(scenario)
+    if n == 0:
+        return np.zeros(0), np.zeros(0, np.int64)
     if workers is None:  # a process per core, but not for a handful of episodes
         workers = min(default_workers(), max(1, n // MIN_ENVS_PER_WORKER))
     workers = max(1, min(int(workers), n))
@@ -305,7 +317,7 @@ def run_episodes(
             chunks.extend(_Worker(info) for _ in range(workers))
         for wave_start in range(0, n, wave_size * workers):
             wave = np.arange(wave_start, min(n, wave_start + wave_size * workers))
-            # Strided, so that each worker gets a mix of points (their episodes end apart).
+            # Strided: each worker gets a mix of points, whose episodes end at different times.
             jobs = [(chunk, wave[w::workers]) for w, chunk in enumerate(chunks)]
             jobs = [(chunk, idx) for chunk, idx in jobs if len(idx)]
             for chunk, idx in jobs:
