@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import graphlib
+import re
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -258,14 +259,14 @@ def test_reset_with_seed_is_deterministic_and_reports_omega(name):
 def test_bad_omega_inputs_give_one_line_errors():
     env = UncertainEnv("Hopper-2")
     cases = {
-        "must have 2 value": [1.0],
+        "must be a vector of 2 number(s) (world friction, torso mass), got shape (1,)": [1.0],
         "outside [0.1, 3]": [5.0, 1.0],
         "must be finite": [float("nan"), 1.0],
         "must be finite, got": [1.0, float("inf")],
-        "sequence of 2 numbers": "abc",
+        "must be a vector of 2 number(s) (world friction, torso mass), got 'abc'": "abc",
     }
     for fragment, omega in cases.items():
-        with pytest.raises(M2TD3Error, match=fragment.replace("[", r"\[")) as info:
+        with pytest.raises(M2TD3Error, match=re.escape(fragment)) as info:
             env.set_omega(omega)
         assert "\n" not in str(info.value)
     with pytest.raises(M2TD3Error, match="outside"):
