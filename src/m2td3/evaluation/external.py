@@ -22,6 +22,7 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.grid import evaluate_policy
+from m2td3.evaluation.runs import cache_key, curve_point
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import Policy, RunFolder, atomic_write, exclusive, scenario_spec, write_json
 from m2td3.scenarios import get_scenario
@@ -130,18 +131,8 @@ def evaluate_external(
         )
         evaluation.meta = {"step": 0, "policy_sha256": digest, "algorithm": label, "train_seed": 0}
         evaluation.save(run.grid(0))
-        last = {
-            "step": 0,
-            "worst": evaluation.worst,
-            "average": evaluation.average,
-            "reference": evaluation.reference,
-            "worst_omega": evaluation.worst_omega.tolist(),
-            "scenario": info.name,
-            "policy_sha256": digest,
-            "points_per_dim": int(points_per_dim),
-            "episodes": int(episodes),
-            "seed": int(seed),
-        }
+        settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
+        last = curve_point(evaluation, cache_key(info.name, 0, digest, settings))
         summary: dict[str, Any] = {
             "scenario": info.name, "algorithm": label, "seed": 0, "preset": "external",
             "checkpoints": [last], "last": last, "search": None,

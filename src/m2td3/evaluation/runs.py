@@ -155,16 +155,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
         and c.get("policy_sha256") == current.get(c["step"])
     }
     for step, evaluation in results.items():
-        curve[step] = {
-            "step": step,
-            "worst": evaluation.worst,
-            "average": evaluation.average,
-            "reference": evaluation.reference,
-            "worst_omega": evaluation.worst_omega.tolist(),
-            "scenario": config.scenario,
-            "policy_sha256": keys[step]["policy_sha256"],
-            **settings,
-        }
+        curve[step] = curve_point(evaluation, keys[step])
     last_step = steps[-1]
     old_search = previous.get("search")
     keep_search = isinstance(old_search, dict) and old_search.get("key") == keys[last_step]
@@ -196,6 +187,18 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
         )
     write_json(run.evaluation_summary, summary)
     return summary
+
+
+def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> dict[str, Any]:
+    """One learning-curve entry of an evaluation summary: the metrics and the cache key."""
+    return {
+        "step": key["step"],
+        "worst": evaluation.worst,
+        "average": evaluation.average,
+        "reference": evaluation.reference,
+        "worst_omega": evaluation.worst_omega.tolist(),
+        **{k: v for k, v in key.items() if k != "step"},
+    }
 
 
 def _previous_summary(run: RunFolder) -> dict[str, Any]:
