@@ -1,11 +1,15 @@
-"""The `official-code` preset's D1, D2 and D7 (docs/algorithms.md) and ``omega_input``.
+"""The `official-code` preset's D1, D2, D7, D8 and D9 (docs/algorithms.md) and ``omega_input``.
 
 D1: nothing is learned while t <= T_rand (trainer.py 178-179 trains only when step >= start_steps;
 its step counts from 0, ours from 1). D2: SoftM2TD3's Σ_ω decays from T_rand over max_steps/2.
-D7: the buffer keeps μ(s) + noise unclipped, the env gets the clipped action.
+D7: the buffer keeps μ(s) + noise unclipped, the env gets the clipped action. D8: one scalar
+behaviour noise for every action dimension. D9: every episode reset with the run seed.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
 
 import gymnasium
 import jax
@@ -14,10 +18,16 @@ import numpy as np
 import pytest
 
 from m2td3.algorithms import EnvSpec, make_algorithm, preset_hyperparameters
-from m2td3.algorithms.base import omega_std_fraction, transition_layout
+from m2td3.algorithms.base import (
+    ADDED_LATER,
+    Hyperparameters,
+    omega_std_fraction,
+    transition_layout,
+)
 from m2td3.algorithms.learner import Parts
+from m2td3.errors import M2TD3Error
 from m2td3.training.buffer import ReplayBuffer
-from m2td3.training.loop import TrainConfig, train
+from m2td3.training.loop import SeedRun, TrainConfig, train
 
 SCENARIO = "InvertedPendulum-1"  # Ω = pole mass in [1, 31], A = [-3, 3], 4 observations
 WARMUP = 120
@@ -210,3 +220,71 @@ def test_candidates_and_episode_omega_stay_in_omega_units(omega_input):
     assert np.any(np.abs(candidates) > 1.0)
     draws = np.array([algorithm.episode_omega(state, rng, 500)[0] for _ in range(200)])
     assert np.all((draws >= 1.0) & (draws <= 31.0)) and np.any(draws > 1.0)
+
+
+# -- D8: one behaviour-noise draw shared by every action dimension ------------------------------
+def _behaviour_noise(preset: str) -> np.ndarray:
+    """What behaviour_action adds to a zero mean on a 6-dimensional A = [-1, 1]^6, after T_rand."""
+    hp = preset_hyperparameters(preset, "m2td3").replace(start_steps=0, action_noise=0.3)
+    run = SimpleNamespace(
+        hp=hp,
+        rng=np.random.default_rng(0),
+        low=-np.ones(6),
+        high=np.ones(6),
+        algorithm=SimpleNamespace(spec=SimpleNamespace(max_action=1.0)),
+    )
+    draws = [SeedRun.behaviour_action(run, 1, np.zeros(6)) for _ in range(200)]
+    sent = np.array([s for s, _ in draws])
+    stored = np.array([s for _, s in draws])
+    assert np.all(np.abs(sent) <= 1.0)
+    return stored
+
+
+def test_official_code_adds_one_scalar_noise_to_every_action_dimension():
+    noise = _behaviour_noise("official-code")  # unclipped (D7), so the draw itself
+    np.testing.assert_array_equal(noise, np.repeat(noise[:, :1], 6, axis=1))
+    assert abs(noise[:, 0].std() - 0.3) < 0.05
+
+
+def test_paper_draws_the_behaviour_noise_per_dimension():
+    noise = _behaviour_noise("paper").clip(-0.999, 0.999)  # clipped to A: compare the inside
+    correlation = np.corrcoef(noise.T)[np.triu_indices(6, 1)]
+    assert np.all(np.abs(correlation) < 0.3)  # independent draws (200 samples)
+
+
+# -- D9: every episode reset with the run seed ---------------------------------------------------
+def _episode_starts(monkeypatch, tmp_path, preset: str) -> np.ndarray:
+    starts = []
+
+    class Recorder(gymnasium.Wrapper):
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            starts.append(np.array(obs, np.float64))
+            return obs, info
+
+    make = gymnasium.make
+    monkeypatch.setattr(gymnasium, "make", lambda *a, **k: Recorder(make(*a, **k)))
+    train(_config(preset), tmp_path / preset, stop_after=WARMUP)  # uniform actions: short episodes
+    assert len(starts) > 3
+    return np.array(starts)
+
+
+def test_official_code_starts_every_episode_from_the_run_seeds_state(monkeypatch, tmp_path):
+    starts = _episode_starts(monkeypatch, tmp_path, "official-code")
+    np.testing.assert_array_equal(starts, np.repeat(starts[:1], len(starts), axis=0))
+    expected, _ = gymnasium.make(f"m2td3/{SCENARIO}-v0").reset(seed=3)  # env.seed(seed); reset()
+    np.testing.assert_allclose(starts[0], expected)
+
+
+def test_paper_seeds_each_episode_differently(monkeypatch, tmp_path):
+    starts = _episode_starts(monkeypatch, tmp_path, "paper")
+    assert len({tuple(s) for s in starts}) == len(starts)
+
+
+def test_a_config_written_before_d8_and_d9_existed_still_loads_with_the_old_behaviour():
+    saved = dataclasses.asdict(preset_hyperparameters("paper", "m2td3"))
+    older = {k: v for k, v in saved.items() if k not in ADDED_LATER}
+    loaded = Hyperparameters.from_json(older)
+    assert (loaded.action_noise_shared, loaded.reset_seed) == (False, "per_episode")
+    with pytest.raises(M2TD3Error, match="missing gamma"):
+        Hyperparameters.from_json({k: v for k, v in older.items() if k != "gamma"})

@@ -19,6 +19,10 @@ from flax import struct
 
 from m2td3.errors import M2TD3Error
 
+#: Fields added after run folders already existed, with the value that reproduces how those runs
+#: were trained; an older config.json without them still loads, resumes and evaluates.
+ADDED_LATER: dict[str, Any] = {"action_noise_shared": False, "reset_seed": "per_episode"}
+
 
 @dataclass(frozen=True)
 class Hyperparameters:
@@ -67,6 +71,12 @@ class Hyperparameters:
     # False (official code, D7): the replay buffer keeps μ(s) + noise unclipped (the env gets the
     # clipped action); True (paper): the clipped action is stored.
     store_clipped_action: bool = True
+    # True (official code, D8): one scalar noise draw is added to every action dimension; False
+    # (paper, TD3): each dimension draws its own.
+    action_noise_shared: bool = False
+    # How each training episode's env reset is seeded: from (run seed, episode index), or with the
+    # run seed itself, so every episode starts from the same state (official code, D9).
+    reset_seed: Literal["per_episode", "run_seed"] = "per_episode"
     # How ω enters the critic: raw ω (paper and official code) or Ω mapped onto [-1, 1]^d.
     omega_input: Literal["raw", "normalized"] = "raw"
     # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).
@@ -148,6 +158,7 @@ class Hyperparameters:
             "omega_input": ("raw", "normalized"),
             "refresh_at": ("actor_update", "episode_start"),
             "refreshed_probability": ("uniform", "mean_of_others"),
+            "reset_seed": ("per_episode", "run_seed"),
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -160,6 +171,7 @@ class Hyperparameters:
     def from_json(cls, data: dict[str, Any]) -> Hyperparameters:
         """The hyperparameters of a saved config: every field present, no unknown one."""
         names = set(cls.field_names())
+        data = {**ADDED_LATER, **data}
         missing, unknown = sorted(names - set(data)), sorted(set(data) - names)
         if missing or unknown:
             parts = [f"missing {', '.join(missing)}"] if missing else []

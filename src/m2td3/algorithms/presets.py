@@ -28,6 +28,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "learn_during_warmup": False,
             # D7: get_action() returns μ(s) + noise unclipped and add_memory() stores it.
             "store_clipped_action": False,
+            # D8: get_action() adds one scalar rand_state.normal(0, policy_std) to every action
+            # dimension (max_action is action_space.high[0], a scalar).
+            "action_noise_shared": True,
+            # D9: the trainer builds a fresh env and calls env.seed(seed) before every episode.
+            "reset_seed": "run_seed",
         },
         # M2TD3: Σ_ω stays at 0.5·len (its decay is never called); Σ̃_ω = 0.2·len/2, constant.
         "m2td3": {"omega_std_decay_fraction": 0.0, "target_omega_std": 0.1},

@@ -35,8 +35,12 @@ class TrainResult:
     episode_returns: list[float]
 
 
-def episode_seed(seed: int, episode: int) -> int:
-    """Each episode's env reset seed, derived so a resumed run needs no env RNG state."""
+def episode_seed(seed: int, episode: int, reset_seed: str = "per_episode") -> int:
+    """Each episode's env reset seed, derived so a resumed run needs no env RNG state; with
+    ``reset_seed="run_seed"`` (official code, D9: ``env.seed(seed)`` before every episode) it is
+    the run seed itself, so every episode starts from the same state."""
+    if reset_seed == "run_seed":
+        return seed
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 

@@ -194,7 +194,7 @@ class SeedRun:
             state = self.algorithm.on_episode_start(state)
         omega = self.algorithm.episode_omega(state, self.rng, first_step)
         options = None if omega is None else {"omega": omega}
-        seed = episode_seed(self.config.seed, self.loop.episode)
+        seed = episode_seed(self.config.seed, self.loop.episode, self.hp.reset_seed)
         self.obs, _ = self.env.reset(seed=seed, options=options)
         self.omega = self.env.unwrapped.omega
         self.episode_return, self.episode_length = 0.0, 0
@@ -207,7 +207,9 @@ class SeedRun:
             action = self.rng.uniform(self.low, self.high)
             return action, action
         std = self.hp.action_noise * self.algorithm.spec.max_action
-        drawn = mean + self.rng.normal(0.0, std, size=mean.shape)
+        # Official code (D8): one scalar draw shared by every action dimension.
+        noise_shape = () if self.hp.action_noise_shared else mean.shape
+        drawn = mean + self.rng.normal(0.0, std, size=noise_shape)
         sent = np.clip(drawn, self.low, self.high)
         return sent, (sent if self.hp.store_clipped_action else drawn)  # official code: D7
 

@@ -83,7 +83,7 @@ def train_rarl_trpo(
             }
             collected = 0
             while collected < hp.trpo_batch_steps and loop.step < end:
-                obs, _ = env.reset(seed=episode_seed(config.seed, loop.episode))
+                obs, _ = env.reset(seed=episode_seed(config.seed, loop.episode, hp.reset_seed))
                 episode_return, done = 0.0, False
                 while not done and loop.step < end:
                     mean_p, mean_a = means(
