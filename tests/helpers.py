@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +15,8 @@ import numpy as np
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm, preset_hyperparameters
 from m2td3.algorithms.base import Batch, transition_layout
 from m2td3.algorithms.learner import Parts
+from m2td3.run_folder import RunFolder, TrainConfig
+from m2td3.run_folder.state import LEARNER
 
 #: obs 2-d, action 1-d in [-1, 1], ω ∈ [0, 5] with reference 1.
 SPEC_1D = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([5.0]), np.array([1.0]))
@@ -159,3 +162,28 @@ def lock_held_by_another_process(lock_file):
     finally:
         holder.kill()
         holder.wait()
+
+
+# -- tiny real training runs ---------------------------------------------------------------------
+TINY = {"start_steps": 200, "hidden": (32, 32), "buffer_size": 5000}
+
+
+def tiny_config(algorithm="m2td3", scenario="InvertedPendulum-1", steps=900, **kw) -> TrainConfig:
+    return TrainConfig.create(
+        scenario,
+        algorithm,
+        seed=kw.pop("seed", 3),
+        steps=steps,
+        checkpoint_interval=kw.pop("checkpoint_interval", 300),
+        state_interval=kw.pop("state_interval", 250),
+        log_interval=kw.pop("log_interval", 100),
+        overrides={**TINY, **kw},
+    )
+
+
+def final_state_bytes(run_dir: Path) -> bytes:
+    return (RunFolder(run_dir).latest_state_dir() / LEARNER).read_bytes()
+
+
+def without_rates(records):
+    return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY, final_state_bytes, tiny_config, without_rates
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import (
     RunFolder,
-    TrainConfig,
     load_policy,
     load_pytree,
     read_config,
@@ -28,33 +28,10 @@ from m2td3.run_folder import (
 from m2td3.run_folder.state import LEARNER
 from m2td3.training.loop import train
 
-TINY = {"start_steps": 200, "hidden": (32, 32), "buffer_size": 5000}
-
-
-def tiny_config(algorithm="m2td3", scenario="InvertedPendulum-1", steps=900, **kw) -> TrainConfig:
-    return TrainConfig.create(
-        scenario,
-        algorithm,
-        seed=kw.pop("seed", 3),
-        steps=steps,
-        checkpoint_interval=kw.pop("checkpoint_interval", 300),
-        state_interval=kw.pop("state_interval", 250),
-        log_interval=kw.pop("log_interval", 100),
-        overrides={**TINY, **kw},
-    )
-
-
-def _final_state_bytes(run_dir: Path) -> bytes:
-    return (RunFolder(run_dir).latest_state_dir() / LEARNER).read_bytes()
-
 
 def _saved_state_step(run_dir: Path) -> int:
     """The step of the state the pointer names (what a resume starts from)."""
     return read_json(RunFolder(run_dir).state_pointer)["step"]
-
-
-def _without_rates(records):
-    return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]
 
 
 @pytest.mark.parametrize(
@@ -92,10 +69,10 @@ def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
 def test_same_seed_gives_identical_parameters_and_logs(tmp_path):
     a = train(tiny_config(), tmp_path / "a")
     b = train(tiny_config(), tmp_path / "b")
-    assert _final_state_bytes(a.run_dir) == _final_state_bytes(b.run_dir)
-    assert _without_rates(read_metrics(a.run_dir)) == _without_rates(read_metrics(b.run_dir))
+    assert final_state_bytes(a.run_dir) == final_state_bytes(b.run_dir)
+    assert without_rates(read_metrics(a.run_dir)) == without_rates(read_metrics(b.run_dir))
     c = train(tiny_config(seed=4), tmp_path / "c")
-    assert _final_state_bytes(c.run_dir) != _final_state_bytes(a.run_dir)
+    assert final_state_bytes(c.run_dir) != final_state_bytes(a.run_dir)
 
 
 def test_resume_after_interruption_equals_the_uninterrupted_run(tmp_path):
@@ -107,8 +84,8 @@ def test_resume_after_interruption_equals_the_uninterrupted_run(tmp_path):
     assert 250 <= saved_step < 620
     resumed = train(tiny_config(), cut, resume=True)
     assert resumed.steps == 900
-    assert _final_state_bytes(cut) == _final_state_bytes(full.run_dir)
-    assert _without_rates(read_metrics(cut)) == _without_rates(read_metrics(full.run_dir))
+    assert final_state_bytes(cut) == final_state_bytes(full.run_dir)
+    assert without_rates(read_metrics(cut)) == without_rates(read_metrics(full.run_dir))
 
 
 def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
@@ -162,7 +139,7 @@ def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
     assert not victim_run.finished()
     resumed = _cli("train", "--resume", str(victim_dir), "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
-    assert _final_state_bytes(victim_dir) == _final_state_bytes(tmp_path / "ref")
+    assert final_state_bytes(victim_dir) == final_state_bytes(tmp_path / "ref")
     ref_policy = RunFolder(tmp_path / "ref").policy(2500).read_bytes()
     assert victim_run.policy(2500).read_bytes() == ref_policy
 

@@ -35,7 +35,7 @@ from m2td3.run_folder import (
 )
 from m2td3.run_folder.files import all_finite
 from m2td3.scenarios import get_scenario
-from m2td3.training.buffer import ReplayBuffer
+from m2td3.training.buffer import DeviceMirror, ReplayBuffer, device_buffer_wanted
 from m2td3.training.common import (
     TrainResult,
     check_new_run_folder,
@@ -79,8 +79,9 @@ class Learners(Protocol):
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ_θ for every seed: obs (K, obs_dim) -> actions (K, action_dim)."""
 
-    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
-        """One update of every seed: rows (K, batch, width), T_last per seed (K,)."""
+    def update(self, rows: np.ndarray | jax.Array, step: int, lengths: np.ndarray) -> None:
+        """One update of every seed: rows (K, batch, width), on the host or the device, and
+        T_last per seed (K,)."""
 
     def state(self, k: int) -> LearnerState: ...
     def set_state(self, k: int, state: LearnerState) -> None: ...
@@ -96,7 +97,7 @@ class OneSeed:
     def act(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self.algorithm.act(self.current.nets.actor, obs))
 
-    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
+    def update(self, rows: np.ndarray | jax.Array, step: int, lengths: np.ndarray) -> None:
         self.current, self.last = self.algorithm.update(
             self.current, rows[0], np.int32(step), lengths[0]
         )
@@ -125,7 +126,7 @@ class SeedBatch:
     def act(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self._act(self.stacked.nets.actor, obs[:, None]))[:, 0]
 
-    def update(self, rows: np.ndarray, step: int, lengths: np.ndarray) -> None:
+    def update(self, rows: np.ndarray | jax.Array, step: int, lengths: np.ndarray) -> None:
         self.stacked, self.last = self._update(self.stacked, rows, np.int32(step), lengths)
 
     def state(self, k: int) -> LearnerState:
@@ -229,12 +230,13 @@ class SeedRun:
         self.omega = omega
         self.env.unwrapped.set_omega(omega)
 
-    def sample(self, t: int) -> np.ndarray | None:
+    def sample_indices(self, t: int) -> np.ndarray | None:
+        """The buffer rows of this step's mini-batch, or None when step t does not learn."""
         if not self.learns_at(t):
             return None
         if self.buffer.size < self.hp.batch_size:  # Alg. 2: learning starts with a mini-batch
             return None
-        return self.buffer.sample(self.rng, self.hp.batch_size)
+        return self.buffer.sample_indices(self.rng, self.hp.batch_size)
 
     def checkpoint_due(self, t: int) -> bool:
         return t % self.config.checkpoint_interval == 0 or t == self.config.steps
@@ -324,10 +326,14 @@ def protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
 
 # -- the loop -------------------------------------------------------------------------------------
 def _drive(runs: list[SeedRun], learners: Learners) -> None:
-    """Alg. 2 over the seeds in lockstep: act, step, update, then each seed's bookkeeping."""
+    """Alg. 2 over the seeds in lockstep: act, step, update, then each seed's bookkeeping.
+
+    On an accelerator the replay rows are mirrored there (:class:`DeviceMirror`): the
+    mini-batches are gathered on the device, from the same indices, so results do not change."""
     t, end = runs[0].loop.step, runs[0].end
     hp = runs[0].hp
     step_omega = runs[0].algorithm.step_omega
+    mirror = DeviceMirror([run.buffer for run in runs]) if device_buffer_wanted() else None
     while t < end:
         for k, run in enumerate(runs):
             if not run.in_episode:
@@ -339,10 +345,15 @@ def _drive(runs: list[SeedRun], learners: Learners) -> None:
             if step_omega is not None:  # RARL: the adversary picks this step's ω
                 run.set_step_omega(step_omega(learners.state(k), run.obs, run.rng, t))
             run.step(t, sent, stored)
-        rows = [run.sample(t) for run in runs]
-        if rows[0] is not None:  # Alg. 2 lines 21-27
+        indices = [run.sample_indices(t) for run in runs]
+        learns = indices[0] is not None  # the seeds are in lockstep: all or none
+        if mirror is not None:
+            batch = mirror.store_and_sample(indices if learns else None)
+        elif learns:
+            batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, indices)])
+        if learns:  # Alg. 2 lines 21-27
             lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
-            learners.update(np.stack(rows), t, lengths)
+            learners.update(batch, t, lengths)
         for k, run in enumerate(runs):
             if run.checkpoint_due(t):
                 run.save_checkpoint(t, learners.state(k))
