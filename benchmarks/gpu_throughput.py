@@ -1,13 +1,16 @@
 """Env-steps/s of M2TD3 on HalfCheetah-1 with K seeds per process on the default JAX device
 (a GPU where one is installed: pip install "m2td3[cuda]") and on the CPU.
 
-    python benchmarks/gpu_throughput.py [--ks 1 10 50] [--cpu-ks 1 10] [--steps 3000]
+    python benchmarks/gpu_throughput.py [--ks 1 10 50] [--cpu-ks 1 10] [--steps 3000] \
+        [--host-buffer-ks 10 50]
 
 Each K trains K seeds in one process (``train_seeds``: K environments in lockstep, one vmapped
 update); the rate is K × the logged env-steps/s after warm-up and compilation (steps > 2,000;
 uniform actions until 1,000). The CPU figures run in a subprocess with JAX_PLATFORMS=cpu. Meant to
-finish in about 8 minutes on a GPU machine (fewer --steps or --cpu-ks if not). The last line is
-JSON with the device name.
+finish in about 8 minutes on a GPU machine (fewer --steps or --cpu-ks if not). On a GPU the
+replay rows are mirrored on the device (``DeviceMirror``); ``--host-buffer-ks`` also measures those
+K with the mirror off (``M2TD3_DEVICE_BUFFER=0``: mini-batches gathered on the host and copied
+every step), to show what the mirror brings. The last line is JSON with the device name.
 """
 
 from __future__ import annotations
@@ -48,26 +51,34 @@ def main() -> None:
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 10, 50])
     parser.add_argument("--cpu-ks", type=int, nargs="*", default=[1, 10])
     parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--cpu-only-child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--host-buffer-ks", type=int, nargs="*", default=[])
+    parser.add_argument("--child-ks", type=int, nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args()
     import jax
 
-    if args.cpu_only_child:
-        print(json.dumps(measure(args.cpu_ks, args.steps)))
+    from m2td3.training.buffer import device_buffer_wanted
+
+    if args.child_ks is not None:
+        print(json.dumps(measure(args.child_ks, args.steps)))
         return
     device = jax.devices()[0]
     result = {
         "benchmark": "gpu_throughput",
         "device": f"{device.platform}: {device.device_kind}",
+        "device_buffer": device_buffer_wanted(),
         "default_device": measure(args.ks, args.steps),
     }
-    if args.cpu_ks:
-        child = subprocess.run(
-            [sys.executable, __file__, "--cpu-only-child", "--steps", str(args.steps),
-             "--cpu-ks", *map(str, args.cpu_ks)],
-            capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
-        )  # fmt: skip
-        result["cpu"] = json.loads(child.stdout.strip().splitlines()[-1])
+    children = {
+        "cpu": (args.cpu_ks, {"JAX_PLATFORMS": "cpu"}),
+        "default_device_host_buffer": (args.host_buffer_ks, {"M2TD3_DEVICE_BUFFER": "0"}),
+    }
+    for name, (ks, env) in children.items():
+        if ks:
+            child = subprocess.run(
+                [sys.executable, __file__, "--steps", str(args.steps), "--child-ks", *map(str, ks)],
+                capture_output=True, text=True, env={**os.environ, **env},
+            )  # fmt: skip
+            result[name] = json.loads(child.stdout.strip().splitlines()[-1])
     print(json.dumps(result))
 
 

@@ -9,6 +9,8 @@ A variant is ``ALGORITHM[:PRESET][:NAME=VALUE,...]`` (preset default ``paper``; 
 --seeds``: K environments in lockstep, one vmapped update), ``--parallel`` variants at a time, one
 thread each. Then the last checkpoint of every seed is evaluated on the full grid (10 points per
 dimension × 30 episodes). Finished seeds are skipped and interrupted ones resumed one by one.
+``--table-only`` reads runs trained and evaluated before (e.g. variants run by separate commands
+into one ``--out``) and only writes the table.
 
 Writes ``OUT/table.md`` and ``OUT/results.json``: per variant R_worst, R_average, R_ref (avg ± s.e.
 and per seed), each seed's worst ω, the first training step at which an episode return reached
@@ -77,6 +79,11 @@ def seed_dir(out: Path, scenario: str, variant: Variant, seed: int) -> Path:
 def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) -> list[Path]:
     """All seeds of a variant in one process; any interrupted seed resumed on its own."""
     runs = [seed_dir(args.out, args.scenario, variant, s) for s in seeds]
+    if args.table_only:  # runs trained and evaluated before (by any commit): read them only
+        for run in runs:
+            if not (run / "evaluation" / "summary.json").exists():
+                raise SystemExit(f"--table-only: {run} has no evaluation/summary.json")
+        return runs
     if args.at_step is not None:  # no training: evaluate the runs' checkpoint at that step
         for run in runs:
             subprocess.run(
@@ -243,6 +250,11 @@ def main() -> None:
         type=int,
         default=None,
         help="Train nothing; evaluate every run's checkpoint at this step (of --steps runs).",
+    )
+    parser.add_argument(
+        "--table-only",
+        action="store_true",
+        help="Train and evaluate nothing: the table of runs already trained and evaluated.",
     )
     args = parser.parse_args()
     variants = [Variant.parse(v) for v in args.variant or ["td3", "dr", "m2td3"]]
