@@ -1,11 +1,15 @@
-"""Aggregate env-steps/s of M2TD3 training: 1 vs 2 worker processes, and K seeds per process.
+"""Aggregate env-steps/s of M2TD3 training as a sweep runs it: worker processes × seeds per
+process, each with and without pinning every process to a core of its own.
 
-    python benchmarks/sweep_throughput.py [--scenario HalfCheetah-1] [--steps 5000] [--ks 1 2 4]
+    python benchmarks/sweep_throughput.py [--scenario HalfCheetah-1] [--steps 5000] \\
+        [--ks 1 4] [--workers 1 2] [--pin both|on|off]
 
-Workers: 1 or 2 independent single-seed runs at once (one thread each), summed. K seeds: one
-process trains K seeds with vmapped updates (``train_seeds``), K × its steps/s. Rates are taken
-after warm-up and compilation (from the runs' logged windows after step 3,000; uniform actions
-until 1,000). On a GPU machine, run with ``--ks 1 4 10``. The last line is JSON.
+Each configuration starts ``workers`` processes of ``m2td3 train --seeds`` with K seeds each
+(one vmapped update per step) at once, one thread each by the environment, and sums K × each
+process's rate after warm-up and compilation (its logged windows after step 3,000; uniform
+actions until 1,000). "Pinned" gives process w the CPU affinity {core w}, as ``m2td3 sweep`` does
+(``CorePool``): JAX sizes its CPU thread pool by the affinity, and ``XLA_FLAGS`` does not cap
+it. The target of issue 13 is 1,170 env-steps/s on 2 cores. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -24,7 +28,6 @@ ENV = {
     "OMP_NUM_THREADS": "1",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
 }
-os.environ.update({k: ENV[k] for k in ("OMP_NUM_THREADS", "XLA_FLAGS")})
 
 
 def _rate(run_dir: Path, after: int) -> float:
@@ -34,110 +37,53 @@ def _rate(run_dir: Path, after: int) -> float:
     return len(windows) / sum(1.0 / r["steps_per_second"] for r in windows)
 
 
+def _pin(core: int):
+    return lambda: os.sched_setaffinity(0, {core})
+
+
+def measure(args: argparse.Namespace, tmp: Path, workers: int, k: int, pinned: bool) -> float:
+    """Aggregate env-steps/s of ``workers`` processes of K seeds each, run at once."""
+    cores = sorted(os.sched_getaffinity(0))
+    procs, firsts = [], []
+    for w in range(workers):
+        root = tmp / f"w{workers}_k{k}_{'pin' if pinned else 'free'}_{w}"
+        seeds = [w * k + s for s in range(k)]
+        command = [
+            sys.executable, "-m", "m2td3.cli", "train", "--scenario", args.scenario,
+            "--algorithm", "m2td3", "--steps", str(args.steps), "--set", "start_steps=1000",
+            "--log-interval", "500", "--no-progress", "--seeds", ",".join(map(str, seeds)),
+            "--run-dir", str(root),
+        ]  # fmt: skip
+        preexec = _pin(cores[w % len(cores)]) if pinned else None
+        procs.append(
+            subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, preexec_fn=preexec)
+        )
+        firsts.append(root / f"{args.scenario}__m2td3__s{seeds[0]}")
+    for proc in procs:
+        if proc.wait() != 0:
+            raise SystemExit(f"a training process failed ({workers} workers, K = {k})")
+    return round(k * sum(_rate(d, 3000) for d in firsts), 1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="HalfCheetah-1")
     parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 4])
-    parser.add_argument(
-        "--grouped", type=int, nargs="*", default=[2, 4],
-        help="K for the sweep's grouped configuration: 2 processes of K seeds each.",
-    )  # fmt: skip
+    parser.add_argument("--ks", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--pin", choices=("both", "on", "off"), default="both")
     args = parser.parse_args()
-    after = 3000
-    common = [
-        "--scenario",
-        args.scenario,
-        "--algorithm",
-        "m2td3",
-        "--steps",
-        str(args.steps),
-        "--set",
-        "start_steps=1000",
-        "--log-interval",
-        "500",
-        "--no-progress",
-    ]
+    pins = {"both": (False, True), "on": (True,), "off": (False,)}[args.pin]
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for workers in (1, 2):
-            procs, dirs = [], []
-            for w in range(workers):
-                run = Path(tmp) / f"w{workers}_{w}"
-                dirs.append(run)
-                procs.append(
-                    subprocess.Popen(
-                        [
-                            sys.executable,
-                            "-m",
-                            "m2td3.cli",
-                            "train",
-                            *common,
-                            "--seed",
-                            str(w),
-                            "--run-dir",
-                            str(run),
-                        ],
-                        env=ENV,
-                        stdout=subprocess.DEVNULL,
+        for pinned in pins:
+            for workers in args.workers:
+                for k in args.ks:
+                    name = f"workers_{workers}_seeds_per_process_{k}" + (
+                        "_pinned" if pinned else ""
                     )
-                )
-            for proc in procs:
-                proc.wait()
-            results[f"workers_{workers}"] = round(sum(_rate(d, after) for d in dirs), 1)
-            print(
-                f"{workers} worker(s): {results[f'workers_{workers}']} env-steps/s", file=sys.stderr
-            )
-        from m2td3.run_folder import TrainConfig
-        from m2td3.training.loop import train_seeds
-
-        for k in args.ks:
-            config = TrainConfig.create(
-                args.scenario,
-                "m2td3",
-                steps=args.steps,
-                log_interval=500,
-                overrides={"start_steps": 1000},
-            )
-            dirs = [Path(tmp) / f"k{k}_{s}" for s in range(k)]
-            train_seeds(config, list(range(k)), dirs)
-            results[f"seeds_per_process_{k}"] = round(k * _rate(dirs[0], after), 1)
-            print(
-                f"K = {k} seeds in one process: {results[f'seeds_per_process_{k}']} env-steps/s",
-                file=sys.stderr,
-            )
-        for k in args.grouped:  # what `m2td3 sweep --workers 2 --seeds-per-process K` runs
-            procs, firsts = [], []
-            for w in range(2):
-                root = Path(tmp) / f"g{k}_{w}"
-                seeds = ",".join(str(w * k + s) for s in range(k))
-                procs.append(
-                    subprocess.Popen(
-                        [
-                            sys.executable,
-                            "-m",
-                            "m2td3.cli",
-                            "train",
-                            *common,
-                            "--seeds",
-                            seeds,
-                            "--run-dir",
-                            str(root),
-                        ],
-                        env=ENV,
-                        stdout=subprocess.DEVNULL,
-                    )
-                )
-                firsts.append(root / f"{args.scenario}__m2td3__s{w * k}")
-            for proc in procs:
-                proc.wait()
-            results[f"workers_2_seeds_per_process_{k}"] = round(
-                k * sum(_rate(d, after) for d in firsts), 1
-            )
-            print(
-                f"2 processes × K = {k}: {results[f'workers_2_seeds_per_process_{k}']} env-steps/s",
-                file=sys.stderr,
-            )
+                    results[name] = measure(args, Path(tmp), workers, k, pinned)
+                    print(f"{name}: {results[name]} env-steps/s", file=sys.stderr, flush=True)
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
@@ -146,10 +92,12 @@ def main() -> None:
             {
                 "benchmark": "sweep_throughput",
                 "scenario": args.scenario,
+                "steps": args.steps,
                 "aggregate_env_steps_per_second": results,
                 "commit": commit,
                 "machine": platform.machine(),
                 "cpus": os.cpu_count(),
+                "load_average_1min": round(os.getloadavg()[0], 2),
             }
         )
     )

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from m2td3.experiments.sweep import expand, group_jobs, plan, run_sweep
 from m2td3.run_folder import RunFolder, read_config, read_metrics
 
@@ -47,3 +49,26 @@ def test_a_grouped_sweep_gives_each_seed_its_own_resumable_folder(tmp_path):
     )  # fmt: skip
     assert dry.returncode == 0 and "plan: 2 jobs" in dry.stdout
     assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="CPU affinity is Linux-only")
+def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
+    from m2td3.experiments.sweep import CorePool, _child_setup
+
+    cores = sorted(os.sched_getaffinity(0))
+    pool = CorePool(workers=len(cores))
+    with pool.core() as first:
+        if len(cores) > 1:
+            with pool.core() as second:
+                assert second != first
+        child = subprocess.run(
+            [sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+            preexec_fn=_child_setup(first),
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        assert child.stdout.strip() == f"[{first}]"
+    with pool.core() as again:  # returned to the pool
+        assert again in cores
+    assert CorePool(workers=len(cores) + 1).free is None  # more workers than cores: no pinning

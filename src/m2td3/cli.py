@@ -382,6 +382,9 @@ def sweep(
     ] = None,
     dry_run: Annotated[bool, typer.Option(help="Print the plan and its cost, then stop.")] = False,
     gpus_per_job: Annotated[float, typer.Option(help="Ray: GPUs per job.")] = 0.0,
+    pin_cores: Annotated[
+        bool, typer.Option(help="Local: each running job on a CPU core of its own (Linux).")
+    ] = True,
 ) -> None:
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.experiments.sweep import (
@@ -423,6 +426,7 @@ def sweep(
         cpus_per_job=cpus_per_job,
         seeds_per_process=seeds_per_process,
         gpus_per_job=gpus_per_job,
+        pin_cores=pin_cores,
     )
     for status in result.statuses:
         if status.status == "failed":

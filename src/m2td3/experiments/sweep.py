@@ -15,6 +15,7 @@ import atexit
 import contextlib
 import ctypes
 import os
+import queue
 import re
 import signal
 import subprocess
@@ -212,6 +213,48 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
+#: The core the current worker thread's job runs on (None: not pinned).
+_job_core = threading.local()
+
+
+class CorePool:
+    """One CPU core per running local job, handed out as jobs start and returned as they end.
+
+    JAX sizes its CPU thread pool by the process's CPU affinity; ``XLA_FLAGS`` does not cap it
+    (with jax 0.10 an unpinned training process runs two busy Eigen threads beside its Python
+    thread on this 2-core machine), so the jobs of a sweep oversubscribe the cores. A job pinned
+    to one core is one thread's worth of work, which is what the sweep's ``workers`` count means.
+    Only on Linux, and only when there are at least as many cores as workers."""
+
+    def __init__(self, workers: int):
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.free: queue.SimpleQueue[int] | None = None
+        if sys.platform == "linux" and len(cores) >= workers:
+            self.free = queue.SimpleQueue()
+            for core in cores:
+                self.free.put(core)
+
+    @contextlib.contextmanager
+    def core(self):
+        core = None if self.free is None else self.free.get()
+        _job_core.value = core
+        try:
+            yield core
+        finally:
+            _job_core.value = None
+            if core is not None:
+                self.free.put(core)
+
+
+def _child_setup(core: int | None) -> Callable[[], None]:
+    def setup() -> None:
+        _die_with_parent()
+        if core is not None:
+            os.sched_setaffinity(0, {core})
+
+    return setup
+
+
 def kill_children() -> None:
     with _children_lock:
         for child in list(_children):
@@ -245,7 +288,9 @@ def _command(
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
-        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+        preexec_fn=_child_setup(getattr(_job_core, "value", None))
+        if sys.platform == "linux"
+        else None,
     )
     with _children_lock:
         _children.add(child)
@@ -316,11 +361,19 @@ def _train_together(
 
 
 def _run_group(
-    group: list[Job], root: Path, retries: int, statuses: list[JobStatus], on_start
+    group: list[Job],
+    root: Path,
+    retries: int,
+    statuses: list[JobStatus],
+    on_start,
+    cores: CorePool | None = None,
 ) -> list[JobStatus]:
-    if not any(is_locked(RunFolder(root / job.name).lock_file) for job in group):
-        _train_together(group, root, statuses, on_start)
-    return [_run_job(job, root, retries, status, on_start) for job, status in zip(group, statuses)]
+    with cores.core() if cores else contextlib.nullcontext():
+        if not any(is_locked(RunFolder(root / job.name).lock_file) for job in group):
+            _train_together(group, root, statuses, on_start)
+        return [
+            _run_job(job, root, retries, status, on_start) for job, status in zip(group, statuses)
+        ]
 
 
 def _run_job(
@@ -371,10 +424,12 @@ def run_sweep(
     cpus_per_job: float = 1.0,
     gpus_per_job: float = 0.0,
     seeds_per_process: int | None = None,
+    pin_cores: bool = True,
 ) -> SweepResult:
     """Run every job not yet done; returns the status of each.
 
-    ``backend="local"``: ``workers`` jobs at a time on this machine. ``backend="ray"``: one Ray
+    ``backend="local"``: ``workers`` jobs at a time on this machine, each pinned to a core of
+    its own (``pin_cores``, see :class:`CorePool`). ``backend="ray"``: one Ray
     task per job with ``cpus_per_job`` / ``gpus_per_job`` resources, on the cluster at
     ``address`` (``"auto"``: the running one; None: a local instance started here)."""
     if backend not in ("local", "ray"):
@@ -419,6 +474,7 @@ def run_sweep(
             save()
         return result
     groups = group_jobs(pending, seeds_per_process or AUTO_SEEDS_PER_PROCESS)
+    cores = CorePool(workers) if pin_cores else None
     with ThreadPoolExecutor(workers) as pool:
         futures = [
             pool.submit(
@@ -428,6 +484,7 @@ def run_sweep(
                 retries,
                 [result.statuses[index[j.name]] for j in group],
                 save,
+                cores,
             )
             for group in groups
         ]
