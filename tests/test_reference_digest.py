@@ -1,7 +1,10 @@
 """Single-seed training is bit-identical to the code before the run-folder and loop rewrite
 (issues 10 and 15): digests of the final networks, produced at commit 86fb2a9 on this machine's
 CPU (x86-64, jax 0.10.2) with the same tiny configs. A different JAX/XLA build may round
-differently; then regenerate the digests from that commit with the same configurations."""
+differently; then regenerate the digests from that commit with the same configurations.
+
+``official-code`` gained D8 and D9 after that commit (deliberate changes of behaviour); its digest
+is checked with both turned back off, which is what that commit trained."""
 
 from __future__ import annotations
 
@@ -27,11 +30,12 @@ REFERENCE = {
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_final_networks_match_the_reference_digest(name, tmp_path):
     algorithm, preset = name.split("/")
+    added_later = {"action_noise_shared": False, "reset_seed": "per_episode"}  # D8, D9
     config = TrainConfig.create(
         "InvertedPendulum-1", algorithm, seed=3, preset=preset, steps=600,
         checkpoint_interval=300, log_interval=100,
         overrides={"start_steps": 200, "batch_size": 32, "hidden": (16, 16),
-                   "rarl_phase_steps": 150},
+                   "rarl_phase_steps": 150, **added_later},
     )  # fmt: skip
     nets = jax.device_get(train(config, tmp_path / "run").state.nets)
     digest = hashlib.sha256()
