@@ -207,7 +207,7 @@ def markdown(results: list[dict], target: float | None) -> str:
 
 
 def plot_curves(results: list[dict], runs: dict[str, list[Path]], path: Path) -> None:
-    """Training episode return against steps: per variant, the mean over seeds of a moving
+    """Training episode return against steps: per variant, the mean over seeds of a trailing
     average (window 10 episodes), interpolated on a common step grid."""
     import matplotlib
 
@@ -222,8 +222,9 @@ def plot_curves(results: list[dict], runs: dict[str, list[Path]], path: Path) ->
             records = episodes(run)
             steps = np.array([e["step"] for e in records], float)
             returns = np.array([e["return"] for e in records], float)
-            if len(returns) >= 10:
-                returns = np.convolve(returns, np.ones(10) / 10, mode="same")
+            if len(returns) >= 10:  # trailing mean of 10 episodes (no zero padding at the ends)
+                returns = np.convolve(returns, np.ones(10) / 10, mode="valid")
+                steps = steps[9:]
             grid = np.linspace(0, steps.max(), 200) if grid is None else grid
             curves.append(np.interp(grid, steps, returns))
         ax.plot(grid, np.mean(curves, axis=0), label=r["variant"])
