@@ -383,8 +383,9 @@ def sweep(
     dry_run: Annotated[bool, typer.Option(help="Print the plan and its cost, then stop.")] = False,
     gpus_per_job: Annotated[float, typer.Option(help="Ray: GPUs per job.")] = 0.0,
     pin_cores: Annotated[
-        bool, typer.Option(help="Local: each running job on a CPU core of its own (Linux).")
-    ] = True,
+        bool,
+        typer.Option(help="Local: each running job on a CPU core of its own (Linux; opt-in)."),
+    ] = False,
 ) -> None:
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.experiments.sweep import (

@@ -222,9 +222,10 @@ class CorePool:
 
     JAX sizes its CPU thread pool by the process's CPU affinity; ``XLA_FLAGS`` does not cap it
     (with jax 0.10 an unpinned training process runs two busy Eigen threads beside its Python
-    thread on this 2-core machine), so the jobs of a sweep oversubscribe the cores. A job pinned
-    to one core is one thread's worth of work, which is what the sweep's ``workers`` count means.
-    Only on Linux, and only when there are at least as many cores as workers."""
+    thread on this 2-core machine). A pinned job is one thread's worth of work. Opt-in: with as
+    many workers as cores, unpinned jobs measured faster (the pools use idle cycles of the other
+    core; docs/results.md); pinning is for machines shared with other work. Only on Linux, and
+    only when there are at least as many cores as workers."""
 
     def __init__(self, workers: int):
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -424,12 +425,12 @@ def run_sweep(
     cpus_per_job: float = 1.0,
     gpus_per_job: float = 0.0,
     seeds_per_process: int | None = None,
-    pin_cores: bool = True,
+    pin_cores: bool = False,
 ) -> SweepResult:
     """Run every job not yet done; returns the status of each.
 
-    ``backend="local"``: ``workers`` jobs at a time on this machine, each pinned to a core of
-    its own (``pin_cores``, see :class:`CorePool`). ``backend="ray"``: one Ray
+    ``backend="local"``: ``workers`` jobs at a time on this machine; with ``pin_cores`` each
+    on a core of its own (see :class:`CorePool`). ``backend="ray"``: one Ray
     task per job with ``cpus_per_job`` / ``gpus_per_job`` resources, on the cluster at
     ``address`` (``"auto"``: the running one; None: a local instance started here)."""
     if backend not in ("local", "ray"):
