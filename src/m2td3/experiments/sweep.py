@@ -227,10 +227,10 @@ class CorePool:
     core; docs/results.md); pinning is for machines shared with other work. Only on Linux, and
     only when there are at least as many cores as workers."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, pin: bool = True):
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        self.free: queue.SimpleQueue[int] | None = None
-        if sys.platform == "linux" and len(cores) >= workers:
+        self.free: queue.SimpleQueue[int] | None = None  # None: nothing is pinned
+        if pin and sys.platform == "linux" and len(cores) >= workers:
             self.free = queue.SimpleQueue()
             for core in cores:
                 self.free.put(core)
@@ -367,9 +367,9 @@ def _run_group(
     retries: int,
     statuses: list[JobStatus],
     on_start,
-    cores: CorePool | None = None,
+    cores: CorePool,
 ) -> list[JobStatus]:
-    with cores.core() if cores else contextlib.nullcontext():
+    with cores.core():
         if not any(is_locked(RunFolder(root / job.name).lock_file) for job in group):
             _train_together(group, root, statuses, on_start)
         return [
@@ -475,7 +475,7 @@ def run_sweep(
             save()
         return result
     groups = group_jobs(pending, seeds_per_process or AUTO_SEEDS_PER_PROCESS)
-    cores = CorePool(workers) if pin_cores else None
+    cores = CorePool(workers, pin=pin_cores)
     with ThreadPoolExecutor(workers) as pool:
         futures = [
             pool.submit(
