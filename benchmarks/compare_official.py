@@ -32,15 +32,26 @@ CPU. Their config values are read from the checkout's ``configs/*.yaml`` (``defa
 algorithm's and the scenario's environment file, whose Ω must equal ours), with ``start_steps``,
 ``max_steps`` and the seed overridden. Diagnostic switches (defaults are their code as it is):
 ``--official-action-noise per-dimension`` draws the behaviour noise independently per action
-dimension instead of their one scalar for all dimensions; ``--official-reset-seed per-episode``
-resets every episode with a seed of its own.
+dimension instead of their one scalar for all dimensions; ``--reset-seed per-episode`` resets every
+episode with a seed of its own (``run_seed · 100003 + episode``), in their loop and in ours
+(``--set reset_seed=per_episode``): the D9 hypothesis of issue 21.
 
 Ours is trained with ``m2td3 train --preset official-code --set start_steps=T --seeds ...`` (the
 same seeds, budget and T_rand; the seeds in one process, one thread). Both final policies are then
 evaluated on our grid (``m2td3.evaluation.grid.evaluate_policy``: 10 points per dimension × 30
 episodes, the same evaluation seed). Writes ``OUT/<agent>/s<seed>/evaluation.{npz,json}`` and
 ``OUT/table.md``; prints the table (R_worst / R_average / R_ref, avg ± s.e. and per seed) and, last,
-one JSON line. Finished parts (an evaluation that exists) are skipped when rerun.
+one JSON line.
+
+Three agents: ``official`` (theirs), ``ours`` (``official-code``) and ``ours-paper`` (``paper``).
+What is reused is keyed: every result lies in ``OUT/<agent>/<settings>/<commit>/s<seed>/`` where
+``<settings>`` hashes the training and evaluation settings and ``<commit>`` is the code's commit (of
+this repository, and of ``--official-dir`` for theirs; ``+dirty`` when ``src/`` or this script has
+uncommitted changes). A rerun reuses only results of the same settings and commit; a result found
+at another commit is named and recomputed. ``--table-only`` assembles the table from the newest
+result of each seed whatever its commit, and lists the commits. ``--eval-seeds 0,1,2`` re-grades
+every final policy with more evaluation seeds (the first is the table's); the spread of R_worst
+across them is the grading noise.
 """
 
 from __future__ import annotations
@@ -234,7 +245,7 @@ def train_official(args: argparse.Namespace, seed: int, folder: Path) -> Path:
         else:
             omega = agent.get_omega()[0]
         omega = np.clip(omega, omega_low, omega_high)
-        reset_seed = seed if args.official_reset_seed == "fixed" else seed * 100_003 + episode
+        reset_seed = seed if args.reset_seed == "as-code" else seed * 100_003 + episode
         obs, _ = env.reset(seed=int(reset_seed), options={"omega": omega})
         total = 0.0
         for _ in range(max_episode_steps):  # trainer.py interact()
@@ -279,8 +290,14 @@ def train_official(args: argparse.Namespace, seed: int, folder: Path) -> Path:
     return folder / "policies" / f"policy-{step}.npz"
 
 
-def train_ours(args: argparse.Namespace, seeds: list[int], root: Path) -> None:
-    """``m2td3 train --preset official-code`` for all seeds, in one process."""
+#: Our agents: the preset each trains with.
+OUR_PRESETS = {"ours": "official-code", "ours-paper": "paper"}
+AGENTS = ("official", *OUR_PRESETS)
+METRICS = ("worst", "average", "reference")
+
+
+def train_ours(args: argparse.Namespace, agent: str, seeds: list[int], root: Path) -> None:
+    """``m2td3 train --preset <agent's preset>`` for all seeds, in one process."""
     command = [
         sys.executable,
         "-m",
@@ -291,7 +308,7 @@ def train_ours(args: argparse.Namespace, seeds: list[int], root: Path) -> None:
         "--algorithm",
         args.algorithm,
         "--preset",
-        "official-code",
+        OUR_PRESETS[agent],
         "--steps",
         str(args.steps),
         "--set",
@@ -302,17 +319,10 @@ def train_ours(args: argparse.Namespace, seeds: list[int], root: Path) -> None:
         str(root),
         "--no-progress",
     ]
+    if agent == "ours" and args.reset_seed == "per-episode":
+        command += ["--set", "reset_seed=per_episode"]
     print("  " + " ".join(command[2:]), flush=True)
     subprocess.run(command, check=True, env={**os.environ, **THREADS_ENV})
-
-
-def ours_run_dir(args: argparse.Namespace, seed: int) -> Path:
-    return (
-        args.out
-        / "ours"
-        / "runs"
-        / f"{get_scenario(args.scenario).name}__{args.algorithm}__s{seed}"
-    )
 
 
 def load_ours(run_dir: Path):
@@ -323,13 +333,63 @@ def load_ours(run_dir: Path):
     return load_policy(run_dir, "last")
 
 
-def evaluate(args: argparse.Namespace, act, path: Path, meta: dict[str, Any]) -> GridEvaluation:
+def code_commit(repository: Path, watched: tuple[str, ...] = ()) -> str:
+    """The checkout's commit (12 digits), ``+dirty`` when ``watched`` paths have changes."""
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(repository), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()[:12]
+        changes = subprocess.run(
+            ["git", "-C", str(repository), "status", "--porcelain", "--", *watched],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if changes else "")
+
+
+def settings_key(args: argparse.Namespace, agent: str) -> dict[str, Any]:
+    """What a result of ``agent`` depends on, besides the code and the training seed."""
+    key = {
+        "agent": agent,
+        "scenario": args.scenario,
+        "algorithm": args.algorithm,
+        "steps": args.steps,
+        "start_steps": args.start_steps,
+        "reset_seed": "as-code" if agent == "ours-paper" else args.reset_seed,
+        "points_per_dim": args.points,
+        "episodes": args.episodes,
+    }
+    if agent == "official":
+        key |= {
+            "official_action_noise": args.official_action_noise,
+            "official_env_action": args.official_env_action,
+        }
+    else:
+        key["preset"] = OUR_PRESETS[agent]
+    return key
+
+
+def short_hash(value: Any) -> str:
+    import hashlib
+
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def evaluate(
+    args: argparse.Namespace, act, path: Path, meta: dict[str, Any], eval_seed: int
+) -> GridEvaluation:
     result = evaluate_policy(
         act,
         args.scenario,
         points_per_dim=args.points,
         episodes=args.episodes,
-        seed=args.eval_seed,
+        seed=eval_seed,
         workers=args.workers,
     )
     result.meta.update(meta)
@@ -344,25 +404,90 @@ def mean_se(values: list[float]) -> tuple[float, float | None]:
     return float(v.mean()), se
 
 
-def table(rows: dict[str, dict[int, dict[str, Any]]], seeds: list[int]) -> str:
+def paired_tests(a: dict[int, float], b: dict[int, float]) -> dict[str, Any]:
+    """Sign test over the seeds both have (two-sided binomial, ties dropped) and Welch's t-test
+    over all seeds of each."""
+    from scipy import stats
+
+    common = sorted(set(a) & set(b))
+    diffs = [a[s] - b[s] for s in common]
+    wins, losses = sum(d > 0 for d in diffs), sum(d < 0 for d in diffs)
+    sign_p = (
+        float(stats.binomtest(wins, wins + losses, 0.5).pvalue) if wins + losses else float("nan")
+    )
+    welch_p = float("nan")
+    if len(a) > 1 and len(b) > 1:
+        welch_p = float(stats.ttest_ind(list(a.values()), list(b.values()), equal_var=False).pvalue)
+    return {
+        "paired_seeds": common,
+        "a_higher": wins,
+        "b_higher": losses,
+        "sign_p": sign_p,
+        "welch_p": welch_p,
+    }
+
+
+def table(rows: dict[str, dict[int, dict[str, Any]]], commits: dict[str, set[str]]) -> str:
     lines = [
-        "| agent | R_worst | R_average | R_ref | worst ω |",
-        "|---|---|---|---|---|",
+        "| agent | seeds | R_worst | R_average | R_ref | commit |",
+        "|---|---|---|---|---|---|",
     ]
     for agent, by_seed in rows.items():
+        seeds = sorted(by_seed)
         cells = []
-        for metric in ("worst", "average", "reference"):
+        for metric in METRICS:
             m, se = mean_se([by_seed[s][metric] for s in seeds])
-            cells.append(f"{m:.0f}" if se is None else f"{m:.0f} ± {se:.0f}")
-        worst = "; ".join(", ".join(f"{w:.2f}" for w in by_seed[s]["worst_omega"]) for s in seeds)
-        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {worst} |")
-    lines += ["", "| agent | seed | R_worst | R_average | R_ref |", "|---|---|---|---|---|"]
+            cells.append(f"{m:.1f}" if se is None else f"{m:.1f} ± {se:.1f}")
+        lines.append(
+            f"| {agent} | {len(seeds)} | "
+            + " | ".join(cells)
+            + f" | {', '.join(sorted(commits[agent]))} |"
+        )
+    lines += [
+        "",
+        "| agent | seed | R_worst | R_average | R_ref | worst ω |",
+        "|---|---|---|---|---|---|",
+    ]
     for agent, by_seed in rows.items():
-        for s in seeds:
+        for s in sorted(by_seed):
             r = by_seed[s]
+            omega = ", ".join(f"{w:.2f}" for w in r["worst_omega"])
             lines.append(
-                f"| {agent} | {s} | {r['worst']:.1f} | {r['average']:.1f} | {r['reference']:.1f} |"
+                f"| {agent} | {s} | {r['worst']:.1f} | {r['average']:.1f} | {r['reference']:.1f}"
+                f" | {omega} |"
             )
+    agents = list(rows)
+    if len(agents) > 1:
+        lines += [
+            "",
+            "| a vs b | metric | paired seeds | a higher | b higher | sign test p | Welch p |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for i, a in enumerate(agents):
+            for b in agents[i + 1 :]:
+                for metric in METRICS:
+                    t = paired_tests(
+                        {s: r[metric] for s, r in rows[a].items()},
+                        {s: r[metric] for s, r in rows[b].items()},
+                    )
+                    lines.append(
+                        f"| {a} vs {b} | {metric} | {len(t['paired_seeds'])} | {t['a_higher']} |"
+                        f" {t['b_higher']} | {t['sign_p']:.3f} | {t['welch_p']:.3f} |"
+                    )
+    return "\n".join(lines)
+
+
+def regrade_table(regrades: dict[str, dict[int, dict[int, float]]]) -> str:
+    """R_worst of each final policy under each evaluation seed: the grading noise."""
+    lines = [
+        "| agent | seed | R_worst per evaluation seed | spread (max − min) |",
+        "|---|---|---|---|",
+    ]
+    for agent, by_seed in regrades.items():
+        for s, by_eval in sorted(by_seed.items()):
+            values = [by_eval[e] for e in sorted(by_eval)]
+            cells = ", ".join(f"{e}: {by_eval[e]:.1f}" for e in sorted(by_eval))
+            lines.append(f"| {agent} | {s} | {cells} | {max(values) - min(values):.1f} |")
     return "\n".join(lines)
 
 
@@ -373,6 +498,70 @@ def parse_seeds(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v]
 
 
+def result_folder(args: argparse.Namespace, agent: str, commit: str, seed: int) -> Path:
+    return args.out / agent / short_hash(settings_key(args, agent)) / commit / f"s{seed}"
+
+
+def newest_result(args: argparse.Namespace, agent: str, seed: int, eval_seed: int) -> Path | None:
+    """The newest evaluation of ``seed`` under these settings at any commit (``--table-only``)."""
+    root = args.out / agent / short_hash(settings_key(args, agent))
+    found = sorted(
+        root.glob(f"*/s{seed}/evaluation_e{eval_seed}.json"), key=lambda p: p.stat().st_mtime
+    )
+    return found[-1].with_suffix("") if found else None
+
+
+def run_agent(
+    args: argparse.Namespace, agent: str, seed: int, commit: str, dims: tuple[int, int, float]
+) -> None:
+    """Train (unless the final policy of this key exists) and evaluate at every eval seed."""
+    folder = result_folder(args, agent, commit, seed)
+    key = {**settings_key(args, agent), "commit": commit, "train_seed": seed}
+    todo = [e for e in args.eval_seeds if not (folder / f"evaluation_e{e}.json").exists()]
+    if not todo:
+        return
+    older = [
+        p.parent.parent.name
+        for p in (args.out / agent / short_hash(settings_key(args, agent))).glob(f"*/s{seed}")
+        if p.parent.name != commit
+    ]
+    if older:
+        print(
+            f"{agent}, seed {seed}: results at commit(s) {', '.join(older)} are not this "
+            f"commit ({commit}): recomputing (--table-only would use them)",
+            flush=True,
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    if agent == "official":
+        final = folder / "policies" / f"policy-{args.steps}.npz"
+        if not final.exists():
+            print(f"official agent, seed {seed}: training", flush=True)
+            final = train_official(args, seed, folder)
+        network = official_config(
+            args.official_dir, args.scenario, args.algorithm, args.steps, args.start_steps, seed
+        )["network"]
+        act = load_official_policy(args.official_dir, final, dims, network)
+        what = final.name
+    else:
+        run_dir = folder / "runs" / f"{get_scenario(args.scenario).name}__{args.algorithm}__s{seed}"
+        if not (run_dir / "summary.json").exists():
+            print(f"{agent} ({OUR_PRESETS[agent]}), seed {seed}: training", flush=True)
+            train_ours(args, agent, [seed], folder / "runs")
+        act = load_ours(run_dir)
+        what = f"step {act.step}"
+    for eval_seed in todo:
+        print(
+            f"{agent}, seed {seed}: evaluating {what} with evaluation seed {eval_seed}", flush=True
+        )
+        evaluate(
+            args,
+            act,
+            folder / f"evaluation_e{eval_seed}",
+            {**key, "eval_seed": eval_seed},
+            eval_seed,
+        )
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--official-dir", type=Path, required=True)
@@ -381,16 +570,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--start-steps", type=int, default=10_000)
     parser.add_argument("--seeds", default="0,1,2")
-    parser.add_argument("--agents", default="official,ours", help="official, ours or both")
+    parser.add_argument("--agents", default="official,ours", help=f"a comma list of {AGENTS}")
     parser.add_argument("--points", type=int, default=10, help="grid points per dimension")
     parser.add_argument("--episodes", type=int, default=30, help="episodes per grid point")
-    parser.add_argument("--eval-seed", type=int, default=0)
+    parser.add_argument("--eval-seeds", default="0", help="evaluation seeds; the first is tabled")
     parser.add_argument("--workers", type=int, default=1, help="evaluation processes")
     parser.add_argument("--out", type=Path, default=Path("runs/compare_official"))
     parser.add_argument(
+        "--table-only",
+        action="store_true",
+        help="assemble the table from existing results at any commit",
+    )
+    parser.add_argument(
         "--official-action-noise", choices=("shared", "per-dimension"), default="shared"
     )
-    parser.add_argument("--official-reset-seed", choices=("fixed", "per-episode"), default="fixed")
+    parser.add_argument(
+        "--reset-seed",
+        choices=("as-code", "per-episode"),
+        default="as-code",
+        help="per-episode: every training episode of official and ours reset "
+        "with a seed of its own (D9 off)",
+    )
     parser.add_argument(
         "--official-env-action", choices=("clipped", "unclipped"), default="clipped"
     )
@@ -403,16 +603,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not agents or any(a not in AGENTS for a in agents):
         raise SystemExit(f"--agents: a comma list of {', '.join(AGENTS)}, got {args.agents!r}")
     seeds = parse_seeds(args.seeds)
-    settings = {
-        "scenario": args.scenario,
-        "algorithm": args.algorithm,
-        "steps": args.steps,
-        "start_steps": args.start_steps,
-        "official_action_noise": args.official_action_noise,
-        "official_reset_seed": args.official_reset_seed,
-        "official_env_action": args.official_env_action,
+    args.eval_seeds = parse_seeds(args.eval_seeds)
+    ours_commit = code_commit(
+        Path(__file__).parent.parent, ("src", "benchmarks/compare_official.py")
+    )
+    commits = {
+        "official": f"{code_commit(args.official_dir)}/{ours_commit}",
+        **{agent: ours_commit for agent in OUR_PRESETS},
     }
-    rows: dict[str, dict[int, dict[str, Any]]] = {}
     probe = gym.make(get_scenario(args.scenario).gym_id)
     dims = (
         probe.observation_space.shape[0],
@@ -421,72 +619,63 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     probe.close()
 
-    if "official" in agents:
-        rows["official"] = {}
+    rows: dict[str, dict[int, dict[str, Any]]] = {}
+    regrades: dict[str, dict[int, dict[int, float]]] = {}
+    used_commits: dict[str, set[str]] = {}
+    for agent in agents:
+        rows[agent], regrades[agent], used_commits[agent] = {}, {}, set()
         for seed in seeds:
-            folder = args.out / "official" / f"s{seed}"
-            path = folder / "evaluation"
-            if not path.with_suffix(".json").exists():
-                print(f"official agent, seed {seed}: training", flush=True)
-                folder.mkdir(parents=True, exist_ok=True)
-                final = train_official(args, seed, folder)
-                network = official_config(
-                    args.official_dir,
-                    args.scenario,
-                    args.algorithm,
-                    args.steps,
-                    args.start_steps,
-                    seed,
-                )["network"]
-                act = load_official_policy(args.official_dir, final, dims, network)
-                print(f"official agent, seed {seed}: evaluating {final.name}", flush=True)
-                evaluate(args, act, path, {"agent": "official", "train_seed": seed, **settings})
-            rows["official"][seed] = GridEvaluation.load(path).summary()
-    if "ours" in agents:
-        rows["ours"] = {}
-        missing = [
-            s for s in seeds if not (args.out / "ours" / f"s{s}" / "evaluation.json").exists()
-        ]
-        untrained = [s for s in missing if not (ours_run_dir(args, s) / "summary.json").exists()]
-        if untrained:
-            print(f"ours (official-code), seeds {untrained}: training", flush=True)
-            train_ours(args, untrained, args.out / "ours" / "runs")
-        for seed in seeds:
-            path = args.out / "ours" / f"s{seed}" / "evaluation"
-            if seed in missing:
-                act = load_ours(ours_run_dir(args, seed))
-                print(f"ours, seed {seed}: evaluating step {act.step}", flush=True)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                evaluate(args, act, path, {"agent": "ours", "train_seed": seed, **settings})
-            rows["ours"][seed] = GridEvaluation.load(path).summary()
-
-    text = table(rows, seeds)
+            if not args.table_only:
+                run_agent(args, agent, seed, commits[agent].replace("/", "_"), dims)
+            for eval_seed in args.eval_seeds:
+                path = newest_result(args, agent, seed, eval_seed)
+                if path is None:
+                    continue
+                result = GridEvaluation.load(path)
+                regrades[agent].setdefault(seed, {})[eval_seed] = result.worst
+                if eval_seed == args.eval_seeds[0]:
+                    rows[agent][seed] = result.summary()
+                    used_commits[agent].add(str(result.meta.get("commit", "?")))
+        if not rows[agent]:
+            print(f"{agent}: no result for seeds {seeds} under these settings")
+            del rows[agent]
+    text = table(rows, used_commits)
+    if len(args.eval_seeds) > 1:
+        text += "\n\nGrading noise (R_worst of the same policy, other evaluation seeds):\n\n"
+        text += regrade_table(regrades)
     header = (
         f"{args.algorithm} on {args.scenario}, {args.steps:,} steps, T_rand {args.start_steps:,}, "
         f"seeds {seeds}; grid {args.points}/dim × {args.episodes} episodes, eval seed "
-        f"{args.eval_seed}; official shim: noise {args.official_action_noise}, reset seed "
-        f"{args.official_reset_seed}, env action {args.official_env_action}"
+        f"{args.eval_seeds[0]}; reset seed {args.reset_seed}; official shim: noise "
+        f"{args.official_action_noise}, env action {args.official_env_action}"
     )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "table.md").write_text(header + "\n\n" + text + "\n")
+    (args.out / f"table_{short_hash([header, agents])}.md").write_text(
+        header + "\n\n" + text + "\n"
+    )
     print(header)
     print(text)
     result = {
-        **settings,
-        "seeds": seeds,
+        "scenario": args.scenario,
+        "steps": args.steps,
+        "start_steps": args.start_steps,
+        "reset_seed": args.reset_seed,
         "points_per_dim": args.points,
         "episodes": args.episodes,
-        "eval_seed": args.eval_seed,
+        "eval_seeds": args.eval_seeds,
         "agents": {
             agent: {
                 metric: {
-                    "mean": mean_se([by_seed[s][metric] for s in seeds])[0],
-                    "se": mean_se([by_seed[s][metric] for s in seeds])[1],
-                    "per_seed": [by_seed[s][metric] for s in seeds],
+                    "mean": mean_se([r[metric] for r in by_seed.values()])[0],
+                    "se": mean_se([r[metric] for r in by_seed.values()])[1],
+                    "per_seed": {s: r[metric] for s, r in by_seed.items()},
                 }
-                for metric in ("worst", "average", "reference")
+                for metric in METRICS
             }
-            | {"worst_omega": [by_seed[s]["worst_omega"] for s in seeds]}
+            | {
+                "worst_omega": {s: r["worst_omega"] for s, r in by_seed.items()},
+                "commits": sorted(used_commits[agent]),
+            }
             for agent, by_seed in rows.items()
         },
     }
