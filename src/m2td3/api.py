@@ -1,0 +1,435 @@
+"""The public Python API: train a run, load it, evaluate its worst case (docs/api.md).
+
+Everything here is a thin, typed layer over what the command line uses: ``TrainConfig.create`` and
+``m2td3.training.loop.train`` to train, the run folder (``m2td3.run_folder``) to read a run, and
+the grid evaluation (``m2td3.evaluation``) for the worst case. A run trained here is an ordinary
+run folder: ``m2td3 evaluate``, ``m2td3 report`` and ``--resume`` work on it as on any other.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Literal
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder import (
+    Policy,
+    RunFolder,
+    TrainConfig,
+    default_run_dir,
+    load_actor_params,
+    load_policy,
+    read_config,
+    read_metrics,
+    scenario_spec,
+)
+
+__all__ = [
+    "Callback",
+    "Run",
+    "Snapshot",
+    "WorstCase",
+    "evaluate",
+    "load_run",
+    "train",
+]
+
+#: What ``Run.policy``, ``Run.params`` and ``Run.evaluate`` take: a checkpoint step or ``"last"``.
+Checkpoint = int | Literal["last"]
+
+#: What a callback may return: ``"stop"`` ends the run early (resumable), ``None`` goes on.
+STOP = "stop"
+
+
+# -- the worst-case record -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class WorstCase:
+    """The worst case of one policy on one scenario's grid of Ω (docs/evaluation.md).
+
+    ``worst`` is R_worst (the minimum over the grid of the mean return at each point),
+    ``average`` R_average, ``reference`` R_ref (at the model's nominal parameters);
+    ``worst_omega`` the grid point of R_worst, by parameter name. ``grid`` holds every episode's
+    return (``grid.returns``, rows in grid order) and saves itself with ``grid.save(path)``.
+    """
+
+    scenario: str
+    worst: float
+    average: float
+    reference: float
+    worst_omega: dict[str, float]
+    points_per_dim: int
+    episodes: int
+    seed: int
+    #: The checkpoint step evaluated (None: a policy function given to :func:`evaluate`).
+    step: int | None = None
+    grid: Any = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_grid(cls, grid: Any, step: int | None = None) -> WorstCase:
+        from m2td3.scenarios import get_scenario
+
+        names = get_scenario(grid.scenario).uncertainty_set.names
+        omega = {name: float(value) for name, value in zip(names, grid.worst_omega)}
+        return cls(
+            scenario=grid.scenario,
+            worst=grid.worst,
+            average=grid.average,
+            reference=grid.reference,
+            worst_omega=omega,
+            points_per_dim=int(grid.points_per_dim),
+            episodes=grid.episodes,
+            seed=int(grid.seed),
+            step=step,
+            grid=grid,
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """The record as plain JSON-ready values (without the per-episode grid)."""
+        return {
+            "scenario": self.scenario,
+            "worst": self.worst,
+            "average": self.average,
+            "reference": self.reference,
+            "worst_omega": dict(self.worst_omega),
+            "points_per_dim": self.points_per_dim,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "step": self.step,
+        }
+
+
+def _check_settings(points: int, episodes: int, seed: int, workers: int | None) -> None:
+    from m2td3.evaluation.runs import check_evaluation_settings
+
+    check_evaluation_settings(points, episodes, seed, workers)
+
+
+def evaluate(
+    policy_fn: Callable[[np.ndarray], np.ndarray],
+    scenario: str,
+    *,
+    points: int = 10,
+    episodes: int = 30,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = False,
+) -> WorstCase:
+    """The worst case of any policy ``policy_fn(obs_batch) -> action_batch`` on ``scenario``.
+
+    The protocol is the paper's: ``points`` grid values per dimension of Ω, ``episodes``
+    deterministic episodes per point (seeded from ``seed``), up to 1000 steps each. The function
+    is called on batches of observations, shape ``(n, obs_dim)``, and must return ``(n,
+    action_dim)`` finite actions; anything else is one :class:`m2td3.M2TD3Error` line. Nothing is
+    written to disk (``result.grid.save(path)`` does).
+    """
+    from m2td3.evaluation.external import checked
+    from m2td3.evaluation.grid import evaluate_policy
+    from m2td3.scenarios import get_scenario
+
+    if not callable(policy_fn):
+        raise M2TD3Error(
+            f"evaluate: the policy must be a function obs -> action, got {policy_fn!r}"
+        )
+    _check_settings(points, episodes, seed, workers)
+    info = get_scenario(scenario)
+    name = getattr(policy_fn, "__qualname__", None) or repr(policy_fn)
+    act = checked(policy_fn, name, info.name)
+    act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
+    grid = evaluate_policy(act, info.name, points, episodes, seed, workers, progress)
+    return WorstCase.from_grid(grid)
+
+
+# -- callbacks -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Snapshot:
+    """What a callback sees at a checkpoint or a log point: read-only copies, taken after the
+    step's checkpoint, log record and state save were written.
+
+    ``event`` is ``"checkpoint"`` (a policy checkpoint was just saved, ``checkpoint`` is its
+    step) or ``"log"`` (a training log record, ``metrics``, was just written). The arrays in
+    ``metrics`` are read-only NumPy copies; nothing a callback does reaches the learner, its
+    random number generators or the replay buffer, so a run with callbacks that return ``None``
+    is bit-for-bit the run without them.
+    """
+
+    event: Literal["checkpoint", "log"]
+    step: int
+    total_steps: int
+    run_dir: Path
+    metrics: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    episode_returns: tuple[float, ...] = ()
+    checkpoint: int | None = None
+
+    def policy(self) -> Policy:
+        """The policy of this snapshot's checkpoint (or the latest one at a log point), loaded
+        from its verified file."""
+        return load_policy(self.run_dir, "last" if self.checkpoint is None else self.checkpoint)
+
+
+#: A callback: ``callback(snapshot) -> "stop" | None``.
+Callback = Callable[[Snapshot], str | None]
+
+
+def _read_only(value: Any) -> Any:
+    array = np.array(value, copy=True)
+    if array.ndim == 0:
+        return array.item()
+    array.setflags(write=False)
+    return array
+
+
+def snapshot_from_hook(info: Mapping[str, Any]) -> Snapshot:
+    """The public :class:`Snapshot` from what the loop's hook passes (see :func:`as_hook`)."""
+    event = info.get("event")
+    if event not in ("checkpoint", "log"):
+        raise M2TD3Error(f"training hook: unknown event {event!r} (expected checkpoint or log)")
+    metrics = info.get("metrics") or {}
+    returns = info.get("episode_returns") or ()
+    checkpoint = info.get("checkpoint")
+    return Snapshot(
+        event=event,
+        step=int(info["step"]),
+        total_steps=int(info["total_steps"]),
+        run_dir=Path(info["run_dir"]),
+        metrics=MappingProxyType({str(k): _read_only(v) for k, v in metrics.items()}),
+        episode_returns=tuple(float(r) for r in returns),
+        checkpoint=None if checkpoint is None else int(checkpoint),
+    )
+
+
+def as_hook(callback: Callback) -> Callable[[Mapping[str, Any]], str | None]:
+    """The user's ``callback(Snapshot)`` as the loop's hook ``hook(info) -> "stop" | None``:
+    the snapshot is built from copies, and any answer but ``"stop"`` or ``None`` is one error."""
+    if not callable(callback):
+        raise M2TD3Error(f"callbacks must be functions snapshot -> 'stop' | None, got {callback!r}")
+
+    def hook(info: Mapping[str, Any]) -> str | None:
+        answer = callback(snapshot_from_hook(info))
+        if answer is None or answer == STOP:
+            return answer
+        name = getattr(callback, "__qualname__", repr(callback))
+        raise M2TD3Error(f"callback {name} returned {answer!r}; return 'stop' or None")
+
+    return hook
+
+
+def _loop_train() -> Callable[..., Any]:
+    from m2td3.training import loop
+
+    return loop.train
+
+
+def _hooks(callbacks: Iterable[Callback]) -> dict[str, Any]:
+    """Keyword arguments for ``loop.train``: the callbacks as hooks, when there are any. The hook
+    is ``loop.train(..., callbacks=[hook, ...])``; a loop without it is one clear error."""
+    callbacks = list(callbacks)
+    if not callbacks:
+        return {}
+    hooks = [as_hook(c) for c in callbacks]
+    if "callbacks" not in inspect.signature(_loop_train()).parameters:
+        raise M2TD3Error(
+            "callbacks are not supported by this version of the training loop "
+            "(m2td3.training.loop.train has no `callbacks` hook); train without callbacks"
+        )
+    return {"callbacks": hooks}
+
+
+# -- runs ----------------------------------------------------------------------------------------
+class Run:
+    """A run folder (trained or being trained) seen from Python.
+
+    ``path`` is the folder; ``config`` its :class:`~m2td3.run_folder.TrainConfig`. A ``Run`` holds
+    no state of its own: every method reads the folder, so it stays right while another process
+    trains or evaluates the same run.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.folder = RunFolder(Path(path))
+        self._config: TrainConfig | None = None
+
+    @property
+    def path(self) -> Path:
+        return self.folder.root
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Run) and self.path.resolve() == other.path.resolve()
+
+    def __hash__(self) -> int:
+        return hash(self.path.resolve())
+
+    @property
+    def config(self) -> TrainConfig:
+        """The run's saved configuration (``config.json``)."""
+        if self._config is None:
+            self._config = read_config(self.folder)
+        return self._config
+
+    @property
+    def checkpoints(self) -> list[int]:
+        """The steps of the saved policy checkpoints, ascending."""
+        return self.folder.policy_steps()
+
+    @property
+    def finished(self) -> bool:
+        """Whether training reached ``config.steps`` (``summary.json`` was written)."""
+        return self.folder.finished()
+
+    def metrics(self, kind: str | None = None) -> list[dict[str, Any]]:
+        """The training log's records (``"train"``, ``"episode"``; None: all)."""
+        return read_metrics(self.folder, kind)
+
+    def policy(self, checkpoint: Checkpoint = "last") -> Policy:
+        """The deterministic policy μ_θ at ``checkpoint``: ``act(obs) -> action`` on one
+        observation or a batch, its file verified (``act.step``, ``act.sha256``)."""
+        return load_policy(self.folder, checkpoint)
+
+    def params(self, checkpoint: Checkpoint = "last") -> Any:
+        """The policy network's parameters at ``checkpoint`` as a Flax pytree, the one
+        ``m2td3.algorithms.networks.Actor(action_dim, max_action, hidden).apply`` takes, e.g.
+        to fine-tune it or to load it into another framework."""
+        import jax
+        import jax.numpy as jnp
+
+        from m2td3.algorithms.networks import Actor
+
+        config = self.config
+        (step,) = self.folder.resolve_checkpoints(
+            "last" if checkpoint == "last" else int(checkpoint)
+        )
+        spec = scenario_spec(config.scenario)
+        actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
+        template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim), jnp.float32))
+        return load_actor_params(self.folder, step, template, "policy checkpoint")
+
+    def learner_state(self) -> tuple[Any, Any]:
+        """``(algorithm, state)``: the learner of the latest full training state, all of its
+        networks (actor, twin critics, their targets and Adam states as flat vectors in
+        ``state.nets``, and the candidates ω̂_k of the M2TD3 family) with the algorithm's pure
+        functions to use them (``algorithm.actor_params(state)``, ``algorithm.q1(...)``).
+        Off-policy algorithms only."""
+        import jax
+
+        from m2td3.algorithms import ON_POLICY
+        from m2td3.run_folder import load_state
+        from m2td3.training.loop import LoopState, build
+
+        config = self.config
+        if config.algorithm in ON_POLICY:
+            raise M2TD3Error(f"learner_state: {config.algorithm} is on-policy; use params()")
+        env, algorithm = build(config)
+        env.close()
+        saved = load_state(self.folder, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
+        if saved is None:
+            raise M2TD3Error(f"run {self.path} has no full training state saved yet")
+        return algorithm, saved[0]
+
+    def evaluate(
+        self,
+        *,
+        points: int = 10,
+        episodes: int = 30,
+        seed: int = 0,
+        checkpoints: Literal["last", "all"] | int | list[int] = "last",
+        workers: int | None = None,
+        search: bool = False,
+        search_budget: int = 60,
+        progress: bool = False,
+    ) -> WorstCase:
+        """Evaluate checkpoints on the grid of Ω (what ``m2td3 evaluate RUN`` does, results
+        cached in the run's ``evaluation/`` folder, so ``m2td3 report`` reads them) and return
+        the worst case of the last one chosen. ``checkpoints="all"`` also evaluates every
+        earlier checkpoint: the learning curve of the report."""
+        from m2td3.evaluation.grid import GridEvaluation
+        from m2td3.evaluation.runs import evaluate_run
+
+        check = checkpoints if checkpoints in ("last", "all") else None
+        if check is None and not isinstance(checkpoints, int | list):
+            raise M2TD3Error(f"checkpoints takes last, all, a step or a list, got {checkpoints!r}")
+        summary = evaluate_run(
+            self.path,
+            checkpoints,
+            points,
+            episodes,
+            seed,
+            workers,
+            search=search,
+            search_budget=search_budget,
+            progress=progress,
+        )
+        step = int(summary["last"]["step"])
+        return WorstCase.from_grid(GridEvaluation.load(self.folder.grid(step)), step)
+
+    def resume(self, *, callbacks: Iterable[Callback] = (), progress: bool = False) -> Run:
+        """Continue the run from its latest full training state up to ``config.steps`` (an
+        interrupted run, or one a callback stopped early). A finished run is left unchanged.
+        The result equals the uninterrupted run's."""
+        _loop_train()(self.config, self.path, resume=True, progress=progress, **_hooks(callbacks))
+        return self
+
+
+def load_run(path: str | os.PathLike[str]) -> Run:
+    """The run in folder ``path`` (one line of error when it holds no run)."""
+    run = Run(path)
+    if not run.path.is_dir():
+        raise M2TD3Error(f"no run folder at {run.path}")
+    if not run.folder.is_run():
+        raise M2TD3Error(f"{run.path} holds no run (no config.json)")
+    run.config  # noqa: B018 -- read and validate the config now, not at first use
+    return run
+
+
+def train(
+    scenario: str,
+    algorithm: str = "m2td3",
+    *,
+    steps: int,
+    seed: int = 0,
+    preset: str = "paper",
+    run_dir: str | os.PathLike[str] | None = None,
+    callbacks: Iterable[Callback] = (),
+    checkpoint_interval: int | None = None,
+    state_interval: int | None = None,
+    log_interval: int = 1000,
+    progress: bool = False,
+    **hyperparameters: Any,
+) -> Run:
+    """Train ``algorithm`` on ``scenario`` for ``steps`` environment steps and return the run.
+
+    ``preset`` picks the hyperparameter preset (``"paper"``, ``"official-code"``); keyword
+    arguments beyond the named ones override its hyperparameters (``hidden=(64, 64)``,
+    ``start_steps=200``; docs/algorithms.md lists them). The run goes to ``run_dir`` (a new or
+    empty folder; default ``runs/<scenario>__<algorithm>__s<seed>__<time>``). A checkpoint is
+    saved every ``checkpoint_interval`` steps (default: the scenario's). ``callbacks`` are
+    called at every checkpoint and log point with a read-only :class:`Snapshot`; one that
+    returns ``"stop"`` ends the run early, resumable with :meth:`Run.resume`.
+    """
+    config = TrainConfig.create(
+        scenario,
+        algorithm,
+        seed=seed,
+        preset=preset,
+        steps=steps,
+        checkpoint_interval=checkpoint_interval,
+        state_interval=state_interval,
+        log_interval=log_interval,
+        overrides=hyperparameters,
+    )
+    hooks = _hooks(callbacks)  # before any folder is created
+    path = (
+        Path(run_dir) if run_dir is not None else default_run_dir(config.scenario, algorithm, seed)
+    )
+    _loop_train()(config, path, progress=progress, **hooks)
+    return Run(path)
