@@ -189,6 +189,12 @@ def evaluate(
     scenario: Annotated[str | None, typer.Option(help="With --policy: the scenario.")] = None,
     out: Annotated[Path | None, typer.Option(help="With --policy: the results folder.")] = None,
     label: Annotated[str | None, typer.Option(help="With --policy: its name in reports.")] = None,
+    overwrite: Annotated[
+        bool, typer.Option(help="With --policy: replace another policy's results in --out.")
+    ] = False,
+    clip_actions: Annotated[
+        bool, typer.Option(help="With --policy: clip actions into the action space.")
+    ] = False,
 ) -> None:
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5).
 
@@ -206,14 +212,12 @@ def evaluate(
 
         if run_dirs or scenario is None:
             raise M2TD3Error("--policy evaluates one policy: give --scenario and no run folder")
-        name = label or policy.rpartition(":")[2]
-        folder = out or Path("runs") / "external" / f"{scenario}__{name}"
         summary = evaluate_external(
-            policy, scenario, folder, name, points, episodes, seed, workers, search,
-            search_budget, progress,
+            policy, scenario, out, label, points, episodes, seed, workers, search,
+            search_budget, progress, overwrite, clip_actions,
         )  # fmt: skip
         _print_evaluation(summary, search)
-        console.print(f"results: {folder}")
+        console.print(f"results: {summary['out']}")
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
@@ -449,12 +453,13 @@ def demo(
     episodes: Annotated[int, typer.Option(help="Evaluation episodes per grid point.")] = 10,
     run_dir: Annotated[Path, typer.Option(help="Where the run folder goes.")] = Path("runs/demo"),
 ) -> None:
-    """Train M2TD3 on a small scenario, evaluate its worst case on the grid, print the table."""
-    import shutil
+    """Train M2TD3 on a small scenario, evaluate its worst case on the grid, print the table.
 
+    --run-dir must be new or empty, or hold a finished run of an earlier demo (which is replaced);
+    any other folder is refused, never deleted."""
     from m2td3.evaluation.runs import evaluate_run
     from m2td3.reporting.report import write_report
-    from m2td3.run_folder import RunFolder, TrainConfig
+    from m2td3.run_folder import RunFolder, TrainConfig, write_json
     from m2td3.scenarios import get_scenario
     from m2td3.training.loop import train as run_training
 
@@ -466,8 +471,12 @@ def demo(
         checkpoint_interval=max(steps // 4, 1),
         overrides={"start_steps": min(2_000, steps)},
     )
-    shutil.rmtree(run_dir, ignore_errors=True)
+    clear_demo_folder(run_dir)
     result = run_training(config, run_dir, progress=True)
+    write_json(
+        RunFolder(run_dir).demo_marker,
+        {"created_by": "m2td3 demo", "run_dir": str(run_dir.resolve())},
+    )
     omega_set = get_scenario(scenario).uncertainty_set
     omega_hat = result.algorithm.omega_hat(result.state)
     probs = np.asarray(result.state.candidates.probs)
@@ -487,6 +496,49 @@ def demo(
     )
     console.print(f"figures: {', '.join(str(p) for p in reported['figures'])}")
     console.print(f"run folder: {result.run_dir} ({result.steps_per_second:.0f} env-steps/s)")
+
+
+#: What a finished demo run folder may hold; anything else in it is never deleted.
+DEMO_ENTRIES = frozenset(
+    {".lock", "config.json", "metrics.jsonl", "tensorboard", "checkpoints", "summary.json",
+     "evaluation", "report", "demo.json"}
+)  # fmt: skip
+
+
+def clear_demo_folder(run_dir: Path) -> None:
+    """Make room for a new demo run: nothing to do for a new or empty folder; a finished run
+    of an earlier demo (its ``demo.json`` naming this folder, nothing else in it) is removed;
+    anything else is refused with one line and left untouched."""
+    import shutil
+
+    from m2td3.run_folder import RunFolder, read_json
+    from m2td3.run_folder.lock import holder_pid, is_locked
+
+    if not run_dir.exists():
+        return
+    if not run_dir.is_dir():
+        raise M2TD3Error(f"--run-dir {run_dir} is a file; give a folder for the demo run")
+    entries = {p.name for p in run_dir.iterdir()}
+    if not entries - {".lock"}:
+        return
+    run = RunFolder(run_dir)
+    refusal = f"refusing to replace {run_dir}: "
+    advice = "; give another --run-dir (or remove it yourself)"
+    if not run.demo_marker.is_file():
+        raise M2TD3Error(refusal + "it is not a run folder made by `m2td3 demo`" + advice)
+    marker = read_json(run.demo_marker, "demo record")
+    if not isinstance(marker, dict) or marker.get("run_dir") != str(run_dir.resolve()):
+        raise M2TD3Error(refusal + "its demo run was made in another folder" + advice)
+    if not run.finished():
+        raise M2TD3Error(refusal + "its demo run did not finish" + advice)
+    extra = sorted(entries - DEMO_ENTRIES)
+    if extra:
+        raise M2TD3Error(
+            refusal + f"it holds files the demo did not write ({', '.join(extra)})" + advice
+        )
+    if is_locked(run.lock_file):
+        raise M2TD3Error(refusal + f"it is in use by process {holder_pid(run.lock_file)}")
+    shutil.rmtree(run_dir)
 
 
 def parse_checkpoints(text: str) -> str | list[int]:

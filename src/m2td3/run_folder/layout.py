@@ -64,6 +64,7 @@ class RunFolder:
         self.external = self.root / "external.json"  # an evaluated policy from elsewhere
         self.videos = self.root / "videos"
         self.report = self.root / "report"
+        self.demo_marker = self.root / "demo.json"  # written by `m2td3 demo` into its own run
 
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"

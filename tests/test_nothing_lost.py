@@ -1,0 +1,168 @@
+"""Nothing a user ran is deleted or overwritten, and every number says what produced it
+(issue 22). Each failure is injected deterministically: monkeypatched writes, edited files,
+named crash points; never a race."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from m2td3.cli import clear_demo_folder, main
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder import RunFolder, write_json
+
+POLICY = """
+import numpy as np
+
+def act(obs):
+    return np.full((len(obs), 1), {value})
+"""
+
+
+def run_cli(args, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["m2td3", *args])
+    with pytest.raises(SystemExit) as exited:
+        main()
+    out = capsys.readouterr()
+    return int(exited.value.code or 0), out.out, out.err
+
+
+# -- demo: never deletes what it did not make --------------------------------------------------
+def _finished_demo_folder(path: Path) -> RunFolder:
+    run = RunFolder(path)
+    write_json(run.config, {"version": 1})
+    write_json(run.summary, {"steps": 10, "episodes": 1})
+    (run.checkpoints).mkdir(parents=True)
+    write_json(run.demo_marker, {"created_by": "m2td3 demo", "run_dir": str(path.resolve())})
+    return run
+
+
+def test_demo_refuses_a_folder_holding_a_users_files_and_other_runs(tmp_path, capsys, monkeypatch):
+    runs = tmp_path / "runs"
+    other = runs / "Hopper-1__m2td3__s0"
+    other.mkdir(parents=True)
+    (other / "config.json").write_text("{}")
+    (runs / "notes.txt").write_text("my notes")
+
+    def no_training(*args, **kwargs):
+        raise M2TD3Error("training started")
+
+    monkeypatch.setattr("m2td3.training.loop.train", no_training)
+    code, _, err = run_cli(["demo", "--run-dir", str(runs)], capsys, monkeypatch)
+    assert code == 2 and "refusing to replace" in err and err.count("\n") == 1, err
+    assert (runs / "notes.txt").read_text() == "my notes" and (other / "config.json").exists()
+
+
+def test_demo_replaces_only_a_finished_demo_run_of_its_own(tmp_path):
+    clear_demo_folder(tmp_path / "new")  # a new folder: nothing to do
+    (tmp_path / "empty").mkdir()
+    clear_demo_folder(tmp_path / "empty")
+    own = _finished_demo_folder(tmp_path / "own")
+    clear_demo_folder(own.root)
+    assert not own.root.exists()
+    notes = _finished_demo_folder(tmp_path / "notes")
+    (notes.root / "notes.txt").write_text("keep")
+    with pytest.raises(M2TD3Error, match=r"files the demo did not write \(notes.txt\)"):
+        clear_demo_folder(notes.root)
+    unfinished = _finished_demo_folder(tmp_path / "unfinished")
+    unfinished.summary.unlink()
+    with pytest.raises(M2TD3Error, match="did not finish"):
+        clear_demo_folder(unfinished.root)
+    moved = _finished_demo_folder(tmp_path / "a")
+    moved.root.rename(tmp_path / "b")
+    with pytest.raises(M2TD3Error, match="made in another folder"):
+        clear_demo_folder(tmp_path / "b")
+    assert (notes.root / "notes.txt").exists() and (tmp_path / "b").exists()
+
+
+# -- external policies: one default folder per policy, never another's overwritten -------------
+def _external(spec, capsys, monkeypatch, *extra):
+    args = ["evaluate", "--policy", spec, "--scenario", "InvertedPendulum-1", "--points", "2",
+            "--episodes", "1", "--workers", "1", "--no-progress", *extra]  # fmt: skip
+    return run_cli(args, capsys, monkeypatch)
+
+
+def test_two_policies_with_one_attribute_name_get_two_folders(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("a1.py").write_text(POLICY.format(value=0.0))
+    Path("a2.py").write_text(POLICY.format(value=0.5))
+    code, _, err = _external("a1.py:act", capsys, monkeypatch)
+    assert code == 0, err
+    code, _, err = _external("a2.py:act", capsys, monkeypatch)
+    assert code == 0, err
+    folders = sorted(Path("runs/external").iterdir())
+    assert len(folders) == 2, folders
+    policies = {json.loads((f / "external.json").read_text())["policy"] for f in folders}
+    assert policies == {"a1.py:act", "a2.py:act"}
+
+
+def test_an_output_of_another_policy_is_not_overwritten_without_overwrite(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    Path("a1.py").write_text(POLICY.format(value=0.0))
+    Path("a2.py").write_text(POLICY.format(value=0.5))
+    assert _external("a1.py:act", capsys, monkeypatch, "--out", "o")[0] == 0
+    before = Path("o/evaluation/summary.json").read_bytes()
+    code, _, err = _external("a2.py:act", capsys, monkeypatch, "--out", "o")
+    assert code == 2 and "holds the results of another policy" in err and "--overwrite" in err
+    assert Path("o/evaluation/summary.json").read_bytes() == before
+    code, _, err = _external("a1.py:act", capsys, monkeypatch, "--out", "o")  # the same policy
+    assert code == 0, err
+    code, _, err = _external("a2.py:act", capsys, monkeypatch, "--out", "o", "--overwrite")
+    assert code == 0, err
+    assert json.loads(Path("o/external.json").read_text())["policy"] == "a2.py:act"
+    Path("notes").mkdir()
+    Path("notes/todo.txt").write_text("keep")
+    code, _, err = _external("a1.py:act", capsys, monkeypatch, "--out", "notes")
+    assert code == 2 and "not empty" in err and Path("notes/todo.txt").exists()
+
+
+EXITING = """
+import sys
+import numpy as np
+
+def exits(obs):
+    sys.exit(0)
+
+def make_broken():
+    raise ValueError("not a TD3 model zip")
+
+def make_reader():
+    open("/nonexistent/model.zip", "rb")
+
+def huge(obs):
+    return np.full((len(obs), 1), 1e9)
+"""
+
+
+@pytest.mark.parametrize(
+    ("attr", "message"),
+    [
+        ("exits", "failed on an observation batch: called sys.exit(0)"),
+        ("make_broken", "the factory {file}:make_broken failed: ValueError('not a TD3 model zip')"),
+        ("make_reader", "the factory {file}:make_reader failed: FileNotFoundError"),
+        ("huge", "outside the action space [-3, 3]"),
+    ],
+)
+def test_user_code_that_exits_raises_or_acts_out_of_range_is_one_line(
+    attr, message, tmp_path, capsys, monkeypatch
+):
+    path = tmp_path / "user.py"
+    path.write_text(EXITING)
+    spec = f"{path}:{attr}"
+    code, _, err = _external(spec, capsys, monkeypatch, "--out", str(tmp_path / "o"))
+    assert code == 2 and err.count("\n") == 1 and message.format(file=path) in err, err
+
+
+def test_clip_actions_clips_into_the_action_space(tmp_path, capsys, monkeypatch):
+    from m2td3.evaluation.external import load_external_policy
+
+    path = tmp_path / "user.py"
+    path.write_text(EXITING)
+    act, _ = load_external_policy(f"{path}:huge", "InvertedPendulum-1", clip_actions=True)
+    assert np.all(act(np.zeros((2, 4), np.float32)) == 3.0)
