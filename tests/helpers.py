@@ -117,11 +117,13 @@ def linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
 
 
 def fake_evaluated_run(root, name: str, config, worst: float, average=None, reference=None):
-    """A run folder with a config and an evaluation summary only (what a report reads)."""
+    """A finished run folder with a config, a run summary and an evaluation summary only (what
+    a report reads)."""
     from m2td3.run_folder import RunFolder, write_json
 
     run = RunFolder(root / name)
     write_json(run.config, config.to_json())
+    write_json(run.summary, {"steps": config.steps, "episodes": 1, "last_episode_returns": []})
     last = {
         "step": config.steps,
         "worst": worst,

@@ -198,6 +198,7 @@ def _synthetic_run(
     run = RunFolder(root / run_name(scenario, algorithm, seed))
     config = TrainConfig.create(scenario, algorithm, seed=seed, steps=1000)
     write_json(run.config, config.to_json())
+    write_json(run.summary, {"steps": 1000, "episodes": 1, "last_episode_returns": []})
     omega_set = SCENARIOS[scenario].uncertainty_set
     grid = omega_set.grid(points)
     returns = np.repeat((worst + np.arange(len(grid)))[:, None], 2, axis=1).astype(float)

@@ -166,3 +166,71 @@ def test_clip_actions_clips_into_the_action_space(tmp_path, capsys, monkeypatch)
     path.write_text(EXITING)
     act, _ = load_external_policy(f"{path}:huge", "InvertedPendulum-1", clip_actions=True)
     assert np.all(act(np.zeros((2, 4), np.float32)) == 3.0)
+
+
+# -- tiny real runs ----------------------------------------------------------------------------
+TINY = {"start_steps": 100, "hidden": (16, 16), "buffer_size": 2000, "batch_size": 32}
+
+
+def tiny(steps=400, seed=1, **overrides):
+    from m2td3.run_folder import TrainConfig
+
+    return TrainConfig.create(
+        "InvertedPendulum-1", "m2td3", seed=seed, steps=steps, checkpoint_interval=200,
+        state_interval=150, log_interval=50, overrides={**TINY, **overrides},
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    from m2td3.training.loop import train
+
+    run_dir = tmp_path_factory.mktemp("finished") / "run"
+    train(tiny(), run_dir)
+    return run_dir
+
+
+def _copy(run_dir: Path, to: Path) -> Path:
+    import shutil
+
+    shutil.copytree(run_dir, to)
+    return to
+
+
+# -- the report's "last" is the run's last checkpoint; unfinished runs are labelled -----------
+def test_the_report_shows_the_runs_last_checkpoint_whatever_was_evaluated_last(
+    finished_run, tmp_path
+):
+    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.reporting.report import write_report
+
+    run_dir = _copy(finished_run, tmp_path / "run")
+    full = evaluate_run(run_dir, "all", 2, 1, workers=1)
+    by_step = {c["step"]: c for c in full["checkpoints"]}
+    assert by_step[200]["worst"] != by_step[400]["worst"]  # otherwise the test shows nothing
+    latest = evaluate_run(run_dir, [200], 2, 1, workers=1)
+    assert latest["last"]["step"] == 200  # the latest call's last step, not the run's
+    [row] = write_report([run_dir], tmp_path / "report")["rows"]
+    assert row["worst"] == by_step[400]["worst"]
+    evaluate_run(_copy(finished_run, tmp_path / "only200"), [200], 2, 1, workers=1)
+    with pytest.raises(M2TD3Error, match=r"its last checkpoint \(step 400\) is not evaluated"):
+        write_report([tmp_path / "only200"], tmp_path / "r2")
+
+
+def test_an_unfinished_run_is_left_out_or_labelled_with_the_step_it_reached(finished_run, tmp_path):
+    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.reporting.report import write_report
+    from m2td3.training.loop import train
+
+    done = _copy(finished_run, tmp_path / "done")
+    evaluate_run(done, "last", 2, 1, workers=1)
+    killed = tmp_path / "killed"
+    train(tiny(seed=2), killed, stop_after=200)
+    evaluate_run(killed, "last", 2, 1, workers=1)
+    result = write_report([tmp_path], tmp_path / "report")
+    assert [row["seeds"] for row in result["rows"]] == [1]  # never averaged with the finished
+    [item] = result["left_out"]
+    assert item.run_dir == killed and "unfinished: trained to step 200 of 400" in item.reason
+    rows = write_report([tmp_path], tmp_path / "r2", include_unfinished=True)["rows"]
+    labels = sorted(row["algorithm"] for row in rows)
+    assert len(rows) == 2 and any("unfinished at step 200 of 400" in label for label in labels)

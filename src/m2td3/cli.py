@@ -288,12 +288,17 @@ def report(
         typer.Option(help="With --stats: SCENARIO=LOW:HIGH normalisation (repeatable)."),
     ] = None,
     reps: Annotated[int, typer.Option(help="With --stats: bootstrap replicates.")] = 2000,
+    include_unfinished: Annotated[
+        bool,
+        typer.Option(help="Report unfinished runs too, in rows of their own (the step reached)."),
+    ] = False,
 ) -> None:
-    """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs."""
+    """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs, each run at its
+    last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
     from m2td3.reporting.report import write_report
     from m2td3.run_folder import ReportFolder
 
-    result = write_report(paths, out, stats, _parse_bounds(bounds), reps)
+    result = write_report(paths, out, stats, _parse_bounds(bounds), reps, include_unfinished)
     files = ReportFolder(out)
     if result["rows"]:
         console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))

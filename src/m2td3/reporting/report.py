@@ -31,16 +31,18 @@ def write_report(
     stats: str | None = None,
     bounds: dict[str, tuple[float, float]] | None = None,
     reps: int = 2000,
+    include_unfinished: bool = False,
 ) -> dict[str, object]:
     """Grid-evaluated runs give table.md/csv and the figures; force-setting runs with an
     adversarial estimate give table9.md/csv (the seed's Table 9 layout). Runs that could not
-    be reported are listed under the table with the reason."""
+    be reported are listed under the table with the reason. Every run is reported at its own
+    last checkpoint; unfinished runs are left out unless ``include_unfinished``."""
     out_dir = Path(out_dir)
     if stats not in (None, "rliable"):
         raise M2TD3Error(f"--stats takes rliable, got {stats!r}")
     if out_dir.exists() and not out_dir.is_dir():
         raise M2TD3Error(f"--out {out_dir} is a file; give a folder for the report")
-    records, left_out = find_runs(paths)
+    records, left_out = find_runs(paths, include_unfinished)
     with exclusive(ReportFolder(out_dir).lock_file, "report folder"):
         result = _write(paths, out_dir, records, left_out)
         if stats == "rliable" and records:

@@ -96,10 +96,17 @@ def _steps(steps: int) -> str:
     return f"{steps // 1000}k" if steps % 1000 == 0 else f"{steps:,}"
 
 
-def collect(paths: list[Path], kind: str) -> tuple[list[RunRecord], list[LeftOut]]:
+def collect(
+    paths: list[Path], kind: str, include_unfinished: bool = False
+) -> tuple[list[RunRecord], list[LeftOut]]:
     """Runs among ``paths`` with an evaluation (``kind="evaluation"``) or adversarial summary,
     labelled by configuration; runs that cannot be reported are returned with the reason. Two
-    runs of one seed in one row are never averaged: the first (by path) is kept."""
+    runs of one seed in one row are never averaged: the first (by path) is kept.
+
+    A grid-evaluated run is reported at its own last checkpoint, whatever the latest
+    ``evaluate`` call chose (``summary["last"]`` is replaced by that checkpoint's point, and a run
+    whose last checkpoint is not evaluated is left out). An unfinished run is left out, or with
+    ``include_unfinished`` reported in a row of its own labelled with the step it reached."""
     records, left_out = [], []
     for run in run_folders(paths):
         summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
@@ -117,7 +124,22 @@ def collect(paths: list[Path], kind: str) -> tuple[list[RunRecord], list[LeftOut
                 record = RunRecord(run, external["scenario"], external["label"], 0, summary, label)
             else:
                 config = read_config(run)
+                if kind == "evaluation":
+                    summary = {**summary, "last": _run_last_point(run, config, summary)}
+                    evaluation = summary["last"]
                 label = configuration_label(config, evaluation)
+                if not run.finished():
+                    reached = (
+                        evaluation["step"] if evaluation else max(run.policy_steps(), default=0)
+                    )
+                    if not include_unfinished:
+                        raise M2TD3Error(
+                            f"unfinished: trained to step {reached:,} of {config.steps:,} (never "
+                            "averaged with finished runs); resume it with `m2td3 train --resume "
+                            f"{run.root}`, or give --include-unfinished to report it in a row of "
+                            "its own"
+                        )
+                    label += f", unfinished at step {reached:,} of {config.steps:,}"
                 record = RunRecord(
                     run, config.scenario, config.algorithm, config.seed, summary, label, config
                 )
@@ -140,6 +162,43 @@ def collect(paths: list[Path], kind: str) -> tuple[list[RunRecord], list[LeftOut
         seen[key] = record.run_dir
         kept.append(record)
     return kept, left_out
+
+
+def run_last_checkpoint(run: RunFolder, config: TrainConfig) -> int | None:
+    """The run's own last checkpoint: the latest policy file within its ``steps`` (a finished
+    run whose checkpoint files were removed: its final step), None when there is none."""
+    steps = [s for s in run.policy_steps() if s <= config.steps]
+    if steps:
+        return steps[-1]
+    return config.steps if run.finished() else None
+
+
+def _run_last_point(run: RunFolder, config: TrainConfig, summary: dict) -> dict[str, Any]:
+    """The learning-curve point of the run's last checkpoint, or an error saying it is missing
+    (or was computed from another policy file than the one the manifest records)."""
+    last = run_last_checkpoint(run, config)
+    if last is None:
+        raise M2TD3Error("no policy checkpoint yet")
+    points = [
+        c
+        for c in summary.get("checkpoints") or [summary["last"]]
+        if isinstance(c, dict) and c.get("step") == last
+    ]
+    if not points:
+        latest = summary["last"].get("step")
+        raise M2TD3Error(
+            f"its last checkpoint (step {last:,}) is not evaluated (the evaluation summary holds "
+            f"step {latest}); run `m2td3 evaluate {run.root} --checkpoints last`"
+        )
+    point = points[-1]
+    _check_numbers({"last": point}, "evaluation", run.evaluation_summary)
+    recorded = run.manifest().get(run.key(run.policy(last))) if run.manifest_file.exists() else None
+    if recorded is not None and point.get("policy_sha256") not in (None, recorded):
+        raise M2TD3Error(
+            f"the evaluation of step {last:,} was computed from another policy file than the "
+            f"run's; run `m2td3 evaluate {run.root} --checkpoints last` again"
+        )
+    return point
 
 
 def _check_numbers(summary: Any, kind: str, path: Path) -> None:
@@ -196,14 +255,22 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def find_runs(paths: list[Path]) -> tuple[list[RunRecord], list[LeftOut]]:
+def find_runs(
+    paths: list[Path], include_unfinished: bool = False
+) -> tuple[list[RunRecord], list[LeftOut]]:
     """Grid-evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
-    records, left_out = collect(paths, "evaluation")
+    records, left_out = collect(paths, "evaluation", include_unfinished)
     adversarial, _ = collect(paths, "adversarial")
     if not records and not adversarial:
-        raise M2TD3Error(
-            f"no evaluated run under {', '.join(map(str, paths))}; run `m2td3 evaluate` first"
-        )
+        where = ", ".join(map(str, paths))
+        if left_out:  # say why, not only that nothing was found
+            first = left_out[0]
+            more = f" (and {len(left_out) - 1} more left out)" if len(left_out) > 1 else ""
+            raise M2TD3Error(
+                f"no evaluated run under {where} can be reported: {first.run_dir}: "
+                f"{first.reason}{more}"
+            )
+        raise M2TD3Error(f"no evaluated run under {where}; run `m2td3 evaluate` first")
     return records, left_out
 
 

@@ -180,6 +180,10 @@ class RunFolder:
             raise M2TD3Error(f"corrupt checksum manifest {self.manifest_file}")
         return data
 
+    def key(self, path: Path) -> str:
+        """A file's name in the manifest: its path relative to the run folder."""
+        return self._key(path)
+
     def _key(self, path: Path) -> str:
         return Path(path).relative_to(self.root).as_posix()
 
