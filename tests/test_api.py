@@ -322,7 +322,8 @@ def test_callbacks_that_return_none_do_not_change_the_run(tmp_path):
     assert final_state_bytes(plain.path) == final_state_bytes(watched.path)
     assert [s.step for s in seen if s.event == "checkpoint"] == [150, 300]
     assert {s.step for s in seen if s.event == "log"} == {100, 200, 300}
-    assert seen[0].policy().step == 150
+    first = next(s for s in seen if s.event == "checkpoint")
+    assert first.checkpoint == 150 and first.policy().step == 150
 
 
 @pytest.mark.skipif(not hook_available(), reason="training loop has no callbacks hook yet")
