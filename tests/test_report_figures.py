@@ -31,3 +31,180 @@ def test_each_value_of_each_dimension_is_the_mean_over_the_points_sharing_it(tmp
     np.testing.assert_allclose(marginals[1], [[3.0, 5.0], [3.0, 5.0]])  # by torso mass
     [figure] = omega_curves([record], tmp_path / "report")
     assert figure.name == "omega_curves_run.png" and figure.stat().st_size > 0
+
+
+# -- figures a paper can print (issue 20) ---------------------------------------------------------
+from matplotlib.colors import to_rgba  # noqa: E402
+
+from m2td3.reporting.figures import (  # noqa: E402
+    ONE_CHECKPOINT,
+    SHARED_SCALE,
+    WORST_MARKER,
+    label_key,
+    learning_curve_figure,
+    learning_curves,
+    omega_landscape_figure,
+    omega_landscapes,
+    short_labels,
+)
+from m2td3.reporting.tables import configuration_label  # noqa: E402
+from m2td3.run_folder import TrainConfig  # noqa: E402
+
+
+def _evaluated(tmp_path, name, scenario, algorithm, seed, steps, level, external=False, **hp):
+    """A record of a run (or an external policy) with a grid at each checkpoint of ``steps``;
+    R(μ, ω) = level + step/1000 - |ω - ω_mid|, so the worst point is a corner of Ω."""
+    run = RunFolder(tmp_path / name)
+    omega_set = get_scenario(scenario).uncertainty_set
+    omegas = omega_set.grid(3)
+    middle = (omega_set.low + omega_set.high) / 2
+    checkpoints = []
+    for step in steps:
+        value = level + step / 1000 - np.abs(omegas - middle).sum(axis=1) * (1 + seed / 10)
+        grid = GridEvaluation(scenario, omegas, value[:, None], np.ones((len(omegas), 1)),
+                              np.array([level]), np.ones(1), points_per_dim=3, seed=0)  # fmt: skip
+        grid.save(run.grid(step))
+        checkpoints.append({"step": step, "worst": grid.worst, "average": grid.average,
+                            "reference": grid.reference, "points_per_dim": 3, "episodes": 1,
+                            "seed": 0})  # fmt: skip
+    summary = {"checkpoints": checkpoints, "last": checkpoints[-1]}
+    if external:
+        label = f"{algorithm}, eval 3 pts × 1 ep, eval seed 0"
+        return RunRecord(run, scenario, algorithm, 0, summary, label)
+    config = TrainConfig.create(scenario, algorithm, seed=seed, steps=max(steps), overrides=hp)
+    label = configuration_label(config, checkpoints[-1])
+    return RunRecord(run, scenario, algorithm, seed, summary, label, config)
+
+
+def _two_algorithms(tmp_path, scenario="Hopper-2", steps=(1000, 2000, 3000)):
+    records = [
+        _evaluated(tmp_path, f"{alg}{s}{k}", scenario, alg, s, steps, level, **hp)
+        for alg, level, hp in (("m2td3", 10.0, {}), ("td3", 5.0, {}),
+                               ("m2td3", 8.0, {"start_steps": 200, "hidden": (64, 64)}))
+        for s in (0, 1)
+        for k in [len(hp)]
+    ]  # fmt: skip
+    return {label: [r for r in records if r.label == label] for label in {r.label for r in records}}
+
+
+def test_short_labels_and_their_key():
+    labels = [
+        "m2td3, 3k steps, eval 3 pts × 1 ep, eval seed 0",
+        "m2td3 [start_steps=200], 3k steps",
+        "td3 (official-code)",
+        "sb3-td3, eval 3 pts × 1 ep, eval seed 0",
+    ]
+    short = short_labels(labels)
+    assert sorted(short.values()) == ["m2td3 #1", "m2td3 #2", "sb3-td3", "td3"]
+    key = label_key(short)
+    assert "m2td3 #2 = m2td3, 3k steps, eval 3 pts × 1 ep, eval seed 0" in key
+    assert "td3 = td3 (official-code)" in key and len(key) == 4
+
+
+def _legend_texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def _figure_text(fig) -> str:
+    return (
+        "\n".join(t.get_text() for t in fig.texts)
+        + "\n"
+        + "\n".join(t.get_text() for ax in fig.axes for t in ax.texts)
+    )
+
+
+def test_learning_curves_have_markers_units_and_a_label_key(tmp_path):
+    configurations = _two_algorithms(tmp_path)
+    fig = learning_curve_figure("Hopper-2", configurations)
+    left, right = fig.axes
+    assert left.get_ylabel() == "R_worst (return)" and right.get_ylabel() == "R_average (return)"
+    assert left.get_xlabel() == "environment steps"
+    curves = [line for line in left.lines if len(line.get_xdata()) == 3]
+    assert len(curves) == 3 and all(line.get_marker() == "o" for line in curves)
+    assert sorted(_legend_texts(left)) == ["m2td3 #1 (n=2)", "m2td3 #2 (n=2)", "td3 (n=2)"]
+    text = _figure_text(fig).replace("\n", " ")
+    assert all(f"= {full}" in text for full in configurations)  # the key: short = full
+    assert ONE_CHECKPOINT not in text
+    width, _ = fig.get_size_inches()
+    assert width <= 7.2
+
+
+def test_one_checkpoint_is_a_marker_and_the_figure_says_so(tmp_path):
+    record = _evaluated(tmp_path, "one", "InvertedPendulum-1", "m2td3", 0, [600], 3.0)
+    fig = learning_curve_figure("InvertedPendulum-1", {record.label: [record]})
+    left = fig.axes[0]
+    [point] = [line for line in left.lines if line.get_label().startswith("m2td3")]
+    assert list(point.get_xdata()) == [600] and point.get_marker() == "o"
+    assert ONE_CHECKPOINT in _figure_text(fig)
+    [path] = learning_curves([record], tmp_path / "report")
+    assert path.stat().st_size > 0
+
+
+def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
+    ours = _evaluated(tmp_path, "ours", "InvertedPendulum-1", "m2td3", 0, [300, 600], 3.0)
+    theirs = _evaluated(
+        tmp_path, "sb3", "InvertedPendulum-1", "sb3-td3", 0, [0], 2.0, external=True
+    )
+    fig = learning_curve_figure("InvertedPendulum-1", {ours.label: [ours], theirs.label: [theirs]})
+    left = fig.axes[0]
+    assert all(0 not in line.get_xdata() for line in left.lines if len(line.get_xdata()) != 2
+               or line.get_linestyle() != "--")  # fmt: skip
+    [level] = [line for line in left.lines if "external" in line.get_label()]
+    assert level.get_linestyle() == "--" and set(level.get_ydata()) == {
+        theirs.summary["last"]["worst"]
+    }
+    assert list(level.get_xdata()) == [0, 1]  # axhline: axes coordinates, the whole width
+    assert "sb3-td3 (n=1, external)" in _legend_texts(left)
+    assert "not trained here" in _figure_text(fig)
+
+
+def test_heat_maps_share_one_colour_scale_with_a_labelled_bar(tmp_path):
+    configurations = _two_algorithms(tmp_path)
+    fig = omega_landscape_figure("Hopper-2", configurations)
+    images = [ax.images[0] for ax in fig.axes if ax.images]
+    assert len(images) == 3
+    limits = {image.get_clim() for image in images}
+    assert len(limits) == 1
+    low, high = limits.pop()
+    surfaces = [image.get_array() for image in images]
+    assert low == min(float(s.min()) for s in surfaces) and high == max(
+        float(s.max()) for s in surfaces
+    )
+    bars = [ax for ax in fig.axes if not ax.images and ax.get_ylabel()]
+    assert [ax.get_ylabel() for ax in bars if "R(μ, ω)" in ax.get_ylabel()] == ["R(μ, ω) (return)"]
+    assert SHARED_SCALE in fig._suptitle.get_text()
+    titles = sorted(ax.get_title().split(":")[0] for ax in fig.axes if ax.images)
+    assert titles == ["m2td3 #1", "m2td3 #2", "td3"]
+    text = _figure_text(fig).replace("\n", " ")
+    assert all(f"= {full}" in text for full in configurations)  # the key: short = full
+
+
+def test_the_worst_point_marker_is_visible_on_any_colour(tmp_path):
+    configurations = _two_algorithms(tmp_path)
+    fig = omega_landscape_figure("Hopper-2", configurations)
+    for ax in (ax for ax in fig.axes if ax.images):
+        [marker] = [line for line in ax.lines if line.get_marker() == WORST_MARKER["marker"]]
+        # white fill with a black edge: one of the two contrasts with every colour of the map
+        assert to_rgba(marker.get_markerfacecolor()) == to_rgba("white")
+        assert to_rgba(marker.get_markeredgecolor()) == to_rgba("black")
+        surface = ax.images[0].get_array()
+        x, y = marker.get_xdata()[0], marker.get_ydata()[0]
+        omega_set = get_scenario("Hopper-2").uncertainty_set
+        axes_values = omega_set.grid_axes(3)
+        i, j = list(axes_values[0]).index(x), list(axes_values[1]).index(y)
+        assert surface.T[i, j] == surface.min()  # imshow shows surface.T: [row y, column x]
+
+
+def test_one_dimensional_and_three_dimensional_landscapes_label_returns(tmp_path):
+    one = _evaluated(tmp_path, "p", "InvertedPendulum-1", "m2td3", 0, [300], 3.0)
+    fig = omega_landscape_figure("InvertedPendulum-1", {one.label: [one]})
+    [ax] = fig.axes
+    assert ax.get_ylabel() == "R(μ, ω) (return)" and "worst ω" in _legend_texts(ax)
+    three = _evaluated(tmp_path, "h3", "Hopper-3", "td3", 0, [300], 3.0)
+    fig = omega_landscape_figure("Hopper-3", {three.label: [three]})
+    assert fig.axes[0].get_ylabel() == "R(μ, ω) (return)" and len(fig.axes) == 3
+    paths = omega_landscapes([one, three], tmp_path / "report")
+    assert sorted(p.name for p in paths) == [
+        "omega_landscape_Hopper-3.png",
+        "omega_landscape_InvertedPendulum-1.png",
+    ]
