@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation import engine
-from m2td3.evaluation.engine import EnvChunk, run_episodes
+from m2td3.evaluation.engine import run_episodes
 from m2td3.evaluation.grid import evaluate_policy
 
 SCENARIO = "Hopper-2"  # a hopper driven by tanh(obs) falls within tens of steps, at varied times
@@ -101,14 +100,16 @@ def test_a_jax_actor_gives_the_same_bits_in_any_wave():
 
 
 def test_environments_are_reused_across_waves(monkeypatch):
-    made: list[str] = []
-    make = gym.make
+    from m2td3.scenarios import vector
 
-    def counting_make(env_id, *args, **kwargs):
-        made.append(env_id)
-        return make(env_id, *args, **kwargs)
+    made: list[object] = []
+    make = vector.make_omega_env
 
-    monkeypatch.setattr(engine.gym, "make", counting_make)
+    def counting_make(*args, **kwargs):
+        made.append(args[0])
+        return make(*args, **kwargs)
+
+    monkeypatch.setattr(vector, "make_omega_env", counting_make)
     omegas = [np.array([1.0, 1.0]), np.array([2.0, 0.5]), np.array([3.0, 3.0]), None, None]
     finished: list[tuple[int, int]] = []
     returns, lengths = run_episodes(
@@ -120,21 +121,30 @@ def test_environments_are_reused_across_waves(monkeypatch):
         progress=lambda done, total: finished.append((done, total)),
         wave_size=2,
     )
-    # Waves [0, 1], [2, 3 (reference)], [4 (reference)]: two envs ever given an ω, one never.
-    assert len(made) == 3
+    # Waves [0, 1], [2, 3 (reference)], [4 (reference)] on the same two sub-envs.
+    assert len(made) == 2
     assert np.all(lengths > 0) and np.all(returns != 0.0)
     assert finished[-1] == (5, 5)
     assert [done for done, _ in finished] == sorted(done for done, _ in finished)
 
-    chunk = EnvChunk(SCENARIO)
-    try:
-        chunk.start([np.array([1.0, 1.0])], [1])
-        first_env = chunk.envs[0]
-        chunk.start([np.array([2.0, 0.5]), np.array([1.0, 1.0])], [2, 3])
-        assert chunk.envs[0] is first_env and len(made) == 5  # one reused, one new
-        np.testing.assert_array_equal(first_env.unwrapped.omega, [2.0, 0.5])
-    finally:
-        chunk.close()
+    # A reused sub-env back at the model's own value gives a fresh env's bits (a policy that
+    # does not depend on the batch shape, since the batches differ here).
+    def smooth(obs):
+        return np.tanh(np.asarray(obs)[:, :3])
+
+    reused, _ = run_episodes(smooth, SCENARIO, omegas, [11, 12, 13, 14, 15], 1, wave_size=2)
+    fresh, _ = run_episodes(smooth, SCENARIO, [None], [15], workers=1)
+    assert fresh[0] == reused[4]
+
+
+@pytest.mark.parametrize("backend", ["native", "gymnasium"])
+def test_the_backend_changes_no_bit_of_a_grid(backend):
+    baseline = evaluate(shape_sensitive_policy, wave_size=4, workers=1)
+    other = evaluate_policy(
+        shape_sensitive_policy, SCENARIO, POINTS, EPISODES, seed=3, workers=2, backend=backend
+    )
+    np.testing.assert_array_equal(other.returns, baseline.returns)
+    np.testing.assert_array_equal(other.reference_returns, baseline.reference_returns)
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True, "8"])

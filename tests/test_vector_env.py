@@ -1,22 +1,34 @@
-"""Vector environments: every id with ``gymnasium.make_vec`` (sync and async), one ω per sub-env
-on reset, ω kept through autoresets until changed, and domain randomisation as a wrapper."""
+"""Vector environments: every id's own ``OmegaVectorEnv`` from ``gymnasium.make_vec(id, n)``
+(one ω per sub-env, masked resets, per-step ω, the native backend bit for bit against the
+gymnasium one, worker processes, user scenarios), Gymnasium's sync/async vectorisers with one ω,
+and domain randomisation as a wrapper."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 
 import m2td3  # noqa: F401  (registers the ids)
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, RandomOmega
+from m2td3.scenarios import (
+    FORCE_SCENARIOS,
+    SCENARIOS,
+    OmegaVectorEnv,
+    Parameter,
+    RandomOmega,
+    Scenario,
+)
 from m2td3.scenarios.env import UncertainEnv
+from m2td3.scenarios.vector import BACKENDS
 
-MODES = ["sync", "async"]
+MODES = ["sync", "async"]  # Gymnasium's own vectorisers
 EPISODE = 5  # a short time limit, so autoresets happen within a few steps
 #: Hopper-2's Ω is [0.1, 3] (floor friction) × [0.1, 3] (torso mass); one row per sub-env.
 HOPPER_OMEGAS = np.array([[0.5, 1.0], [1.5, 2.0], [2.5, 0.3]])
 ALL_IDS = [gym_id for gym_id in gym.registry if gym_id.startswith("m2td3/")]
+SCENARIO_IDS = [s.gym_id for s in [*SCENARIOS.values(), *FORCE_SCENARIOS.values()]]
 
 
 def _make_kwargs(gym_id: str) -> dict:
@@ -27,7 +39,7 @@ def test_every_id_is_in_the_list():
     assert len(ALL_IDS) == len(SCENARIOS) + len(FORCE_SCENARIOS) + 1  # + m2td3/Uncertain-v0
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", [None, *MODES])  # None: the id's vector entry point
 @pytest.mark.parametrize("gym_id", ALL_IDS)
 def test_make_vec_works_for_every_registered_id(gym_id, mode):
     envs = gym.make_vec(gym_id, num_envs=2, vectorization_mode=mode, **_make_kwargs(gym_id))
@@ -44,40 +56,52 @@ def test_make_vec_works_for_every_registered_id(gym_id, mode):
         envs.close()
 
 
+def test_make_vec_returns_the_scenarios_vector_env_with_autoreset_disabled():
+    envs = gym.make_vec("m2td3/Hopper-2-v0", 3)
+    try:
+        assert isinstance(envs, OmegaVectorEnv)
+        assert envs.metadata["autoreset_mode"] is AutoresetMode.DISABLED
+        assert envs.backend == "native" and envs.num_envs == 3
+        assert envs.single_action_space.shape == (3,) and envs.action_space.shape == (3, 3)
+    finally:
+        envs.close()
+    with gym.make_vec("m2td3/Hopper-2-v0", 2, backend="gymnasium") as envs:
+        assert envs.backend == "gymnasium"
+
+
 def _single_env_trace(omega: np.ndarray, seed: int, steps: int) -> list[np.ndarray]:
-    """What a vectoriser's sub-env should produce with ω, reset seed and zero actions: the
-    observations of ``steps`` vector steps, resetting (without seed) on the step after an
-    episode ends (Gymnasium's next-step autoreset)."""
+    """What a sub-env should produce with ω, reset seed and zero actions: the observations of
+    ``steps`` steps, resetting (without seed) when an episode ends."""
     env = gym.make("m2td3/Hopper-2-v0", max_episode_steps=EPISODE)
     obs, _ = env.reset(seed=seed, options={"omega": omega})
-    trace, done = [obs], False
+    trace = [obs]
     for _ in range(steps):
-        if done:
-            obs, _ = env.reset()
-            done = False
-        else:
-            obs, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
-            done = terminated or truncated
+        obs, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
         trace.append(obs)
+        if terminated or truncated:
+            obs, _ = env.reset()
+            trace[-1] = obs
     return trace
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_each_sub_env_runs_its_own_omega_and_autoreset_keeps_it(mode):
-    envs = gym.make_vec(
-        "m2td3/Hopper-2-v0", num_envs=3, vectorization_mode=mode, max_episode_steps=EPISODE
-    )
-    steps = 2 * EPISODE + 3  # two autoresets per sub-env
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_each_sub_env_runs_its_own_omega_through_masked_resets(backend):
+    envs = gym.make_vec("m2td3/Hopper-2-v0", 3, backend=backend, max_episode_steps=EPISODE)
+    steps = 2 * EPISODE + 3  # two resets per sub-env
     try:
         obs, info = envs.reset(seed=10, options={"omega": HOPPER_OMEGAS})
         np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS)
-        trace, autoresets = [obs], 0
+        trace, resets = [obs], 0
         for _ in range(steps):
             obs, _, terminated, truncated, info = envs.step(np.zeros((3, 3), dtype=np.float32))
+            np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS)
+            done = terminated | truncated
+            if done.any():  # autoreset is disabled: the caller resets what ended
+                obs, info = envs.reset(options={"reset_mask": done})
+                np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS)  # ω kept
             trace.append(obs)
-            np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS)  # resets included
-            autoresets += int(np.sum(terminated | truncated))
-        assert autoresets >= 3 * 2
+            resets += int(done.sum())
+        assert resets >= 3 * 2
     finally:
         envs.close()
     trace = np.array(trace)
@@ -89,9 +113,25 @@ def test_each_sub_env_runs_its_own_omega_and_autoreset_keeps_it(mode):
         assert not np.array_equal(trace[:, i], other)
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_omega_changes_only_where_a_reset_gives_a_new_one(mode):
-    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=3, vectorization_mode=mode)
+def test_an_ended_sub_env_is_not_stepped_until_reset():
+    envs = gym.make_vec("m2td3/Hopper-2-v0", 2, max_episode_steps=2)
+    try:
+        envs.reset(seed=0)
+        for _ in range(2):
+            obs, _, _, truncated, info = envs.step(np.zeros((2, 3), np.float32))
+        assert truncated.all() and info["stepped"].all()
+        again, rewards, terminated, truncated, info = envs.step(np.ones((2, 3), np.float32))
+        np.testing.assert_array_equal(again, obs)  # frozen: the final observation, kept
+        assert not info["stepped"].any() and not (rewards.any() or terminated.any())
+        envs.reset(options={"reset_mask": np.array([True, False])})
+        _, _, _, _, info = envs.step(np.zeros((2, 3), np.float32))
+        np.testing.assert_array_equal(info["stepped"], [True, False])
+    finally:
+        envs.close()
+
+
+def test_omega_changes_only_where_a_reset_gives_a_new_one():
+    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=3)
     try:
         envs.reset(seed=0, options={"omega": HOPPER_OMEGAS})
         new = np.array([[3.0, 3.0], [0.1, 0.1], [1.0, 1.0]])
@@ -103,54 +143,158 @@ def test_omega_changes_only_where_a_reset_gives_a_new_one(mode):
         # one ω of shape (d,) goes to every sub-env
         _, info = envs.reset(options={"omega": [2.0, 0.5]})
         np.testing.assert_array_equal(info["omega"], [[2.0, 0.5]] * 3)
+        # back to the model file's own value (the reference), here for sub-env 1 only
+        model = np.array([False, True, False])
+        _, info = envs.reset(options={"model_omega": model, "reset_mask": model})
+        reference = SCENARIOS["Hopper-2"].uncertainty_set.reference
+        np.testing.assert_array_equal(info["omega"], [[2.0, 0.5], reference, [2.0, 0.5]])
     finally:
         envs.close()
 
 
-def test_async_workers_started_by_spawn_get_their_rows_too():
-    """Spawned (and forkserver) workers rebuild the env from pickles, the default start method
-    from Python 3.14 on."""
-    envs = gym.make_vec(
-        "m2td3/Hopper-2-v0",
-        num_envs=2,
-        vectorization_mode="async",
-        vector_kwargs={"context": "spawn"},
-    )
-    try:
-        _, info = envs.reset(seed=0, options={"omega": HOPPER_OMEGAS[:2]})
-        np.testing.assert_array_equal(info["omega"], HOPPER_OMEGAS[:2])
-    finally:
-        envs.close()
+def test_per_step_omega_and_force_pushes():
+    with gym.make_vec("m2td3/Hopper-2-v0", 2) as envs:
+        envs.reset(seed=0)
+        envs.set_omega(HOPPER_OMEGAS[:2], np.array([False, True]))
+        _, _, _, _, info = envs.step(np.zeros((2, 3), np.float32))
+        reference = SCENARIOS["Hopper-2"].uncertainty_set.reference
+        np.testing.assert_array_equal(info["omega"], [reference, HOPPER_OMEGAS[1]])
+    with gym.make_vec("m2td3/HopperAdv-v0", 2) as envs:
+        envs.reset(seed=0, options={"omega": [[1.0, 0.0], [0.0, 1.0]]})
+        envs.set_omega([[5.0, 5.0], [-5.0, -5.0]])  # the next step's push only
+        _, _, _, _, info = envs.step(np.zeros((2, 3), np.float32))
+        np.testing.assert_array_equal(info["omega"], [[5.0, 5.0], [-5.0, -5.0]])
+        _, _, _, _, info = envs.step(np.zeros((2, 3), np.float32))
+        np.testing.assert_array_equal(info["omega"], [[1.0, 0.0], [0.0, 1.0]])  # held again
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_force_envs_hold_each_sub_env_force(mode):
-    forces = np.array([[4.0, 0.0], [0.0, -4.0]])
-    envs = gym.make_vec(
-        "m2td3/HopperAdv-v0", num_envs=2, vectorization_mode=mode, max_episode_steps=EPISODE
-    )
+def test_gymnasiums_vectorisers_refuse_one_omega_row_per_sub_env(mode):
+    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=2, vectorization_mode=mode)
     try:
-        _, info = envs.reset(seed=0, options={"omega": forces})
-        np.testing.assert_array_equal(info["omega"], forces)
-        for _ in range(EPISODE + 2):  # through an autoreset
-            _, _, _, _, info = envs.step(np.zeros((2, 3), dtype=np.float32))
-            np.testing.assert_array_equal(info["omega"], forces)
-            np.testing.assert_array_equal(info["force"], forces)
+        with pytest.raises(Exception, match=r"make_vec\(id, num_envs\)"):
+            envs.reset(options={"omega": HOPPER_OMEGAS[:2]})
+    finally:
+        envs.close()
+    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=2, vectorization_mode=mode)
+    try:  # one ω for every sub-env works in Gymnasium's vectorisers
+        _, info = envs.reset(seed=0, options={"omega": [1.0, 2.0]})
+        np.testing.assert_array_equal(info["omega"], [[1.0, 2.0]] * 2)
     finally:
         envs.close()
 
 
-def test_wrong_row_counts_are_one_line_errors():
-    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=3, vectorization_mode="sync")
-    with pytest.raises(
-        M2TD3Error, match=r"omega has 2 row\(s\); give one per sub-environment \(3\)"
-    ):
-        envs.reset(options={"omega": HOPPER_OMEGAS[:2]})
+def test_force_envs_hold_each_sub_env_force():
+    forces = np.array([[4.0, 0.0], [0.0, -4.0]])
+    envs = gym.make_vec("m2td3/HopperAdv-v0", num_envs=2, max_episode_steps=EPISODE)
+    try:
+        _, info = envs.reset(seed=0, options={"omega": forces})
+        np.testing.assert_array_equal(info["omega"], forces)
+        for _ in range(EPISODE + 2):  # through a reset
+            _, _, terminated, truncated, info = envs.step(np.zeros((2, 3), dtype=np.float32))
+            np.testing.assert_array_equal(info["omega"], forces)
+            np.testing.assert_array_equal(info["force"], forces)
+            envs.reset(options={"reset_mask": terminated | truncated})
+    finally:
+        envs.close()
+
+
+def test_bad_input_is_a_one_line_error():
+    envs = gym.make_vec("m2td3/Hopper-2-v0", num_envs=3)
+    cases = {
+        r"omega must have shape \(3, 2\) \(one row per sub-environment\) or \(2,\)": {
+            "omega": HOPPER_OMEGAS[:2]
+        },
+        r"unknown reset option\(s\) 'omgea'": {"omgea": HOPPER_OMEGAS},
+        r"reset_mask must be a boolean array of shape \(3,\)": {"reset_mask": [1, 0, 1]},
+        r"outside \[0.1, 3\]": {"omega": [9.0, 1.0]},
+    }
+    try:
+        for message, options in cases.items():
+            with pytest.raises(M2TD3Error, match=message) as error:
+                envs.reset(options=options)
+            assert "\n" not in str(error.value)
+        with pytest.raises(M2TD3Error, match=r"actions must have shape \(3, 3\)"):
+            envs.step(np.zeros((2, 3)))
+    finally:
+        envs.close()
+    with pytest.raises(M2TD3Error, match=r"backend must be one of native, gymnasium"):
+        gym.make_vec("m2td3/Hopper-2-v0", 2, backend="mjx")
     env = UncertainEnv("Hopper-2")
     with pytest.raises(M2TD3Error, match=r"shape \(3, 2\): one row per sub-environment is for"):
         env.reset(options={"omega": HOPPER_OMEGAS})
     with pytest.raises(M2TD3Error, match=r"shape \(1, 2\)"):  # a plain env takes shape (d,)
         env.reset(options={"omega": HOPPER_OMEGAS[:1]})
+    with pytest.raises(M2TD3Error, match=r"unknown reset option\(s\) 'omgea'"):
+        env.reset(options={"omgea": [1.0, 1.0]})
+
+
+# -- the native backend against the gymnasium one ------------------------------------------------
+def _bit_trace(gym_id: str, backend: str, workers: int = 1, steps: int = 240) -> list:
+    """Observations, rewards and flags of random (partly out-of-range) actions at both bounds
+    of Ω, the reference and random interior points, with masked resets to new ω in between."""
+    n = 4
+    envs = gym.make_vec(gym_id, n, backend=backend, workers=workers, max_episode_steps=60)
+    rng = np.random.default_rng(0)
+    omega = envs.uncertainty_set
+    try:
+        first = np.stack(
+            [omega.low, omega.high, omega.reference, rng.uniform(omega.low, omega.high)]
+        )
+        inside = np.all((first >= omega.low) & (first <= omega.high), axis=1)
+        trace = [envs.reset(seed=7, options={"omega": first, "model_omega": ~inside})[0]]
+        low, high = envs.single_action_space.low, envs.single_action_space.high
+        for t in range(steps):
+            action = rng.uniform(1.5 * low, 1.5 * high, size=(n, len(low))).astype(np.float32)
+            obs, rewards, terminated, truncated, info = envs.step(action)
+            trace += [obs, rewards, terminated, truncated, info["omega"]]
+            done = terminated | truncated
+            if done.any() or t % 50 == 49:
+                done = done | (np.arange(n) == t % n)
+                new = rng.uniform(omega.low, omega.high, size=(n, omega.dim))
+                trace.append(envs.reset(options={"omega": new, "reset_mask": done})[0])
+        return trace
+    finally:
+        envs.close()
+
+
+@pytest.mark.parametrize("gym_id", SCENARIO_IDS)
+def test_native_backend_is_bit_identical_to_gymnasium(gym_id):
+    reference = _bit_trace(gym_id, "gymnasium")
+    native = _bit_trace(gym_id, "native")
+    assert len(native) == len(reference)
+    for a, b in zip(native, reference):
+        assert a.dtype == b.dtype or a.dtype.kind == b.dtype.kind == "f"
+        np.testing.assert_array_equal(a, b)
+
+
+def test_worker_processes_give_the_same_bits():
+    np.testing.assert_array_equal(
+        np.concatenate([np.ravel(x) for x in _bit_trace("m2td3/Walker-2-v0", "native", 2, 120)]),
+        np.concatenate([np.ravel(x) for x in _bit_trace("m2td3/Walker-2-v0", "native", 1, 120)]),
+    )
+
+
+def test_a_user_built_scenario_runs_in_worker_processes():
+    """An unregistered Scenario travels to the workers as JSON (they know no such id)."""
+    scenario = Scenario(
+        "MyHopper",
+        "Hopper-v5",
+        (Parameter("foot mass", "mass", "foot", 1.0, 8.0),),
+    )
+    assert scenario.gym_id not in gym.registry
+    rows = np.array([[1.0], [8.0], [4.0]])
+    results = []
+    for workers in (1, 3):
+        envs = OmegaVectorEnv(3, scenario, workers=workers)
+        try:
+            envs.reset(seed=1, options={"omega": rows})
+            obs, rewards, *_ = envs.step(np.full((3, 3), 0.5, np.float32))
+            results.append((obs, rewards))
+        finally:
+            envs.close()
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    assert len(set(results[0][1])) == 3  # each sub-env its own foot mass
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -2,8 +2,9 @@
 
 ``import m2td3`` registers every scenario as ``m2td3/<name>-v0`` (e.g. ``m2td3/Hopper-2-v0``) and
 a generic ``m2td3/Uncertain-v0`` that takes a user-defined ``scenario=Scenario(...)``. Every id
-works with ``gymnasium.make`` and ``gymnasium.make_vec`` (``vectorization_mode="sync"`` or
-``"async"``; one ω per sub-env on reset, see :mod:`m2td3.scenarios.vector`).
+works with ``gymnasium.make``, and ``gymnasium.make_vec(id, n)`` returns the scenario's own vector
+env, :class:`~m2td3.scenarios.vector.OmegaVectorEnv` (one ω per sub-env, native MuJoCo stepping;
+see :mod:`m2td3.scenarios.vector`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from m2td3.scenarios.force import FORCE_SCENARIOS, ForceEnv, ForceScenario
 from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.randomization import RandomOmega
 from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, UncertaintySet
+from m2td3.scenarios.vector import OmegaVectorEnv
 
 _ENTRY_POINT = "m2td3.scenarios.env:UncertainEnv"
+_VECTOR_ENTRY_POINT = "m2td3.scenarios.vector:OmegaVectorEnv"
 
 
 def register_scenario(scenario: Scenario) -> str:
@@ -32,6 +35,7 @@ def register_scenario(scenario: Scenario) -> str:
         gym.register(
             id=scenario.gym_id,
             entry_point=_ENTRY_POINT,
+            vector_entry_point=_VECTOR_ENTRY_POINT,
             max_episode_steps=MAX_EPISODE_STEPS,
             kwargs={"scenario": scenario},
         )
@@ -46,12 +50,16 @@ def _register_all() -> None:
             gym.register(
                 id=force.gym_id,
                 entry_point="m2td3.scenarios.force:ForceEnv",
+                vector_entry_point=_VECTOR_ENTRY_POINT,
                 max_episode_steps=MAX_EPISODE_STEPS,
                 kwargs={"scenario": force.name},
             )
     if "m2td3/Uncertain-v0" not in gym.registry:
         gym.register(
-            id="m2td3/Uncertain-v0", entry_point=_ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS
+            id="m2td3/Uncertain-v0",
+            entry_point=_ENTRY_POINT,
+            vector_entry_point=_VECTOR_ENTRY_POINT,
+            max_episode_steps=MAX_EPISODE_STEPS,
         )
 
 
@@ -67,6 +75,7 @@ __all__ = [
     "ForceEnv",
     "ForceScenario",
     "OmegaEnv",
+    "OmegaVectorEnv",
     "Parameter",
     "RandomOmega",
     "Scenario",

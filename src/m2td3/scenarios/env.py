@@ -37,6 +37,7 @@ class UncertainEnv(OmegaEnv):
         super().__init__(base, scenario.uncertainty_set, render_mode)
         self._fields = resolve_parameters(self.model, scenario.parameters)
         self._omega = np.array([f.read() for f in self._fields])
+        self._model_values = [f.read_all() for f in self._fields]  # the file's own, exactly
 
     @property
     def omega(self) -> np.ndarray:
@@ -49,13 +50,20 @@ class UncertainEnv(OmegaEnv):
             model_field.write(v)
         self._omega = value
 
+    def hold_omega(self, omega: np.ndarray | str) -> None:
+        if isinstance(omega, str):  # "model": the model file's values, bit for bit
+            for model_field, values in zip(self._fields, self._model_values):
+                model_field.write_all(values)
+            self._omega = np.array([f.read() for f in self._fields])
+        else:
+            self.set_omega(omega)
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         omega, base_options = self.split_reset_options(options)
-        if omega is not None:
-            self.set_omega(omega)
+        self.prepare_reset(omega)
         obs, info = self.base.reset(seed=seed, options=base_options)
         info["omega"] = self.omega
         return obs, info

@@ -144,20 +144,38 @@ class ForceEnv(OmegaEnv):
         info["force"] = force.copy()  # the key of earlier versions
         return info
 
+    def hold_omega(self, omega: np.ndarray | str) -> None:
+        """The force held from a reset on (``"model"``: zero, the reference)."""
+        self._held_force = np.zeros(self.scenario.dim) if isinstance(omega, str) else omega
+        self._next_step_force = None
+
+    def apply_step_force(self) -> np.ndarray:
+        """Write this step's force into ``xfrc_applied`` (before the step); returns it."""
+        force = self.omega
+        self.data.xfrc_applied[self.body, self.columns] = force
+        return force
+
+    def clear_step_force(self) -> None:
+        """After the step: the force is written afresh before every step."""
+        self.data.xfrc_applied[self.body, :] = 0.0
+        self._next_step_force = None
+
+    def prepare_reset(self, omega: np.ndarray | str | None) -> None:
+        """A reset clears the next step's push; a given force is held from then on."""
+        self._next_step_force = None
+        if omega is not None:
+            self.hold_omega(omega)
+        self.data.xfrc_applied[:] = 0.0
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         held, base_options = self.split_reset_options(options)
-        if held is not None:
-            self._held_force = held
-        self._next_step_force = None
-        self.data.xfrc_applied[:] = 0.0
+        self.prepare_reset(held)
         obs, info = self.base.reset(seed=seed, options=base_options)
         return obs, self._report(info, self.omega)
 
     def step(self, action: Any):
-        force = self.omega
-        self.data.xfrc_applied[self.body, self.columns] = force
+        force = self.apply_step_force()
         obs, reward, terminated, truncated, info = self.base.step(action)
-        self.data.xfrc_applied[self.body, :] = 0.0  # written afresh before every step
-        self._next_step_force = None
+        self.clear_step_force()
         return obs, reward, terminated, truncated, self._report(info, force)

@@ -28,6 +28,18 @@ class ModelField:
             return float(self.model.body_mass[self.index[0]])
         return float(self.model.geom_friction[self.index[0], 0])
 
+    def read_all(self) -> np.ndarray:
+        """Every entry this field writes (several geoms may differ in the model file)."""
+        if self.kind == "mass":
+            return self.model.body_mass[self.index].copy()
+        return self.model.geom_friction[self.index, 0].copy()
+
+    def write_all(self, values: np.ndarray) -> None:
+        if self.kind == "mass":
+            self.model.body_mass[self.index] = values
+        else:
+            self.model.geom_friction[self.index, 0] = values
+
     def write(self, value: float) -> None:
         if self.kind == "mass":
             self.model.body_mass[self.index[0]] = value

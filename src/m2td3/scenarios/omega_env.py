@@ -14,8 +14,11 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from m2td3.errors import M2TD3Error
 from m2td3.scenarios.uncertainty import UncertaintySet
-from m2td3.scenarios.vector import own_omega
+
+#: The reset options a scenario env understands (anything else is refused, not ignored).
+RESET_OPTIONS = ("omega", "model_omega")
 
 
 class OmegaEnv(gym.Env, ABC):
@@ -24,8 +27,10 @@ class OmegaEnv(gym.Env, ABC):
     - ``uncertainty_set``: Ω, its box and reference point;
     - ``omega``: the ω the next step runs under;
     - ``set_omega(ω)``: set it (validated, never clipped; how long it lasts depends on the kind);
-    - ``reset(options={"omega": ω})``: the ω the env runs under from this reset on, until changed
-      (a vectoriser's ``(num_envs, d)`` array gives each sub-env its row);
+    - ``reset(options={"omega": ω})``: the ω the env runs under from this reset on, until changed;
+      ``reset(options={"model_omega": True})``: back to the model file's own value (the reference,
+      which may lie outside Ω). One ω per sub-env of a batch: :class:`OmegaVectorEnv`
+      (``gymnasium.make_vec(id, n)``);
     - ``info["omega"]`` on every reset and step: the ω of that step.
 
     The base env's spaces, metadata, render mode, ``model`` and ``data`` are exposed as they are.
@@ -64,14 +69,40 @@ class OmegaEnv(gym.Env, ABC):
 
     def split_reset_options(
         self, options: dict[str, Any] | None
-    ) -> tuple[np.ndarray | None, dict[str, Any] | None]:
-        """This env's validated ω from ``options["omega"]`` (None: not given) and the options
-        left for the base env."""
+    ) -> tuple[np.ndarray | str | None, dict[str, Any] | None]:
+        """This env's ω from the reset options (a validated ω, ``"model"`` for the model file's
+        own value, or None: unchanged) and the options left for the base env (none: the v5
+        envs take no options, so an unknown key is refused rather than silently ignored)."""
         rest = dict(options or {})
+        unknown = sorted(set(rest) - set(RESET_OPTIONS))
+        if unknown:
+            raise M2TD3Error(
+                f"unknown reset option(s) {', '.join(map(repr, unknown))}; a scenario env takes "
+                f"{' and '.join(map(repr, RESET_OPTIONS))}"
+            )
+        if rest.get("model_omega"):
+            if "omega" in rest:
+                raise M2TD3Error("give either options['omega'] or options['model_omega'], not both")
+            return "model", None
         if "omega" not in rest:
-            return None, rest or None
-        omega = self.uncertainty_set.validate(own_omega(self, rest.pop("omega")))
-        return omega, rest or None
+            return None, None
+        omega = rest.pop("omega")
+        if np.ndim(omega) == 2:
+            raise M2TD3Error(
+                f"omega has shape {np.shape(omega)}: one row per sub-environment is for the "
+                "scenario's vector env, gymnasium.make_vec(id, num_envs) (its default mode); "
+                "give this env one ω of shape (d,)"
+            )
+        return self.uncertainty_set.validate(omega), None
+
+    @abstractmethod
+    def hold_omega(self, omega: np.ndarray | str) -> None:
+        """The ω of a reset (validated, or ``"model"``), held from then on."""
+
+    def prepare_reset(self, omega: np.ndarray | str | None) -> None:
+        """The ω side of a reset (None: ω unchanged), before the base env's reset."""
+        if omega is not None:
+            self.hold_omega(omega)
 
     def render(self) -> Any:
         return self.base.render()

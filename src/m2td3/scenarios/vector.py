@@ -1,70 +1,665 @@
-"""One ω per sub-environment of a Gymnasium vector environment.
+"""One ω per sub-environment: the scenarios' own vector environment.
 
-Gymnasium 1.x vectorisers (``gymnasium.make_vec(..., vectorization_mode="sync" | "async")``,
-``SyncVectorEnv``, ``AsyncVectorEnv``) give every sub-environment the *same* ``options`` dict on
-reset, and tell a sub-environment nothing about its place. So that
-``envs.reset(options={"omega": W})`` with ``W`` of shape ``(num_envs, d)`` gives sub-env ``i``
-the row ``W[i]``, a sub-env that receives a two-dimensional ω looks up its own position in the
-vectoriser that is resetting it: its place in ``SyncVectorEnv.envs``, or the worker index of
-``AsyncVectorEnv``'s worker process. Nothing else is looked up, and only for such an ω.
+:class:`OmegaVectorEnv` is a ``gymnasium.vector.VectorEnv`` over ``num_envs`` copies of one
+scenario (model-constant or force), each with its own ω. It is every id's
+``vector_entry_point``, so ``gymnasium.make_vec("m2td3/Hopper-2-v0", 8)`` returns it, and every
+rollout of the project (training, evaluation grids, attacks, render) steps environments through
+it.
+
+- ``reset(seed=int | [int, ...] | None, options={"omega": W, "model_omega": mask,
+  "reset_mask": mask})``: ``W`` of shape ``(num_envs, d)`` (one row per sub-env) or ``(d,)``
+  (every sub-env); ``model_omega[i]``: sub-env ``i`` back to the model file's own value (the
+  reference, which may lie outside Ω; its row of ``W``, if any, is not used); ``reset_mask``:
+  only those sub-envs are reset (the others keep their state and ω). An int seed gives sub-env
+  ``i`` the seed ``seed + i`` (Gymnasium's rule). Unknown option keys are refused.
+- ``step(actions)`` returns ``obs, rewards, terminated, truncated, infos`` with
+  ``infos["omega"]`` (``num_envs, d``): the ω of that step. Truncation is the time limit
+  (``max_episode_steps``, the registered 1,000 by default).
+- ``set_omega(W, mask=None)``: ω for the next step on (RARL's per-step ω; on force envs, the
+  push of the next step only, as :meth:`ForceEnv.set_force`).
+- **Autoreset: disabled** (``metadata["autoreset_mode"] = AutoresetMode.DISABLED``). A sub-env
+  whose episode ended is *not stepped* until it is reset (``reset_mask``): its row keeps the
+  final observation, with reward 0 and both flags false; ``infos["stepped"]`` says which rows
+  stepped. The project's rollouts run fixed episodes and reset exactly the sub-envs that
+  finished, which this makes cheap and explicit.
+
+Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)``):
+
+- ``"native"``: the sub-envs' ``MjModel``/``MjData`` stepped directly, observations, rewards and
+  termination computed over the batch (:mod:`m2td3.scenarios.native`); bit-identical to
+  ``"gymnasium"``. The default wherever the base env's family is covered (all 19 scenarios and
+  the five force envs).
+- ``"gymnasium"``: every sub-env built by ``gymnasium.make`` and stepped through its wrappers:
+  the reference semantics, and the fallback for a user scenario on another base env.
+
+``workers=W`` splits the sub-envs into ``W`` contiguous slices, each stepped by a worker process
+of its own (``python -m m2td3.scenarios.worker``, one thread, ``.npy`` records over pipes: nothing
+is pickled, a user scenario travels as JSON, and a user's script needs no ``__main__`` guard).
+Results never depend on the backend or the number of workers.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import io
+import json
+import os
+import signal
+import subprocess
 import sys
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import SyncVectorEnv, async_vector_env
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios import native
+from m2td3.scenarios.catalog import MAX_EPISODE_STEPS, Scenario, get_scenario
+from m2td3.scenarios.env import UncertainEnv
+from m2td3.scenarios.force import ForceEnv, ForceScenario
+from m2td3.scenarios.omega_env import OmegaEnv
+from m2td3.scenarios.uncertainty import Parameter
+
+BACKENDS = ("native", "gymnasium")
+VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
 
 
-@dataclass(frozen=True)
-class SubEnvPosition:
-    index: int
-    num_envs: int | None  # None inside an async worker, which is not told the count
+def default_backend(scenario: Scenario | ForceScenario) -> str:
+    """The fastest exact backend for ``scenario``."""
+    return "native" if native.supports(scenario.base_env_id) else "gymnasium"
 
 
-def sub_env_position(env: gym.Env) -> SubEnvPosition | None:
-    """Where ``env`` sits in the Gymnasium vectoriser now calling it (None: not called by one)."""
-    target = env.unwrapped
-    frame = sys._getframe(1)
-    while frame is not None:
-        if frame.f_code is async_vector_env._async_worker.__code__:
-            return SubEnvPosition(int(frame.f_locals["index"]), None)
-        owner = frame.f_locals.get("self")
-        if isinstance(owner, SyncVectorEnv):
-            sub_envs = getattr(owner, "envs", ())
-            for index, sub_env in enumerate(sub_envs):
-                if sub_env.unwrapped is target:
-                    return SubEnvPosition(index, len(sub_envs))
-        frame = frame.f_back
-    return None
+def check_backend(backend: str | None, scenario: Scenario | ForceScenario) -> str:
+    if backend is None:
+        return default_backend(scenario)
+    if backend not in BACKENDS:
+        raise M2TD3Error(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "native" and not native.supports(scenario.base_env_id):
+        raise M2TD3Error(
+            f"backend 'native' covers {', '.join(native.NATIVE_FAMILIES)}; {scenario.name} is "
+            f"built on {scenario.base_env_id}: use backend='gymnasium'"
+        )
+    return backend
 
 
-def own_omega(env: gym.Env, omega: Any) -> Any:
-    """This env's ω from reset options: a ``(d,)`` ω as given; this sub-env's row of a
-    ``(num_envs, d)`` array when a vectoriser resets it."""
+def scenario_of(scenario: str | Scenario | ForceScenario) -> Scenario | ForceScenario:
+    if isinstance(scenario, (Scenario, ForceScenario)):
+        return scenario
+    return get_scenario(scenario)
+
+
+def make_omega_env(scenario: Scenario | ForceScenario, render_mode: str | None = None) -> OmegaEnv:
+    """The bare scenario env (no Gymnasium wrappers): a registered or a user-built scenario."""
+    if isinstance(scenario, ForceScenario):
+        return ForceEnv(scenario, render_mode=render_mode)
+    return UncertainEnv(scenario, render_mode=render_mode)
+
+
+def env_spec(scenario: str | Scenario | ForceScenario) -> tuple[int, int, float, int]:
+    """(obs_dim, action_dim, max_action, omega_dim) of a scenario's env."""
+    env = make_omega_env(scenario_of(scenario))
     try:
-        array = np.asarray(omega, dtype=np.float64)
-    except (TypeError, ValueError):
-        return omega  # UncertaintySet.validate reports what is wrong with it
-    if array.ndim != 2:
-        return omega
-    rows = array.shape[0]
-    position = sub_env_position(env)
-    if position is None:  # a plain env: (1, d) is refused like any other non-vector shape
-        raise M2TD3Error(
-            f"omega has shape {array.shape}: one row per sub-environment is for envs reset by "
-            "a Gymnasium SyncVectorEnv or AsyncVectorEnv; give this env one ω of shape (d,)"
+        return (
+            int(env.observation_space.shape[0]),
+            int(env.action_space.shape[0]),
+            float(env.action_space.high[0]),
+            int(env.uncertainty_set.dim),
         )
-    expected = position.num_envs
-    if (expected is not None and rows != expected) or position.index >= rows:
-        raise M2TD3Error(
-            f"omega has {rows} row(s); give one per sub-environment "
-            f"({expected if expected is not None else 'num_envs'}), shape (num_envs, d)"
+    finally:
+        env.close()
+
+
+# -- sub-envs in this process ---------------------------------------------------------------------
+def gymnasium_make(
+    scenario: Scenario | ForceScenario, max_episode_steps: int | None, render_mode: str | None
+) -> gym.Env:
+    """``gymnasium.make`` of the scenario's id, or of a generic id for a user-built scenario."""
+    kwargs: dict[str, Any] = {"max_episode_steps": max_episode_steps, "render_mode": render_mode}
+    registered = gym.registry.get(scenario.gym_id)
+    same = registered is not None and registered.kwargs.get("scenario") in (scenario, scenario.name)
+    if same:
+        return gym.make(scenario.gym_id, **kwargs)
+    generic = "m2td3/Uncertain-v0" if isinstance(scenario, Scenario) else "m2td3/HopperAdv-v0"
+    return gym.make(generic, scenario=scenario, **kwargs)
+
+
+class LocalEnvs:
+    """Sub-envs stepped in this process, on one backend. Indices are local (0..n-1)."""
+
+    def __init__(
+        self,
+        scenario: Scenario | ForceScenario,
+        num_envs: int,
+        backend: str,
+        max_episode_steps: int | None,
+        render_mode: str | None = None,
+    ):
+        self.scenario, self.backend = scenario, backend
+        self.force = isinstance(scenario, ForceScenario)
+        self.max_episode_steps = max_episode_steps
+        self.elapsed = np.zeros(num_envs, np.int64)
+        self.dynamics: native.NativeDynamics | None = None
+        if backend == "gymnasium":  # the reference semantics: Gymnasium's wrappers, TimeLimit
+            self.wrapped = [
+                gymnasium_make(scenario, max_episode_steps, render_mode) for _ in range(num_envs)
+            ]
+            self.envs: list[OmegaEnv] = [env.unwrapped for env in self.wrapped]
+            return
+        self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
+        first = self.envs[0].base.unwrapped
+        self.dynamics = native.NativeDynamics(
+            scenario.base_env_id,
+            getattr(scenario, "base_kwargs", {}),
+            [env.model for env in self.envs],
+            [env.data for env in self.envs],
+            first.frame_skip,
+            first.init_qpos,
+            first.init_qvel,
         )
-    return array[position.index]
+
+    def omega(self, indices: Sequence[int]) -> np.ndarray:
+        return np.array([self.envs[i].omega for i in indices])
+
+    def reset(
+        self,
+        indices: Sequence[int],
+        seeds: Sequence[int | None],
+        omegas: Sequence[np.ndarray | str | None],
+    ) -> np.ndarray:
+        """Reset sub-envs ``indices``, each with its seed and ω (``"model"``: the file's own;
+        None: unchanged); their first observations."""
+        self.elapsed[list(indices)] = 0
+        if self.dynamics is None:
+            rows = []
+            for i, seed, omega in zip(indices, seeds, omegas):
+                options = None
+                if isinstance(omega, str):
+                    options = {"model_omega": True}
+                elif omega is not None:
+                    options = {"omega": omega}
+                rows.append(self.wrapped[i].reset(seed=seed, options=options)[0])
+            return np.array(rows)
+        for i, omega in zip(indices, omegas):
+            self.envs[i].prepare_reset(omega)
+        return self.dynamics.reset(indices, seeds)
+
+    def set_omega(self, indices: Sequence[int], omegas: np.ndarray) -> None:
+        for i, omega in zip(indices, omegas):
+            self.envs[i].set_omega(omega)
+
+    def step(
+        self, indices: Sequence[int], actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obs, rewards, terminated, truncated, omega) of one step of sub-envs ``indices``."""
+        omega = self.omega(indices)
+        if self.dynamics is None:
+            results = [self.wrapped[i].step(actions[row]) for row, i in enumerate(indices)]
+            obs = np.array([r[0] for r in results])
+            rewards = np.array([r[1] for r in results], np.float64)
+            terminated = np.array([r[2] for r in results], bool)
+            truncated = np.array([r[3] for r in results], bool)
+            return obs, rewards, terminated, truncated, omega
+        hooks = (self._push, self._release) if self.force else (None, None)
+        obs, rewards, terminated = self.dynamics.step(indices, actions, *hooks)
+        where = list(indices)
+        self.elapsed[where] += 1
+        limit = self.max_episode_steps
+        truncated = (
+            np.zeros(len(where), bool) if limit is None else self.elapsed[where] >= limit
+        )  # gymnasium's TimeLimit
+        return obs, rewards.astype(np.float64), terminated, truncated, omega
+
+    def _push(self, i: int) -> None:
+        self.envs[i].apply_step_force()
+
+    def _release(self, i: int) -> None:
+        self.envs[i].clear_step_force()
+
+    def render(self, index: int) -> Any:
+        return self.envs[index].render()
+
+    def close(self) -> None:
+        for env in getattr(self, "wrapped", self.envs):
+            env.close()
+
+
+# -- sub-envs in a worker process -----------------------------------------------------------------
+# The .npy header of each (dtype, shape) is made and parsed once: numpy's own writer and parser
+# cost ~60 µs a message more (measured), about half an environment step, at every lockstep step.
+_HEADERS: dict[tuple[str, tuple[int, ...]], bytes] = {}
+_PARSED: dict[bytes, tuple[tuple[int, ...], np.dtype]] = {}
+
+
+def write_array(stream: Any, array: np.ndarray) -> None:
+    """Write one ``.npy`` record (numpy writes straight to a file only if it can seek)."""
+    array = np.ascontiguousarray(array)
+    key = (array.dtype.str, array.shape)
+    header = _HEADERS.get(key)
+    if header is None:
+        buffer = io.BytesIO()
+        np.save(buffer, array, allow_pickle=False)
+        header = _HEADERS[key] = buffer.getvalue()[: buffer.tell() - array.nbytes]
+    stream.write(header + array.tobytes())
+
+
+def read_array(stream: Any) -> np.ndarray:
+    """Read one ``.npy`` record from a pipe (numpy's reader wants a seekable file)."""
+    prefix = stream.read(8)  # magic string and format version
+    if len(prefix) != 8 or not prefix.startswith(np.lib.format.MAGIC_PREFIX):
+        raise EOFError("no .npy record")
+    size = stream.read(2 if prefix[6] == 1 else 4)
+    header = stream.read(int.from_bytes(size, "little"))
+    parsed = _PARSED.get(header)
+    if parsed is None:
+        record = io.BytesIO(prefix + size + header)
+        version = np.lib.format.read_magic(record)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(record)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(record)
+        if dtype.hasobject or fortran:
+            raise ValueError("only plain C-ordered arrays are exchanged")
+        parsed = _PARSED[header] = (shape, dtype)
+    shape, dtype = parsed
+    count = int(np.prod(shape)) * dtype.itemsize
+    data = stream.read(count)
+    if len(data) != count:
+        raise EOFError("truncated array")
+    return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
+
+
+def scenario_to_json(scenario: Scenario | ForceScenario) -> dict[str, Any]:
+    """A scenario as JSON (a user-built one included), for a worker process."""
+    if isinstance(scenario, ForceScenario):
+        return {"kind": "force", **dataclasses.asdict(scenario)}
+    return {
+        "kind": "model",
+        "name": scenario.name,
+        "base_env_id": scenario.base_env_id,
+        "parameters": [dataclasses.asdict(p) for p in scenario.parameters],
+        "base_kwargs": scenario.base_kwargs,
+        "note": scenario.note,
+    }
+
+
+def scenario_from_json(data: dict[str, Any]) -> Scenario | ForceScenario:
+    data = dict(data)
+    if data.pop("kind") == "force":
+        data["axes"] = tuple(data["axes"])
+        return ForceScenario(**data)
+    parameters = tuple(Parameter(**p) for p in data.pop("parameters"))
+    return Scenario(parameters=parameters, **data)
+
+
+def _omega_to_json(omega: np.ndarray | str | None) -> Any:
+    return omega if omega is None or isinstance(omega, str) else np.asarray(omega).tolist()
+
+
+def _omega_from_json(omega: Any) -> np.ndarray | str | None:
+    return omega if omega is None or isinstance(omega, str) else np.asarray(omega, np.float64)
+
+
+def worker_main() -> None:
+    """A worker process: ``python -m m2td3.scenarios.worker``.
+
+    Protocol on stdin/stdout (no pickle): one JSON line with the scenario and the slice's size
+    and backend; then JSON lines ``{"op": "reset" | "set_omega", ...}`` (a reset is answered by
+    the observations and ω rows as ``.npy`` records) and steps, ``b"S\\n"`` followed by the
+    indices and the actions as ``.npy`` records, answered by one record of observations,
+    rewards, flags and ω. EOF on stdin ends it; Ctrl-C is the parent's to handle.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
+    source, sink = sys.stdin.buffer, sys.stdout.buffer
+    setup = json.loads(source.readline())
+    envs = LocalEnvs(
+        scenario_from_json(setup["scenario"]),
+        setup["num_envs"],
+        setup["backend"],
+        setup["max_episode_steps"],
+    )
+    try:
+        while line := source.readline():
+            if line == b"S\n":
+                indices = read_array(source)
+                obs, rewards, terminated, truncated, omega = envs.step(indices, read_array(source))
+                record = np.column_stack(
+                    [obs, rewards, terminated, truncated, omega, envs.omega(indices)]
+                )
+                write_array(sink, record.astype(np.float64))
+                sink.flush()
+                continue
+            message = json.loads(line)
+            indices = message["indices"]
+            omegas = [_omega_from_json(w) for w in message["omegas"]]
+            if message["op"] == "reset":
+                write_array(sink, envs.reset(indices, message["seeds"], omegas))
+                write_array(sink, envs.omega(indices))
+                sink.flush()
+            else:
+                envs.set_omega(indices, np.asarray(omegas, np.float64))
+    except (EOFError, BrokenPipeError):
+        pass  # the parent stopped in the middle (an error or an interrupt)
+    finally:
+        envs.close()
+
+
+class RemoteEnvs:
+    """The parent's handle on a worker process hosting one slice's :class:`LocalEnvs`."""
+
+    def __init__(
+        self,
+        scenario: Scenario | ForceScenario,
+        num_envs: int,
+        backend: str,
+        max_episode_steps: int | None,
+        dims: tuple[int, int],
+    ):
+        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "m2td3.scenarios.worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env={**os.environ, **threads},
+        )
+        self.obs_dim, self.omega_dim = dims
+        self._send_line(
+            {
+                "scenario": scenario_to_json(scenario),
+                "num_envs": num_envs,
+                "backend": backend,
+                "max_episode_steps": max_episode_steps,
+            }
+        )
+        self._omega_now: np.ndarray | None = None
+
+    def _died(self, error: Exception) -> M2TD3Error:
+        return M2TD3Error(f"an environment worker died (exit code {self.proc.poll()}): {error}")
+
+    def _send(self, payload: bytes, *arrays: np.ndarray) -> None:
+        try:
+            self.proc.stdin.write(payload)
+            for array in arrays:
+                write_array(self.proc.stdin, array)
+            self.proc.stdin.flush()
+        except OSError as error:
+            raise self._died(error) from None
+
+    def _send_line(self, message: dict[str, Any]) -> None:
+        self._send((json.dumps(message) + "\n").encode())
+
+    def _read(self) -> np.ndarray:
+        try:
+            return read_array(self.proc.stdout)
+        except (ValueError, EOFError, OSError) as error:
+            raise self._died(error) from None
+
+    def reset(self, indices, seeds, omegas) -> np.ndarray:
+        self.start_reset(indices, seeds, omegas)
+        return self.finish_reset()
+
+    def start_reset(self, indices, seeds, omegas) -> None:
+        self._send_line(
+            {
+                "op": "reset",
+                "indices": [int(i) for i in indices],
+                "seeds": [None if s is None else int(s) for s in seeds],
+                "omegas": [_omega_to_json(w) for w in omegas],
+            }
+        )
+
+    def finish_reset(self) -> np.ndarray:
+        obs = self._read()
+        self._omega_now = self._read()
+        return obs
+
+    def omega_after(self) -> np.ndarray:
+        return self._omega_now
+
+    def set_omega(self, indices, omegas) -> None:
+        self._send_line(
+            {
+                "op": "set_omega",
+                "indices": [int(i) for i in indices],
+                "omegas": [_omega_to_json(w) for w in omegas],
+            }
+        )
+
+    def start_step(self, indices: np.ndarray, actions: np.ndarray) -> None:
+        self._send(b"S\n", np.asarray(indices, np.int64), actions)
+
+    def finish_step(self) -> tuple[np.ndarray, ...]:
+        record = self._read()
+        n, d = self.obs_dim, self.omega_dim
+        self._omega_now = record[:, n + 3 + d :]
+        return (
+            record[:, :n],
+            record[:, n],
+            record[:, n + 1] > 0.5,
+            record[:, n + 2] > 0.5,
+            record[:, n + 3 : n + 3 + d],
+        )
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+# -- the vector env -------------------------------------------------------------------------------
+class OmegaVectorEnv(VectorEnv):
+    """``num_envs`` sub-envs of one scenario, each with its own ω (see the module docstring)."""
+
+    metadata: dict[str, Any] = {  # noqa: RUF012 (Gymnasium's attribute)
+        "autoreset_mode": AutoresetMode.DISABLED,
+        "render_modes": ["rgb_array", "depth_array"],
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str | Scenario | ForceScenario | None = None,
+        backend: str | None = None,
+        workers: int = 1,
+        max_episode_steps: int | None = MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+    ):
+        if scenario is None:
+            raise M2TD3Error("OmegaVectorEnv needs a scenario (a name or a Scenario object)")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise M2TD3Error(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise M2TD3Error(f"workers must be an integer >= 1, got {workers!r}")
+        self.scenario = scenario_of(scenario)
+        self.backend = check_backend(backend, self.scenario)
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.max_episode_steps = max_episode_steps
+        workers = min(workers, num_envs)
+        if render_mode is not None and workers > 1:
+            raise M2TD3Error("render_mode needs workers=1 (frames are drawn in this process)")
+        self.slices = [s for s in np.array_split(np.arange(num_envs), workers) if len(s)]
+        self.parts: list[LocalEnvs | RemoteEnvs] = []
+        if len(self.slices) == 1:
+            local = LocalEnvs(self.scenario, num_envs, self.backend, max_episode_steps, render_mode)
+            self.parts.append(local)
+            probe, model_omega = local.envs[0], local.omega([0])[0]
+        else:
+            probe = make_omega_env(self.scenario)
+            model_omega = probe.omega
+            probe.close()
+        self.uncertainty_set = probe.uncertainty_set
+        self.single_observation_space = probe.observation_space
+        self.single_action_space = probe.action_space
+        dims = (self.single_observation_space.shape[0], self.uncertainty_set.dim)
+        try:
+            for part in self.slices if len(self.slices) > 1 else []:
+                self.parts.append(
+                    RemoteEnvs(self.scenario, len(part), self.backend, max_episode_steps, dims)
+                )
+        except BaseException:
+            self.close()
+            raise
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.obs = np.zeros((num_envs, *self.single_observation_space.shape))
+        self._omega = np.tile(model_omega, (num_envs, 1))  # the model file's own value
+        self.done = np.ones(num_envs, bool)  # a sub-env steps only once it has been reset
+        self.closed = False
+
+    @property
+    def omega(self) -> np.ndarray:
+        """The ω of each sub-env for its next step, shape ``(num_envs, d)`` (a copy)."""
+        return self._omega.copy()
+
+    # -- input checks (here, so that a worker never sees a bad ω) ---------------------------------
+    def _mask(self, mask: Any, what: str) -> np.ndarray:
+        if mask is None:
+            return np.ones(self.num_envs, bool)
+        array = np.asarray(mask)
+        if array.dtype != bool or array.shape not in ((), (self.num_envs,)):
+            raise M2TD3Error(
+                f"{what} must be a boolean array of shape ({self.num_envs},), got {array.dtype} "
+                f"{array.shape}"
+            )
+        return np.broadcast_to(array, (self.num_envs,)).copy()
+
+    def _rows(self, omega: Any, where: np.ndarray) -> dict[int, np.ndarray]:
+        """Validated ω rows of the sub-envs in ``where``: ``(num_envs, d)`` or one ``(d,)``."""
+        try:
+            array = np.asarray(omega, np.float64)
+        except (TypeError, ValueError):
+            array = None
+        d = self.uncertainty_set.dim
+        if array is None or array.shape not in ((d,), (self.num_envs, d)):
+            raise M2TD3Error(
+                f"omega must have shape ({self.num_envs}, {d}) (one row per sub-environment) "
+                f"or ({d},) (every sub-environment), got "
+                f"{'an unreadable value' if array is None else array.shape}"
+            )
+        array = np.broadcast_to(array, (self.num_envs, d))
+        return {int(i): self.uncertainty_set.validate(array[i]) for i in np.flatnonzero(where)}
+
+    def _seeds(self, seed: Any) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise M2TD3Error(
+                f"give one seed per sub-environment ({self.num_envs}), got {len(seeds)}"
+            )
+        return [None if s is None else int(s) for s in seeds]
+
+    # -- the VectorEnv API -------------------------------------------------------------------
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(VECTOR_RESET_OPTIONS))
+        if unknown:
+            raise M2TD3Error(
+                f"unknown reset option(s) {', '.join(map(repr, unknown))}; OmegaVectorEnv takes "
+                + ", ".join(map(repr, VECTOR_RESET_OPTIONS))
+            )
+        where = self._mask(options.get("reset_mask"), "reset_mask")
+        model = self._mask(options.get("model_omega", False), "model_omega") & where
+        given = where & ~model
+        rows = self._rows(options["omega"], given) if "omega" in options else {}
+        seeds = self._seeds(seed)
+        plan = []
+        for part, local in zip(self.parts, self.slices):
+            picked = [int(i) for i in local if where[i]]
+            if not picked:
+                continue
+            omegas = ["model" if model[i] else rows.get(i) for i in picked]
+            offset = int(local[0])
+            indices = [i - offset for i in picked]
+            if isinstance(part, RemoteEnvs):
+                part.start_reset(indices, [seeds[i] for i in picked], omegas)
+            plan.append((part, picked, indices, omegas))
+        for part, picked, indices, omegas in plan:
+            if isinstance(part, RemoteEnvs):
+                self.obs[picked] = part.finish_reset()
+                self._omega[picked] = part.omega_after()
+            else:
+                self.obs[picked] = part.reset(indices, [seeds[i] for i in picked], omegas)
+                self._omega[picked] = part.omega(indices)
+        self.done[where] = False
+        return self.obs.copy(), {"omega": self._omega.copy()}
+
+    def set_omega(self, omega: Any, mask: Any = None) -> None:
+        """ω from the next step on (force envs: the next step's push only), for the sub-envs in
+        ``mask`` (all by default)."""
+        where = self._mask(mask, "mask")
+        rows = self._rows(omega, where)
+        for part, local in zip(self.parts, self.slices):
+            picked = [int(i) for i in local if where[i]]
+            if picked:
+                offset = int(local[0])
+                part.set_omega([i - offset for i in picked], [rows[i] for i in picked])
+                self._omega[picked] = np.array([rows[i] for i in picked])
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        actions = np.asarray(actions)
+        expected = (self.num_envs, *self.single_action_space.shape)
+        if actions.shape != expected:
+            raise M2TD3Error(f"actions must have shape {expected}, got {actions.shape}")
+        n = self.num_envs
+        rewards = np.zeros(n)
+        terminated, truncated = np.zeros(n, bool), np.zeros(n, bool)
+        step_omega = self._omega.copy()
+        stepped = ~self.done
+        plan = []
+        for part, local in zip(self.parts, self.slices):
+            picked = local[stepped[local]]
+            if not len(picked):
+                continue
+            indices = picked - local[0]
+            if isinstance(part, RemoteEnvs):
+                part.start_step(indices, actions[picked])
+            plan.append((part, picked, indices))
+        for part, picked, indices in plan:
+            if isinstance(part, RemoteEnvs):
+                obs, reward, term, trunc, omega = part.finish_step()
+                self._omega[picked] = part.omega_after()
+            else:
+                obs, reward, term, trunc, omega = part.step(indices, actions[picked])
+                self._omega[picked] = part.omega(indices)
+            self.obs[picked] = obs
+            rewards[picked] = reward
+            terminated[picked], truncated[picked] = term, trunc
+            step_omega[picked] = omega
+        self.done |= terminated | truncated
+        infos = {"omega": step_omega, "stepped": stepped}
+        if isinstance(self.scenario, ForceScenario):
+            infos["force"] = step_omega.copy()
+        return self.obs.copy(), rewards, terminated, truncated, infos
+
+    def render(self) -> tuple[Any, ...] | None:
+        if self.render_mode is None:
+            return None
+        (part,) = self.parts
+        return tuple(part.render(i) for i in range(self.num_envs))
+
+    def __enter__(self) -> OmegaVectorEnv:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for part in getattr(self, "parts", []):
+            part.close()
