@@ -208,3 +208,71 @@ def test_one_dimensional_and_three_dimensional_landscapes_label_returns(tmp_path
         "omega_landscape_Hopper-3.png",
         "omega_landscape_InvertedPendulum-1.png",
     ]
+
+
+# -- TensorBoard: ω tags by parameter name, hparams, evaluation scalars ----------------------------
+def _events(folder):
+    """(file name, Event) of every record of the event files in ``folder`` (TFRecord framing)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    events = []
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        data, i = path.read_bytes(), 0
+        while i < len(data):
+            (length,) = struct.unpack("<Q", data[i : i + 8])
+            events.append((path.name, event_pb2.Event.FromString(data[i + 12 : i + 12 + length])))
+            i += 12 + length + 4
+    return events
+
+
+def _scalars(folder) -> dict[str, list[tuple[int, float]]]:
+    found: dict[str, list[tuple[int, float]]] = {}
+    for _, event in _events(folder):
+        for value in event.summary.value:
+            if value.HasField("simple_value"):
+                found.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return found
+
+
+def test_tensorboard_names_omega_by_parameter_and_records_the_hparams(tmp_path):
+    from m2td3.run_folder import RunLogger, write_json
+
+    run = RunFolder(tmp_path / "run")
+    config = TrainConfig.create("Hopper-2", "m2td3", steps=1000, overrides={"start_steps": 100})
+    write_json(run.config, config.to_json())
+    logger = RunLogger(run)
+    logger.log("episode", 5, {"return": 1.5, "omega": np.array([0.5, 2.0])})
+    logger.log("train", 10, {"candidate_omega": np.ones((3, 2)), "candidate_prob": np.ones(3) / 3})
+    logger.close()
+    tags = set(_scalars(run.tensorboard))
+    assert {"episode/return", "episode/omega/world_friction", "episode/omega/torso_mass"} <= tags
+    assert {"train/candidate_omega/2/torso_mass", "train/candidate_prob/2"} <= tags
+    assert not any(tag.endswith("_0") or tag.endswith("/0_1") for tag in tags)
+
+    def hparams() -> list[str]:
+        return [
+            v.metadata.plugin_data.content
+            for _, e in _events(run.tensorboard)
+            for v in e.summary.value
+            if v.metadata.plugin_data.plugin_name == "hparams"
+        ]
+
+    assert len(hparams()) == 3  # experiment, session start, session end
+    assert any(b"start_steps" in content and b"eval/R_worst" in content for content in hparams())
+    RunLogger(run, resume_step=10).close()  # a resume does not record them again
+    assert len(hparams()) == 3
+
+
+def test_tensorboard_evaluation_scalars_per_checkpoint_replaced_by_a_new_evaluation(tmp_path):
+    from m2td3.run_folder.logs import log_evaluation
+
+    run = RunFolder(tmp_path / "run")
+    first = [{"step": 100, "worst": 1.0, "average": 2.0, "reference": 3.0}]
+    log_evaluation(run, first)
+    log_evaluation(run, [*first, {"step": 200, "worst": 4.0, "average": 5.0, "reference": 6.0}])
+    assert len(list(run.tensorboard.glob("*.evaluation"))) == 1
+    scalars = _scalars(run.tensorboard)
+    assert scalars["eval/R_worst"] == [(100, 1.0), (200, 4.0)]
+    assert scalars["eval/R_ref"] == [(100, 3.0), (200, 6.0)]

@@ -1,9 +1,20 @@
-"""Run logs: one JSON object per line in ``metrics.jsonl`` and TensorBoard event files."""
+"""Run logs: one JSON object per line in ``metrics.jsonl`` and TensorBoard event files.
+
+TensorBoard tags are ``kind/name``; an array is one scalar per entry, and the entries of an ω
+(``omega``, ``candidate_omega``) are named by the scenario's parameters
+(``episode/omega/torso_mass``, ``train/candidate_omega/2/torso_mass``), other arrays by index
+(``train/candidate_prob/2``). A new run's hyperparameters go to TensorBoard's HParams tab;
+:func:`log_evaluation` adds a run's grid evaluation per checkpoint (``eval/R_worst``,
+``eval/R_average``, ``eval/R_ref``).
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import time
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +22,7 @@ import numpy as np
 from tensorboardX import SummaryWriter
 
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder.files import write_bytes
+from m2td3.run_folder.files import read_json, write_bytes
 from m2td3.run_folder.layout import RunFolder
 
 
@@ -38,7 +49,14 @@ class RunLogger:
         except OSError as error:
             raise M2TD3Error(f"cannot write {self.path}: {error.strerror or error}") from None
         purge = None if resume_step is None else resume_step + 1
-        self.tb = SummaryWriter(str(run.tensorboard), purge_step=purge)
+        # tensorboardX names the file by the second: a resume within the same second would
+        # overwrite the earlier file, so the name ends with the nanosecond (and sorts after it).
+        suffix = f".{time.time_ns():020d}"
+        self.tb = SummaryWriter(str(run.tensorboard), purge_step=purge, filename_suffix=suffix)
+        config = _config(run)
+        self.omega_names = _omega_names(config)
+        if resume_step is None and config is not None:
+            write_hparams(self.tb, config)
 
     def log(self, kind: str, step: int, values: dict[str, Any]) -> None:
         record = {"kind": kind, "step": int(step), **{k: _plain(v) for k, v in values.items()}}
@@ -47,9 +65,9 @@ class RunLogger:
             array = np.asarray(value, dtype=np.float64)
             if array.ndim == 0:
                 self.tb.add_scalar(f"{kind}/{name}", float(array), step)
-            else:  # arrays: one scalar per entry, e.g. candidate_omega/2_0 is ω̂_2, dimension 0
+            else:  # arrays: one scalar per entry (candidate_omega/2/torso_mass is ω̂_2's)
                 for index in np.ndindex(array.shape):
-                    tag = "_".join(str(i) for i in index)
+                    tag = entry_tag(name, index, array.shape, self.omega_names)
                     self.tb.add_scalar(f"{kind}/{name}/{tag}", float(array[index]), step)
 
     def flush(self) -> None:
@@ -62,6 +80,96 @@ class RunLogger:
     def close(self) -> None:
         self.file.close()
         self.tb.close()
+
+
+def _config(run: RunFolder) -> dict[str, Any] | None:
+    """The run's saved config (a plain dict), None when there is none or it is unreadable: the
+    logs never fail on it (training validates the config itself)."""
+    if not run.config.is_file():
+        return None
+    try:
+        data = read_json(run.config, "run config")
+    except M2TD3Error:
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _omega_names(config: Mapping[str, Any] | None) -> tuple[str, ...]:
+    """The scenario's parameter names as tag parts (``torso mass`` -> ``torso_mass``)."""
+    if config is None or not isinstance(config.get("scenario"), str):
+        return ()
+    from m2td3.scenarios import get_scenario
+
+    try:
+        names = get_scenario(config["scenario"]).uncertainty_set.names
+    except M2TD3Error:
+        return ()
+    return tuple(re.sub(r"[^0-9A-Za-z_.-]+", "_", name).strip("_") for name in names)
+
+
+def entry_tag(name: str, index: tuple[int, ...], shape: tuple[int, ...], omega_names) -> str:
+    """The tag of one entry of a logged array: an ω's last axis by parameter name, the rest by
+    index (``2/torso_mass``); any other array by index (``2`` or ``1_0``)."""
+    if "omega" in name and omega_names and shape[-1] == len(omega_names):
+        return "/".join([*(str(i) for i in index[:-1]), omega_names[index[-1]]])
+    return "_".join(str(i) for i in index)
+
+
+def _hparam_value(value: Any) -> int | float | str | bool:
+    if isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, list | tuple):
+        return ",".join(map(str, value))
+    return str(value)
+
+
+#: The metrics the HParams tab shows beside a run's hyperparameters.
+HPARAM_METRICS = ("eval/R_worst", "eval/R_average", "eval/R_ref", "episode/return")
+
+
+def write_hparams(tb: SummaryWriter, config: Mapping[str, Any]) -> None:
+    """The run's configuration in TensorBoard's HParams tab (its metrics are the scalars
+    logged under :data:`HPARAM_METRICS`), in the run's own event file."""
+    from tensorboardX.summary import hparams
+
+    values = {
+        k: _hparam_value(v) for k, v in config.items() if k not in ("version", "hyperparameters")
+    }
+    hp = config.get("hyperparameters")
+    if isinstance(hp, dict):
+        values |= {f"hp/{k}": _hparam_value(v) for k, v in hp.items()}
+    for summary in hparams(values, {name: float("nan") for name in HPARAM_METRICS}):
+        tb.file_writer.add_summary(summary)
+
+
+#: Event files of a run's evaluation (rewritten whole by each :func:`log_evaluation`).
+EVALUATION_SUFFIX = ".evaluation"
+
+
+def log_evaluation(run: RunFolder, checkpoints: Iterable[Mapping[str, Any]]) -> None:
+    """The grid evaluation of every checkpoint (the ``checkpoints`` of the evaluation summary)
+    as ``eval/R_worst``, ``eval/R_average``, ``eval/R_ref`` at its step, in an event file of its
+    own beside the training's (one TensorBoard run); a later evaluation replaces it."""
+    points = sorted(
+        (p for p in checkpoints if isinstance(p, Mapping) and isinstance(p.get("step"), int)),
+        key=lambda p: p["step"],
+    )
+    run.tensorboard.mkdir(parents=True, exist_ok=True)
+    for old in run.tensorboard.glob(f"events.out.tfevents.*{EVALUATION_SUFFIX}"):
+        old.unlink(missing_ok=True)  # the summary holds every point: write them all again
+    tb = SummaryWriter(str(run.tensorboard), filename_suffix=EVALUATION_SUFFIX)
+    try:
+        for point in points:
+            for key, tag in (
+                ("worst", "R_worst"),
+                ("average", "R_average"),
+                ("reference", "R_ref"),
+            ):
+                value = point.get(key)
+                if isinstance(value, int | float) and not isinstance(value, bool):
+                    tb.add_scalar(f"eval/{tag}", float(value), point["step"])
+    finally:
+        tb.close()
 
 
 def _lines(path) -> list[str]:
