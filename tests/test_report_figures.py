@@ -61,12 +61,13 @@ def _evaluated(tmp_path, name, scenario, algorithm, seed, steps, level, external
     checkpoints = []
     for step in steps:
         value = level + step / 1000 - np.abs(omegas - middle).sum(axis=1) * (1 + seed / 10)
-        grid = GridEvaluation(scenario, omegas, value[:, None], np.ones((len(omegas), 1)),
-                              np.array([level]), np.ones(1), points_per_dim=3, seed=0)  # fmt: skip
+        returns = value[:, None]
+        grid = GridEvaluation(
+            scenario, omegas, returns, np.ones_like(returns), np.array([level]), np.ones(1), 3, 0
+        )
         grid.save(run.grid(step))
-        checkpoints.append({"step": step, "worst": grid.worst, "average": grid.average,
-                            "reference": grid.reference, "points_per_dim": 3, "episodes": 1,
-                            "seed": 0})  # fmt: skip
+        metrics = {"worst": grid.worst, "average": grid.average, "reference": grid.reference}
+        checkpoints.append({"step": step, **metrics, "points_per_dim": 3, "episodes": 1, "seed": 0})
     summary = {"checkpoints": checkpoints, "last": checkpoints[-1]}
     if external:
         label = f"{algorithm}, eval 3 pts × 1 ep, eval seed 0"
@@ -77,13 +78,13 @@ def _evaluated(tmp_path, name, scenario, algorithm, seed, steps, level, external
 
 
 def _two_algorithms(tmp_path, scenario="Hopper-2", steps=(1000, 2000, 3000)):
+    tuned = {"start_steps": 200, "hidden": (64, 64)}
+    kinds = [("m2td3", 10.0, {}), ("td3", 5.0, {}), ("m2td3", 8.0, tuned)]
     records = [
-        _evaluated(tmp_path, f"{alg}{s}{k}", scenario, alg, s, steps, level, **hp)
-        for alg, level, hp in (("m2td3", 10.0, {}), ("td3", 5.0, {}),
-                               ("m2td3", 8.0, {"start_steps": 200, "hidden": (64, 64)}))
-        for s in (0, 1)
-        for k in [len(hp)]
-    ]  # fmt: skip
+        _evaluated(tmp_path, f"{alg}{seed}{len(hp)}", scenario, alg, seed, steps, level, **hp)
+        for alg, level, hp in kinds
+        for seed in (0, 1)
+    ]
     return {label: [r for r in records if r.label == label] for label in {r.label for r in records}}
 
 
@@ -147,8 +148,8 @@ def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
     )
     fig = learning_curve_figure("InvertedPendulum-1", {ours.label: [ours], theirs.label: [theirs]})
     left = fig.axes[0]
-    assert all(0 not in line.get_xdata() for line in left.lines if len(line.get_xdata()) != 2
-               or line.get_linestyle() != "--")  # fmt: skip
+    trained = [line for line in left.lines if "external" not in line.get_label()]
+    assert trained and all(0 not in line.get_xdata() for line in trained)
     [level] = [line for line in left.lines if "external" in line.get_label()]
     assert level.get_linestyle() == "--" and set(level.get_ydata()) == {
         theirs.summary["last"]["worst"]

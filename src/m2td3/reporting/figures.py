@@ -83,6 +83,12 @@ def short_labels(labels: list[str]) -> dict[str, str]:
     return short
 
 
+def colours(short: dict[str, str]) -> dict[str, str]:
+    """One colour per configuration, the same in every figure of a scenario."""
+    order = sorted(short, key=short.get)
+    return {label: f"C{i % 10}" for i, label in enumerate(order)}
+
+
 def label_key(short: dict[str, str]) -> list[str]:
     """``short = full configuration`` for every label that was shortened."""
     return [f"{s} = {full}" for full, s in sorted(short.items(), key=lambda i: i[1]) if s != full]
@@ -102,8 +108,9 @@ def _layout(fig: Figure, notes: list[str]) -> None:
     else:
         fig.tight_layout(rect=(0, bottom, 1, 1))
     if lines:
-        fig.text(0.01, 0.04 / (height + extra), "\n".join(lines), fontsize=6.5, va="bottom",
-                 ha="left")  # fmt: skip
+        fig.text(
+            0.01, 0.04 / (height + extra), "\n".join(lines), fontsize=6.5, va="bottom", ha="left"
+        )
 
 
 # -- learning curves -----------------------------------------------------------------------------
@@ -139,6 +146,7 @@ def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecor
     steps: it is a dashed horizontal line at its value, not a point at step 0."""
     fig, axes = plt.subplots(1, 2, figsize=(MAX_WIDTH, 2.8))
     short = short_labels(list(configurations))
+    colour = colours(short)
     single, externals_drawn = [], 0
     for label, group in sorted(configurations.items(), key=lambda item: short[item[0]]):
         trained = [r for r in group if r.config is not None]
@@ -148,12 +156,18 @@ def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecor
             if steps:
                 one = ", 1 checkpoint" if len(steps) == 1 else ""
                 legend = f"{short[label]} (n={len(trained)}{one})"
-                _band(ax, steps, _metric_values(trained, steps, metric), legend)
+                values = _metric_values(trained, steps, metric)
+                _band(ax, steps, values, legend, color=colour[label])
             if external:
                 value = float(np.mean([r.summary["last"][metric] for r in external]))
                 style = EXTERNAL_STYLES[externals_drawn % len(EXTERNAL_STYLES)]
-                ax.axhline(value, ls=style, lw=1.2, color="0.25",
-                           label=f"{short[label]} (n={len(external)}, external)")  # fmt: skip
+                ax.axhline(
+                    value,
+                    ls=style,
+                    lw=1.2,
+                    color="0.25",
+                    label=f"{short[label]} (n={len(external)}, external)",
+                )
         externals_drawn += bool(external)
         if len(steps) == 1:
             single.append(short[label])
@@ -164,7 +178,7 @@ def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecor
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     axes[0].legend(fontsize=6.5)
-    notes = []
+    notes = ["Lines: mean over training seeds (n); bands: ± standard error."]
     if single:
         notes.append(f"{', '.join(single)}: {ONE_CHECKPOINT} (mean ± s.e. over seeds).")
     if any(r.config is None for g in configurations.values() for r in g):
@@ -202,8 +216,9 @@ def omega_landscape_figure(
     for 3-D. None when no run has its last grid."""
     omega_set = get_scenario(scenario).uncertainty_set
     grids = {a: _last_grids(group) for a, group in configurations.items()}
-    short = short_labels([a for a in grids if grids[a]])
-    names = sorted(short, key=short.get)
+    short = short_labels(list(configurations))  # the learning curves' labels and colours
+    colour = colours(short)
+    names = sorted((a for a in grids if grids[a]), key=short.get)
     if not names:
         return None
     means = {a: np.array([g.point_means for g in grids[a]]) for a in names}
@@ -212,11 +227,11 @@ def omega_landscape_figure(
     axes_values = omega_set.grid_axes(points)
     caption = f"{scenario}: R(μ, ω) at the last checkpoint, mean over seeds"
     if omega_set.dim == 1:
-        fig, ax = plt.subplots(figsize=(3.6, 2.8))
+        fig, ax = plt.subplots(figsize=(4.8, 3.0))
         for a in names:
-            _band(ax, axes_values[0], means[a], short[a])
+            _band(ax, axes_values[0], means[a], short[a], color=colour[a])
             avg = means[a].mean(axis=0)
-            ax.axhline(avg.min(), ls="--", lw=0.8, color=ax.lines[-1].get_color())
+            ax.axhline(avg.min(), ls="--", lw=0.8, color=colour[a])
             ax.plot(axes_values[0][avg.argmin()], avg.min(), **WORST_MARKER)
         ax.plot([], [], **WORST_MARKER, label="worst ω")
         ax.set_xlabel(omega_set.names[0])
@@ -229,12 +244,21 @@ def omega_landscape_figure(
         high = max(float(s.max()) for s in surfaces.values())
         cols = min(len(names), 3)
         rows = math.ceil(len(names) / cols)
-        fig, axs = plt.subplots(rows, cols, figsize=(min(MAX_WIDTH, 2.3 * cols + 0.8),
-                                2.1 * rows + 0.3), squeeze=False, layout="constrained")  # fmt: skip
+        fig, axs = plt.subplots(
+            rows,
+            cols,
+            figsize=(min(MAX_WIDTH, 2.3 * cols + 0.8), 2.1 * rows + 0.3),
+            squeeze=False,
+            layout="constrained",
+        )
         # pixels centred on the grid points (the worst point's marker sits on its pixel)
         half = [(v[1] - v[0]) / 2 for v in axes_values]
-        extent = (axes_values[0][0] - half[0], axes_values[0][-1] + half[0],
-                  axes_values[1][0] - half[1], axes_values[1][-1] + half[1])  # fmt: skip
+        extent = (
+            axes_values[0][0] - half[0],
+            axes_values[0][-1] + half[0],
+            axes_values[1][0] - half[1],
+            axes_values[1][-1] + half[1],
+        )
         image = None
         for ax, a in zip(axs.flat, names):
             surface = surfaces[a]
@@ -264,10 +288,16 @@ def omega_landscape_figure(
             for j, ax in enumerate(axs):
                 index = list(worst)
                 index[j] = slice(None)
-                (line,) = ax.plot(axes_values[j], cube[tuple(index)], marker="o", ms=3,
-                                  label=short[a])  # fmt: skip
-                ax.plot(axes_values[j][worst[j]], cube[worst], **{**WORST_MARKER, "mec":
-                        line.get_color()})  # fmt: skip
+                (line,) = ax.plot(
+                    axes_values[j],
+                    cube[tuple(index)],
+                    marker="o",
+                    ms=3,
+                    color=colour[a],
+                    label=short[a],
+                )
+                edged = {**WORST_MARKER, "mec": line.get_color()}
+                ax.plot(axes_values[j][worst[j]], cube[worst], **edged)
                 ax.set_xlabel(omega_set.names[j])
                 ax.grid(alpha=0.3)
         axs[0].set_ylabel(f"R(μ, ω) {RETURN}")
@@ -275,7 +305,7 @@ def omega_landscape_figure(
         caption += "; slices through ☆, the worst ω"
     width = fig.get_size_inches()[0]
     fig.suptitle("\n".join(textwrap.wrap(caption, int(width * 13))))
-    _layout(fig, label_key(short))
+    _layout(fig, label_key({a: short[a] for a in names}))
     return fig
 
 
@@ -360,14 +390,21 @@ def omega_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
         for j, ax in enumerate(axs[0]):
             colors = plt.cm.viridis(np.linspace(0, 1, len(axes_values[j])))
             for i, value in enumerate(axes_values[j]):
-                ax.plot(steps, marginals[j][:, i], color=colors[i], lw=1, marker="o", ms=2,
-                        label=f"{value:.3g}")  # fmt: skip
+                ax.plot(
+                    steps,
+                    marginals[j][:, i],
+                    color=colors[i],
+                    lw=1,
+                    marker="o",
+                    ms=2,
+                    label=f"{value:.3g}",
+                )
             ax.set_xlabel("environment steps")
             ax.set_ylabel(f"R(μ, ω) by {names[j]} {RETURN}")
             ax.legend(fontsize=5.5, ncol=2, title=names[j], title_fontsize=6)
         fig.suptitle(f"{record.scenario}, training seed {record.seed}: {_base_label(record.label)}")
-        _layout(fig, [f"{_base_label(record.label)} = {record.label}"]
-                if _base_label(record.label) != record.label else [])  # fmt: skip
+        base = _base_label(record.label)
+        _layout(fig, [f"{base} = {record.label}"] if base != record.label else [])
         paths.append(_save(fig, ReportFolder(out_dir).figure("omega_curves", record.run_dir.name)))
     return paths
 
