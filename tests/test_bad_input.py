@@ -188,8 +188,9 @@ def test_a_damaged_replay_buffer_is_one_line_without_unsafe_advice(how, copy, ca
     _unfinish(run)
     _corrupt(run.latest_state_dir() / BUFFER, how)
     for manifest in (True, False):
-        if not manifest:
+        if not manifest:  # a folder whose manifest was rebuilt: the content checks still hold
             run.manifest_file.unlink()
+            run.rebuild_manifest(10**9)
         code, _, err = run_cli(
             ["train", "--resume", str(copy), "--no-progress"], capsys, monkeypatch
         )
@@ -210,7 +211,6 @@ def test_a_damaged_replay_buffer_is_one_line_without_unsafe_advice(how, copy, ca
 def test_damaged_state_and_config_files_are_one_line(damage, message, copy, capsys, monkeypatch):
     run = RunFolder(copy)
     _unfinish(run)
-    run.manifest_file.unlink()  # reach the content checks (the manifest would catch edits first)
     loop_file = run.latest_state_dir() / LOOP
     loop = json.loads(loop_file.read_text())
     config = json.loads(run.config.read_text())
@@ -224,6 +224,8 @@ def test_damaged_state_and_config_files_are_one_line(damage, message, copy, caps
         write_json(run.config, {k: v for k, v in config.items() if k != "hyperparameters"})
     else:
         write_json(run.config, {**config, "steps": "abc"})
+    run.manifest_file.unlink()  # reach the content checks (the manifest would catch edits first)
+    run.rebuild_manifest(10**9)
     code, _, err = run_cli(["train", "--resume", str(copy), "--no-progress"], capsys, monkeypatch)
     assert_one_line_error(code, err, message)
     if damage.startswith("config"):

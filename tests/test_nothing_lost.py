@@ -234,3 +234,126 @@ def test_an_unfinished_run_is_left_out_or_labelled_with_the_step_it_reached(fini
     rows = write_report([tmp_path], tmp_path / "r2", include_unfinished=True)["rows"]
     labels = sorted(row["algorithm"] for row in rows)
     assert len(rows) == 2 and any("unfinished at step 200 of 400" in label for label in labels)
+
+
+# -- the grid cache: arrays and their key are one file ----------------------------------------
+def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
+    finished_run, tmp_path, monkeypatch
+):
+    import m2td3.evaluation.grid as grid_module
+    from m2td3.evaluation.runs import evaluate_run
+
+    run_dir = _copy(finished_run, tmp_path / "run")
+    five = evaluate_run(run_dir, "last", 5, 1, workers=1)["last"]
+    three = evaluate_run(_copy(finished_run, tmp_path / "ref3"), "last", 3, 1, workers=1)["last"]
+    assert five["worst_omega"] != three["worst_omega"]  # otherwise the test shows nothing
+    real_write_json = grid_module.write_json
+
+    def fail_on_grid_json(path, obj):
+        if Path(path).name.startswith("grid_"):
+            raise M2TD3Error(f"cannot write {path}: No space left on device")
+        real_write_json(path, obj)
+
+    monkeypatch.setattr(grid_module, "write_json", fail_on_grid_json)
+    with pytest.raises(M2TD3Error, match="No space left"):
+        evaluate_run(run_dir, "last", 3, 1, workers=1)  # new arrays written, the .json not
+    monkeypatch.setattr(grid_module, "write_json", real_write_json)
+    notices: list[str] = []
+    again = evaluate_run(run_dir, "last", 5, 1, workers=1, notice=notices.append)["last"]
+    assert again["worst_omega"] == five["worst_omega"] and again["worst"] == five["worst"]
+    three_again = evaluate_run(run_dir, "last", 3, 1, workers=1)["last"]
+    assert three_again["worst_omega"] == three["worst_omega"]
+
+
+# -- checkpoints the manifest does not know, and the config's hash -----------------------------
+def test_a_checkpoint_the_manifest_does_not_list_or_beyond_the_steps_is_refused(
+    finished_run, tmp_path
+):
+    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.run_folder import load_policy
+
+    run_dir = _copy(finished_run, tmp_path / "run")
+    run = RunFolder(run_dir)
+    run.policy(300).write_bytes(run.policy(200).read_bytes())  # cp policy_…200 policy_…300
+    with pytest.raises(M2TD3Error, match=r"policy_000000300.msgpack is not in the run's checksum"):
+        load_policy(run_dir, 300)
+    run.policy(5000).write_bytes(run.policy(200).read_bytes())
+    with pytest.raises(M2TD3Error, match=r"policy_000005000.msgpack is beyond the run's 400 steps"):
+        evaluate_run(run_dir, "last", 2, 1, workers=1)
+    manifest = run.manifest()  # even listed, a step beyond the run's steps is not accepted
+    digest = manifest[run.key(run.policy(200))]
+    write_json(run.manifest_file, {**manifest, run.key(run.policy(5000)): digest})
+    with pytest.raises(M2TD3Error, match=r"beyond the run's 400 steps"):
+        load_policy(run_dir, 5000)
+    assert evaluate_run(run_dir, [400], 2, 1, workers=1)["last"]["step"] == 400
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("scenario", "InvertedPendulum-2"), ("seed", 7), ("steps", 4000), ("algorithm", "td3")],
+)
+def test_an_edited_config_is_refused_with_how_to_start_a_new_run(
+    field, value, finished_run, tmp_path
+):
+    from m2td3.evaluation.runs import evaluate_run
+    from m2td3.reporting.report import write_report
+
+    run_dir = _copy(finished_run, tmp_path / "run")
+    evaluate_run(run_dir, "last", 2, 1, workers=1)
+    run = RunFolder(run_dir)
+    data = json.loads(run.config.read_text())
+    data[field] = value
+    run.config.write_text(json.dumps(data))
+    with pytest.raises(M2TD3Error, match=r"was changed after the run started.*m2td3 train"):
+        evaluate_run(run_dir, "last", 2, 1, workers=1)
+    with pytest.raises(M2TD3Error, match=r"was changed after the run started"):
+        write_report([run_dir], tmp_path / "report")
+
+
+def test_an_edited_config_of_an_unfinished_run_is_not_resumed(tmp_path, capsys, monkeypatch):
+    from m2td3.training.loop import train
+
+    run_dir = tmp_path / "run"
+    train(tiny(), run_dir, stop_after=200)
+    run = RunFolder(run_dir)
+    data = json.loads(run.config.read_text())
+    data["hyperparameters"]["start_steps"] = 150
+    run.config.write_text(json.dumps(data))
+    state = (run.latest_state_dir() / "learner.msgpack").read_bytes()
+    code, _, err = run_cli(
+        ["train", "--resume", str(run_dir), "--no-progress"], capsys, monkeypatch
+    )
+    assert code == 2 and err.count("\n") == 1 and "was changed after the run started" in err, err
+    assert "--set start_steps=150" in err and not run.finished()
+    assert (run.latest_state_dir() / "learner.msgpack").read_bytes() == state
+
+
+def test_a_folder_without_its_manifest_is_refused_until_rebuilt(
+    finished_run, tmp_path, capsys, monkeypatch
+):
+    from m2td3.evaluation.runs import evaluate_run
+
+    run_dir = _copy(finished_run, tmp_path / "run")
+    run = RunFolder(run_dir)
+    code, out, err = run_cli(["verify", str(run_dir)], capsys, monkeypatch)
+    assert code == 0 and "match their SHA-256" in out, err
+    run.manifest_file.unlink()
+    with pytest.raises(
+        M2TD3Error, match=r"no checksum manifest.*m2td3 verify .* --rebuild-manifest"
+    ):
+        evaluate_run(run_dir, "last", 2, 1, workers=1)
+    run.policy(9000).write_bytes(run.policy(400).read_bytes())
+    code, out, err = run_cli(["verify", str(run_dir), "--rebuild-manifest"], capsys, monkeypatch)
+    assert code == 0 and "not checked" in out and "policy_000009000.msgpack (beyond" in out, err
+    assert "config.json" in run.manifest() and run.key(run.policy(9000)) not in run.manifest()
+    with pytest.raises(M2TD3Error, match="beyond the run's 400 steps"):
+        evaluate_run(run_dir, "last", 2, 1, workers=1)  # "last" is the stray file: refused
+    run.policy(9000).unlink()
+    assert evaluate_run(run_dir, "last", 2, 1, workers=1)["last"]["step"] == 400
+    code, _, err = run_cli(["verify", str(run_dir), "--rebuild-manifest"], capsys, monkeypatch)
+    assert code == 2 and "already has a checksum manifest" in err
+    data = bytearray(run.policy(200).read_bytes())
+    data[10] ^= 1
+    run.policy(200).write_bytes(bytes(data))
+    code, _, err = run_cli(["verify", str(run_dir)], capsys, monkeypatch)
+    assert code == 2 and "policy_000000200.msgpack is corrupt" in err and err.count("\n") == 1

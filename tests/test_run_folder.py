@@ -96,6 +96,10 @@ def test_edited_hidden_in_config_is_refused_not_loaded_into_a_smaller_network(tm
     data = json.loads(run.config.read_text())
     data["hyperparameters"]["hidden"] = [4, 4]
     run.config.write_text(json.dumps(data))
+    with pytest.raises(M2TD3Error, match=r"config.json was changed after the run started"):
+        read_config(run)
+    manifest = run.manifest()  # past the config's hash (as in a folder from before it existed)
+    write_json(run.manifest_file, {k: v for k, v in manifest.items() if k != "config.json"})
     edited = read_config(run)
     with pytest.raises(M2TD3Error, match=r"does not match this run's configuration .*expected"):
         train(edited, run_dir, resume=True)
@@ -131,7 +135,8 @@ def test_a_missing_key_in_a_saved_loop_state_stops_the_resume(tmp_path):
     loop_file.write_text(json.dumps(data))  # the manifest catches the edit first
     with pytest.raises(M2TD3Error, match=r"loop state .* is corrupt: its SHA-256 differs"):
         train(config(), run_dir, resume=True)
-    run.manifest_file.unlink()  # a run from before the manifest: the key check still holds
+    run.manifest_file.unlink()  # a rebuilt manifest (it records the edit): the key check holds
+    run.rebuild_manifest(400)
     with pytest.raises(M2TD3Error, match="the key 'episode' is missing"):
         train(config(), run_dir, resume=True)
 
@@ -158,7 +163,8 @@ def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
     run_a.policy(400).write_bytes(run_b.policy(400).read_bytes())
     with pytest.raises(M2TD3Error, match="is corrupt: its SHA-256 differs"):
         evaluate_run(a, "last", 2, 1, workers=1)
-    run_a.manifest_file.unlink()  # unverifiable: the cache key (the file's hash) still decides
+    run_a.manifest_file.unlink()  # rebuilt: it records the swap; the cache key still decides
+    run_a.rebuild_manifest(400)
     notices: list[str] = []
     second = evaluate_run(a, "last", 2, 1, workers=1, notice=notices.append)["last"]
     expected = evaluate_run(b, "last", 2, 1, workers=1)["last"]
@@ -171,9 +177,12 @@ def test_a_cached_grid_of_another_scenario_is_never_reused(finished, tmp_path):
     run_dir = tmp_path / "copy"
     subprocess.run(["cp", "-r", str(finished), str(run_dir)], check=True)
     evaluate_run(run_dir, "last", 2, 1, workers=1)
-    grid_json = RunFolder(run_dir).grid(400).with_suffix(".json")
-    cached = json.loads(grid_json.read_text())
-    grid_json.write_text(json.dumps({**cached, "scenario": "InvertedPendulum-2", "worst": -1.0}))
+    grid = RunFolder(run_dir).grid(400)
+    cached = json.loads(grid.with_suffix(".json").read_text())
+    with np.load(grid.with_suffix(".npz")) as data:  # the key lives inside the array file
+        arrays = {name: data[name] for name in data.files}
+    other = {**cached, "scenario": "InvertedPendulum-2", "worst": -1.0}
+    np.savez(grid.with_suffix(".npz"), **{**arrays, "summary_json": np.array(json.dumps(other))})
     notices: list[str] = []
     summary = evaluate_run(run_dir, "last", 2, 1, workers=1, notice=notices.append)
     assert summary["last"]["worst"] == cached["worst"] and "differs in scenario" in notices[0]

@@ -228,7 +228,8 @@ def test_load_policy_errors(tmp_path):
     files.policy(300).write_bytes(b"\x00garbage")
     with pytest.raises(M2TD3Error, match=r"policy checkpoint .+ is corrupt: its SHA-256 differs"):
         load_policy(run)
-    files.manifest_file.unlink()  # a run from before the manifest: the bytes are still checked
+    files.manifest_file.unlink()  # a rebuilt manifest records the garbage: the bytes are checked
+    files.rebuild_manifest(300)
     with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
         load_policy(run)
     with pytest.raises(M2TD3Error, match="no run folder at"):

@@ -372,6 +372,42 @@ def render(
 
 
 @app.command()
+def verify(
+    run_dir: Annotated[Path, typer.Argument(help="Run folder.")],
+    rebuild_manifest: Annotated[
+        bool,
+        typer.Option(help="Record the SHA-256 of the files of a folder that has no manifest."),
+    ] = False,
+) -> None:
+    """Check every file of a run folder against its checksum manifest (config, checkpoints,
+    state); with --rebuild-manifest, make a manifest for a folder that has none."""
+    from m2td3.run_folder import RunFolder, TrainConfig, exclusive, read_json
+
+    run = RunFolder(run_dir)
+    if not run.is_run():
+        raise M2TD3Error(f"no run folder at {run_dir} (no config.json)")
+    if rebuild_manifest:
+        config = TrainConfig.from_json(read_json(run.config, "run config"), str(run.config))
+        with exclusive(run.lock_file, "run folder"):
+            recorded, skipped = run.rebuild_manifest(config.steps)
+        console.print(
+            f"recorded {len(recorded)} files of {run_dir} as they are now ({', '.join(recorded)})"
+        )
+        console.print(
+            "not checked: whether any of them changed before now (there was no earlier record);"
+            " from here on any change is detected"
+        )
+        for key in skipped:
+            console.print(f"not recorded: {key} (beyond the run's {config.steps:,} steps)")
+        return
+    problems = run.check_all()
+    if problems:
+        raise M2TD3Error(f"{run_dir}: {'; '.join(problems)}")
+    count = len(run.manifest())
+    console.print(f"{run_dir}: all {count} recorded files match their SHA-256")
+
+
+@app.command()
 def sweep(
     preset: Annotated[str | None, typer.Option(help="table1, table7, table8 or table9.")] = None,
     algorithms: Annotated[str | None, typer.Option(help="Comma-separated algorithms.")] = None,
@@ -398,6 +434,7 @@ def sweep(
 ) -> None:
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.experiments.sweep import (
+        check_job_folders,
         expand,
         parse_seeds,
         plan,
@@ -420,6 +457,7 @@ def sweep(
     else:
         raise M2TD3Error("give --preset, or --algorithms and --scenarios")
     validate_jobs(jobs)
+    check_job_folders(jobs, root)
     if workers < 1:
         raise M2TD3Error(f"--workers must be >= 1, got {workers}")
     console.print(plan(jobs, root, workers, seeds_per_process))

@@ -6,6 +6,7 @@ rerunning a single episode.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -81,8 +82,11 @@ class GridEvaluation:
         }
 
     def save(self, path: Path) -> None:
-        """``path.npz`` (arrays) and ``path.json`` (summary), each written atomically."""
+        """``path.npz``: the arrays and, inside the same file, the summary that keys the cache
+        (one atomic rename: a kill or a failed write can never pair new arrays with an old
+        key); then ``path.json``, a copy of the summary for people and plots."""
         path = Path(path)
+        summary = self.summary()
         atomic_write(
             path.with_suffix(".npz"),
             lambda f: np.savez(
@@ -92,20 +96,32 @@ class GridEvaluation:
                 lengths=self.lengths,
                 reference_returns=self.reference_returns,
                 reference_lengths=self.reference_lengths,
+                summary_json=np.array(json.dumps(summary, default=_plain)),
             ),
         )
-        write_json(path.with_suffix(".json"), self.summary())
+        write_json(path.with_suffix(".json"), summary)
 
     @classmethod
     def load(cls, path: Path) -> GridEvaluation:
+        """The evaluation saved by :meth:`save`, keyed by the summary inside its ``.npz``. An
+        array file from before the summary moved inside it is keyed by its ``.json`` only when
+        every number of that summary agrees with the arrays."""
         path = Path(path)
-        summary = read_json_object(
-            path.with_suffix(".json"),
-            "evaluation summary",
-            {"scenario": str, "points_per_dim": int, "seed": int},
-        )
         names = ("omegas", "returns", "lengths", "reference_returns", "reference_lengths")
-        arrays = load_npz(path.with_suffix(".npz"), "evaluation arrays", names)
+        arrays_path = path.with_suffix(".npz")
+        arrays = load_npz(arrays_path, "evaluation arrays", names)
+        embedded = _embedded_summary(arrays_path)
+        if embedded is None:
+            summary = read_json_object(
+                path.with_suffix(".json"),
+                "evaluation summary",
+                {"scenario": str, "points_per_dim": int, "seed": int},
+            )
+        else:
+            summary = embedded
+        for name, kind in (("scenario", str), ("points_per_dim", int), ("seed", int)):
+            if not isinstance(summary.get(name), kind) or isinstance(summary.get(name), bool):
+                raise M2TD3Error(f"corrupt evaluation arrays {arrays_path}: its key lacks {name}")
         known = {
             "scenario",
             "worst",
@@ -116,12 +132,59 @@ class GridEvaluation:
             "episodes",
             "seed",
         }
-        return cls(
+        loaded = cls(
             scenario=summary["scenario"],
             points_per_dim=summary["points_per_dim"],
             seed=summary["seed"],
             meta={k: v for k, v in summary.items() if k not in known},
             **arrays,
+        )
+        if embedded is None:
+            _check_legacy_key(loaded, summary, path)
+        return loaded
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _embedded_summary(path: Path) -> dict[str, Any] | None:
+    """The summary stored inside a grid's ``.npz`` (None: a file written before it was)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "summary_json" not in data.files:
+                return None
+            text = str(data["summary_json"])
+        summary = json.loads(text)
+    except (ValueError, OSError) as error:
+        raise M2TD3Error(
+            f"corrupt evaluation arrays {path} ({type(error).__name__}); delete it to recompute it"
+        ) from None
+    if not isinstance(summary, dict):
+        raise M2TD3Error(f"corrupt evaluation arrays {path}: its key is not an object")
+    return summary
+
+
+def _check_legacy_key(loaded: GridEvaluation, summary: dict[str, Any], path: Path) -> None:
+    """An old ``.npz`` + ``.json`` pair is trusted only when the key describes these arrays."""
+    derived = loaded.summary()
+    points, dim = loaded.omegas.shape if loaded.omegas.ndim == 2 else (0, 0)
+    agree = points == loaded.points_per_dim**dim and all(
+        summary.get(name) == derived[name] for name in ("episodes", "worst_omega")
+    )
+    agree = agree and all(
+        isinstance(summary.get(name), int | float)
+        and np.isclose(summary[name], derived[name], rtol=1e-12, atol=0)
+        for name in ("worst", "average", "reference")
+    )
+    if not agree:
+        raise M2TD3Error(
+            f"the evaluation summary {path.with_suffix('.json')} does not describe the arrays "
+            f"in {path.with_suffix('.npz')} (an interrupted write); delete both to recompute them"
         )
 
 
@@ -134,13 +197,15 @@ def evaluate_policy(
     workers: int | None = None,
     progress: bool = False,
     wave_size: int | None = None,
+    backend: str | None = None,
 ) -> GridEvaluation:
     """Evaluate ``act(obs_batch) -> action_batch`` on the scenario's grid (SPEC §5).
 
     Every (grid point × episode) episode and the reference-parameter episodes run in lockstep,
     deterministic (no exploration noise), up to the 1000-step time limit, ``wave_size`` episodes
-    per worker at a time (``None``: the engine's measured default); the returns are the same
-    bits for any wave size and number of workers.
+    per worker at a time (``None``: the engine's measured default), on the vector env's
+    ``backend`` (``None``: the fastest exact one); the returns are the same bits for any wave
+    size, number of workers and backend.
     """
     info = get_scenario(scenario)
     if int(episodes) != episodes or episodes < 1:
@@ -157,7 +222,7 @@ def evaluate_policy(
         omegas.append(None)
         seeds.append(rollout_seed(seed, REFERENCE_POINT, e))
     bar = _bar(len(omegas), info.name) if progress else None
-    returns, lengths = run_episodes(act, info, omegas, seeds, workers, bar, wave_size)
+    returns, lengths = run_episodes(act, info, omegas, seeds, workers, bar, wave_size, backend)
     n_grid = len(grid) * episodes
     return GridEvaluation(
         scenario=info.name,

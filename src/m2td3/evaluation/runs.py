@@ -41,7 +41,7 @@ def _load_cached(
     run: RunFolder, step: int, key: dict[str, Any], notice: Callable[[str], None]
 ) -> GridEvaluation | None:
     path = run.grid(step)
-    if not path.with_suffix(".json").exists():
+    if not path.with_suffix(".npz").exists():  # the key lives inside the array file
         return None
     try:
         cached = GridEvaluation.load(path)
@@ -144,7 +144,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
         results[step] = evaluation
 
     previous = _previous_summary(run)
-    current = {s: run.verify(run.policy(s), "policy checkpoint") for s in run.policy_steps()}
+    current = _verified_policies(run, config.steps)
     curve = {  # earlier points stay only while their policy file is unchanged
         int(c["step"]): c
         for c in previous.get("checkpoints", [])
@@ -187,6 +187,19 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
         )
     write_json(run.evaluation_summary, summary)
     return summary
+
+
+def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:
+    """SHA-256 of each policy file that verifies (within the run's steps); a stray or damaged
+    file of another step only drops that step's earlier curve point."""
+    current = {}
+    for step in run.policy_steps():
+        if step <= steps:
+            try:
+                current[step] = run.verify(run.policy(step), "policy checkpoint")
+            except M2TD3Error:
+                continue
+    return current
 
 
 def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> dict[str, Any]:

@@ -149,6 +149,26 @@ class TrainConfig:
         config.validate()
         return config
 
+    def command_line(self, run_dir: str = "NEW_FOLDER") -> str:
+        """The ``m2td3 train`` command that starts a new run with this configuration."""
+        default = TrainConfig.create(self.scenario, self.algorithm, preset=self.preset)
+        parts = ["m2td3 train", f"--scenario {self.scenario}", f"--algorithm {self.algorithm}"]
+        parts += [f"--seed {self.seed}", f"--steps {self.steps}"]
+        if self.preset != "paper":
+            parts.append(f"--preset {self.preset}")
+        parts += [
+            f"--checkpoint-interval {self.checkpoint_interval}",
+            f"--state-interval {self.state_interval}",
+            f"--log-interval {self.log_interval}",
+        ]
+        for name in default.differences(self):
+            if name.startswith("hyperparameters."):
+                key = name.removeprefix("hyperparameters.")
+                value = getattr(self.hyperparameters, key)
+                text = ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+                parts.append(f"--set {key}={text}")
+        return " ".join([*parts, f"--run-dir {run_dir}"])
+
     def differences(self, other: TrainConfig) -> list[str]:
         """Names of the fields (``hyperparameters.x`` for nested ones) that differ."""
         mine, theirs = self.to_json(), other.to_json()

@@ -31,6 +31,8 @@ _CHECKPOINT = re.compile(r"^(policy|adversary)_(\d{9})\.msgpack$")
 _STATE = re.compile(r"^state_(\d{9})$")
 
 Checkpoints = Literal["last", "all"] | list[int] | int
+#: The manifest's entry for the run's configuration, recorded when the run starts.
+CONFIG_KEY = "config.json"
 
 
 def run_name(scenario: str, algorithm: str, seed: int, stamp: str | None = None) -> str:
@@ -188,29 +190,105 @@ class RunFolder:
         return Path(path).relative_to(self.root).as_posix()
 
     def record(self, paths: Iterable[Path], drop: Iterable[Path] = ()) -> None:
-        """Add the SHA-256 of freshly written files (and forget removed ones)."""
+        """Add the SHA-256 of freshly written files (and forget removed ones). The first record
+        of a run also records ``config.json`` (never updated afterwards: an edit is refused)."""
         manifest = self.manifest()
         for path in drop:
             prefix = self._key(path)
             manifest = {k: v for k, v in manifest.items() if not k.startswith(prefix)}
         for path in paths:
             manifest[self._key(path)] = sha256_of(path)
+        if CONFIG_KEY not in manifest and self.config.is_file():
+            manifest[CONFIG_KEY] = sha256_of(self.config)
         write_json(self.manifest_file, dict(sorted(manifest.items())))
 
+    def _require_manifest(self) -> dict[str, str]:
+        if not self.manifest_file.exists():
+            raise M2TD3Error(
+                f"run {self.root} has no checksum manifest ({self.manifest_file}), so its files "
+                f"cannot be checked; run `m2td3 verify {self.root} --rebuild-manifest` to record "
+                "them as they are now"
+            )
+        return self.manifest()
+
     def verify(self, path: Path, what: str) -> str:
-        """The file's SHA-256, checked against the manifest (files of runs made before the
-        manifest existed are accepted unchecked)."""
+        """The file's SHA-256, checked against the manifest: a file it does not list (copied
+        in, or from a run without a manifest) is refused."""
         path = Path(path)
         if not path.is_file():
             raise M2TD3Error(f"missing {what}: {path}")
+        manifest = self._require_manifest()
         digest = sha256_of(path)
-        expected = self.manifest().get(self._key(path))
-        if expected is not None and expected != digest:
+        expected = manifest.get(self._key(path))
+        if expected is None:
+            raise M2TD3Error(
+                f"{what} {path} is not in the run's checksum manifest ({self.manifest_file}): "
+                "this run did not write it; remove it (or restore the run's own file)"
+            )
+        if expected != digest:
             raise M2TD3Error(
                 f"{what} {path} is corrupt: its SHA-256 differs from the one recorded when it was "
                 f"written ({self.manifest_file}); restore it from a copy or retrain"
             )
         return digest
+
+    def config_changed(self) -> bool:
+        """Whether ``config.json`` differs from the one recorded when the run started (False
+        when no hash was recorded yet: a run before its first checkpoint, or an old run)."""
+        if not self.manifest_file.exists() or not self.config.is_file():
+            return False
+        expected = self.manifest().get(CONFIG_KEY)
+        return expected is not None and expected != sha256_of(self.config)
+
+    def checkable_files(self) -> list[Path]:
+        """What the manifest of a complete run lists: the config, every policy and adversary
+        checkpoint and the files of the state the pointer names."""
+        files = [self.config] if self.config.is_file() else []
+        if self.checkpoints.is_dir():
+            files += sorted(
+                p for p in self.checkpoints.iterdir() if _CHECKPOINT.match(p.name) and p.is_file()
+            )
+        try:
+            states = [s for s in [self.latest_state_dir()] if s is not None]
+        except M2TD3Error:  # a damaged pointer: every state folder (resuming refuses it anyway)
+            states = self.state_dirs()
+        for state in states:
+            files += sorted(p for p in state.iterdir() if p.is_file())
+        return files
+
+    def check_all(self) -> list[str]:
+        """Every problem of the folder's files against the manifest (empty: all verified)."""
+        manifest = self._require_manifest()
+        problems = []
+        for key, digest in manifest.items():
+            path = self.root / key
+            if not path.is_file():
+                problems.append(f"{key} is missing")
+            elif sha256_of(path) != digest:
+                what = "was edited" if key == CONFIG_KEY else "is corrupt"
+                problems.append(f"{key} {what} (its SHA-256 differs from the recorded one)")
+        for path in self.checkable_files():
+            if self._key(path) not in manifest and self._key(path) != CONFIG_KEY:
+                problems.append(f"{self._key(path)} is not in the manifest")
+        return problems
+
+    def rebuild_manifest(self, steps: int) -> tuple[list[str], list[str]]:
+        """A manifest for a folder that has none: the SHA-256 of the files as they are now.
+        Checkpoints beyond the run's ``steps`` are not recorded. Returns (recorded, skipped)."""
+        if self.manifest_file.exists():
+            raise M2TD3Error(
+                f"run {self.root} already has a checksum manifest; `m2td3 verify {self.root}` "
+                "checks it (a manifest is never rewritten)"
+            )
+        recorded, skipped = {}, []
+        for path in self.checkable_files():
+            match = _CHECKPOINT.match(path.name)
+            if match and int(match.group(2)) > steps:
+                skipped.append(self._key(path))
+                continue
+            recorded[self._key(path)] = sha256_of(path)
+        write_json(self.manifest_file, dict(sorted(recorded.items())))
+        return sorted(recorded), skipped
 
 
 class ReportFolder:

@@ -5,53 +5,40 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from m2td3.algorithms.base import EnvSpec
 from m2td3.algorithms.networks import Actor
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.config import TrainConfig
 from m2td3.run_folder.files import all_finite, load_pytree, read_json
 from m2td3.run_folder.layout import RunFolder
-from m2td3.scenarios import get_scenario
+from m2td3.scenarios.spec import env_spec, scenario_spec  # noqa: F401 (re-exported)
 
 #: A policy as the evaluation sees it: a batch (or one) of observations -> action(s).
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-def env_spec(env: gym.Env) -> EnvSpec:
-    """What a learner needs of an uncertain env: shapes, the action bound and Ω."""
-    base = env.unwrapped
-    space = env.action_space
-    if not (np.all(space.high == space.high.flat[0]) and np.all(space.low == -space.high)):
-        raise M2TD3Error("the action space must be a symmetric box with one bound for every entry")
-    omega = base.uncertainty_set
-    return EnvSpec(
-        obs_dim=int(np.prod(env.observation_space.shape)),
-        action_dim=int(np.prod(space.shape)),
-        max_action=float(space.high.flat[0]),
-        omega_low=omega.low,
-        omega_high=omega.high,
-        omega_reference=omega.reference,
-    )
-
-
-def scenario_spec(scenario: str) -> EnvSpec:
-    env = gym.make(get_scenario(scenario).gym_id)
-    try:
-        return env_spec(env)
-    finally:
-        env.close()
-
-
 def read_config(run: RunFolder | Path) -> TrainConfig:
+    """The run's configuration; one that differs from the ``config.json`` recorded in the
+    manifest when the run started is refused (the policy would be labelled, evaluated or
+    resumed as another run)."""
     run = run if isinstance(run, RunFolder) else RunFolder(run)
     if not run.root.is_dir():
         raise M2TD3Error(f"no run folder at {run.root}")
-    return TrainConfig.from_json(read_json(run.config, "run config"), str(run.config))
+    data = read_json(run.config, "run config")
+    if run.config_changed():
+        try:
+            hint = f": `{TrainConfig.from_json(data, str(run.config)).command_line()}`"
+        except M2TD3Error:
+            hint = ""
+        raise M2TD3Error(
+            f"{run.config} was changed after the run started (its SHA-256 differs from the one "
+            f"in {run.manifest_file}); restore it, or start a new run with these settings in a "
+            f"new folder{hint}"
+        )
+    return TrainConfig.from_json(data, str(run.config))
 
 
 def _frozen_actor(
@@ -85,6 +72,11 @@ def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Po
     run = run_dir if isinstance(run_dir, RunFolder) else RunFolder(run_dir)
     config = read_config(run)
     (step,) = run.resolve_checkpoints("last" if checkpoint == "last" else int(checkpoint))
+    if step > config.steps:
+        raise M2TD3Error(
+            f"policy checkpoint {run.policy(step)} is beyond the run's {config.steps:,} steps: "
+            "this run did not write it; remove it"
+        )
     spec = scenario_spec(config.scenario)
     actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
     path = run.policy(step)
