@@ -205,13 +205,20 @@ def test_resume_continues_an_interrupted_run_to_the_uninterrupted_result(tmp_pat
         ),
         (
             lambda d: m2td3.evaluate(lambda o: o[:, :1], "InvertedPendulum-1", points=0),
-            "--points must be",
+            r"^points must be",
         ),
     ],
 )
 def test_bad_input_is_one_error_line(tmp_path, call, message):
     with pytest.raises(M2TD3Error, match=message):
         call(tmp_path)
+
+
+def test_run_evaluate_checks_its_arguments_first(tiny_run):
+    with pytest.raises(M2TD3Error, match=r"^episodes must be an integer >= 1"):
+        tiny_run.evaluate(points=2, episodes=0)
+    with pytest.raises(M2TD3Error, match="checkpoints takes last, all"):
+        tiny_run.evaluate(points=2, episodes=1, checkpoints="first")  # type: ignore[arg-type]
 
 
 def test_train_refuses_a_folder_that_holds_a_run(tiny_run):

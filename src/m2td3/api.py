@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from m2td3.run_folder import (
     read_metrics,
     scenario_spec,
 )
+
+if TYPE_CHECKING:
+    from m2td3.evaluation.grid import GridEvaluation
 
 __all__ = [
     "Callback",
@@ -69,10 +72,10 @@ class WorstCase:
     seed: int
     #: The checkpoint step evaluated (None: a policy function given to :func:`evaluate`).
     step: int | None = None
-    grid: Any = field(default=None, repr=False, compare=False)
+    grid: GridEvaluation | None = field(default=None, repr=False, compare=False)
 
     @classmethod
-    def from_grid(cls, grid: Any, step: int | None = None) -> WorstCase:
+    def from_grid(cls, grid: GridEvaluation, step: int | None = None) -> WorstCase:
         from m2td3.scenarios import get_scenario
 
         names = get_scenario(grid.scenario).uncertainty_set.names
@@ -105,10 +108,17 @@ class WorstCase:
         }
 
 
-def _check_settings(points: int, episodes: int, seed: int, workers: int | None) -> None:
+def _check_settings(
+    points: int, episodes: int, seed: int, workers: int | None, search_budget: int = 1
+) -> None:
+    """The command line's checks, with the API's argument names (``points``, not ``--points``)."""
     from m2td3.evaluation.runs import check_evaluation_settings
 
-    check_evaluation_settings(points, episodes, seed, workers)
+    try:
+        check_evaluation_settings(points, episodes, seed, workers, search_budget)
+    except M2TD3Error as error:
+        message = str(error)
+        raise M2TD3Error(message[2:] if message.startswith("--") else message) from None
 
 
 def evaluate(
@@ -322,15 +332,15 @@ class Run:
         Off-policy algorithms only."""
         import jax
 
-        from m2td3.algorithms import ON_POLICY
+        from m2td3.algorithms import ON_POLICY, make_algorithm
         from m2td3.run_folder import load_state
-        from m2td3.training.loop import LoopState, build
+        from m2td3.training.loop import LoopState
 
         config = self.config
         if config.algorithm in ON_POLICY:
             raise M2TD3Error(f"learner_state: {config.algorithm} is on-policy; use params()")
-        env, algorithm = build(config)
-        env.close()
+        spec = scenario_spec(config.scenario)
+        algorithm = make_algorithm(config.algorithm, spec, config.hyperparameters, config.steps)
         saved = load_state(self.folder, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
         if saved is None:
             raise M2TD3Error(f"run {self.path} has no full training state saved yet")
@@ -355,9 +365,10 @@ class Run:
         from m2td3.evaluation.grid import GridEvaluation
         from m2td3.evaluation.runs import evaluate_run
 
-        check = checkpoints if checkpoints in ("last", "all") else None
-        if check is None and not isinstance(checkpoints, int | list):
+        named = isinstance(checkpoints, str) and checkpoints in ("last", "all")
+        if not named and not isinstance(checkpoints, int | list):
             raise M2TD3Error(f"checkpoints takes last, all, a step or a list, got {checkpoints!r}")
+        _check_settings(points, episodes, seed, workers, search_budget)
         summary = evaluate_run(
             self.path,
             checkpoints,
