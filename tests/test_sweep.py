@@ -103,3 +103,22 @@ def test_ray_backend_end_to_end_on_a_local_instance(tmp_path):
         ray.shutdown()
     with pytest.raises(M2TD3Error, match="unknown backend 'slurm'; choose local or ray"):
         run_sweep(jobs, tmp_path, backend="slurm")
+
+
+def test_a_job_is_done_only_with_its_own_configuration_and_evaluation_settings(tmp_path):
+    from m2td3.evaluation.runs import evaluate_run
+
+    def job(scale, episodes):
+        args = (["dr"], ["InvertedPendulum-1"], [0])
+        return expand(*args, scale=scale, episodes=episodes, overrides={"hidden": "8,8"})[0]
+
+    short = job(0.0005, 1)
+    assert short.steps == 1000
+    train(short.config(), tmp_path / short.name)
+    evaluate_run(tmp_path / short.name, "all", 10, 1, workers=1)
+    assert short.done(tmp_path)
+    longer = job(0.001, 3)  # 2,000 steps asked: the 1,000-step result is not this job's
+    assert longer.steps == 2000 and not longer.done(tmp_path)
+    with pytest.raises(M2TD3Error, match=r"differs from the job in steps 1000 \(asked 2000\)"):
+        run_sweep([longer], tmp_path)
+    assert not job(0.0005, 3).done(tmp_path)  # same run, other evaluation settings: re-evaluated

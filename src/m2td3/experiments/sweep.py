@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder import RunFolder, run_name, write_json
+from m2td3.run_folder import RunFolder, read_json, run_name, write_json
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
 
@@ -64,10 +64,63 @@ class Job:
     def name(self) -> str:
         return run_name(self.scenario, self.algorithm, self.seed)
 
+    def config(self):
+        """The run configuration this job asks for (what its ``train`` command creates)."""
+        from m2td3.algorithms.base import Hyperparameters
+        from m2td3.run_folder import TrainConfig
+
+        overrides = dict(Hyperparameters.parse(f"{k}={v}") for k, v in self.overrides)
+        return TrainConfig.create(
+            self.scenario, self.algorithm, seed=self.seed, steps=self.steps, overrides=overrides
+        )
+
+    def difference(self, root: Path) -> str | None:
+        """How the run already in this job's folder differs from the job (None: it is this
+        job's run, or there is none yet)."""
+        from m2td3.run_folder import read_config
+
+        run = RunFolder(root / self.name)
+        if not run.is_run():
+            return None
+        try:
+            found = read_config(run)
+        except M2TD3Error as error:
+            return str(error)
+        asked = self.config()
+        names = asked.differences(found)
+        if not names:
+            return None
+        mine, theirs = asked.to_json(), found.to_json()
+
+        def value(data: dict, name: str):
+            return data["hyperparameters"][name.split(".", 1)[1]] if "." in name else data[name]
+
+        return ", ".join(f"{n} {value(theirs, n)!r} (asked {value(mine, n)!r})" for n in names)
+
     def done(self, root: Path) -> bool:
+        """Done only when the folder holds this very job's run (full configuration) and its
+        evaluation of the run's last checkpoint used this job's settings."""
         run = RunFolder(root / self.name)
         summary = run.adversarial_summary if self.adversary_steps else run.evaluation_summary
-        return summary.exists()
+        if not summary.exists() or not run.finished() or self.difference(root) is not None:
+            return False
+        try:
+            data = read_json(summary, "evaluation summary")
+        except M2TD3Error:
+            return False
+        if not isinstance(data, dict):
+            return False
+        if self.adversary_steps:
+            return (
+                data.get("checkpoint") == self.steps
+                and data.get("attack_steps") == self.adversary_steps
+                and data.get("episodes") == self.episodes
+            )
+        wanted = {"step": self.steps, "points_per_dim": 10, "episodes": self.episodes, "seed": 0}
+        return any(
+            isinstance(c, dict) and all(c.get(k) == v for k, v in wanted.items())
+            for c in data.get("checkpoints") or []
+        )
 
     def commands(self, root: Path) -> list[list[str]]:
         run = RunFolder(root / self.name)
@@ -198,6 +251,20 @@ def validate_jobs(jobs: list[Job]) -> None:
         except M2TD3Error as error:
             raise M2TD3Error(f"job {job.name}: {error}") from None
         checked.add(key)
+
+
+def check_job_folders(jobs: list[Job], root: Path) -> None:
+    """One line, before any job starts, when a job's folder holds a run of another
+    configuration (say a 1,000-step run where 2,000 steps are asked): it is never taken for
+    this job's result, nor resumed into it."""
+    conflicts = [(job, d) for job in jobs if (d := job.difference(root)) is not None]
+    if conflicts:
+        job, difference = conflicts[0]
+        more = f" (and {len(conflicts) - 1} more jobs)" if len(conflicts) > 1 else ""
+        raise M2TD3Error(
+            f"{root / job.name} holds a run that differs from the job in {difference}{more}; "
+            "give another --root for these settings, or remove that folder"
+        )
 
 
 #: Children of this sweep still running: killed with their process group when the sweep ends.
@@ -441,6 +508,7 @@ def run_sweep(
         raise M2TD3Error(f"--seeds-per-process must be >= 1, got {seeds_per_process}")
     validate_jobs(jobs)
     root = Path(root)
+    check_job_folders(jobs, root)
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as error:
