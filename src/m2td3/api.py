@@ -425,7 +425,8 @@ def train(
     empty folder; default ``runs/<scenario>__<algorithm>__s<seed>__<time>``). A checkpoint is
     saved every ``checkpoint_interval`` steps (default: the scenario's). ``callbacks`` are
     called at every checkpoint and log point with a read-only :class:`Snapshot`; one that
-    returns ``"stop"`` ends the run early, resumable with :meth:`Run.resume`.
+    returns ``"stop"`` ends the run at the next episode end (a full state is saved there), left
+    unfinished and resumable with :meth:`Run.resume`.
     """
     config = TrainConfig.create(
         scenario,
