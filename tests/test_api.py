@@ -240,6 +240,19 @@ def test_the_package_is_typed_and_the_api_is_at_the_top_level():
         package.no_such_name  # noqa: B018
 
 
+def test_import_m2td3_stays_light():
+    """The API is imported on first use: ``import m2td3`` (to register the Gymnasium ids) does
+    not load JAX."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, m2td3; print('jax' in sys.modules); m2td3.train; print('jax' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]
+
+
 # -- callbacks ------------------------------------------------------------------------------------
 def _info(**kw: Any) -> dict[str, Any]:
     return {
