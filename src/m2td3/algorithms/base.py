@@ -18,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios.spec import EnvSpec  # made on the env side; a plain record of shapes
 
 #: Fields added after run folders already existed, with the value that reproduces how those runs
 #: were trained; an older config.json without them still loads, resumes and evaluates.
@@ -219,26 +220,6 @@ class Hyperparameters:
                 + ", ".join(self.field_names())
             )
         return dataclasses.replace(self, **changes)
-
-
-@dataclass(frozen=True)
-class EnvSpec:
-    """What a learner needs to know of an environment: shapes, action bound, Ω."""
-
-    obs_dim: int
-    action_dim: int
-    max_action: float
-    omega_low: np.ndarray
-    omega_high: np.ndarray
-    omega_reference: np.ndarray
-
-    @property
-    def omega_dim(self) -> int:
-        return int(np.size(self.omega_low))
-
-    @property
-    def omega_length(self) -> np.ndarray:
-        return np.asarray(self.omega_high) - np.asarray(self.omega_low)
 
 
 def transition_layout(spec: EnvSpec) -> dict[str, slice]:

@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from m2td3.algorithms.rarl import action_to_omega
@@ -25,7 +24,6 @@ from m2td3.run_folder import (
     Policy,
     RunFolder,
     TrainConfig,
-    env_spec,
     exclusive,
     load_adversary,
     load_policy,
@@ -34,33 +32,33 @@ from m2td3.run_folder import (
 )
 from m2td3.run_folder.files import read_json
 from m2td3.scenarios import ForceScenario, get_scenario
+from m2td3.scenarios.spec import env_spec, scenario_spec
+from m2td3.scenarios.vector import OmegaVectorEnv
 from m2td3.training.loop import train  # the attacks are training runs of their own
 
 
 def returns_under_adversary(
     protagonist: Policy, adversary: Policy | None, scenario: str, episodes: int = 10, seed: int = 0
 ) -> np.ndarray:
-    """Deterministic episodes in lockstep; ``adversary(obs) -> a ∈ [-1, 1]^k`` picks each
-    step's force (None: no force). Returns the undiscounted return of each episode."""
-    gym_id = get_scenario(scenario).gym_id
-    envs = [gym.make(gym_id) for _ in range(episodes)]
-    obs = np.stack(
-        [env.reset(seed=rollout_seed(seed, 3_000_000, e))[0] for e, env in enumerate(envs)]
-    )
-    spec = env_spec(envs[0])
-    totals, active = np.zeros(episodes), np.ones(episodes, bool)
-    while active.any():
-        actions = np.asarray(protagonist(obs))
-        forces = None if adversary is None else action_to_omega(spec, np.asarray(adversary(obs)))
-        for i in np.flatnonzero(active):
-            if forces is not None:
-                envs[i].unwrapped.set_force(forces[i])
-            obs[i], reward, terminated, truncated, _ = envs[i].step(actions[i])
-            totals[i] += reward
-            active[i] = not (terminated or truncated)
-    for env in envs:
-        env.close()
-    return totals
+    """Deterministic episodes in lockstep on one vector env; ``adversary(obs) -> a ∈ [-1, 1]^k``
+    picks each step's force (None: no force). Returns the undiscounted return of each episode."""
+    envs = OmegaVectorEnv(episodes, get_scenario(scenario))
+    try:
+        seeds = [rollout_seed(seed, 3_000_000, e) for e in range(episodes)]
+        obs, _ = envs.reset(seed=seeds)
+        spec = env_spec(envs)
+        totals, active = np.zeros(episodes), np.ones(episodes, bool)
+        while active.any():
+            actions = np.asarray(protagonist(obs))
+            if adversary is not None:
+                forces = action_to_omega(spec, np.asarray(adversary(obs)))
+                envs.set_omega(forces, active)
+            obs, rewards, terminated, truncated, _ = envs.step(actions)
+            totals += np.where(active, rewards, 0.0)
+            active &= ~(terminated | truncated)
+        return totals
+    finally:
+        envs.close()
 
 
 def estimate_adversarial_worst_case(
@@ -116,7 +114,7 @@ def _estimate(
 ) -> dict[str, Any]:
     protagonist = load_policy(run, step)
     hidden = tuple(config.hyperparameters.hidden)
-    obs_dim = gym.make(scenario.gym_id).observation_space.shape[0]
+    obs_dim = scenario_spec(scenario).obs_dim
     reference = float(
         returns_under_adversary(protagonist, None, scenario.name, episodes, seed).mean()
     )

@@ -11,6 +11,7 @@ import numpy as np
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import Policy
 from m2td3.scenarios import get_scenario
+from m2td3.scenarios.vector import OmegaVectorEnv
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
@@ -32,18 +33,17 @@ def render_video(
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise M2TD3Error(f"video file must end in {' or '.join(VIDEO_SUFFIXES)}, got {path.name}")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import gymnasium as gym
     import imageio.v2 as imageio
 
-    env = gym.make(get_scenario(scenario).gym_id, render_mode="rgb_array")
+    env = OmegaVectorEnv(1, get_scenario(scenario), render_mode="rgb_array")
     try:
-        obs, _ = env.reset(seed=seed, options=None if omega is None else {"omega": omega})
-        frames, total, done, t = [env.render()], 0.0, False, 0
+        obs, _ = env.reset(seed=[seed], options=None if omega is None else {"omega": [omega]})
+        frames, total, done, t = [env.render()[0]], 0.0, False, 0
         while not done and t < max_steps:
-            obs, reward, terminated, truncated, _ = env.step(act(obs))
-            total += float(reward)
-            done, t = terminated or truncated, t + 1
-            frames.append(env.render())
+            obs, reward, terminated, truncated, _ = env.step(np.asarray(act(obs)).reshape(1, -1))
+            total += float(reward[0])
+            done, t = bool(terminated[0] or truncated[0]), t + 1
+            frames.append(env.render()[0])
     finally:
         env.close()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -99,20 +99,6 @@ def make_omega_env(scenario: Scenario | ForceScenario, render_mode: str | None =
     return UncertainEnv(scenario, render_mode=render_mode)
 
 
-def env_spec(scenario: str | Scenario | ForceScenario) -> tuple[int, int, float, int]:
-    """(obs_dim, action_dim, max_action, omega_dim) of a scenario's env."""
-    env = make_omega_env(scenario_of(scenario))
-    try:
-        return (
-            int(env.observation_space.shape[0]),
-            int(env.action_space.shape[0]),
-            float(env.action_space.high[0]),
-            int(env.uncertainty_set.dim),
-        )
-    finally:
-        env.close()
-
-
 # -- sub-envs in this process ---------------------------------------------------------------------
 def gymnasium_make(
     scenario: Scenario | ForceScenario, max_episode_steps: int | None, render_mode: str | None

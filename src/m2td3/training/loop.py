@@ -2,8 +2,10 @@
 
 The loop owns the environments, the replay buffers, the host RNGs, checkpoints and logs; the
 algorithm is only its pure functions (``act``, ``update``, ``on_episode_start``,
-``episode_omega``). One seed and K seeds in lockstep run the same loop: the difference (plain or
-``vmap``-ped calls over stacked states) lives behind the small :class:`Learners` interface.
+``episode_omega``). One seed and K seeds in lockstep run the same loop: the K environments are
+one :class:`~m2td3.scenarios.vector.OmegaVectorEnv` (one ``step`` for all seeds, masked resets
+for the seeds whose episode ended), and the learner calls (plain or ``vmap``-ped over stacked
+states) live behind the small :class:`Learners` interface.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,14 +28,14 @@ from m2td3.run_folder import (
     RunLogger,
     TrainConfig,
     default_run_dir,
-    env_spec,
     exclusive,
     load_actor_params,
     load_state,
     save_state,
 )
 from m2td3.run_folder.files import all_finite
-from m2td3.scenarios import get_scenario
+from m2td3.scenarios.spec import scenario_spec
+from m2td3.scenarios.vector import OmegaVectorEnv
 from m2td3.training.buffer import DeviceMirror, ReplayBuffer, device_buffer_wanted
 from m2td3.training.common import (
     TrainResult,
@@ -53,12 +54,9 @@ from m2td3.training.progress import Progress
 FIRST_EPISODE_LENGTH = 1000
 
 
-def build(config: TrainConfig) -> tuple[gym.Env, Algorithm]:
-    env = gym.make(get_scenario(config.scenario).gym_id)
-    algorithm = make_algorithm(
-        config.algorithm, env_spec(env), config.hyperparameters, config.steps
-    )
-    return env, algorithm
+def build(config: TrainConfig) -> Algorithm:
+    spec = scenario_spec(config.scenario)
+    return make_algorithm(config.algorithm, spec, config.hyperparameters, config.steps)
 
 
 @dataclass
@@ -143,19 +141,19 @@ class SeedBatch:
 
 # -- one seed's share of the loop ----------------------------------------------------------------
 class SeedRun:
-    """One seed's environment, replay buffer, host RNG, progress, checkpoints and logs."""
+    """One seed's replay buffer, host RNG, progress, checkpoints and logs, and the state of its
+    sub-env's episode (the sub-env itself is a row of the driver's vector env)."""
 
     def __init__(
         self,
         config: TrainConfig,
         run: RunFolder,
         algorithm: Algorithm,
-        env: gym.Env,
         resume: bool,
         stop_after: int | None,
         progress: bool,
     ):
-        self.config, self.run, self.algorithm, self.env = config, run, algorithm, env
+        self.config, self.run, self.algorithm = config, run, algorithm
         self.hp = hp = config.hyperparameters
         self.buffer = ReplayBuffer(min(hp.buffer_size, config.steps), algorithm.spec)
         state = algorithm.init(jax.random.PRNGKey(config.seed))
@@ -172,7 +170,8 @@ class SeedRun:
         self.logger = RunLogger(run, resume_step=self.loop.step if resume else None)
         self.end = config.steps if stop_after is None else min(stop_after, config.steps)
         self.bar = Progress(config, self.loop.step) if progress else None
-        self.low, self.high = env.action_space.low, env.action_space.high
+        max_action = np.full(algorithm.spec.action_dim, algorithm.spec.max_action, np.float32)
+        self.low, self.high = -max_action, max_action  # the env's box (checked symmetric)
         self.returns: list[float] = []
         self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
         self.started = self.session_start = time.perf_counter()
@@ -187,20 +186,22 @@ class SeedRun:
         """Whether step t learns: always (paper), or only after T_rand (official code, D1)."""
         return self.hp.learn_during_warmup or t > self.hp.start_steps
 
-    def start_episode(self, state: LearnerState) -> LearnerState:
-        """Alg. 2 lines 8-9 and 16-17: ω ~ α_t, s ~ p⁰_ω (and the method's episode-start
-        work, e.g. the official refresh, which D1 skips during the warm-up)."""
+    def start_episode(self, state: LearnerState) -> tuple[LearnerState, np.ndarray | None, int]:
+        """Alg. 2 lines 8-9 and 16-17: ω ~ α_t (and the method's episode-start work, e.g. the
+        official refresh, which D1 skips during the warm-up); returns the state, the episode's ω
+        (None: unchanged) and the reset seed of s ~ p⁰_ω, which the driver resets with."""
         first_step = self.loop.step + 1
         if self.algorithm.on_episode_start is not None and self.learns_at(first_step):
             state = self.algorithm.on_episode_start(state)
         omega = self.algorithm.episode_omega(state, self.rng, first_step)
-        options = None if omega is None else {"omega": omega}
         seed = episode_seed(self.config.seed, self.loop.episode, self.hp.reset_seed)
-        self.obs, _ = self.env.reset(seed=seed, options=options)
-        self.omega = self.env.unwrapped.omega
+        return state, omega, seed
+
+    def begin(self, obs: np.ndarray, omega: np.ndarray) -> None:
+        """The first observation and the ω of the episode the driver has just reset."""
+        self.obs, self.omega = obs, omega
         self.episode_return, self.episode_length = 0.0, 0
         self.in_episode, self.done = True, False
-        return state
 
     def behaviour_action(self, t: int, mean: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 10: (the action sent to the env, the action stored in the buffer)."""
@@ -214,9 +215,16 @@ class SeedRun:
         sent = np.clip(drawn, self.low, self.high)
         return sent, (sent if self.hp.store_clipped_action else drawn)  # official code: D7
 
-    def step(self, t: int, sent: np.ndarray, stored: np.ndarray) -> None:
-        """Interact and store (Alg. 2 lines 12-14)."""
-        next_obs, reward, terminated, truncated, _ = self.env.step(sent.astype(np.float32))
+    def record(
+        self,
+        t: int,
+        stored: np.ndarray,
+        next_obs: np.ndarray,
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
+        """Store the step the driver made (Alg. 2 lines 12-14)."""
         stored_terminal = terminated or (truncated and self.hp.timeout_is_terminal)
         self.buffer.add(self.obs, stored, reward, next_obs, float(stored_terminal), self.omega)
         self.obs = next_obs
@@ -224,11 +232,6 @@ class SeedRun:
         self.episode_length += 1
         self.loop.step = t
         self.done = terminated or truncated
-
-    def set_step_omega(self, omega: np.ndarray) -> None:
-        """RARL: the adversary's ω for this step."""
-        self.omega = omega
-        self.env.unwrapped.set_omega(omega)
 
     def sample_indices(self, t: int) -> np.ndarray | None:
         """The buffer rows of this step's mini-batch, or None when step t does not learn."""
@@ -294,7 +297,6 @@ class SeedRun:
         self.logger.close()
         if self.bar:
             self.bar.close()
-        self.env.close()
 
     def result(self, state: LearnerState) -> TrainResult:
         loop = self.loop
@@ -325,8 +327,36 @@ def protagonist(config: TrainConfig, algorithm: Algorithm) -> jax.Array:
 
 
 # -- the loop -------------------------------------------------------------------------------------
+def _start_episodes(runs: list[SeedRun], learners: Learners, envs: OmegaVectorEnv) -> None:
+    """Reset the sub-envs of the seeds whose episode ended, in one masked reset (two when some
+    keep their ω and others get a new one)."""
+    starting = [k for k, run in enumerate(runs) if not run.in_episode]
+    if not starting:
+        return
+    seeds: list[int | None] = [None] * len(runs)
+    rows = envs.omega
+    given = np.zeros(len(runs), bool)
+    for k in starting:
+        state, omega, seeds[k] = runs[k].start_episode(learners.state(k))
+        learners.set_state(k, state)
+        if omega is not None:
+            rows[k], given[k] = omega, True
+    mask = np.zeros(len(runs), bool)
+    mask[starting] = True
+    obs, info = None, None
+    for part, options in (
+        (mask & given, {"omega": rows}),
+        (mask & ~given, {}),
+    ):
+        if part.any():
+            obs, info = envs.reset(seed=seeds, options={**options, "reset_mask": part})
+    for k in starting:
+        runs[k].begin(obs[k], info["omega"][k])
+
+
 def _drive(runs: list[SeedRun], learners: Learners) -> None:
-    """Alg. 2 over the seeds in lockstep: act, step, update, then each seed's bookkeeping.
+    """Alg. 2 over the seeds in lockstep: act, step (one vector-env step for all seeds),
+    update, then each seed's bookkeeping.
 
     On an accelerator the replay rows are mirrored there (:class:`DeviceMirror`): the
     mini-batches are gathered on the device, from the same indices, so results do not change."""
@@ -334,35 +364,47 @@ def _drive(runs: list[SeedRun], learners: Learners) -> None:
     hp = runs[0].hp
     step_omega = runs[0].algorithm.step_omega
     mirror = DeviceMirror([run.buffer for run in runs]) if device_buffer_wanted() else None
-    while t < end:
-        for k, run in enumerate(runs):
-            if not run.in_episode:
-                learners.set_state(k, run.start_episode(learners.state(k)))
-        t += 1
-        means = learners.act(np.stack([run.obs for run in runs])) if t > hp.start_steps else None
-        for k, run in enumerate(runs):
-            sent, stored = run.behaviour_action(t, None if means is None else means[k])
+    envs = OmegaVectorEnv(len(runs), runs[0].config.scenario)
+    try:
+        while t < end:
+            _start_episodes(runs, learners, envs)
+            t += 1
+            means = (
+                learners.act(np.stack([run.obs for run in runs])) if t > hp.start_steps else None
+            )
+            sent, stored = zip(
+                *(
+                    run.behaviour_action(t, None if means is None else means[k])
+                    for k, run in enumerate(runs)
+                )
+            )
             if step_omega is not None:  # RARL: the adversary picks this step's ω
-                run.set_step_omega(step_omega(learners.state(k), run.obs, run.rng, t))
-            run.step(t, sent, stored)
-        indices = [run.sample_indices(t) for run in runs]
-        learns = indices[0] is not None  # the seeds are in lockstep: all or none
-        if mirror is not None:
-            batch = mirror.store_and_sample(indices if learns else None)
-        elif learns:
-            batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, indices)])
-        if learns:  # Alg. 2 lines 21-27
-            lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
-            learners.update(batch, t, lengths)
-        for k, run in enumerate(runs):
-            if run.checkpoint_due(t):
-                run.save_checkpoint(t, learners.state(k))
-            if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
-                run.log_training(t, metrics)
-            if run.done:
-                run.end_episode(t)
-            if run.state_save_due(t):
-                run.save_state(t, learners.state(k))
+                for k, run in enumerate(runs):
+                    run.omega = step_omega(learners.state(k), run.obs, run.rng, t)
+                envs.set_omega(np.stack([run.omega for run in runs]))
+            obs, rewards, terminated, truncated, _ = envs.step(np.stack(sent).astype(np.float32))
+            for k, run in enumerate(runs):
+                run.record(t, stored[k], obs[k], rewards[k], terminated[k], truncated[k])
+            indices = [run.sample_indices(t) for run in runs]
+            learns = indices[0] is not None  # the seeds are in lockstep: all or none
+            if mirror is not None:
+                batch = mirror.store_and_sample(indices if learns else None)
+            elif learns:
+                batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, indices)])
+            if learns:  # Alg. 2 lines 21-27
+                lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
+                learners.update(batch, t, lengths)
+            for k, run in enumerate(runs):
+                if run.checkpoint_due(t):
+                    run.save_checkpoint(t, learners.state(k))
+                if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
+                    run.log_training(t, metrics)
+                if run.done:
+                    run.end_episode(t)
+                if run.state_save_due(t):
+                    run.save_state(t, learners.state(k))
+    finally:
+        envs.close()
 
 
 def train(
@@ -387,8 +429,7 @@ def train(
         if finished and config.algorithm in ON_POLICY:
             return finished_result(run, None, None)
         if finished:
-            env, algorithm = build(config)
-            env.close()
+            algorithm = build(config)
             saved = load_state(run, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
             return finished_result(run, None if saved is None else saved[0], algorithm)
         if config.algorithm in ON_POLICY:
@@ -397,8 +438,8 @@ def train(
             return train_rarl_trpo(
                 config, run, resume=resume, progress=progress, stop_after=stop_after
             )
-        env, algorithm = build(config)
-        seed_run = SeedRun(config, run, algorithm, env, resume, stop_after, progress)
+        algorithm = build(config)
+        seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
         learners = OneSeed(algorithm, seed_run.initial_state)
         try:
             _drive([seed_run], learners)
@@ -428,8 +469,8 @@ def train_seeds(
         for seed, folder in zip(seeds, folders):
             seed_config = dataclasses.replace(config, seed=int(seed))
             open_run(folder, seed_config, resume=False)
-            env, algorithm = build(seed_config)
-            runs.append(SeedRun(seed_config, folder, algorithm, env, False, None, progress=False))
+            algorithm = build(seed_config)
+            runs.append(SeedRun(seed_config, folder, algorithm, False, None, progress=False))
         learners = SeedBatch(algorithm, [run.initial_state for run in runs])
         try:
             _drive(runs, learners)

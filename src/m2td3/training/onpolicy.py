@@ -20,8 +20,10 @@ import numpy as np
 from m2td3.algorithms.rarl import action_to_omega
 from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder import RunFolder, RunLogger, TrainConfig, env_spec, load_state, save_state
-from m2td3.scenarios import MAX_EPISODE_STEPS, get_scenario
+from m2td3.run_folder import RunFolder, RunLogger, TrainConfig, load_state, save_state
+from m2td3.scenarios import MAX_EPISODE_STEPS
+from m2td3.scenarios.spec import env_spec
+from m2td3.scenarios.vector import OmegaVectorEnv
 from m2td3.training.common import (
     TrainResult,
     episode_seed,
@@ -43,9 +45,7 @@ class OnPolicyLoop:
 def train_rarl_trpo(
     config: TrainConfig, files: RunFolder, *, resume: bool, progress: bool, stop_after: int | None
 ) -> TrainResult:
-    import gymnasium as gym
-
-    env = gym.make(get_scenario(config.scenario).gym_id)
+    env = OmegaVectorEnv(1, config.scenario)  # one sub-env: episodes are collected one by one
     spec = env_spec(env)
     hp = config.hyperparameters
     trpo_config = TRPOConfig()
@@ -83,7 +83,8 @@ def train_rarl_trpo(
             }
             collected = 0
             while collected < hp.trpo_batch_steps and loop.step < end:
-                obs, _ = env.reset(seed=episode_seed(config.seed, loop.episode, hp.reset_seed))
+                first, _ = env.reset(seed=[episode_seed(config.seed, loop.episode, hp.reset_seed)])
+                obs = first[0]
                 episode_return, done = 0.0, False
                 while not done and loop.step < end:
                     mean_p, mean_a = means(
@@ -93,11 +94,11 @@ def train_rarl_trpo(
                     )
                     a_p = np.asarray(mean_p)[0] + p_std * rng.normal(size=p_std.shape)
                     a_adv = np.asarray(mean_a)[0] + a_std * rng.normal(size=a_std.shape)
-                    env.unwrapped.set_omega(action_to_omega(spec, a_adv))
-                    next_obs, reward, terminated, truncated, _ = env.step(
-                        np.clip(a_p, -max_action, max_action).astype(np.float32)
-                    )
-                    done = terminated or truncated
+                    env.set_omega(action_to_omega(spec, a_adv)[None])
+                    sent = np.clip(a_p, -max_action, max_action).astype(np.float32)
+                    batch = env.step(sent[None])
+                    next_obs, reward, terminated, truncated = (column[0] for column in batch[:4])
+                    done = bool(terminated or truncated)
                     for name, value in (
                         ("obs", obs),
                         ("a_p", a_p),
