@@ -357,3 +357,39 @@ def test_a_folder_without_its_manifest_is_refused_until_rebuilt(
     run.policy(200).write_bytes(bytes(data))
     code, _, err = run_cli(["verify", str(run_dir)], capsys, monkeypatch)
     assert code == 2 and "policy_000000200.msgpack is corrupt" in err and err.count("\n") == 1
+
+
+# -- train: flags a resume does not use; a diverged run says so -------------------------------
+def test_a_resume_refuses_flags_it_does_not_use(finished_run, tmp_path, capsys, monkeypatch):
+    run_dir = _copy(finished_run, tmp_path / "run")
+    args = ["train", "--resume", str(run_dir), "--run-dir", str(tmp_path / "elsewhere")]
+    code, _, err = run_cli([*args, "--no-progress"], capsys, monkeypatch)
+    assert code == 2 and "--run-dir is not used" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_a_diverged_run_says_so_with_its_step_and_the_last_finite_checkpoint(
+    tmp_path, capsys, monkeypatch
+):
+    run_dir = tmp_path / "run"
+    args = ["train", "--scenario", "InvertedPendulum-1", "--steps", "600",
+            "--checkpoint-interval", "200", "--set", "start_steps=100", "--set", "hidden=16,16",
+            "--set", "batch_size=32", "--set", "buffer_size=2000", "--set", "lr_actor=1e300",
+            "--run-dir", str(run_dir), "--no-progress"]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == 2 and len(lines) == 1, err
+    # ω turns NaN before the first checkpoint is due (it was "omega must be finite, got [nan]")
+    assert "the run diverged after step" in lines[0] and "omega must be finite" in lines[0]
+    assert "stopped (no checkpoint was written)" in lines[0]
+
+
+def test_the_divergence_message_names_the_last_finite_checkpoint(finished_run, tmp_path):
+    from m2td3.cli import diverged
+
+    run = RunFolder(_copy(finished_run, tmp_path / "run"))
+    message = str(diverged(M2TD3Error("omega must be finite, got [nan]"), run))
+    assert message.startswith("the run diverged after step 400 (the last one logged)")
+    assert f"the last finite checkpoint is {run.policy(400)}" in message
+    other = M2TD3Error("critic_loss is nan at step 7; stopped (no checkpoint was written)")
+    assert diverged(other, run) is other  # already says where it stopped

@@ -95,6 +95,12 @@ def train(
     }
     overrides = dict(Hyperparameters.parse(item) for item in set_ or [])
     if resume is not None:
+        unused = [name for name, value in (("--run-dir", run_dir), ("--seeds", seeds)) if value]
+        if unused:
+            raise M2TD3Error(
+                f"--resume continues the run in its own folder {resume}; {', '.join(unused)} "
+                "is not used with it (leave it out, or start a new run without --resume)"
+            )
         saved = read_config(RunFolder(resume))
         changed = {k: v for k, v in given.items() if v is not None and getattr(saved, k) != v}
         changed |= {
@@ -136,10 +142,37 @@ def train(
                 f"steps, {result.episodes} episodes -> {result.run_dir}"
             )
         return
-    result = run_training(config, folder, resume=resume is not None, progress=progress)
+    from m2td3.run_folder import default_run_dir
+
+    folder = folder or default_run_dir(config.scenario, config.algorithm, config.seed)
+    try:
+        result = run_training(config, folder, resume=resume is not None, progress=progress)
+    except M2TD3Error as error:
+        raise diverged(error, RunFolder(folder)) from None
     console.print(
         f"{config.algorithm} on {config.scenario}: {result.steps:,} steps, "
         f"{result.episodes} episodes, {result.steps_per_second:.0f} env-steps/s -> {result.run_dir}"
+    )
+
+
+def diverged(error: M2TD3Error, run) -> M2TD3Error:
+    """A non-finite value met while training (an ω, an action, an observation) is the run
+    diverging: say so, after which step, and name the last finite checkpoint. Errors that
+    already say where the run stopped, and every other error, are returned unchanged."""
+    from m2td3.run_folder import read_metrics
+    from m2td3.training.common import last_finite_checkpoint
+
+    message = str(error)
+    if "finite" not in message or "stopped" in message or not run.is_run():
+        return error
+    try:
+        steps = [r["step"] for r in read_metrics(run) if isinstance(r.get("step"), int)]
+    except M2TD3Error:
+        steps = []
+    after = f"after step {max(steps):,} (the last one logged)" if steps else "before step 1"
+    return M2TD3Error(
+        f"the run diverged {after}: {message}; stopped ({last_finite_checkpoint(run)}); "
+        "a learning rate or another --set value may be too large"
     )
 
 
