@@ -393,3 +393,83 @@ def test_the_divergence_message_names_the_last_finite_checkpoint(finished_run, t
     assert f"the last finite checkpoint is {run.policy(400)}" in message
     other = M2TD3Error("critic_loss is nan at step 7; stopped (no checkpoint was written)")
     assert diverged(other, run) is other  # already says where it stopped
+
+
+# -- one line for what cannot be held, read, written or run -----------------------------------
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--scenario", "InvertedPendulum-1", "--seed", "99999999999999999999"],
+         "seed must lie in [0, 4294967295]"),
+        (["train", "--scenario", "InvertedPendulum-1", "--set", f"n_candidates={10**20}"],
+         f"hyperparameter n_candidates={10**20} is too large"),
+        (["train", "--scenario", "InvertedPendulum-1", "--steps", "2000000000",
+          "--set", "buffer_size=2000000000"], "GiB of memory (replay buffer"),
+        (["train", "--scenario", "InvertedPendulum-1", "--set", "hidden=100000,100000"],
+         "GiB of memory (replay buffer"),
+        (["evaluate", "--policy", "x.py:act", "--scenario", "Hopper-3", "--points", "1000000"],
+         "EiB of memory"),
+        (["evaluate", "--policy", "x.py:act", "--scenario", "Hopper-2", "--points", "3000"],
+         "give --yes to start it"),
+        (["evaluate", "--policy", "x.py:act", "--scenario", "Hopper-2", "--seed", "99999999999"],
+         "--seed must be <= 4,294,967,295"),
+        (["train", "--scenario", "InvertedPendulum-1", "--seeds", "0-99999999999999999999"],
+         "seeds must be <= 4294967295"),
+    ],
+)  # fmt: skip
+def test_numbers_beyond_what_the_machine_holds_are_one_line_and_make_no_folder(
+    args, message, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
+    code, _, err = run_cli([*args, "--no-progress"], capsys, monkeypatch)
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not Path("runs").exists()
+
+
+def test_the_cost_of_a_huge_evaluation_is_printed_and_it_needs_yes(capsys, monkeypatch):
+    from m2td3.cli import _check_cost
+
+    monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
+    with pytest.raises(M2TD3Error, match=r"up to 270,000,030 episodes .*days .*give --yes"):
+        _check_cost([], "Hopper-2", "last", 3000, 30, yes=False)
+    _check_cost([], "Hopper-2", "last", 3000, 30, yes=True)
+    assert "note: this evaluation runs up to 270,000,030 episodes" in capsys.readouterr().err
+    _check_cost([], "Hopper-2", "last", 10, 30, yes=False)  # the protocol's size: no word
+    assert capsys.readouterr().err == ""
+
+
+def test_more_workers_than_cores_are_capped_unless_forced(capsys, monkeypatch):
+    from m2td3.cli import cap_workers
+
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    assert cap_workers(40, oversubscribe=False) == 2
+    assert "--workers 40 is more than the 2 cores available: using 2" in capsys.readouterr().err
+    assert cap_workers(40, oversubscribe=True) == 40 and cap_workers(None, False) is None
+
+
+def test_os_errors_say_whether_reading_writing_or_running_failed(tmp_path, capsys, monkeypatch):
+    import errno
+    import subprocess
+
+    import m2td3.cli as cli
+
+    def read_missing():
+        Path("/nonexistent/model.zip").read_bytes()
+
+    def run_missing():
+        subprocess.run(["/nonexistent/ffmpeg"], check=False)
+
+    def disk_full():
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "x"))
+
+    for action, expected in (
+        (read_missing, "error: cannot read /nonexistent/model.zip: No such file or directory"),
+        (run_missing, "error: cannot run /nonexistent/ffmpeg: No such file or directory"),
+        (disk_full, f"error: cannot write {tmp_path / 'x'}: No space left on device"),
+    ):
+        monkeypatch.setattr(cli, "app", action)
+        with pytest.raises(SystemExit):
+            cli.main()
+        err = capsys.readouterr().err
+        assert err.startswith(expected) and err.count("\n") == 1, err

@@ -120,6 +120,11 @@ def train(
             **{k: v for k, v in given.items() if v is not None}, overrides=overrides
         )
         folder = run_dir
+        from m2td3.experiments.sweep import parse_seeds
+        from m2td3.run_folder import scenario_spec
+
+        count = len(parse_seeds(seeds)) if seeds is not None else 1
+        config.check_memory(scenario_spec(config.scenario), count)  # before any folder exists
     if seeds is not None:
         if seed is not None:
             raise M2TD3Error("give --seed or --seeds, not both")
@@ -222,6 +227,12 @@ def evaluate(
     scenario: Annotated[str | None, typer.Option(help="With --policy: the scenario.")] = None,
     out: Annotated[Path | None, typer.Option(help="With --policy: the results folder.")] = None,
     label: Annotated[str | None, typer.Option(help="With --policy: its name in reports.")] = None,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="Start an evaluation estimated to take over a day.")
+    ] = False,
+    oversubscribe: Annotated[
+        bool, typer.Option(help="Start more --workers than there are cores.")
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option(help="With --policy: replace another policy's results in --out.")
     ] = False,
@@ -240,6 +251,11 @@ def evaluate(
     from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
 
     check_evaluation_settings(points, episodes, seed, workers, search_budget)
+    workers = cap_workers(workers, oversubscribe)
+    if not adversary:
+        _check_cost(
+            run_dirs or [], scenario if policy else None, checkpoints, points, episodes, yes
+        )
     if policy is not None:
         from m2td3.evaluation.external import evaluate_external
 
@@ -289,6 +305,72 @@ def evaluate(
             run_dir, chosen, points, episodes, seed, workers, search, search_budget, progress
         )
         _print_evaluation(summary, search)
+
+
+def available_cores() -> int:
+    import os
+
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def cap_workers(workers: int | None, oversubscribe: bool) -> int | None:
+    """More worker processes than cores only slow each other down: cap them, and say so."""
+    cores = available_cores()
+    if workers is not None and workers > cores and not oversubscribe:
+        print(
+            f"note: --workers {workers} is more than the {cores} cores available: using {cores} "
+            f"(give --oversubscribe to start {workers})",
+            file=sys.stderr,
+        )
+        return cores
+    return workers
+
+
+def _check_cost(
+    run_dirs: list[Path], scenario: str | None, checkpoints: str, points: int, episodes: int,
+    yes: bool,
+) -> None:  # fmt: skip
+    """The evaluation's size before any work: too large for memory is refused; one estimated
+    to take over a day needs --yes; one over an hour prints its cost."""
+    from m2td3.evaluation.grid import (
+        CONFIRM_SECONDS,
+        NOTICE_SECONDS,
+        check_grid_size,
+        cost_line,
+        grid_cost,
+    )
+    from m2td3.run_folder import RunFolder, read_config
+
+    plans = []  # (scenario, checkpoints)
+    if scenario is not None:
+        plans.append((scenario, 1))
+    chosen = parse_checkpoints(checkpoints)
+    for run_dir in run_dirs:
+        run = RunFolder(run_dir)
+        if not run.is_run():
+            continue  # the evaluation itself says what is wrong
+        count = (
+            len(run.policy_steps()) if chosen == "all" else 1 if chosen == "last" else len(chosen)
+        )
+        plans.append((read_config(run).scenario, max(count, 1)))
+    if not plans:
+        return
+    total = {"episodes": 0, "env_steps": 0, "seconds": 0.0}
+    for name, count in plans:
+        check_grid_size(name, points, episodes)
+        cost = grid_cost(name, points, episodes, count)
+        for key in total:
+            total[key] += cost[key]
+    total["rate"] = cost["rate"]
+    if total["seconds"] > CONFIRM_SECONDS and not yes:
+        raise M2TD3Error(
+            f"this evaluation runs {cost_line(total)}; give --yes to start it, or lower --points "
+            "or --episodes"
+        )
+    if total["seconds"] > NOTICE_SECONDS:
+        print(f"note: this evaluation runs {cost_line(total)}", file=sys.stderr)
 
 
 def _print_evaluation(summary: dict, search: bool) -> None:
@@ -547,6 +629,9 @@ def demo(
         checkpoint_interval=max(steps // 4, 1),
         overrides={"start_steps": min(2_000, steps)},
     )
+    from m2td3.run_folder import scenario_spec
+
+    config.check_memory(scenario_spec(scenario))
     clear_demo_folder(run_dir)
     result = run_training(config, run_dir, progress=True)
     write_json(
@@ -636,9 +721,34 @@ def main() -> None:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
     except OSError as error:  # permissions, a full disk: say which file, never a traceback
-        where = f" {error.filename}" if error.filename else ""
-        print(f"error: cannot write{where}: {error.strerror or error}", file=sys.stderr)
+        print(f"error: {describe_os_error(error)}", file=sys.stderr)
         sys.exit(2)
+
+
+def describe_os_error(error: OSError) -> str:
+    """``cannot read`` / ``cannot write`` / ``cannot run`` FILE: what actually failed, from
+    where the error was raised and its errno."""
+    import errno
+    import os
+    import traceback
+
+    name = error.filename
+    where = f" {name}" if name else ""
+    reason = error.strerror or str(error)
+    frames = traceback.extract_tb(error.__traceback__) if error.__traceback__ else []
+    if any(Path(f.filename).name == "subprocess.py" for f in frames):
+        hint = " (is it installed?)" if error.errno == errno.ENOENT else ""
+        return f"cannot run{where}: {reason}{hint}"
+    if error.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG):
+        return f"cannot write{where}: {reason}"
+    if error.errno in (errno.ENOENT, errno.EISDIR, errno.ENOTDIR):
+        return f"cannot read{where}: {reason}"
+    if error.errno in (errno.EACCES, errno.EPERM) and name:
+        path = Path(os.fsdecode(name))
+        if path.exists() and not os.access(path, os.R_OK):
+            return f"cannot read{where}: {reason}"
+        return f"cannot write{where}: {reason}"
+    return f"cannot access{where}: {reason}"
 
 
 if __name__ == "__main__":

@@ -20,6 +20,67 @@ from m2td3.scenarios import Scenario, get_scenario
 
 #: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
 REFERENCE_POINT = 1_000_000
+#: Bytes held per episode while a grid is evaluated (a reference to its ω, its seed, its return
+#: and length), for the memory estimate made before any work.
+BYTES_PER_EPISODE = 64
+#: An evaluation estimated to run longer than this needs ``--yes``; one longer than
+#: ``NOTICE_SECONDS`` prints its cost first.
+CONFIRM_SECONDS = 24 * 3600
+NOTICE_SECONDS = 3600
+
+
+def _size(count: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if count < 1024 or unit == "EiB":
+            return f"{count:,.2f} {unit}" if unit != "B" else f"{count:,.0f} B"
+        count /= 1024
+    raise AssertionError
+
+
+def grid_cost(scenario: str | Scenario, points_per_dim: int, episodes: int,
+              checkpoints: int = 1) -> dict[str, Any]:  # fmt: skip
+    """What evaluating ``checkpoints`` policies on the grid costs at most: episodes, env-steps
+    (every episode at its time limit), seconds at the measured rate, and the memory of one."""
+    from m2td3.experiments.sweep import MEASURED_EVAL_RATE
+    from m2td3.scenarios.catalog import MAX_EPISODE_STEPS
+
+    info = get_scenario(scenario)
+    points = int(points_per_dim) ** info.dim
+    per_checkpoint = (points + 1) * int(episodes)
+    env_steps = per_checkpoint * checkpoints * MAX_EPISODE_STEPS
+    return {
+        "points": points,
+        "episodes": per_checkpoint * checkpoints,
+        "env_steps": env_steps,
+        "seconds": env_steps / MEASURED_EVAL_RATE,
+        "rate": MEASURED_EVAL_RATE,
+        "memory": per_checkpoint * BYTES_PER_EPISODE + points * info.dim * 8,
+    }
+
+
+def check_grid_size(scenario: str | Scenario, points_per_dim: int, episodes: int) -> None:
+    """One line, before anything is allocated, when one grid cannot fit in memory."""
+    from m2td3.run_folder.config import machine_memory
+
+    info = get_scenario(scenario)
+    cost = grid_cost(info, points_per_dim, episodes)
+    have = machine_memory()
+    if have and cost["memory"] > have:
+        raise M2TD3Error(
+            f"--points {points_per_dim} on the {info.dim}-D scenario {info.name} is "
+            f"{cost['points']:.3g} grid points × {episodes} episodes: about "
+            f"{_size(cost['memory'])} of memory, and this machine has {_size(have)}; lower "
+            "--points or --episodes"
+        )
+
+
+def cost_line(cost: dict[str, Any]) -> str:
+    days = cost["seconds"] / 86400
+    when = f"{days:,.1f} days" if days >= 1 else f"{cost['seconds'] / 3600:,.1f} h"
+    return (
+        f"up to {cost['episodes']:,} episodes ({cost['env_steps']:,} env-steps), about {when} at "
+        f"the {cost['rate']:,.0f} env-steps/s measured on a 2-core CPU"
+    )
 
 
 @dataclass
@@ -210,6 +271,7 @@ def evaluate_policy(
     info = get_scenario(scenario)
     if int(episodes) != episodes or episodes < 1:
         raise M2TD3Error(f"episodes must be an integer >= 1, got {episodes}")
+    check_grid_size(info, points_per_dim, episodes)
     wave_size = check_wave_size(wave_size)  # before a progress bar starts
     grid = info.uncertainty_set.grid(points_per_dim)
     omegas: list[np.ndarray | None] = []

@@ -21,6 +21,7 @@ from m2td3.errors import M2TD3Error
 from m2td3.evaluation.grid import GridEvaluation, evaluate_policy
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
+from m2td3.run_folder.config import MAX_INT, MAX_SEED
 from m2td3.run_folder.files import read_json, write_json
 from m2td3.run_folder.layout import Checkpoints
 
@@ -72,6 +73,9 @@ def check_evaluation_settings(
     ):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise M2TD3Error(f"{name} must be an integer >= {low}, got {value!r}")
+        high = MAX_SEED if name == "--seed" else MAX_INT
+        if value > high:
+            raise M2TD3Error(f"{name} must be <= {high:,}, got {value:,}")
     if workers is not None and (isinstance(workers, bool) or workers < 1):
         raise M2TD3Error(f"--workers must be >= 1 (or left out: one per core), got {workers}")
 

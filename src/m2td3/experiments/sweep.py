@@ -30,6 +30,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, read_json, run_name, write_json
+from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
 
@@ -597,6 +598,10 @@ def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | Non
     )
 
 
+#: Seeds one command may name (a range of billions would only exhaust the memory).
+MAX_SEEDS = 10_000
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats."""
     seeds: list[int] = []
@@ -610,6 +615,11 @@ def parse_seeds(text: str) -> list[int]:
         low, high = int(match.group(1)), int(match.group(2) or match.group(1))
         if high < low:
             raise M2TD3Error(usage)
+        if high > MAX_SEED or high - low >= MAX_SEEDS:
+            raise M2TD3Error(
+                f"--seeds {text!r}: seeds must be <= {MAX_SEED} (what NumPy and JAX seeding "
+                f"take), at most {MAX_SEEDS:,} of them"
+            )
         seeds += range(low, high + 1)
     if len(set(seeds)) != len(seeds):
         raise M2TD3Error(f"--seeds {text!r} names a seed twice")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -12,6 +13,11 @@ from m2td3.errors import M2TD3Error
 from m2td3.scenarios import ForceScenario, get_scenario
 
 CONFIG_VERSION = 1
+#: The largest seed NumPy and JAX seeding both take (a uint32), and the largest integer
+#: setting a compiled update can hold (an int32).
+MAX_SEED = 2**32 - 1
+MAX_INT = 2**31 - 1
+GIB = 2**30
 
 
 @dataclass(frozen=True)
@@ -79,8 +85,22 @@ class TrainConfig:
         for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
             if getattr(self, name) < 1:
                 raise M2TD3Error(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.seed < 0:
-            raise M2TD3Error(f"seed must be >= 0, got {self.seed}")
+        for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
+            if getattr(self, name) > MAX_INT:
+                raise M2TD3Error(f"{name} must be <= {MAX_INT:,}, got {getattr(self, name):,}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise M2TD3Error(
+                f"seed must lie in [0, {MAX_SEED}] (what NumPy and JAX seeding take), got "
+                f"{self.seed}"
+            )
+        for f in dataclasses.fields(self.hyperparameters):
+            value = getattr(self.hyperparameters, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, int) and not isinstance(v, bool) and v > MAX_INT for v in values):
+                raise M2TD3Error(
+                    f"hyperparameter {f.name}={value} is too large: at most {MAX_INT:,} "
+                    "(an int32 of the compiled update)"
+                )
         get_scenario(self.scenario)
         if self.algorithm not in ALGORITHMS and self.algorithm not in ON_POLICY:
             names = ", ".join([*ALGORITHMS, *ON_POLICY])
@@ -97,6 +117,51 @@ class TrainConfig:
                     f"start_steps={hp.start_steps} leaves none of the {self.steps} steps to "
                     "learn from (this preset learns only after the warm-up); lower start_steps"
                 )
+
+    def memory_estimate(self, spec: Any, seeds: int = 1) -> dict[str, int]:
+        """Bytes the run will allocate, estimated before anything is: the replay buffer
+        (``min(buffer_size, steps)`` float32 rows) and the networks (parameters, targets, two
+        Adam moments, a gradient and an update's temporaries: 6 copies of every parameter), for
+        ``seeds`` runs trained together."""
+        hp = self.hyperparameters
+        row = 2 * spec.obs_dim + spec.action_dim + spec.omega_dim + 2
+        rows = 0 if self.algorithm in ON_POLICY else min(hp.buffer_size, self.steps)
+
+        def mlp(sizes: list[int]) -> int:
+            return sum(a * b + b for a, b in itertools.pairwise(sizes))
+
+        hidden = list(hp.hidden)
+        actor = mlp([spec.obs_dim, *hidden, spec.action_dim])
+        critic = mlp([spec.obs_dim + spec.action_dim + spec.omega_dim, *hidden, 1])
+        parameters = actor * 2 + critic * max(hp.n_critics, 1)  # RARL: an adversary actor
+        activations = hp.batch_size * sum(hidden) * 3 * 4  # forward and backward, 3 networks
+        return {
+            "buffer": rows * row * 4 * seeds,
+            "buffer_rows": rows,
+            "row_floats": row,
+            "networks": (parameters * 6 * 4 + activations) * seeds,
+        }
+
+    def check_memory(self, spec: Any, seeds: int = 1, available: int | None = None) -> None:
+        """One line, before any folder is made, when the run cannot fit in memory."""
+        need = self.memory_estimate(spec, seeds)
+        total = need["buffer"] + need["networks"]
+        have = machine_memory() if available is None else available
+        if have and total > have:
+            hp = self.hyperparameters
+            parts = []
+            if need["buffer"]:
+                parts.append(
+                    f"replay buffer {need['buffer'] / GIB:,.1f} GiB: {need['buffer_rows']:,} "
+                    f"rows × {need['row_floats']} float32"
+                )
+            hidden = ",".join(map(str, hp.hidden))
+            parts.append(f"networks {need['networks'] / GIB:,.1f} GiB: hidden={hidden}")
+            raise M2TD3Error(
+                f"this run needs about {total / GIB:,.1f} GiB of memory ({'; '.join(parts)}"
+                f"{f', for {seeds} seeds' if seeds > 1 else ''}) and this machine has "
+                f"{have / GIB:,.1f} GiB; lower buffer_size or hidden"
+            )
 
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -186,3 +251,24 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
     return a == b
+
+
+def machine_memory() -> int:
+    """Bytes of memory this process can use: the host's physical memory, or an accelerator's
+    when JAX runs on one (0: unknown)."""
+    import os
+
+    try:
+        host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        host = 0
+    try:
+        import jax
+
+        if jax.default_backend() != "cpu":
+            stats = jax.devices()[0].memory_stats() or {}
+            limit = int(stats.get("bytes_limit", 0))
+            return min(host, limit) if host and limit else limit or host
+    except Exception:  # no accelerator information: the host's memory decides
+        pass
+    return host
