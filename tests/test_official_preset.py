@@ -1,4 +1,5 @@
-"""The `official-code` preset's D1, D2, D7, D8 and D9 (docs/algorithms.md) and ``omega_input``.
+"""The `official-code` preset's D1, D2, D7, D8 and D9 (docs/algorithms.md), the off-by-one
+details it reproduces (ties for the worst candidate, the odds floor) and ``omega_input``.
 
 D1: nothing is learned while t <= T_rand (trainer.py 178-179 trains only when step >= start_steps;
 its step counts from 0, ours from 1). D2: SoftM2TD3's Σ_ω decays from T_rand over max_steps/2.
@@ -25,6 +26,7 @@ from m2td3.algorithms.base import (
     transition_layout,
 )
 from m2td3.algorithms.learner import Parts
+from m2td3.algorithms.m2td3 import CandidateSet
 from m2td3.errors import M2TD3Error
 from m2td3.training.buffer import ReplayBuffer
 from m2td3.training.loop import SeedRun, TrainConfig, train
@@ -288,3 +290,57 @@ def test_a_config_written_before_d8_and_d9_existed_still_loads_with_the_old_beha
     assert (loaded.action_noise_shared, loaded.reset_seed) == (False, "per_episode")
     with pytest.raises(M2TD3Error, match="missing gamma"):
         Hyperparameters.from_json({k: v for k, v in older.items() if k != "gamma"})
+
+
+# -- off-by-one details reproduced in the learner (docs/algorithms.md) --------------------------
+SPEC_1D = EnvSpec(4, 1, 3.0, np.array([1.0]), np.array([31.0]), np.array([5.0]))
+
+
+def _worst_of_equal_candidates(preset: str) -> int:
+    """k' of an actor update where all five candidates are the same ω̂ (equal means)."""
+    hp = preset_hyperparameters(preset, "m2td3").replace(hidden=(8, 8), start_steps=0, batch_size=8)
+    algorithm = make_algorithm("m2td3", SPEC_1D, hp, 1000)
+    state = algorithm.init(jax.random.PRNGKey(0))
+    state = state.replace(candidates=state.candidates.replace(logits=jnp.zeros((5, 1))))
+    layout = transition_layout(SPEC_1D)
+    rows = np.zeros((8, max(cut.stop for cut in layout.values())), np.float32)
+    rows[:, layout["obs"]] = np.random.default_rng(0).normal(size=(8, 4))
+    rows[:, layout["omega"]] = 16.0
+    state, _ = algorithm.update(state, rows, np.int32(2), np.int32(50))  # even t: actor update
+    means = np.asarray(state.candidates.objective)
+    assert np.all(means == means[0])  # a genuine tie
+    return int(state.candidates.worst)
+
+
+def test_official_code_gives_a_tie_for_the_worst_candidate_to_the_last_index():
+    """Their _update_actor keeps k' on `policy_loss >= worst` over k in order (m2td3.py 403)."""
+    assert _worst_of_equal_candidates("official-code") == 4
+    assert _worst_of_equal_candidates("paper") == 0  # argmin
+
+
+def _fresh_logits(monkeypatch, preset: str, fraction: float) -> np.ndarray:
+    """The initial logits of candidates whose U(Ω) draw lands at ``fraction`` of Ω."""
+    hp = preset_hyperparameters(preset, "m2td3").replace(hidden=(8, 8))
+    candidates = CandidateSet(Parts(SPEC_1D, hp, 1000, use_omega=True), soft=False)
+
+    def draw(key, shape, dtype=jnp.float32, minval=0.0, maxval=1.0):
+        return jnp.broadcast_to(minval + fraction * (maxval - minval), shape).astype(dtype)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(jax.random, "uniform", draw)
+        logits, _ = candidates.fresh(jax.random.PRNGKey(0))
+    return np.asarray(logits)
+
+
+def test_official_code_floors_a_candidates_initial_odds_at_1e_5(monkeypatch):
+    """HatOmegaNetwork: log(max(odds, 1e-5)) (utils/network.py 182-187)."""
+    official = _fresh_logits(monkeypatch, "official-code", 0.0)
+    np.testing.assert_allclose(official, np.log(1e-5), rtol=1e-6)
+    paper = _fresh_logits(monkeypatch, "paper", 0.0)
+    np.testing.assert_allclose(paper, np.log(1e-6 / (1 - 1e-6)), rtol=1e-5)
+    # Anywhere else the two are the same bits.
+    for fraction in (0.001, 0.3, 0.999):
+        np.testing.assert_array_equal(
+            _fresh_logits(monkeypatch, "official-code", fraction),
+            _fresh_logits(monkeypatch, "paper", fraction),
+        )

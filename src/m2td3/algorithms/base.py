@@ -22,7 +22,12 @@ from m2td3.scenarios.spec import EnvSpec  # made on the env side; a plain record
 
 #: Fields added after run folders already existed, with the value that reproduces how those runs
 #: were trained; an older config.json without them still loads, resumes and evaluates.
-ADDED_LATER: dict[str, Any] = {"action_noise_shared": False, "reset_seed": "per_episode"}
+ADDED_LATER: dict[str, Any] = {
+    "action_noise_shared": False,
+    "reset_seed": "per_episode",
+    "worst_ties_to_last": False,
+    "candidate_odds_floor": False,
+}
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,13 @@ class Hyperparameters:
     # How each training episode's env reset is seeded: from (run seed, episode index), or with the
     # run seed itself, so every episode starts from the same state (official code, D9).
     reset_seed: Literal["per_episode", "run_seed"] = "per_episode"
+    # True (official code, m2td3.py 403: ``>=`` over k in order): equal candidate means make the
+    # last of them the worst k'; False (paper, argmin): the first.
+    worst_ties_to_last: bool = False
+    # True (official code, utils/network.py 182-187): a candidate drawn from U(Ω) starts at the
+    # logit log(max(odds, 1e-5)), i.e. no lower than log(1e-5); False: the logit of the fraction
+    # clipped to [1e-6, 1 - 1e-6].
+    candidate_odds_floor: bool = False
     # How ω enters the critic: raw ω (paper and official code) or Ω mapped onto [-1, 1]^d.
     omega_input: Literal["raw", "normalized"] = "raw"
     # M3DDPG: the target's min over ω' is one normalised gradient step of this size (× len).

@@ -53,6 +53,8 @@ class CandidateSet:
             maxval=self.parts.omega_high,
         )
         logits = self.parts.to_logits(omega)
+        if self.hp.candidate_odds_floor:  # official code: log(max(odds, 1e-5))
+            logits = jnp.maximum(logits, jnp.log(jnp.float32(1e-5)))
         return logits, jax.vmap(self.tx.init)(logits)
 
     def init(self, key: jax.Array) -> Candidates:
@@ -151,6 +153,8 @@ class CandidateSet:
             self.candidate_means(nets, nets.actor, cand.logits, batch.obs)
         )
         worst = jnp.argmin(means).astype(jnp.int32)  # Alg. 4 line 2
+        if self.hp.worst_ties_to_last:  # official code: the last of equal means
+            worst = (self.n - 1 - jnp.argmin(means[::-1])).astype(jnp.int32)
 
         def worst_mean(actor_params, logits):
             action = parts.policy(actor_params, batch.obs)

@@ -33,6 +33,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "action_noise_shared": True,
             # D9: the trainer builds a fresh env and calls env.seed(seed) before every episode.
             "reset_seed": "run_seed",
+            # Off-by-one details (docs/algorithms.md): _update_actor's `>=` gives ties in the
+            # worst-candidate choice to the last index; HatOmegaNetwork clamps the odds at 1e-5.
+            "worst_ties_to_last": True,
+            "candidate_odds_floor": True,
         },
         # M2TD3: Σ_ω stays at 0.5·len (its decay is never called); Σ̃_ω = 0.2·len/2, constant.
         "m2td3": {"omega_std_decay_fraction": 0.0, "target_omega_std": 0.1},
