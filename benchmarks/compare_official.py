@@ -52,6 +52,18 @@ at another commit is named and recomputed. ``--table-only`` assembles the table 
 result of each seed whatever its commit, and lists the commits. ``--eval-seeds 0,1,2`` re-grades
 every final policy with more evaluation seeds (the first is the table's); the spread of R_worst
 across them is the grading noise.
+
+``--updates N`` is another mode (issue 21, part 1): no training, no evaluation; both agents built
+on the same weights and candidates get the same N mini-batches, and every update is compared to
+float32 drift (what, and the tolerance: ``benchmarks/official_updates.py``; docs/algorithms.md,
+"Update-level equivalence with the authors' code"). With ``--algorithm``, ``--scenario``, the
+first of ``--seeds``, ``--start-steps`` (the first step number), ``--target-noise fed|zero``,
+``--episode-every`` and ``--ours-set name=value`` (a deliberate difference, to see it fail). Writes
+``OUT/updates/*.md`` and ``*.json``, prints the table and, last, one JSON line; exit status 1 when
+a difference exceeds float32 drift::
+
+    python benchmarks/compare_official.py --official-dir /tmp/official-M2TD3 \\
+        --scenario HalfCheetah-1 --updates 40 --algorithm soft-m2td3 --out runs/compare_official
 """
 
 from __future__ import annotations
@@ -562,6 +574,44 @@ def run_agent(
         )
 
 
+def update_equivalence(args: argparse.Namespace) -> dict[str, Any]:
+    """``--updates N``: both agents, the same N mini-batches, max |Δ| per update (see
+    benchmarks/official_updates.py for what is compared and the float32-drift tolerance).
+    Prints the table and, last, one JSON line; exits with status 1 beyond the tolerance."""
+    import official_updates
+
+    from m2td3.algorithms.base import Hyperparameters
+
+    seed = parse_seeds(args.seeds)[0]
+    overrides = dict(Hyperparameters.parse(text) for text in args.ours_set)
+    result = official_updates.check_updates(
+        args.official_dir,
+        args.scenario,
+        args.algorithm,
+        args.updates,
+        seed=seed,
+        start_steps=args.start_steps,
+        steps=args.steps,
+        episode_every=args.episode_every,
+        noise=args.target_noise,
+        ours_overrides=overrides,
+    )
+    text = official_updates.table(result)
+    folder = args.out / "updates"
+    folder.mkdir(parents=True, exist_ok=True)
+    name = f"{args.algorithm}_{args.scenario}_n{args.updates}_s{seed}_{args.target_noise}"
+    if overrides:
+        name += "_" + short_hash(overrides)
+    (folder / f"{name}.md").write_text(text + "\n")
+    (folder / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
+    print(text)
+    summary = {k: v for k, v in result.items() if k not in ("rows", "refreshes", "cases")}
+    print(json.dumps(summary, default=float))
+    if not result["ok"]:
+        raise SystemExit(1)
+    return result
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--official-dir", type=Path, required=True)
@@ -595,10 +645,39 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--official-env-action", choices=("clipped", "unclipped"), default="clipped"
     )
     parser.add_argument("--verbose", action="store_true")
+    parser.add_argument(
+        "--updates",
+        type=int,
+        default=0,
+        help="update-level equivalence instead of the study: N identical mini-batches "
+        "(benchmarks/official_updates.py)",
+    )
+    parser.add_argument(
+        "--target-noise",
+        choices=("fed", "zero"),
+        default="fed",
+        help="--updates: target-policy noise fed identically to both, or zero in both",
+    )
+    parser.add_argument(
+        "--episode-every",
+        type=int,
+        default=10,
+        help="--updates: an episode start (candidate refresh) every this many updates",
+    )
+    parser.add_argument(
+        "--ours-set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="--updates: change one of our hyperparameters after building (to see the check "
+        "fail on a real difference)",
+    )
     args = parser.parse_args(argv)
     args.scenario = get_scenario(args.scenario).name
     if not (args.official_dir / "configs").is_dir():
         raise SystemExit(f"--official-dir {args.official_dir}: no configs/ (a checkout of M2TD3?)")
+    if args.updates:
+        return update_equivalence(args)
     agents = [a for a in args.agents.split(",") if a]
     if not agents or any(a not in AGENTS for a in agents):
         raise SystemExit(f"--agents: a comma list of {', '.join(AGENTS)}, got {args.agents!r}")
