@@ -1,11 +1,13 @@
-"""Env-steps/s of a grid evaluation per wave size, next to the raw MuJoCo stepping rate.
+"""Env-steps/s of a grid evaluation per backend and wave size, next to the raw MuJoCo rate.
 
     python benchmarks/eval_throughput.py [--scenario HalfCheetah-2] [--points 10] [--episodes 30]
-        [--workers N] [--wave-sizes 16,32,64,128,all] [--rounds 1] [--raw-seconds 5]
+        [--workers N] [--backends native,gymnasium] [--wave-sizes 16,32,64,128,all]
+        [--rounds 1] [--raw-seconds 5]
 
 The policy is an actor network with random weights (the same forward pass as a trained one).
-The raw rate steps bare ``mujoco.mj_step`` in one process per worker with the scenario's frame
-skip, so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
+The raw rate steps bare ``mujoco.mj_step`` with the scenario's frame skip in one process per
+worker, round-robin over as many resident models as the evaluation keeps per worker (the wave
+size), so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
 episode at once (the engine before waves). Each round measures, for every wave size in turn, the
 raw rate, the evaluation and the raw rate again, so that on a shared or loaded machine each ratio
 compares rates measured under the same conditions. Besides wall-clock rates it reports CPU time
@@ -31,30 +33,32 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
 
-def _raw_worker(scenario: str, seconds: float, queue) -> None:
+def _raw_worker(scenario: str, seconds: float, resident: int, queue) -> None:
     import mujoco
 
     from m2td3.scenarios.env import UncertainEnv
 
-    env = UncertainEnv(scenario)
-    model, data, skip = env.model, env.data, env.base.unwrapped.frame_skip
+    envs = [UncertainEnv(scenario) for _ in range(resident)]
+    skip = envs[0].base.unwrapped.frame_skip
     steps, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
-        for _ in range(100):
-            data.ctrl[:] = 0.0
-            mujoco.mj_step(model, data, nstep=skip)
-        steps += 100
-        if data.time > 20:
-            mujoco.mj_resetData(model, data)
+        for env in envs:
+            env.data.ctrl[:] = 0.0
+            mujoco.mj_step(env.model, env.data, nstep=skip)
+            if env.data.time > 20:
+                mujoco.mj_resetData(env.model, env.data)
+        steps += resident
     queue.put((steps, time.perf_counter() - start, time.process_time() - cpu_start))
 
 
-def raw_rate(scenario: str, processes: int, seconds: float = 5.0) -> tuple[float, float]:
-    """Steps/s of all processes together, and CPU seconds per step."""
+def raw_rate(
+    scenario: str, processes: int, seconds: float = 5.0, resident: int = 1
+) -> tuple[float, float]:
+    """Steps/s of all processes together (each over ``resident`` models), and CPU s per step."""
     context = mp.get_context("spawn")
     queue = context.Queue()
     procs = [
-        context.Process(target=_raw_worker, args=(scenario, seconds, queue))
+        context.Process(target=_raw_worker, args=(scenario, seconds, resident, queue))
         for _ in range(processes)
     ]
     for p in procs:
@@ -98,6 +102,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--workers", type=int, default=None, help="default: one per core")
     parser.add_argument("--wave-sizes", type=_wave_sizes, default=None, help="default: engine's")
+    parser.add_argument("--backends", default="native,gymnasium", help="vector env backends")
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--raw-seconds", type=float, default=5.0)
     args = parser.parse_args()
@@ -109,7 +114,9 @@ def main() -> None:
     from m2td3.algorithms.networks import Actor
     from m2td3.evaluation.engine import DEFAULT_WAVE_SIZE, POLICY_BLOCK, default_workers
     from m2td3.evaluation.grid import evaluate_policy
+    from m2td3.scenarios import get_scenario
     from m2td3.scenarios.env import UncertainEnv
+    from m2td3.scenarios.vector import default_backend
 
     env = UncertainEnv(args.scenario)
     actor = Actor(env.action_space.shape[0], float(env.action_space.high[0]))
@@ -126,9 +133,15 @@ def main() -> None:
     load_before = os.getloadavg()
     measured: dict[str, list[dict[str, float]]] = {}
     reference = None
+    backends = [b for b in args.backends.split(",") if b]
+    configurations = [(b, size) for b in backends for size in sizes]
     for _ in range(args.rounds):
-        for size in sizes:
-            raw_before, raw_cpu_before = raw_rate(args.scenario, workers, args.raw_seconds)
+        for backend, size in configurations:
+            wave = size if size is not None else n_episodes
+            resident = min(wave, -(-n_episodes // workers))
+            raw_before, raw_cpu_before = raw_rate(
+                args.scenario, workers, args.raw_seconds, resident
+            )
             start, cpu_start = time.perf_counter(), _cpu_seconds()
             result = evaluate_policy(
                 act,
@@ -136,14 +149,17 @@ def main() -> None:
                 args.points,
                 args.episodes,
                 workers=workers,
-                wave_size=size if size is not None else n_episodes,
+                wave_size=wave,
+                backend=backend,
             )
             elapsed, cpu = time.perf_counter() - start, _cpu_seconds() - cpu_start
-            raw_after, raw_cpu_after = raw_rate(args.scenario, workers, args.raw_seconds)
+            raw_after, raw_cpu_after = raw_rate(args.scenario, workers, args.raw_seconds, resident)
             if reference is None:
                 reference = result.returns
             if not np.array_equal(result.returns, reference):
-                raise SystemExit(f"wave size {size}: returns differ from the first evaluation")
+                raise SystemExit(
+                    f"{backend}, wave {size}: returns differ from the first evaluation"
+                )
             steps = int(result.lengths.sum() + result.reference_lengths.sum())
             raw = (raw_before + raw_after) / 2  # the raw rate bracketing this evaluation
             raw_cpu = (raw_cpu_before + raw_cpu_after) / 2
@@ -155,10 +171,10 @@ def main() -> None:
                 "raw_cpu_us": raw_cpu * 1e6,
                 "cpu_ratio": raw_cpu / (cpu / steps),
             }
-            label = "all" if size is None else str(size)
+            label = f"{backend}/" + ("all" if size is None else str(size))
             measured.setdefault(label, []).append(run)
             print(
-                f"wave {label:>4}: {run['eval']:9,.0f} env-steps/s ({steps:,} steps in "
+                f"{label:>14}: {run['eval']:9,.0f} env-steps/s ({steps:,} steps in "
                 f"{elapsed:.1f} s); raw MuJoCo {raw:9,.0f} steps/s on {workers} processes "
                 f"(before {raw_before:,.0f}, after {raw_after:,.0f}); ratio {run['ratio']:.0%}; "
                 f"CPU per step {run['eval_cpu_us']:.1f} µs vs raw {run['raw_cpu_us']:.1f} µs "
@@ -172,7 +188,8 @@ def main() -> None:
 
     waves = [
         {
-            "wave_size": label,
+            "backend": label.split("/")[0],
+            "wave_size": label.split("/")[1],
             "eval_env_steps_per_second": round(median(runs, "eval")),
             "raw_mujoco_steps_per_second": round(median(runs, "raw")),
             "ratio": round(median(runs, "ratio"), 3),
@@ -182,7 +199,11 @@ def main() -> None:
         }
         for label, runs in measured.items()
     ]
-    default = next((w for w in waves if w["wave_size"] == str(DEFAULT_WAVE_SIZE)), None)
+    chosen = default_backend(get_scenario(args.scenario))
+    default = next(
+        (w for w in waves if w["wave_size"] == str(DEFAULT_WAVE_SIZE) and w["backend"] == chosen),
+        None,
+    )
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
@@ -196,12 +217,13 @@ def main() -> None:
                 "workers": workers,
                 "rounds": args.rounds,
                 "waves": waves,
-                "best_wave_size": max(waves, key=lambda w: w["ratio"])["wave_size"],
+                "best": max(waves, key=lambda w: w["ratio"]),
                 "default_wave_size": DEFAULT_WAVE_SIZE,
+                "default_backend": chosen,
                 "ratio_at_default": default["ratio"] if default else None,
                 "cpu_ratio_at_default": default["cpu_ratio"] if default else None,
                 "policy_block": POLICY_BLOCK,
-                "identical_returns_across_waves": True,
+                "identical_returns_across_backends_and_waves": True,
                 "load_average_before": [round(x, 2) for x in load_before],
                 "load_average_after": [round(x, 2) for x in os.getloadavg()],
                 "cores": default_workers(),

@@ -65,6 +65,7 @@ class Batch:
     cvel: np.ndarray | None = None
     qfrc_actuator: np.ndarray | None = None
     ctrl: np.ndarray | None = None
+    body_xy: np.ndarray | None = None
 
 
 def _within(value: np.ndarray, bounds: Sequence[float]) -> np.ndarray:
@@ -89,15 +90,19 @@ class Family:
         self.timestep = model.opt.timestep
         self.noise = constants["reset_noise_scale"]
 
-    def position_before(self, datas: Sequence[mujoco.MjData]) -> np.ndarray | None:
+    def position_before(
+        self, datas: Sequence[mujoco.MjData], qpos: Sequence[np.ndarray]
+    ) -> np.ndarray | None:
         if self.displacement == "qpos_x":
-            return np.array([d.qpos[0] for d in datas])
+            return np.array([q[0] for q in qpos])
         if self.displacement == "qpos_xy":
-            return np.array([d.qpos[0:2] for d in datas])
+            return np.array([q[0:2] for q in qpos])
         return None
 
-    def gather(self, datas: Sequence[mujoco.MjData]) -> Batch:
-        batch = Batch(np.array([d.qpos for d in datas]), np.array([d.qvel for d in datas]))
+    def gather(
+        self, datas: Sequence[mujoco.MjData], qpos: Sequence[np.ndarray], qvel: Sequence[np.ndarray]
+    ) -> Batch:
+        batch = Batch(np.array(qpos), np.array(qvel))
         if self.reads_forces:
             batch.cfrc_ext = np.array([d.cfrc_ext for d in datas])
         return batch
@@ -199,12 +204,12 @@ class Ant(Family):
             else int(body)
         )
 
-    def position_before(self, datas):
+    def position_before(self, datas, qpos):
         return np.array([d.xpos[self.main_body, :2] for d in datas])
 
-    def gather(self, datas):
-        batch = super().gather(datas)
-        batch.ctrl = np.array([d.xpos[self.main_body, :2] for d in datas])  # xy after the step
+    def gather(self, datas, qpos, qvel):
+        batch = super().gather(datas, qpos, qvel)
+        batch.body_xy = np.array([d.xpos[self.main_body, :2] for d in datas])  # after the step
         return batch
 
     def contact_forces(self, s: Batch) -> np.ndarray:
@@ -219,7 +224,7 @@ class Ant(Family):
         return np.concatenate(parts, axis=1)
 
     def outcome(self, before, s, actions):
-        x_velocity = ((s.ctrl - before) / self.dt)[:, 0]
+        x_velocity = ((s.body_xy - before) / self.dt)[:, 0]
         state = np.concatenate((s.qpos, s.qvel), axis=1)
         low, high = self.c["healthy_z_range"]
         healthy = np.isfinite(state).all(axis=1) & (low <= state[:, 2]) & (state[:, 2] <= high)
@@ -235,8 +240,8 @@ class HumanoidStandup(Family):
     reads_forces = True
     displacement = None
 
-    def gather(self, datas):
-        batch = super().gather(datas)
+    def gather(self, datas, qpos, qvel):
+        batch = super().gather(datas, qpos, qvel)
         batch.cinert = np.array([d.cinert for d in datas])
         batch.cvel = np.array([d.cvel for d in datas])
         batch.qfrc_actuator = np.array([d.qfrc_actuator for d in datas])
@@ -303,6 +308,9 @@ class NativeDynamics:
         constants = env_constants(base_env_id, base_kwargs)
         self.family = FAMILY_CLASSES[NATIVE_FAMILIES[base_env_id]](constants, models[0], frame_skip)
         self.models, self.datas = list(models), list(datas)
+        # Views into each MjData, made once: a property access costs about a microsecond.
+        self.ctrls = [d.ctrl for d in self.datas]
+        self.qpos, self.qvel = [d.qpos for d in self.datas], [d.qvel for d in self.datas]
         self.frame_skip = frame_skip
         self.init_qpos, self.init_qvel = init_qpos.copy(), init_qvel.copy()
         self.generators: list[np.random.Generator | None] = [None] * len(self.models)
@@ -324,7 +332,14 @@ class NativeDynamics:
             data.qpos[:] = qpos
             data.qvel[:] = qvel
             mujoco.mj_forward(model, data)
-        return self.family.observe(self.family.gather([self.datas[i] for i in indices]))
+        return self.family.observe(self._gather(indices))
+
+    def _gather(self, indices: Sequence[int]) -> Batch:
+        return self.family.gather(
+            [self.datas[i] for i in indices],
+            [self.qpos[i] for i in indices],
+            [self.qvel[i] for i in indices],
+        )
 
     def step(
         self,
@@ -336,18 +351,19 @@ class NativeDynamics:
         """One env step of each sub-env in ``indices`` with its row of ``actions``:
         (observations, rewards, terminated)."""
         datas = [self.datas[i] for i in indices]
-        before = self.family.position_before(datas)
+        before = self.family.position_before(datas, [self.qpos[i] for i in indices])
         post = self.family.reads_forces
+        models, ctrls, step, skip = self.models, self.ctrls, mujoco.mj_step, self.frame_skip
         for row, i in enumerate(indices):
-            model, data = self.models[i], self.datas[i]
+            model, data = models[i], datas[row]
             if before_step is not None:
                 before_step(i)
-            data.ctrl[:] = actions[row]
-            mujoco.mj_step(model, data, nstep=self.frame_skip)
+            ctrls[i][:] = actions[row]
+            step(model, data, nstep=skip)
             if post:  # cfrc_ext, cacc, cfrc_int are computed only on request
                 mujoco.mj_rnePostConstraint(model, data)
             if after_step is not None:
                 after_step(i)
-        state = self.family.gather(datas)
+        state = self._gather(indices)
         reward, terminated = self.family.outcome(before, state, actions)
         return self.family.observe(state), reward, terminated

@@ -134,12 +134,18 @@ class LocalEnvs:
                 gymnasium_make(scenario, max_episode_steps, render_mode) for _ in range(num_envs)
             ]
             self.envs: list[OmegaEnv] = [env.unwrapped for env in self.wrapped]
-            return
-        self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
+        else:
+            self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
+            self._native()
+        # Each sub-env's ω for its next step, kept here (it changes only on reset, set_omega
+        # and, for a force env, after a step that had a push): asking 32 envs costs 30 µs.
+        self.current = np.array([env.omega for env in self.envs])
+
+    def _native(self) -> None:
         first = self.envs[0].base.unwrapped
         self.dynamics = native.NativeDynamics(
-            scenario.base_env_id,
-            getattr(scenario, "base_kwargs", {}),
+            self.scenario.base_env_id,
+            getattr(self.scenario, "base_kwargs", {}),
             [env.model for env in self.envs],
             [env.data for env in self.envs],
             first.frame_skip,
@@ -148,7 +154,11 @@ class LocalEnvs:
         )
 
     def omega(self, indices: Sequence[int]) -> np.ndarray:
-        return np.array([self.envs[i].omega for i in indices])
+        return self.current[list(indices)]
+
+    def _refresh(self, indices: Sequence[int]) -> None:
+        for i in indices:
+            self.current[i] = self.envs[i].omega
 
     def reset(
         self,
@@ -168,14 +178,17 @@ class LocalEnvs:
                 elif omega is not None:
                     options = {"omega": omega}
                 rows.append(self.wrapped[i].reset(seed=seed, options=options)[0])
+            self._refresh(indices)
             return np.array(rows)
         for i, omega in zip(indices, omegas):
             self.envs[i].prepare_reset(omega)
+        self._refresh(indices)
         return self.dynamics.reset(indices, seeds)
 
     def set_omega(self, indices: Sequence[int], omegas: np.ndarray) -> None:
         for i, omega in zip(indices, omegas):
             self.envs[i].set_omega(omega)
+        self._refresh(indices)
 
     def step(
         self, indices: Sequence[int], actions: np.ndarray
@@ -188,9 +201,13 @@ class LocalEnvs:
             rewards = np.array([r[1] for r in results], np.float64)
             terminated = np.array([r[2] for r in results], bool)
             truncated = np.array([r[3] for r in results], bool)
+            if self.force:  # a push lasts one step
+                self._refresh(indices)
             return obs, rewards, terminated, truncated, omega
         hooks = (self._push, self._release) if self.force else (None, None)
         obs, rewards, terminated = self.dynamics.step(indices, actions, *hooks)
+        if self.force:  # a push lasts one step
+            self._refresh(indices)
         where = list(indices)
         self.elapsed[where] += 1
         limit = self.max_episode_steps
