@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -49,6 +50,9 @@ from m2td3.training.common import (
     write_summary,
 )
 from m2td3.training.progress import Progress
+
+#: A callback at a checkpoint or log point: a read-only record of it -> "stop" or None.
+Callback = Callable[[dict[str, Any]], str | None]
 
 #: T_last before the first episode ends (Alg. 4 line 12; seed Appendix A).
 FIRST_EPISODE_LENGTH = 1000
@@ -174,6 +178,7 @@ class SeedRun:
         self.low, self.high = -max_action, max_action  # the env's box (checked symmetric)
         self.returns: list[float] = []
         self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
+        self.stop_requested = False  # a callback answered "stop": end at the next episode end
         self.started = self.session_start = time.perf_counter()
         self.started_step = self.loop.step
         self.window_time, self.window_step = self.started, self.loop.step
@@ -268,6 +273,30 @@ class SeedRun:
             self.bar.update(
                 t, metrics["steps_per_second"], self.returns[-1] if self.returns else None
             )
+        return metrics
+
+    def call_back(
+        self,
+        callbacks: Sequence[Callback],
+        t: int,
+        checkpointed: bool,
+        logged: dict[str, Any] | None,
+    ) -> None:
+        """The callbacks at a checkpoint and a log point of step t (after its files)."""
+        for event, happened in (("checkpoint", checkpointed), ("log", logged is not None)):
+            if not happened:
+                continue
+            info = {
+                "event": event,
+                "step": t,
+                "total_steps": self.config.steps,
+                "run_dir": self.run.root,
+                "metrics": logged if event == "log" else {},
+                "episode_returns": tuple(self.returns),
+                "checkpoint": t if event == "checkpoint" else None,
+            }
+            if "stop" in [callback(info) for callback in callbacks]:
+                self.stop_requested = True
 
     def end_episode(self, t: int) -> None:
         self.loop.episode += 1
@@ -354,7 +383,7 @@ def _start_episodes(runs: list[SeedRun], learners: Learners, envs: OmegaVectorEn
         runs[k].begin(obs[k], info["omega"][k])
 
 
-def _drive(runs: list[SeedRun], learners: Learners) -> None:
+def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback] = ()) -> None:
     """Alg. 2 over the seeds in lockstep: act, step (one vector-env step for all seeds),
     update, then each seed's bookkeeping.
 
@@ -394,15 +423,24 @@ def _drive(runs: list[SeedRun], learners: Learners) -> None:
             if learns:  # Alg. 2 lines 21-27
                 lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
                 learners.update(batch, t, lengths)
+            stopping = False
             for k, run in enumerate(runs):
-                if run.checkpoint_due(t):
+                checkpointed = run.checkpoint_due(t)
+                if checkpointed:
                     run.save_checkpoint(t, learners.state(k))
+                logged = None
                 if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
-                    run.log_training(t, metrics)
+                    logged = run.log_training(t, metrics)
                 if run.done:
                     run.end_episode(t)
-                if run.state_save_due(t):
+                stop_now = run.stop_requested and run.done
+                if run.state_save_due(t) or stop_now:
                     run.save_state(t, learners.state(k))
+                stopping |= stop_now
+                if callbacks:
+                    run.call_back(callbacks, t, checkpointed, logged)
+            if stopping:
+                break
     finally:
         envs.close()
 
@@ -414,6 +452,7 @@ def train(
     resume: bool = False,
     progress: bool = False,
     stop_after: int | None = None,
+    callbacks: Sequence[Callback] = (),
 ) -> TrainResult:
     """Train (or resume) one run; returns the final learner state. A finished run's resume
     changes nothing.
@@ -435,6 +474,9 @@ def train(
         if config.algorithm in ON_POLICY:
             from m2td3.training.onpolicy import train_rarl_trpo
 
+            if callbacks:
+                raise M2TD3Error(f"callbacks are not supported for {config.algorithm} yet")
+
             return train_rarl_trpo(
                 config, run, resume=resume, progress=progress, stop_after=stop_after
             )
@@ -442,7 +484,7 @@ def train(
         seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
         learners = OneSeed(algorithm, seed_run.initial_state)
         try:
-            _drive([seed_run], learners)
+            _drive([seed_run], learners, callbacks)
         finally:
             seed_run.close()
         return seed_run.result(learners.state(0))
