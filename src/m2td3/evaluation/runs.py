@@ -96,12 +96,53 @@ def evaluate_run(
     check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
     run = RunFolder(run_dir)
     config = read_config(run)
-    steps = run.resolve_checkpoints(checkpoints)
     request = Request(
         points_per_dim, episodes, seed, workers, search, search_budget, progress, notice
     )
-    with exclusive(run.lock_file, "run folder"):
+    # evaluation/ has a lock of its own: a run may be evaluated while it trains (two
+    # evaluators of one run still exclude each other).
+    with exclusive(run.evaluation_lock, "evaluation folder"):
+        steps = _finished_checkpoints(run, checkpoints, notice)
+        _clean_evaluation_tmp(run)
         return _evaluate(run, config, steps, request)
+
+
+def _finished_checkpoints(
+    run: RunFolder, checkpoints: Checkpoints, notice: Callable[[str], None]
+) -> list[int]:
+    """The chosen checkpoint steps. While a training holds the run, only the checkpoints it has
+    finished writing (listed in the manifest) count: ``last``/``all`` skip the others, saying
+    so in one line; a step asked for by number that is not written yet is refused."""
+    steps = run.resolve_checkpoints(checkpoints)
+    if not run.in_use():
+        return steps  # every file must be in the manifest (a stray one is refused on loading)
+    recorded = set(run.recorded_policy_steps())
+    pending = [s for s in (run.policy_steps() if checkpoints in ("last", "all") else steps)
+               if s not in recorded]  # fmt: skip
+    if checkpoints in ("last", "all"):
+        available = [s for s in run.policy_steps() if s in recorded]
+        if not available:
+            raise M2TD3Error(f"run {run.root} is training and has no finished checkpoint yet")
+        steps = available if checkpoints == "all" else available[-1:]
+        if pending:
+            notice(
+                f"skipped step {', '.join(f'{s:,}' for s in pending)} of {run.root}: not yet "
+                "written by the training in progress"
+            )
+    elif pending:
+        raise M2TD3Error(
+            f"run {run.root} is training and step {', '.join(f'{s:,}' for s in pending)} is not "
+            "written yet; evaluate it once its checkpoint is complete"
+        )
+    return steps
+
+
+def _clean_evaluation_tmp(run: RunFolder) -> None:
+    """Temporary files an evaluator killed mid-write left (under the evaluation lock, so they
+    are never another live evaluator's)."""
+    if run.evaluation.is_dir():
+        for tmp in run.evaluation.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)

@@ -124,11 +124,23 @@ def collect(
                 record = RunRecord(run, external["scenario"], external["label"], 0, summary, label)
             else:
                 config = read_config(run)
+                running = not run.finished() and run.in_use()
                 if kind == "evaluation":
-                    summary = {**summary, "last": _run_last_point(run, config, summary)}
+                    point = _run_last_point(run, config, summary, running)
+                    summary = {**summary, "last": point}
                     evaluation = summary["last"]
                 label = configuration_label(config, evaluation)
-                if not run.finished():
+                if running:
+                    reached = max(run.recorded_policy_steps(), default=0)
+                    shown = evaluation["step"] if evaluation else reached
+                    if not include_unfinished:
+                        raise M2TD3Error(
+                            f"running: training at step {reached:,} of {config.steps:,}, "
+                            f"evaluated at step {shown:,} (never averaged with finished runs); "
+                            "give --include-unfinished to report it in a row of its own"
+                        )
+                    label += f", running, step {shown:,} of {config.steps:,}"
+                elif not run.finished():
                     reached = (
                         evaluation["step"] if evaluation else max(run.policy_steps(), default=0)
                     )
@@ -173,10 +185,28 @@ def run_last_checkpoint(run: RunFolder, config: TrainConfig) -> int | None:
     return config.steps if run.finished() else None
 
 
-def _run_last_point(run: RunFolder, config: TrainConfig, summary: dict) -> dict[str, Any]:
+def _run_last_point(
+    run: RunFolder, config: TrainConfig, summary: dict, running: bool = False
+) -> dict[str, Any]:
     """The learning-curve point of the run's last checkpoint, or an error saying it is missing
-    (or was computed from another policy file than the one the manifest records)."""
-    last = run_last_checkpoint(run, config)
+    (or was computed from another policy file than the one the manifest records). A run that
+    is still training is shown at its latest evaluated checkpoint among those it finished."""
+    if running:
+        recorded = set(run.recorded_policy_steps())
+        evaluated = [
+            c["step"]
+            for c in summary.get("checkpoints") or []
+            if isinstance(c, dict) and c.get("step") in recorded
+        ]
+        last = max(evaluated, default=None)
+        if last is None:
+            reached = max(recorded, default=0)
+            raise M2TD3Error(
+                f"running: training at step {reached:,} of {config.steps:,}; none of its finished "
+                f"checkpoints is evaluated yet (`m2td3 evaluate {run.root}` may run beside it)"
+            )
+    else:
+        last = run_last_checkpoint(run, config)
     if last is None:
         raise M2TD3Error("no policy checkpoint yet")
     points = [

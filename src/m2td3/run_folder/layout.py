@@ -61,6 +61,8 @@ class RunFolder:
         self.manifest_file = self.checkpoints / "manifest.json"
         self.evaluation = self.root / "evaluation"
         self.evaluation_summary = self.evaluation / "summary.json"
+        #: Held by the one process writing evaluation/ (an evaluation may run beside training).
+        self.evaluation_lock = self.evaluation / ".lock"
         self.adversarial = self.root / "adversarial"
         self.adversarial_summary = self.adversarial / "summary.json"
         self.external = self.root / "external.json"  # an evaluated policy from elsewhere
@@ -81,6 +83,20 @@ class RunFolder:
 
     def finished(self) -> bool:
         return self.summary.is_file()
+
+    def in_use(self) -> bool:
+        """Whether a live process holds the run folder (a training, most likely)."""
+        from m2td3.run_folder.lock import is_locked
+
+        return self.lock_file.exists() and is_locked(self.lock_file)
+
+    def recorded_policy_steps(self) -> list[int]:
+        """Policy steps whose file the manifest lists: the checkpoints a training has finished
+        writing (the entry is recorded after the file is complete)."""
+        if not self.manifest_file.exists():
+            return []
+        manifest = self.manifest()
+        return [s for s in self.policy_steps() if self._key(self.policy(s)) in manifest]
 
     def evaluated(self) -> bool:
         return self.evaluation_summary.is_file()

@@ -120,8 +120,13 @@ def _check_rng_state(state: Any, path: Path) -> None:
 def clean_interrupted_writes(run: RunFolder) -> list[Path]:
     """Remove what a kill mid-write leaves behind: ``.tmp`` files and state folders the pointer
     does not name (a half-written final save). Returns the removed paths."""
+    from m2td3.run_folder.lock import is_locked
+
     removed = []
-    for folder in (run.root, run.checkpoints, *run.state_dirs(), run.evaluation):
+    folders = [run.root, run.checkpoints, *run.state_dirs()]
+    if not (run.evaluation_lock.exists() and is_locked(run.evaluation_lock)):
+        folders.append(run.evaluation)  # never the files of an evaluation running beside us
+    for folder in folders:
         if folder.is_dir():
             for tmp in folder.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
