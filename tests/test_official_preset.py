@@ -28,6 +28,8 @@ from m2td3.algorithms.base import (
 from m2td3.algorithms.learner import Parts
 from m2td3.algorithms.m2td3 import CandidateSet
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios import OmegaVectorEnv
+from m2td3.training import loop as training_loop
 from m2td3.training.buffer import ReplayBuffer
 from m2td3.training.loop import SeedRun, TrainConfig, train
 
@@ -132,14 +134,13 @@ def _record_stored_and_sent(monkeypatch, tmp_path, preset: str):
         stored.append(np.array(action, np.float64))
         return add(self, obs, action, *rest)
 
-    class Recorder(gymnasium.Wrapper):
-        def step(self, action):
-            sent.append(np.array(action, np.float64))
-            return self.env.step(action)
+    class Recorder(OmegaVectorEnv):  # the training loop's envs: one sub-env per seed
+        def step(self, actions):
+            sent.append(np.array(actions[0], np.float64))
+            return super().step(actions)
 
-    make = gymnasium.make
     monkeypatch.setattr(ReplayBuffer, "add", recording_add)
-    monkeypatch.setattr(gymnasium, "make", lambda *a, **k: Recorder(make(*a, **k)))
+    monkeypatch.setattr(training_loop, "OmegaVectorEnv", Recorder)
     steps = 3 * WARMUP
     train(_config(preset, action_noise=2.0), tmp_path / preset, stop_after=steps)
     assert len(stored) == len(sent) == steps
@@ -258,14 +259,13 @@ def test_paper_draws_the_behaviour_noise_per_dimension():
 def _episode_starts(monkeypatch, tmp_path, preset: str) -> np.ndarray:
     starts = []
 
-    class Recorder(gymnasium.Wrapper):
+    class Recorder(OmegaVectorEnv):  # the training loop's envs: one sub-env per seed
         def reset(self, **kwargs):
-            obs, info = self.env.reset(**kwargs)
-            starts.append(np.array(obs, np.float64))
+            obs, info = super().reset(**kwargs)
+            starts.append(np.array(obs[0], np.float64))
             return obs, info
 
-    make = gymnasium.make
-    monkeypatch.setattr(gymnasium, "make", lambda *a, **k: Recorder(make(*a, **k)))
+    monkeypatch.setattr(training_loop, "OmegaVectorEnv", Recorder)
     train(_config(preset), tmp_path / preset, stop_after=WARMUP)  # uniform actions: short episodes
     assert len(starts) > 3
     return np.array(starts)
