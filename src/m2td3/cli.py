@@ -78,6 +78,17 @@ def train(
         str | None,
         typer.Option(help="Several seeds in one process (0-9 or 0,3,5), updates batched by vmap."),
     ] = None,
+    evaluate_every: Annotated[
+        int | None,
+        typer.Option(
+            help="Evaluate every N-th checkpoint step on the grid in a background process "
+            "(learning curves while training; N a multiple of the checkpoint interval)."
+        ),
+    ] = None,
+    eval_points: Annotated[int, typer.Option(help="With --evaluate-every: points per dim.")] = 10,
+    eval_episodes: Annotated[
+        int, typer.Option(help="With --evaluate-every: episodes per grid point.")
+    ] = 10,
 ) -> None:
     """Train one run and write its run folder (config, metrics, TensorBoard, checkpoints)."""
     from m2td3.run_folder import RunFolder, TrainConfig, read_config
@@ -134,6 +145,8 @@ def train(
 
         if resume is not None:
             raise M2TD3Error("--seeds starts new runs; resume each seed's folder on its own")
+        if evaluate_every is not None:
+            raise M2TD3Error("--evaluate-every trains one seed; give --seed, not --seeds")
         chosen = parse_seeds(seeds)
         folders = [
             (run_dir / run_name(config.scenario, config.algorithm, s))
@@ -148,10 +161,20 @@ def train(
             )
         return
     from m2td3.run_folder import default_run_dir
+    from m2td3.training.background import EvaluateEvery
 
+    background = None
+    if evaluate_every is not None:
+        background = EvaluateEvery(evaluate_every, eval_points, eval_episodes)
     folder = folder or default_run_dir(config.scenario, config.algorithm, config.seed)
     try:
-        result = run_training(config, folder, resume=resume is not None, progress=progress)
+        result = run_training(
+            config,
+            folder,
+            resume=resume is not None,
+            progress=progress,
+            evaluate_every=background,
+        )
     except M2TD3Error as error:
         raise diverged(error, RunFolder(folder)) from None
     console.print(

@@ -37,6 +37,7 @@ from m2td3.run_folder import (
 from m2td3.run_folder.files import all_finite
 from m2td3.scenarios.spec import scenario_spec
 from m2td3.scenarios.vector import OmegaVectorEnv
+from m2td3.training.background import BackgroundEvaluator, EvaluateEvery
 from m2td3.training.buffer import DeviceMirror, ReplayBuffer, device_buffer_wanted
 from m2td3.training.common import (
     TrainResult,
@@ -179,6 +180,7 @@ class SeedRun:
         self.returns: list[float] = []
         self.next_state_save = (self.loop.step // config.state_interval + 1) * config.state_interval
         self.stop_requested = False  # a callback answered "stop": end at the next episode end
+        self.evaluator: BackgroundEvaluator | None = None  # --evaluate-every
         self.started = self.session_start = time.perf_counter()
         self.started_step = self.loop.step
         self.window_time, self.window_step = self.started, self.loop.step
@@ -297,6 +299,11 @@ class SeedRun:
             }
             if "stop" in [callback(info) for callback in callbacks]:
                 self.stop_requested = True
+
+    def log_evaluations(self, results: list[tuple[int, dict[str, Any]]]) -> None:
+        """Background evaluations that finished, at their checkpoints' steps."""
+        for step, metrics in results:
+            self.logger.log("eval", step, metrics)
 
     def end_episode(self, t: int) -> None:
         self.loop.episode += 1
@@ -428,9 +435,13 @@ def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback
                 checkpointed = run.checkpoint_due(t)
                 if checkpointed:
                     run.save_checkpoint(t, learners.state(k))
+                    if run.evaluator is not None:
+                        run.evaluator.checkpoint_written(t)
                 logged = None
                 if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
                     logged = run.log_training(t, metrics)
+                if run.evaluator is not None and (checkpointed or logged is not None):
+                    run.log_evaluations(run.evaluator.poll())
                 if run.done:
                     run.end_episode(t)
                 stop_now = run.stop_requested and run.done
@@ -453,12 +464,14 @@ def train(
     progress: bool = False,
     stop_after: int | None = None,
     callbacks: Sequence[Callback] = (),
+    evaluate_every: EvaluateEvery | None = None,
 ) -> TrainResult:
     """Train (or resume) one run; returns the final learner state. A finished run's resume
     changes nothing.
 
     ``stop_after`` ends the loop early at that step without finishing the run (used to
-    simulate interruptions); the run stays resumable.
+    simulate interruptions); the run stays resumable. ``evaluate_every`` evaluates checkpoints
+    on the grid in a background process as they are written (:mod:`m2td3.training.background`).
     """
     run = RunFolder(run_dir or default_run_dir(config.scenario, config.algorithm, config.seed))
     if not resume:
@@ -482,9 +495,17 @@ def train(
             )
         algorithm = build(config)
         seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
+        if evaluate_every is not None:
+            seed_run.evaluator = BackgroundEvaluator(run, evaluate_every, config.steps)
         learners = OneSeed(algorithm, seed_run.initial_state)
         try:
             _drive([seed_run], learners, callbacks)
+            if seed_run.evaluator is not None:  # the queue is finished before train returns
+                seed_run.log_evaluations(seed_run.evaluator.poll(wait=True))
+        except BaseException:
+            if seed_run.evaluator is not None:
+                seed_run.evaluator.stop()
+            raise
         finally:
             seed_run.close()
         return seed_run.result(learners.state(0))

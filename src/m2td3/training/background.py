@@ -1,0 +1,134 @@
+"""Learning curves while a run trains (``m2td3 train --evaluate-every N``).
+
+As each N-th checkpoint is written (and the last one), it is evaluated on the grid by
+``m2td3 evaluate RUN --checkpoints STEP`` in **one background process** with one worker, so
+training keeps its core and the evaluation takes the other. The evaluation is an ordinary one:
+it reads only checkpoints the manifest lists, writes only into the run's evaluation folder
+under that folder's own lock, and caches its grid, so a later ``m2td3 evaluate`` with the same
+settings reuses it (the same numbers, bit for bit: it is the same code). Checkpoints wait in a
+queue while an evaluation runs. When one finishes, the training loop logs its R_worst, R_average
+and R_ref as an ``eval`` record at the checkpoint's step (metrics.jsonl and TensorBoard). At the
+end of training the queue is finished before ``train`` returns; an interrupted training stops
+the evaluation in progress (its cache is written atomically, so nothing half-written remains).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder import RunFolder
+
+#: Cheap defaults (the learning-curve protocol of issue 21: 10 points × 10 episodes).
+DEFAULT_EVAL_POINTS = 10
+DEFAULT_EVAL_EPISODES = 10
+
+
+@dataclass(frozen=True)
+class EvaluateEvery:
+    """Evaluate every ``every``-th checkpoint step in the background, with these settings."""
+
+    every: int
+    points: int = DEFAULT_EVAL_POINTS
+    episodes: int = DEFAULT_EVAL_EPISODES
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("every", "points", "episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise M2TD3Error(f"evaluate-every {name} must be an integer >= 1, got {value!r}")
+
+
+class BackgroundEvaluator:
+    """The queue of checkpoint steps to evaluate and the one process evaluating."""
+
+    def __init__(self, run: RunFolder, settings: EvaluateEvery, total_steps: int):
+        self.run, self.settings, self.total_steps = run, settings, total_steps
+        self.queue: deque[int] = deque()
+        self.current: tuple[int, subprocess.Popen] | None = None
+
+    def checkpoint_written(self, step: int) -> None:
+        """Called after a checkpoint file and its manifest entry are written."""
+        if step % self.settings.every == 0 or step == self.total_steps:
+            self.queue.append(step)
+            self._start_next()
+
+    def _start_next(self) -> None:
+        if self.current is not None or not self.queue:
+            return
+        step = self.queue.popleft()
+        s = self.settings
+        command = [
+            sys.executable,
+            "-m",
+            "m2td3.cli",
+            "evaluate",
+            str(self.run.root),
+            "--checkpoints",
+            str(step),
+            "--points",
+            str(s.points),
+            "--episodes",
+            str(s.episodes),
+            "--seed",
+            str(s.seed),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        self.current = (
+            step,
+            subprocess.Popen(
+                command,
+                env={**os.environ, **threads},
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
+            ),
+        )
+
+    def poll(self, wait: bool = False) -> list[tuple[int, dict[str, Any]]]:
+        """Results of the evaluations that finished (all of them with ``wait``), as
+        ``(step, metrics)``; a failed one is reported on stderr in one line, not raised."""
+        finished = []
+        while self.current is not None:
+            step, proc = self.current
+            if proc.poll() is None and not wait:
+                break
+            _, error = proc.communicate()
+            self.current = None
+            if proc.returncode == 0:
+                finished.append((step, self._metrics(step)))
+            else:
+                last = (error or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+                print(f"background evaluation of step {step} failed: {last[0]}", file=sys.stderr)
+            self._start_next()
+        return finished
+
+    def _metrics(self, step: int) -> dict[str, Any]:
+        from m2td3.evaluation.grid import GridEvaluation
+
+        result = GridEvaluation.load(self.run.grid(step))
+        return {
+            "R_worst": result.worst,
+            "R_average": result.average,
+            "R_ref": result.reference,
+            "worst_omega": result.worst_omega.tolist(),
+            "points_per_dim": self.settings.points,
+            "episodes": self.settings.episodes,
+        }
+
+    def stop(self) -> None:
+        """Interrupted: stop the evaluation in progress, forget the queue."""
+        self.queue.clear()
+        if self.current is not None:
+            self.current[1].terminate()
+            self.current[1].wait()
+            self.current = None

@@ -1,0 +1,52 @@
+"""``train(..., evaluate_every=...)`` (``m2td3 train --evaluate-every N``): checkpoints are
+evaluated in a background process as they are written, logged as ``eval`` records at their
+steps, and kept as ordinary cached evaluations that a later ``evaluate`` reuses bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from m2td3.errors import M2TD3Error
+from m2td3.evaluation.grid import GridEvaluation
+from m2td3.evaluation.runs import evaluate_run
+from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
+from m2td3.training.background import EvaluateEvery
+from m2td3.training.loop import train
+
+SMALL = {"hidden": (8, 8), "start_steps": 50, "batch_size": 16}
+
+
+def test_background_evaluations_equal_a_later_evaluate(tmp_path):
+    config = TrainConfig.create(
+        "InvertedPendulum-1",
+        "td3",
+        seed=0,
+        steps=300,
+        checkpoint_interval=100,
+        log_interval=100,
+        overrides=SMALL,
+    )
+    run_dir = tmp_path / "run"
+    train(config, run_dir, evaluate_every=EvaluateEvery(200, points=2, episodes=2))
+    run = RunFolder(run_dir)
+    records = {r["step"]: r for r in read_metrics(run, "eval")}
+    assert sorted(records) == [200, 300]  # every 200th step and the last one, not 100
+    assert not run.grid(100).with_suffix(".npz").exists()
+    before = {s: GridEvaluation.load(run.grid(s)).returns for s in (200, 300)}
+    notices: list[str] = []
+    summary = evaluate_run(run_dir, "all", 2, 2, workers=1, notice=notices.append)
+    by_step = {c["step"]: c for c in summary["checkpoints"]}
+    for step in (200, 300):
+        assert by_step[step]["worst"] == records[step]["R_worst"]
+        assert by_step[step]["average"] == records[step]["R_average"]
+        assert by_step[step]["reference"] == records[step]["R_ref"]
+        np.testing.assert_array_equal(GridEvaluation.load(run.grid(step)).returns, before[step])
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"every": 0}, {"every": 100, "points": 0}, {"every": 100, "episodes": True}]
+)
+def test_bad_settings_are_one_line_errors(kwargs):
+    with pytest.raises(M2TD3Error, match=r"evaluate-every \w+ must be an integer >= 1"):
+        EvaluateEvery(**kwargs)
