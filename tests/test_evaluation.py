@@ -170,6 +170,9 @@ def test_evaluate_run_bad_input(trained_run, tmp_path):
     write_json(broken.config, read_json(RunFolder(trained_run).config))
     broken.checkpoints.mkdir()
     broken.policy(100).write_bytes(b"not msgpack")
+    with pytest.raises(M2TD3Error, match="has no checksum manifest"):
+        evaluate_run(broken.root, points_per_dim=2, episodes=1)
+    broken.rebuild_manifest(400)  # recorded as it is: the bytes are still checked
     with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
         evaluate_run(broken.root, points_per_dim=2, episodes=1)
 

@@ -400,7 +400,7 @@ def test_the_divergence_message_names_the_last_finite_checkpoint(finished_run, t
     ("args", "message"),
     [
         (["train", "--scenario", "InvertedPendulum-1", "--seed", "99999999999999999999"],
-         "seed must lie in [0, 4294967295]"),
+         "seed must be <= 4294967295"),
         (["train", "--scenario", "InvertedPendulum-1", "--set", f"n_candidates={10**20}"],
          f"hyperparameter n_candidates={10**20} is too large"),
         (["train", "--scenario", "InvertedPendulum-1", "--steps", "2000000000",

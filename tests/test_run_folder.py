@@ -202,7 +202,7 @@ def test_non_finite_parameters_are_never_saved_and_never_evaluated(tmp_path):
     good = tmp_path / "good"
     train(config(steps=200), good)
     run = RunFolder(good)
-    _, algorithm = build(read_config(run))
+    algorithm = build(read_config(run))
     params = load_pytree(run.policy(200), algorithm.actor_template())
     nan_params = jax.tree.map(lambda x: x * np.nan, params)
     save_pytree(run.policy(200), nan_params)

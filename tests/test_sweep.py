@@ -122,3 +122,17 @@ def test_a_job_is_done_only_with_its_own_configuration_and_evaluation_settings(t
     with pytest.raises(M2TD3Error, match=r"differs from the job in steps 1000 \(asked 2000\)"):
         run_sweep([longer], tmp_path)
     assert not job(0.0005, 3).done(tmp_path)  # same run, other evaluation settings: re-evaluated
+
+
+def test_a_force_job_is_done_only_with_its_attack_settings(tmp_path):
+    from m2td3.run_folder import write_json
+
+    [job] = expand(["td3"], ["HopperAdv"], [0], scale=0.01, episodes=10)
+    run = RunFolder(tmp_path / job.name)
+    write_json(run.config, job.config().to_json())
+    write_json(run.summary, {"steps": job.steps, "episodes": 1, "last_episode_returns": []})
+    attack = {"checkpoint": job.steps, "attack_steps": job.adversary_steps, "episodes": 10}
+    write_json(run.adversarial_summary, {**attack, "reference": 1.0, "worst": 0.0})
+    assert job.done(tmp_path)
+    [other] = expand(["td3"], ["HopperAdv"], [0], scale=0.01, episodes=5)
+    assert not other.done(tmp_path)

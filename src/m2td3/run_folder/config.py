@@ -88,10 +88,11 @@ class TrainConfig:
         for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
             if getattr(self, name) > MAX_INT:
                 raise M2TD3Error(f"{name} must be <= {MAX_INT:,}, got {getattr(self, name):,}")
-        if not 0 <= self.seed <= MAX_SEED:
+        if self.seed < 0:
+            raise M2TD3Error(f"seed must be >= 0, got {self.seed}")
+        if self.seed > MAX_SEED:
             raise M2TD3Error(
-                f"seed must lie in [0, {MAX_SEED}] (what NumPy and JAX seeding take), got "
-                f"{self.seed}"
+                f"seed must be <= {MAX_SEED} (what NumPy and JAX seeding take), got {self.seed}"
             )
         for f in dataclasses.fields(self.hyperparameters):
             value = getattr(self.hyperparameters, f.name)
