@@ -473,3 +473,24 @@ def test_os_errors_say_whether_reading_writing_or_running_failed(tmp_path, capsy
             cli.main()
         err = capsys.readouterr().err
         assert err.startswith(expected) and err.count("\n") == 1, err
+
+
+def test_the_memory_estimate_counts_buffer_networks_and_candidates():
+    from types import SimpleNamespace
+
+    from m2td3.run_folder import TrainConfig
+
+    spec = SimpleNamespace(obs_dim=4, action_dim=1, omega_dim=1)
+    config = TrainConfig.create("InvertedPendulum-1", "m2td3", steps=1000, overrides={
+        "hidden": (2, 2), "buffer_size": 500, "batch_size": 10, "n_candidates": 3})  # fmt: skip
+    need = config.memory_estimate(spec)
+    # rows: min(500, 1000) of 2·4 + 1 + 1 + 2 = 12 float32
+    assert need["buffer"] == 500 * 12 * 4 and need["buffer_rows"] == 500
+    actor = (4 * 2 + 2) + (2 * 2 + 2) + (2 * 1 + 1)  # 19
+    critic = (6 * 2 + 2) + (2 * 2 + 2) + (2 * 1 + 1)  # 23
+    parameters = 2 * actor + 2 * critic + 3 * (1 + 2)
+    assert need["networks"] == parameters * 6 * 4 + 10 * 4 * 3 * 4
+    with pytest.raises(
+        M2TD3Error, match=r"needs about .* GiB of memory .*this machine has 0.0 GiB"
+    ):
+        config.check_memory(spec, available=1000)

@@ -135,6 +135,7 @@ class TrainConfig:
         actor = mlp([spec.obs_dim, *hidden, spec.action_dim])
         critic = mlp([spec.obs_dim + spec.action_dim + spec.omega_dim, *hidden, 1])
         parameters = actor * 2 + critic * max(hp.n_critics, 1)  # RARL: an adversary actor
+        parameters += hp.n_candidates * (spec.omega_dim + 2)  # M2TD3's ω̂_k, p_k, objectives
         activations = hp.batch_size * sum(hidden) * 3 * 4  # forward and backward, 3 networks
         return {
             "buffer": rows * row * 4 * seeds,
