@@ -494,3 +494,28 @@ def test_the_memory_estimate_counts_buffer_networks_and_candidates():
         M2TD3Error, match=r"needs about .* GiB of memory .*this machine has 0.0 GiB"
     ):
         config.check_memory(spec, available=1000)
+
+
+@pytest.mark.parametrize(
+    ("env", "missing", "message"),
+    [
+        ({"MUJOCO_GL": "glfw"}, None, "needs a display (DISPLAY is not set)"),
+        ({"MUJOCO_GL": "osmesa"}, "OSMesa", "apt-get install libosmesa6"),
+        ({"MUJOCO_GL": "egl"}, "EGL", "apt-get install libegl1"),
+        ({"IMAGEIO_FFMPEG_EXE": "/nonexistent/ffmpeg"}, None,
+         "cannot run ffmpeg: IMAGEIO_FFMPEG_EXE=/nonexistent/ffmpeg is not an executable"),
+    ],
+)  # fmt: skip
+def test_what_rendering_lacks_is_one_line_naming_the_package(
+    env, missing, message, tmp_path, capsys, monkeypatch
+):
+    import ctypes.util
+
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "IMAGEIO_FFMPEG_EXE"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    real = ctypes.util.find_library
+    monkeypatch.setattr(ctypes.util, "find_library", lambda n: None if n == missing else real(n))
+    code, _, err = run_cli(["render", str(tmp_path / "run"), "--omega", "5"], capsys, monkeypatch)
+    assert code == 2 and err.count("\n") == 1 and message in err, err

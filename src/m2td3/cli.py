@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -485,6 +486,7 @@ def render(
     from m2td3.evaluation.runs import read_evaluation_summary
     from m2td3.run_folder import RunFolder, exclusive, load_policy, read_config
 
+    check_render_backend(out.suffix.lower() if out else ".mp4")
     run = RunFolder(run_dir)
     config = read_config(run)
     if (omega is None) == (not worst):
@@ -505,7 +507,18 @@ def render(
     label = "_".join(f"{v:.3g}" for v in value)
     path = out or run.video(label)
     with exclusive(run.lock_file, "run folder"):
-        path, total = render_video(policy, config.scenario, value, path, seed)
+        try:
+            path, total = render_video(policy, config.scenario, value, path, seed)
+        except M2TD3Error:
+            raise
+        except Exception as error:  # an OpenGL context that could not be made
+            if not _is_gl_error(error):
+                raise
+            backend = os.environ.get("MUJOCO_GL", "egl")
+            raise M2TD3Error(
+                f"cannot render with MUJOCO_GL={backend}: {type(error).__name__}: "
+                f"{str(error).splitlines()[0] if str(error) else ''}; {RENDER_HELP}"
+            ) from None
     console.print(f"wrote {path} (return {total:.1f} at ω = {value.tolist()})")
 
 
@@ -543,6 +556,57 @@ def verify(
         raise M2TD3Error(f"{run_dir}: {'; '.join(problems)}")
     count = len(run.manifest())
     console.print(f"{run_dir}: all {count} recorded files match their SHA-256")
+
+
+#: What offscreen rendering needs, by MUJOCO_GL backend (Debian/Ubuntu package names).
+RENDER_HELP = (
+    "MUJOCO_GL=egl needs libegl1 (and a GPU or Mesa's EGL: libegl-mesa0), MUJOCO_GL=osmesa "
+    "needs libosmesa6, MUJOCO_GL=glfw needs a display"
+)
+
+
+def check_render_backend(suffix: str) -> None:
+    """One line, before any work, when the OpenGL backend or ffmpeg that a video needs is not
+    there (instead of a traceback from deep inside MuJoCo or imageio)."""
+    import ctypes.util
+    import shutil
+
+    backend = os.environ.get("MUJOCO_GL", "egl").lower()
+    if backend == "glfw" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise M2TD3Error(
+            "MUJOCO_GL=glfw renders into a window and needs a display (DISPLAY is not set); "
+            "use MUJOCO_GL=egl (Debian/Ubuntu: apt-get install libegl1) or MUJOCO_GL=osmesa "
+            "(apt-get install libosmesa6)"
+        )
+    library = {"osmesa": ("OSMesa", "libosmesa6"), "egl": ("EGL", "libegl1")}.get(backend)
+    if library and ctypes.util.find_library(library[0]) is None:
+        raise M2TD3Error(
+            f"MUJOCO_GL={backend} needs the {library[0]} library, which is not installed "
+            f"(Debian/Ubuntu: apt-get install {library[1]}); {RENDER_HELP}"
+        )
+    if suffix == ".mp4":
+        exe = os.environ.get("IMAGEIO_FFMPEG_EXE")
+        if exe and not (Path(exe).is_file() and os.access(exe, os.X_OK)) and not shutil.which(exe):
+            raise M2TD3Error(
+                f"cannot run ffmpeg: IMAGEIO_FFMPEG_EXE={exe} is not an executable; unset it to "
+                "use imageio-ffmpeg's own, or install ffmpeg (Debian/Ubuntu: apt-get install "
+                "ffmpeg); or write a .gif"
+            )
+        if not exe:
+            try:
+                import imageio_ffmpeg
+
+                imageio_ffmpeg.get_ffmpeg_exe()
+            except (ImportError, RuntimeError):
+                raise M2TD3Error(
+                    "cannot write an .mp4: no ffmpeg found; pip install imageio-ffmpeg, or install "
+                    "ffmpeg (Debian/Ubuntu: apt-get install ffmpeg); or write a .gif"
+                ) from None
+
+
+def _is_gl_error(error: BaseException) -> bool:
+    kind = f"{type(error).__module__}.{type(error).__name__}"
+    return kind.startswith(("mujoco.", "OpenGL.", "glfw.")) or "OpenGL" in str(error)
 
 
 @app.command()
