@@ -154,3 +154,46 @@ def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
 def test_trpo_hyperparameters_validate():
     with pytest.raises(Exception, match="trpo_batch_steps"):
         replace(_config().hyperparameters, trpo_batch_steps=0)
+
+
+def test_trpo_step_settings_are_hyperparameters_recorded_and_used(tmp_path, monkeypatch):
+    """``--set trpo_max_kl=…`` (and the other TRPO settings) reach both players' TRPO and
+    config.json; an older config without them loads with the values the code had."""
+    from m2td3.training import onpolicy
+
+    seen: list[TRPOConfig] = []
+    original = onpolicy.TRPO
+
+    def recording(*args):
+        seen.append(args[-1])
+        return original(*args)
+
+    monkeypatch.setattr(onpolicy, "TRPO", recording)
+    config = TrainConfig.create(
+        "InvertedPendulum-1",
+        "rarl-trpo",
+        seed=0,
+        steps=400,
+        overrides={
+            "hidden": (8, 8),
+            "trpo_batch_steps": 200,
+            "trpo_max_kl": 0.02,
+            "trpo_gae_lambda": 0.9,
+            "trpo_value_epochs": 2,
+        },
+    )
+    train(config, tmp_path / "run")
+    assert len(seen) == 2  # protagonist and adversary
+    assert all(c.max_kl == 0.02 and c.gae_lambda == 0.9 and c.value_epochs == 2 for c in seen)
+    assert all(c.cg_iterations == TRPOConfig().cg_iterations for c in seen)
+    recorded = json.loads(RunFolder(tmp_path / "run").config.read_text())["hyperparameters"]
+    assert recorded["trpo_max_kl"] == 0.02 and recorded["trpo_value_lr"] == 1e-3
+    old = {
+        k: v for k, v in recorded.items() if not k.startswith("trpo_") or k == "trpo_batch_steps"
+    }
+    from m2td3.algorithms.base import Hyperparameters
+
+    loaded = Hyperparameters.from_json(old)
+    assert loaded.trpo_max_kl == TRPOConfig().max_kl and loaded.trpo_init_log_std == -0.5
+    with pytest.raises(Exception, match="trpo_gae_lambda must lie in"):
+        replace(loaded, trpo_gae_lambda=1.5)

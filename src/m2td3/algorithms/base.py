@@ -23,6 +23,17 @@ from m2td3.scenarios.spec import EnvSpec  # made on the env side; a plain record
 #: Fields added after run folders already existed, with the value that reproduces how those runs
 #: were trained; an older config.json without them still loads, resumes and evaluates.
 ADDED_LATER: dict[str, Any] = {
+    # RARL-TRPO's step settings, fixed in code before they were hyperparameters (same values).
+    "trpo_max_kl": 0.01,
+    "trpo_cg_iterations": 10,
+    "trpo_cg_damping": 0.1,
+    "trpo_backtrack_steps": 10,
+    "trpo_backtrack_ratio": 0.5,
+    "trpo_gae_lambda": 0.97,
+    "trpo_value_lr": 1e-3,
+    "trpo_value_epochs": 5,
+    "trpo_value_batch": 256,
+    "trpo_init_log_std": -0.5,
     "action_noise_shared": False,
     "reset_seed": "per_episode",
     "worst_ties_to_last": False,
@@ -100,6 +111,17 @@ class Hyperparameters:
     rarl_phase_steps: int = 10_000
     # RARL (TRPO): environment steps (whole episodes, at least this many) per TRPO iteration.
     trpo_batch_steps: int = 5_000
+    # RARL (TRPO): the TRPO step of each player (Schulman et al. 2015; rllab's defaults, as RARL).
+    trpo_max_kl: float = 0.01  # the KL bound of one step
+    trpo_cg_iterations: int = 10  # conjugate-gradient iterations for F⁻¹g
+    trpo_cg_damping: float = 0.1  # F + damping·I
+    trpo_backtrack_steps: int = 10  # line-search halvings
+    trpo_backtrack_ratio: float = 0.5
+    trpo_gae_lambda: float = 0.97  # GAE(γ, λ)
+    trpo_value_lr: float = 1e-3  # the value baseline's Adam
+    trpo_value_epochs: int = 5
+    trpo_value_batch: int = 256
+    trpo_init_log_std: float = -0.5  # the Gaussian policy's initial log σ
 
     def __post_init__(self) -> None:
         """Every value checked once, here: a bad hyperparameter never reaches a run folder."""
@@ -127,6 +149,10 @@ class Hyperparameters:
             "n_critics",
             "rarl_phase_steps",
             "trpo_batch_steps",
+            "trpo_cg_iterations",
+            "trpo_backtrack_steps",
+            "trpo_value_epochs",
+            "trpo_value_batch",
         )
         for name in at_least_one:
             if getattr(self, name) < 1:
@@ -140,7 +166,7 @@ class Hyperparameters:
                 f"hyperparameter hidden must be layer widths >= 1 such as 256,256; got "
                 f"{','.join(map(str, self.hidden)) or 'nothing'}"
             )
-        for name in ("lr_actor", "lr_critic", "lr_omega"):
+        for name in ("lr_actor", "lr_critic", "lr_omega", "trpo_max_kl", "trpo_value_lr"):
             if getattr(self, name) <= 0:
                 raise M2TD3Error(f"hyperparameter {name} must be > 0, got {getattr(self, name)}")
         non_negative = (
@@ -154,12 +180,19 @@ class Hyperparameters:
             "target_omega_std",
             "target_omega_clip",
             "adversary_step",
+            "trpo_cg_damping",
         )
         for name in non_negative:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 0, got {value}")
-        for name in ("probability_threshold", "omega_std_decay_fraction", "gamma"):
+        for name in (
+            "probability_threshold",
+            "omega_std_decay_fraction",
+            "gamma",
+            "trpo_backtrack_ratio",
+            "trpo_gae_lambda",
+        ):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise M2TD3Error(
                     f"hyperparameter {name} must lie in [0, 1], got {getattr(self, name)}"
