@@ -246,7 +246,7 @@ def test_non_finite_loss_stops_the_run_and_keeps_the_last_good_state(tmp_path):
     assert _saved_state_step(run) < 120  # saved before learning diverged
     from m2td3.training.loop import build
 
-    _, algorithm = build(config)
+    algorithm = build(config)
     template = algorithm.init(np.zeros(2, np.uint32))
     state = load_pytree(RunFolder(run).latest_state_dir() / LEARNER, template)
     assert np.all(np.isfinite(np.asarray(state.nets.critic)))
