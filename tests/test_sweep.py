@@ -136,3 +136,19 @@ def test_a_force_job_is_done_only_with_its_attack_settings(tmp_path):
     assert job.done(tmp_path)
     [other] = expand(["td3"], ["HopperAdv"], [0], scale=0.01, episodes=5)
     assert not other.done(tmp_path)
+
+
+def test_a_sweep_can_evaluate_checkpoints_as_they_appear(tmp_path):
+    from m2td3.experiments.sweep import group_jobs, validate_jobs
+
+    args = (["dr"], ["InvertedPendulum-1"], [0, 1])
+    jobs = expand(*args, scale=0.0005, episodes=2, evaluate_every=1000)
+    [train_cmd, evaluate_cmd] = jobs[0].commands(tmp_path)
+    assert train_cmd[:2] == ["train", "--scenario"]
+    flags = train_cmd[train_cmd.index("--evaluate-every") :]
+    assert flags[:6] == ["--evaluate-every", "1000", "--eval-points", "10", "--eval-episodes", "2"]
+    assert "--evaluate-every" not in evaluate_cmd  # the evaluation step reuses those results
+    assert [len(g) for g in group_jobs(jobs, 4)] == [1, 1]  # one seed per training process
+    validate_jobs(jobs)
+    with pytest.raises(M2TD3Error, match="must be a multiple of its checkpoint interval 1,000"):
+        validate_jobs(expand(*args, scale=0.0005, evaluate_every=300))

@@ -628,6 +628,13 @@ def sweep(
         typer.Option(help="Seeds trained together in one process (default: 4, measured best)."),
     ] = None,
     dry_run: Annotated[bool, typer.Option(help="Print the plan and its cost, then stop.")] = False,
+    evaluate_every: Annotated[
+        int,
+        typer.Option(
+            help="Evaluate every N-th checkpoint step while each job trains (one seed per "
+            "process; N a multiple of the checkpoint interval; 0: after training)."
+        ),
+    ] = 0,
     gpus_per_job: Annotated[float, typer.Option(help="Ray: GPUs per job.")] = 0.0,
     pin_cores: Annotated[
         bool,
@@ -647,7 +654,7 @@ def sweep(
     )
 
     if preset:
-        jobs = preset_jobs(preset, scale, episodes)
+        jobs = preset_jobs(preset, scale, episodes, evaluate_every)
     elif algorithms and scenarios:
         jobs = expand(
             algorithms.split(","),
@@ -655,6 +662,7 @@ def sweep(
             parse_seeds(seeds),
             scale,
             episodes=episodes,
+            evaluate_every=evaluate_every,
         )
     else:
         raise M2TD3Error("give --preset, or --algorithms and --scenarios")

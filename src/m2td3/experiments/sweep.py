@@ -60,6 +60,8 @@ class Job:
     overrides: tuple[tuple[str, str], ...] = ()
     adversary_steps: int = 0  # force setting: the attack budget (0: grid evaluation)
     episodes: int = 30
+    #: Evaluate every N-th checkpoint while the job trains (train --evaluate-every; 0: after).
+    evaluate_every: int = 0
 
     @property
     def name(self) -> str:
@@ -146,6 +148,10 @@ class Job:
             ]
             for key, value in self.overrides:
                 train += ["--set", f"{key}={value}"]
+        if train and self.evaluate_every and not self.adversary_steps:
+            # the job's own evaluation settings: its evaluate step then reuses these results
+            train += ["--evaluate-every", str(self.evaluate_every), "--eval-points", "10",
+                      "--eval-episodes", str(self.episodes)]  # fmt: skip
         if self.adversary_steps:
             evaluate = [
                 "evaluate",
@@ -179,6 +185,7 @@ def expand(
     scale: float = 1.0,
     overrides: dict[str, str] | None = None,
     episodes: int = 30,
+    evaluate_every: int = 0,
 ) -> list[Job]:
     """Jobs of the Cartesian product with the paper's budgets × ``scale`` (a quick look: 0.01).
     The warm-up T_rand scales with the budget too."""
@@ -204,16 +211,22 @@ def expand(
                         tuple(sorted(extra.items())),
                         steps if force else 0,
                         episodes,
+                        0 if force else int(evaluate_every),
                     )
                 )
     return jobs
 
 
-def preset_jobs(preset: str, scale: float = 1.0, episodes: int = 30) -> list[Job]:
+def preset_jobs(
+    preset: str, scale: float = 1.0, episodes: int = 30, evaluate_every: int = 0
+) -> list[Job]:
     if preset not in PRESETS:
         raise M2TD3Error(f"unknown sweep preset {preset!r}; choose one of: {', '.join(PRESETS)}")
     table = PRESETS[preset]
-    return expand(table["algorithms"], table["scenarios"], table["seeds"], scale, episodes=episodes)
+    return expand(
+        table["algorithms"], table["scenarios"], table["seeds"], scale, episodes=episodes,
+        evaluate_every=evaluate_every,
+    )  # fmt: skip
 
 
 @dataclass
@@ -237,7 +250,7 @@ def validate_jobs(jobs: list[Job]) -> None:
         raise M2TD3Error("the sweep has no job; give at least one algorithm, scenario and seed")
     checked: set[tuple] = set()
     for job in jobs:
-        key = (job.algorithm, job.scenario, job.steps, job.overrides)
+        key = (job.algorithm, job.scenario, job.steps, job.overrides, job.evaluate_every)
         if job.episodes < 1:
             raise M2TD3Error(f"--episodes must be >= 1, got {job.episodes}")
         if job.seed < 0:
@@ -246,11 +259,18 @@ def validate_jobs(jobs: list[Job]) -> None:
             continue
         overrides = dict(Hyperparameters.parse(f"{k}={v}") for k, v in job.overrides)
         try:
-            TrainConfig.create(
+            config = TrainConfig.create(
                 job.scenario, job.algorithm, seed=job.seed, steps=job.steps, overrides=overrides
             )
         except M2TD3Error as error:
             raise M2TD3Error(f"job {job.name}: {error}") from None
+        if job.evaluate_every and (
+            job.evaluate_every < 0 or job.evaluate_every % config.checkpoint_interval
+        ):
+            raise M2TD3Error(
+                f"job {job.name}: --evaluate-every {job.evaluate_every} must be a multiple of its "
+                f"checkpoint interval {config.checkpoint_interval:,}"
+            )
         checked.add(key)
 
 
@@ -392,11 +412,12 @@ def group_jobs(jobs: list[Job], seeds_per_process: int) -> list[list[Job]]:
     by_config: dict[tuple, list[Job]] = {}
     for job in jobs:
         key = (job.algorithm, job.scenario, job.steps, job.overrides, job.adversary_steps,
-               job.episodes)  # fmt: skip
+               job.episodes, job.evaluate_every)  # fmt: skip
         by_config.setdefault(key, []).append(job)
     groups = []
     for same in by_config.values():
-        k = 1 if same[0].algorithm in ON_POLICY else seeds_per_process
+        alone = same[0].algorithm in ON_POLICY or same[0].evaluate_every  # one seed a process
+        k = 1 if alone else seeds_per_process
         groups += [same[i : i + k] for i in range(0, len(same), k)]
     return groups
 
