@@ -72,6 +72,7 @@ def open_run(run: RunFolder, config: TrainConfig, resume: bool) -> bool:
     else:
         check_new_run_folder(run)
         write_json(run.config, config.to_json())
+        run.record([])  # the config's hash, from the start: a run killed early is protected too
     return False
 
 
