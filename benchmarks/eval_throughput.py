@@ -7,7 +7,8 @@
 The policy is an actor network with random weights (the same forward pass as a trained one).
 The raw rate steps bare ``mujoco.mj_step`` with the scenario's frame skip in one process per
 worker, round-robin over as many resident models as the evaluation keeps per worker (the wave
-size), so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
+size), with actions drawn uniformly from the box (a moving robot steps slower than one at rest),
+so it is the ceiling for stepping the same environments. ``all`` is a wave holding every
 episode at once (the engine before waves). Each round measures, for every wave size in turn, the
 raw rate, the evaluation and the raw rate again, so that on a shared or loaded machine each ratio
 compares rates measured under the same conditions. Besides wall-clock rates it reports CPU time
@@ -35,19 +36,26 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
 def _raw_worker(scenario: str, seconds: float, resident: int, queue) -> None:
     import mujoco
+    import numpy as np
 
     from m2td3.scenarios.env import UncertainEnv
 
     envs = [UncertainEnv(scenario) for _ in range(resident)]
     skip = envs[0].base.unwrapped.frame_skip
+    for env in envs:
+        env.reset(seed=0)
+    # Actions like a policy's (uniform in the box, drawn beforehand): a robot at rest (zero
+    # control) has fewer contacts and steps faster than one that moves.
+    low, high = envs[0].action_space.low, envs[0].action_space.high
+    table = np.random.default_rng(0).uniform(low, high, size=(1024, len(low)))
     steps, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         for env in envs:
-            env.data.ctrl[:] = 0.0
+            env.data.ctrl[:] = table[steps % 1024]
             mujoco.mj_step(env.model, env.data, nstep=skip)
             if env.data.time > 20:
                 mujoco.mj_resetData(env.model, env.data)
-        steps += resident
+            steps += 1
     queue.put((steps, time.perf_counter() - start, time.process_time() - cpu_start))
 
 
