@@ -262,7 +262,7 @@ def _synthetic_run(
 
 #: What a synthetic run's row label adds to the algorithm: its budget is not the scenario's and
 #: its evaluation is not the protocol's (10 points per dim, 30 episodes).
-SYNTHETIC = ", 1k steps, eval 3 pts × 2 ep, seed 0"
+SYNTHETIC = ", 1k steps, eval 3 pts × 2 ep, eval seed 0"
 
 
 def test_report_tables_from_synthetic_runs(tmp_path):

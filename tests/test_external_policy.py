@@ -66,10 +66,10 @@ def test_a_file_policy_is_evaluated_like_a_run_and_reported_under_its_label(
     rows = write_report([tmp_path], tmp_path / "report")["rows"]
     labels = {row["algorithm"]: row for row in rows}
     assert set(labels) == {
-        "zero-policy, eval 2 pts × 2 ep, seed 0",
-        "push, eval 2 pts × 2 ep, seed 0",
+        "zero-policy, eval 2 pts × 2 ep, eval seed 0",
+        "push, eval 2 pts × 2 ep, eval seed 0",
     }
-    assert labels["zero-policy, eval 2 pts × 2 ep, seed 0"]["worst"] == pytest.approx(direct.worst)
+    assert labels["zero-policy, eval 2 pts × 2 ep, eval seed 0"]["worst"] == pytest.approx(direct.worst)
 
 
 @pytest.mark.parametrize(

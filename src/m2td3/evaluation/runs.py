@@ -24,6 +24,7 @@ from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, re
 from m2td3.run_folder.config import MAX_INT, MAX_SEED
 from m2td3.run_folder.files import read_json, write_json
 from m2td3.run_folder.layout import Checkpoints
+from m2td3.run_folder.logs import log_evaluation
 
 
 def _stderr(message: str) -> None:
@@ -231,6 +232,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
             lambda f: np.savez(f, omegas=result.evaluated_omegas, values=result.evaluated_values),
         )
     write_json(run.evaluation_summary, summary)
+    log_evaluation(run, summary["checkpoints"])  # eval/R_worst, … per checkpoint in TensorBoard
     return summary
 
 

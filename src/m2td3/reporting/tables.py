@@ -73,7 +73,8 @@ def configuration_label(config: TrainConfig, evaluation: dict[str, Any] | None) 
 
 
 def _evaluation_note(evaluation: dict[str, Any] | None) -> str:
-    """``, eval 2 pts × 1 ep, seed 0`` when the settings are not the protocol's."""
+    """``, eval 2 pts × 1 ep, eval seed 0`` when the settings are not the protocol's (the seed
+    named as the evaluation's, not to be read as a training seed)."""
     if evaluation is None:
         return ""
     settings = {k: evaluation.get(k) for k in PROTOCOL}
@@ -81,7 +82,7 @@ def _evaluation_note(evaluation: dict[str, Any] | None) -> str:
         return ""
     return (
         f", eval {settings['points_per_dim']} pts × {settings['episodes']} ep, "
-        f"seed {settings['seed']}"
+        f"eval seed {settings['seed']}"
     )
 
 

@@ -58,10 +58,12 @@ class RunLogger:
         if resume_step is None and config is not None:
             write_hparams(self.tb, config)
 
-    def log(self, kind: str, step: int, values: dict[str, Any]) -> None:
+    def log(self, kind: str, step: int, values: dict[str, Any], tensorboard: bool = True) -> None:
+        """One record in metrics.jsonl and (unless ``tensorboard`` is false: another writer
+        owns those tags) its scalars in TensorBoard."""
         record = {"kind": kind, "step": int(step), **{k: _plain(v) for k, v in values.items()}}
         self.file.write(json.dumps(record) + "\n")
-        for name, value in values.items():
+        for name, value in values.items() if tensorboard else ():
             array = np.asarray(value, dtype=np.float64)
             if array.ndim == 0:
                 self.tb.add_scalar(f"{kind}/{name}", float(array), step)

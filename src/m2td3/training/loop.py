@@ -301,9 +301,10 @@ class SeedRun:
                 self.stop_requested = True
 
     def log_evaluations(self, results: list[tuple[int, dict[str, Any]]]) -> None:
-        """Background evaluations that finished, at their checkpoints' steps."""
+        """Background evaluations that finished, at their checkpoints' steps (metrics.jsonl;
+        their TensorBoard scalars ``eval/R_worst``, … are written by the evaluation itself)."""
         for step, metrics in results:
-            self.logger.log("eval", step, metrics)
+            self.logger.log("eval", step, metrics, tensorboard=False)
 
     def end_episode(self, t: int) -> None:
         self.loop.episode += 1
