@@ -69,7 +69,9 @@ def test_a_file_policy_is_evaluated_like_a_run_and_reported_under_its_label(
         "zero-policy, eval 2 pts × 2 ep, eval seed 0",
         "push, eval 2 pts × 2 ep, eval seed 0",
     }
-    assert labels["zero-policy, eval 2 pts × 2 ep, eval seed 0"]["worst"] == pytest.approx(direct.worst)
+    assert labels["zero-policy, eval 2 pts × 2 ep, eval seed 0"]["worst"] == pytest.approx(
+        direct.worst
+    )
 
 
 @pytest.mark.parametrize(
