@@ -189,3 +189,16 @@ def final_state_bytes(run_dir: Path) -> bytes:
 
 def without_rates(records):
     return [{k: v for k, v in r.items() if k != "steps_per_second"} for r in records]
+
+
+def run_cli(args: list[str], capsys, monkeypatch) -> tuple[int, str, str]:
+    """``m2td3 ARGS`` in process: (exit status, stdout, stderr)."""
+    import pytest
+
+    from m2td3.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["m2td3", *args])
+    with pytest.raises(SystemExit) as exited:
+        main()
+    out = capsys.readouterr()
+    return int(exited.value.code or 0), out.out, out.err

@@ -16,10 +16,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import lock_held_by_another_process
+from helpers import lock_held_by_another_process, run_cli
 
 import m2td3  # noqa: F401  (registers the environments)
-from m2td3.cli import main
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.run_folder import RunFolder, TrainConfig, load_policy, run_name, write_json
@@ -32,15 +31,6 @@ ENV = {
     "OMP_NUM_THREADS": "1",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
 }
-
-
-def run_cli(args: list[str], capsys, monkeypatch) -> tuple[int, str, str]:
-    """``m2td3 ARGS`` in process: (exit status, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["m2td3", *args])
-    with pytest.raises(SystemExit) as exited:
-        main()
-    out = capsys.readouterr()
-    return int(exited.value.code or 0), out.out, out.err
 
 
 def assert_one_line_error(code: int, err: str, *needles: str) -> None:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
+from helpers import run_cli
 
-from m2td3.cli import main
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.reporting.report import write_report
 from m2td3.run_folder import RunFolder
@@ -27,14 +25,6 @@ def wrong_shape(obs):
 def not_finite(obs):
     return np.full((len(obs), 1), np.nan)
 """
-
-
-def run_cli(args, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["m2td3", *args])
-    with pytest.raises(SystemExit) as exited:
-        main()
-    out = capsys.readouterr()
-    return int(exited.value.code or 0), out.out, out.err
 
 
 @pytest.fixture

@@ -5,13 +5,13 @@ named crash points; never a race."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
-from m2td3.cli import clear_demo_folder, main
+from m2td3.cli import clear_demo_folder
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, write_json
 
@@ -21,14 +21,6 @@ import numpy as np
 def act(obs):
     return np.full((len(obs), 1), {value})
 """
-
-
-def run_cli(args, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["m2td3", *args])
-    with pytest.raises(SystemExit) as exited:
-        main()
-    out = capsys.readouterr()
-    return int(exited.value.code or 0), out.out, out.err
 
 
 # -- demo: never deletes what it did not make --------------------------------------------------
