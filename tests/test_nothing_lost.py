@@ -137,7 +137,10 @@ def huge(obs):
     [
         ("exits", "failed on an observation batch: called sys.exit(0)"),
         ("make_broken", "the factory {file}:make_broken failed: ValueError('not a TD3 model zip')"),
-        ("make_reader", "the factory {file}:make_reader failed: FileNotFoundError"),
+        (
+            "make_reader",
+            "the factory {file}:make_reader failed: cannot read /nonexistent/model.zip: No such",
+        ),
         ("huge", "outside the action space [-3, 3]"),
     ],
 )

@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from m2td3.algorithms.base import Hyperparameters
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, describe_os_error
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__
@@ -232,6 +232,13 @@ def evaluate(
     points: Annotated[int, typer.Option(help="Grid points per dimension of Ω.")] = 10,
     episodes: Annotated[int, typer.Option(help="Deterministic episodes per grid point.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of the evaluation episodes.")] = 0,
+    train_seed: Annotated[
+        int,
+        typer.Option(
+            help="With --policy: the seed the policy was trained with (a factory with a "
+            "train_seed parameter is given it); train seeds of one --label form one report row."
+        ),
+    ] = 0,
     workers: Annotated[int | None, typer.Option(help="Worker processes (default: cores).")] = None,
     search: Annotated[bool, typer.Option(help="Search beyond the grid for a worse ω.")] = False,
     search_budget: Annotated[int, typer.Option(help="ω evaluations of the search.")] = 60,
@@ -265,9 +272,12 @@ def evaluate(
     ] = False,
 ) -> None:
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5).
+    Folders given that are not runs (no config.json) are skipped, one line each.
 
     With --policy MODULE:ATTR --scenario S: the same for any policy function (act(obs_batch) ->
-    action_batch, or a factory returning one), results in --out (default runs/external/<label>).
+    action_batch, or a factory returning one), results in --out (default
+    runs/external/S__LABEL__sN: N the --train-seed, LABEL the --label or, without one,
+    MODULE.ATTR__HASH).
 
     With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
@@ -287,16 +297,16 @@ def evaluate(
             raise M2TD3Error("--policy evaluates one policy: give --scenario and no run folder")
         summary = evaluate_external(
             policy, scenario, out, label, points, episodes, seed, workers, search,
-            search_budget, progress, overwrite, clip_actions,
+            search_budget, progress, overwrite, clip_actions, train_seed,
         )  # fmt: skip
         _print_evaluation(summary, search)
         console.print(f"results: {summary['out']}")
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
-    for run_dir in run_dirs:
-        if not run_dir.is_dir():
-            raise M2TD3Error(f"no run folder at {run_dir}")
+    if train_seed:
+        raise M2TD3Error("--train-seed is for --policy; a run folder records its own seed")
+    run_dirs = runs_among(run_dirs)
     chosen = parse_checkpoints(checkpoints)
     if adversary:
         from m2td3.evaluation.adversarial import estimate_adversarial_worst_case
@@ -329,6 +339,46 @@ def evaluate(
             run_dir, chosen, points, episodes, seed, workers, search, search_budget, progress
         )
         _print_evaluation(summary, search)
+
+
+def not_a_run(path: Path) -> str | None:
+    """Why ``path`` is not a run folder to evaluate (None when it is one)."""
+    from m2td3.run_folder import RunFolder
+
+    folder = RunFolder(path)
+    if folder.is_run():
+        return None
+    if not path.exists():
+        return "no such folder"
+    if not path.is_dir():
+        return "a file, not a run folder"
+    if folder.is_external():
+        return "an external policy's evaluation (`m2td3 evaluate --policy`), not a run"
+    children = [p for p in sorted(path.iterdir()) if p.is_dir()]
+    runs = sum(RunFolder(p).is_run() for p in children)
+    if runs:
+        return f"not a run folder (no config.json); it holds {runs} run folder(s): give {path}/*/"
+    if any(RunFolder(p).is_external() for p in children):
+        return "a folder of external policies' evaluations (`m2td3 evaluate --policy`), not runs"
+    return "not a run folder (no config.json)"
+
+
+def runs_among(paths: list[Path]) -> list[Path]:
+    """The run folders among ``paths``; every other one is skipped with one line saying why
+    (``m2td3 evaluate runs/*/`` meets runs/external/ and other folders), and none at all is
+    an error."""
+    runs, skipped = [], []
+    for path in paths:
+        reason = not_a_run(path)
+        if reason is None:
+            runs.append(path)
+        else:
+            skipped.append(f"{path}: {reason}")
+    if not runs:
+        raise M2TD3Error(f"no run folder to evaluate: {'; '.join(skipped)}")
+    for line in skipped:
+        print(f"skipped {line}", file=sys.stderr)
+    return runs
 
 
 def available_cores() -> int:
@@ -818,32 +868,6 @@ def main() -> None:
     except OSError as error:  # permissions, a full disk: say which file, never a traceback
         print(f"error: {describe_os_error(error)}", file=sys.stderr)
         sys.exit(2)
-
-
-def describe_os_error(error: OSError) -> str:
-    """``cannot read`` / ``cannot write`` / ``cannot run`` FILE: what actually failed, from
-    where the error was raised and its errno."""
-    import errno
-    import os
-    import traceback
-
-    name = error.filename
-    where = f" {name}" if name else ""
-    reason = error.strerror or str(error)
-    frames = traceback.extract_tb(error.__traceback__) if error.__traceback__ else []
-    if any(Path(f.filename).name == "subprocess.py" for f in frames):
-        hint = " (is it installed?)" if error.errno == errno.ENOENT else ""
-        return f"cannot run{where}: {reason}{hint}"
-    if error.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG):
-        return f"cannot write{where}: {reason}"
-    if error.errno in (errno.ENOENT, errno.EISDIR, errno.ENOTDIR):
-        return f"cannot read{where}: {reason}"
-    if error.errno in (errno.EACCES, errno.EPERM) and name:
-        path = Path(os.fsdecode(name))
-        if path.exists() and not os.access(path, os.R_OK):
-            return f"cannot read{where}: {reason}"
-        return f"cannot write{where}: {reason}"
-    return f"cannot access{where}: {reason}"
 
 
 if __name__ == "__main__":

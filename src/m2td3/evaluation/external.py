@@ -1,11 +1,14 @@
 """The worst case of anyone's policy: ``m2td3 evaluate --policy MODULE:ATTR --scenario S``.
 
-``MODULE:ATTR`` names a callable ``act(obs_batch) -> action_batch`` or a factory (a callable that
-takes no argument) returning one; ``MODULE`` is an importable module (``my_pkg.policies``) or a
-file (``path/to/file.py``). Results go to an evaluation folder laid out like a run folder's
-(``external.json`` beside ``evaluation/``), so ``m2td3 report`` lists it under its label beside
-trained runs. The cache key is the SHA-256 of the module's source file (and the attribute), so an
-edited policy file is re-evaluated.
+``MODULE:ATTR`` names a callable ``act(obs_batch) -> action_batch`` or a factory returning one (a
+callable that needs no argument; one with a ``train_seed`` parameter is given ``--train-seed``);
+``MODULE`` is an importable module (``my_pkg.policies``) or a file (``path/to/file.py``). Results
+go to an evaluation folder laid out like a run folder's (``external.json`` beside
+``evaluation/``), by default ``runs/external/<scenario>__<label>__s<train seed>``, so
+``m2td3 report`` lists it under its label beside trained runs, the train seeds of one label in
+one row. An external policy is evaluated afresh on every call (its weights may live in files
+that no key could cover); the SHA-256 of its source file and attribute is recorded with the
+results and names the policy.
 """
 
 from __future__ import annotations
@@ -16,12 +19,13 @@ import importlib.util
 import inspect
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, describe_os_error
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.runs import cache_key, curve_point
 from m2td3.evaluation.search import search_worst_case
@@ -31,9 +35,11 @@ from m2td3.run_folder import (
     atomic_write,
     exclusive,
     read_json,
+    run_name,
     scenario_spec,
     write_json,
 )
+from m2td3.run_folder.config import MAX_SEED
 from m2td3.scenarios import get_scenario
 
 #: What user code may raise besides Exception: ``sys.exit()`` in a module, a factory or ``act``
@@ -41,9 +47,17 @@ from m2td3.scenarios import get_scenario
 USER_ERRORS = (Exception, SystemExit)
 
 
+#: The factory parameter that receives ``--train-seed``.
+TRAIN_SEED = "train_seed"
+
+
 def _user_error(error: BaseException) -> str:
+    """What user code did, in a few words: a file it could not read is named (with the working
+    folder a relative path was resolved against), never called a write."""
     if isinstance(error, SystemExit):
         return f"called sys.exit({error.code!r})"
+    if isinstance(error, OSError):
+        return describe_os_error(error, reading=True)
     return repr(error)
 
 
@@ -57,8 +71,6 @@ def _import(module: str):
         sys.modules[spec.name] = loaded
         try:
             spec.loader.exec_module(loaded)
-        except OSError as error:
-            raise M2TD3Error(f"--policy: cannot read {path}: {error.strerror or error}") from None
         except USER_ERRORS as error:
             raise M2TD3Error(f"--policy: {path} failed to import: {_user_error(error)}") from None
         return loaded, path
@@ -74,13 +86,28 @@ def _import(module: str):
     return loaded, Path(source) if source else None
 
 
-def _takes_no_argument(function: Any) -> bool:
+def _factory_call(target: Callable) -> Callable[[int], Any] | None:
+    """How to call ``target`` as a factory given the train seed, or None when it is ``act``
+    itself: a callable needing no argument is a factory, and one with a ``train_seed``
+    parameter (all others optional) is given the seed by keyword."""
     try:
-        parameters = inspect.signature(function).parameters.values()
+        parameters = inspect.signature(target).parameters.values()
     except (TypeError, ValueError):
-        return False
-    return all(p.default is not p.empty or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-               for p in parameters)  # fmt: skip
+        return None
+    takes_seed = any(
+        p.name == TRAIN_SEED and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+        for p in parameters
+    )
+    required = [
+        p for p in parameters
+        if p.default is p.empty and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        and not (takes_seed and p.name == TRAIN_SEED)
+    ]  # fmt: skip
+    if required:
+        return None
+    if takes_seed:
+        return lambda seed: target(**{TRAIN_SEED: seed})
+    return lambda seed: target()
 
 
 def split_spec(spec: str) -> tuple[str, str]:
@@ -100,9 +127,10 @@ def policy_identity(spec: str) -> str:
 
 
 def load_external_policy(
-    spec: str, scenario: str, clip_actions: bool = False
+    spec: str, scenario: str, clip_actions: bool = False, train_seed: int = 0
 ) -> tuple[Policy, str]:
-    """(a checked ``act``, the SHA-256 identifying it) for ``MODULE:ATTR`` on ``scenario``."""
+    """(a checked ``act``, the SHA-256 identifying it) for ``MODULE:ATTR`` on ``scenario``; a
+    factory with a ``train_seed`` parameter is called with ``train_seed``."""
     module, attr = split_spec(spec)
     loaded, source = _import(module)
     if not hasattr(loaded, attr):
@@ -110,9 +138,10 @@ def load_external_policy(
     target = getattr(loaded, attr)
     if not callable(target):
         raise M2TD3Error(f"--policy: {spec} is not callable")
-    if _takes_no_argument(target):
+    factory = _factory_call(target)
+    if factory is not None:
         try:
-            act = target()
+            act = factory(train_seed)
         except USER_ERRORS as error:
             raise M2TD3Error(f"--policy: the factory {spec} failed: {_user_error(error)}") from None
     else:
@@ -124,7 +153,7 @@ def load_external_policy(
         try:
             digest.update(source.read_bytes())
         except OSError as error:
-            raise M2TD3Error(f"--policy: cannot read {source}: {error.strerror or error}") from None
+            raise M2TD3Error(f"--policy: {describe_os_error(error, reading=True)}") from None
     return checked(act, spec, scenario, clip_actions), digest.hexdigest()
 
 
@@ -162,21 +191,25 @@ def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> P
     return checked_act
 
 
-def default_output(spec: str, scenario: str, label: str | None, digest: str) -> Path:
-    """``runs/external/<scenario>__<label>`` with a label, else
-    ``runs/external/<scenario>__<module>.<attr>__<content hash>``: one folder per policy."""
+def default_output(
+    spec: str, scenario: str, label: str | None, digest: str, train_seed: int = 0
+) -> Path:
+    """``runs/external/<scenario>__<label>__s<train seed>`` with a label, else
+    ``runs/external/<scenario>__<module>.<attr>__<content hash>__s<train seed>``: one folder per
+    policy and train seed, named as a run folder is (``<scenario>__<algorithm>__s<seed>``)."""
     if label:
         name = label
     else:
         module, attr = split_spec(spec)
         stem = Path(module).stem if module.endswith(".py") or "/" in module else module
         name = f"{stem}.{attr}__{digest[:10]}"
-    return Path("runs") / "external" / f"{scenario}__{re.sub(r'[^A-Za-z0-9._+-]', '_', name)}"
+    safe = re.sub(r"[^A-Za-z0-9._+-]", "_", name)
+    return Path("runs") / "external" / run_name(scenario, safe, train_seed)
 
 
-def _check_output(run: RunFolder, spec: str, overwrite: bool) -> None:
-    """An output folder of another policy is never overwritten without ``overwrite``; a
-    folder that is neither new nor an external evaluation is refused."""
+def _check_output(run: RunFolder, spec: str, overwrite: bool, train_seed: int) -> None:
+    """An output folder of another policy (or another train seed of it) is never overwritten
+    without ``overwrite``; a folder that is neither new nor an external evaluation is refused."""
     if run.is_run():
         raise M2TD3Error(f"--out {run.root} holds a training run; give another folder")
     if run.root.exists() and not run.root.is_dir():
@@ -196,6 +229,12 @@ def _check_output(run: RunFolder, spec: str, overwrite: bool) -> None:
             f"--out {run.root} holds the results of another policy ({recorded}); give another "
             "--out, or --overwrite to replace them"
         )
+    recorded_seed = record.get(TRAIN_SEED, 0) if isinstance(record, dict) else 0
+    if recorded_seed != train_seed and not overwrite:
+        raise M2TD3Error(
+            f"--out {run.root} holds train seed {recorded_seed} of this policy, not "
+            f"--train-seed {train_seed}; give another --out, or --overwrite to replace them"
+        )
 
 
 def evaluate_external(
@@ -212,18 +251,30 @@ def evaluate_external(
     progress: bool = False,
     overwrite: bool = False,
     clip_actions: bool = False,
+    train_seed: int = 0,
 ) -> dict[str, Any]:
     """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); the returned
-    summary's ``"out"`` names the folder (it is not written into the file)."""
+    summary's ``"out"`` names the folder (it is not written into the file). ``train_seed`` is
+    the seed the policy was trained with (reports average the train seeds of one label);
+    ``seed`` is the evaluation's."""
+    if (
+        isinstance(train_seed, bool)
+        or not isinstance(train_seed, int)
+        or not (0 <= train_seed <= MAX_SEED)
+    ):
+        raise M2TD3Error(
+            f"--train-seed must be an integer in [0, {MAX_SEED:,}], got {train_seed!r}"
+        )
     info = get_scenario(scenario)
-    act, digest = load_external_policy(spec, info.name, clip_actions)
+    act, digest = load_external_policy(spec, info.name, clip_actions, train_seed)
     act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
-    out = Path(out) if out is not None else default_output(spec, info.name, label, digest)
+    if out is None:
+        out = default_output(spec, info.name, label, digest, train_seed)
     run = RunFolder(out)
-    _check_output(run, spec, overwrite)
+    _check_output(run, spec, overwrite, train_seed)
     label = label or split_spec(spec)[1]  # the attribute's name, as in the report
     with exclusive(run.lock_file, "evaluation folder"):
-        _check_output(run, spec, overwrite)  # under the lock: no other evaluator came between
+        _check_output(run, spec, overwrite, train_seed)  # under the lock: no evaluator between
         if run.is_external() and overwrite:
             for stale in (run.evaluation_summary, run.grid(0).with_suffix(".json"),
                           run.grid(0).with_suffix(".npz"), run.search(0)):  # fmt: skip
@@ -231,17 +282,19 @@ def evaluate_external(
         write_json(
             run.external,
             {"policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
-             "label": label, "scenario": info.name},
+             "label": label, "scenario": info.name, TRAIN_SEED: train_seed},
         )  # fmt: skip
         evaluation = evaluate_policy(
             act, info.name, points_per_dim, episodes, seed, workers, progress
         )
-        evaluation.meta = {"step": 0, "policy_sha256": digest, "algorithm": label, "train_seed": 0}
+        evaluation.meta = {
+            "step": 0, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
+        }  # fmt: skip
         evaluation.save(run.grid(0))
         settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
         last = curve_point(evaluation, cache_key(info.name, 0, digest, settings))
         summary: dict[str, Any] = {
-            "scenario": info.name, "algorithm": label, "seed": 0, "preset": "external",
+            "scenario": info.name, "algorithm": label, "seed": train_seed, "preset": "external",
             "checkpoints": [last], "last": last, "search": None,
         }  # fmt: skip
         if search:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
+from m2td3.run_folder import RunFolder, TrainConfig, read_config
 from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.scenarios import get_scenario
 
@@ -97,6 +97,42 @@ def _steps(steps: int) -> str:
     return f"{steps // 1000}k" if steps % 1000 == 0 else f"{steps:,}"
 
 
+def reportable_folders(paths: list[Path]) -> list[RunFolder]:
+    """Every run folder and external evaluation (``evaluate --policy``) under ``paths``, at any
+    depth (``runs/`` finds ``runs/sweep/<run>`` and ``runs/external/<policy>``), in path order. A
+    run's own subfolders (checkpoints, evaluation, …) and hidden folders (``.git``, ``.venv``)
+    are not searched; a folder reached twice (a symbolic link) is listed once."""
+    found: list[RunFolder] = []
+    seen: set[Path] = set()
+
+    def visit(path: Path) -> None:
+        real = path.resolve()
+        if real in seen:
+            return
+        seen.add(real)
+        folder = RunFolder(path)
+        if folder.is_run() or folder.is_external():
+            found.append(folder)
+            return
+        try:
+            children = sorted(
+                p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")
+            )
+        except OSError:  # an unreadable folder holds nothing to report
+            return
+        for child in children:
+            visit(child)
+
+    for path in paths:
+        path = Path(path)
+        if not path.exists():
+            raise M2TD3Error(f"no such run or folder: {path}")
+        if not path.is_dir():
+            raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
+        visit(path)
+    return found
+
+
 def collect(
     paths: list[Path], kind: str, include_unfinished: bool = False
 ) -> tuple[list[RunRecord], list[LeftOut]]:
@@ -109,7 +145,7 @@ def collect(
     whose last checkpoint is not evaluated is left out). An unfinished run is left out, or with
     ``include_unfinished`` reported in a row of its own labelled with the step it reached."""
     records, left_out = [], []
-    for run in run_folders(paths):
+    for run in reportable_folders(paths):
         summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
         if not summary_path.exists():
             continue
@@ -121,8 +157,13 @@ def collect(
                 external = read_json_object(
                     run.external, "external policy record", {"label": str, "scenario": str}
                 )
+                train_seed = external.get("train_seed", 0)  # records before --train-seed: 0
+                if isinstance(train_seed, bool) or not isinstance(train_seed, int):
+                    raise M2TD3Error(f"corrupt external policy record {run.external}: train_seed")
                 label = external["label"] + _evaluation_note(evaluation)
-                record = RunRecord(run, external["scenario"], external["label"], 0, summary, label)
+                record = RunRecord(
+                    run, external["scenario"], external["label"], train_seed, summary, label
+                )
             else:
                 config = read_config(run)
                 running = not run.finished() and run.in_use()
@@ -289,7 +330,8 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
 def find_runs(
     paths: list[Path], include_unfinished: bool = False
 ) -> tuple[list[RunRecord], list[LeftOut]]:
-    """Grid-evaluated runs among ``paths`` (run folders, or folders holding run folders)."""
+    """Grid-evaluated runs and external evaluations under ``paths`` (run folders, or folders
+    holding them at any depth: :func:`reportable_folders`)."""
     records, left_out = collect(paths, "evaluation", include_unfinished)
     adversarial, _ = collect(paths, "adversarial")
     if not records and not adversarial:
