@@ -417,8 +417,9 @@ def mean_se(values: list[float]) -> tuple[float, float | None]:
 
 
 def paired_tests(a: dict[int, float], b: dict[int, float]) -> dict[str, Any]:
-    """Sign test over the seeds both have (two-sided binomial, ties dropped) and Welch's t-test
-    over all seeds of each."""
+    """Sign test over the seeds both have (two-sided binomial, ties dropped), Welch's t-test
+    over all seeds of each, and Pearson's r over the seeds both have: how far a seed's value in
+    one predicts it in the other (the seed-by-seed agreement a shared start state would give)."""
     from scipy import stats
 
     common = sorted(set(a) & set(b))
@@ -430,7 +431,11 @@ def paired_tests(a: dict[int, float], b: dict[int, float]) -> dict[str, Any]:
     welch_p = float("nan")
     if len(a) > 1 and len(b) > 1:
         welch_p = float(stats.ttest_ind(list(a.values()), list(b.values()), equal_var=False).pvalue)
+    pearson_r = float("nan")
+    if len(common) > 2 and np.std([a[s] for s in common]) and np.std([b[s] for s in common]):
+        pearson_r = float(np.corrcoef([a[s] for s in common], [b[s] for s in common])[0, 1])
     return {
+        "pearson_r": pearson_r,
         "paired_seeds": common,
         "a_higher": wins,
         "b_higher": losses,
@@ -472,8 +477,9 @@ def table(rows: dict[str, dict[int, dict[str, Any]]], commits: dict[str, set[str
     if len(agents) > 1:
         lines += [
             "",
-            "| a vs b | metric | paired seeds | a higher | b higher | sign test p | Welch p |",
-            "|---|---|---|---|---|---|---|",
+            "| a vs b | metric | paired seeds | a higher | b higher | sign test p | Welch p "
+            "| Pearson r |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for i, a in enumerate(agents):
             for b in agents[i + 1 :]:
@@ -485,6 +491,7 @@ def table(rows: dict[str, dict[int, dict[str, Any]]], commits: dict[str, set[str
                     lines.append(
                         f"| {a} vs {b} | {metric} | {len(t['paired_seeds'])} | {t['a_higher']} |"
                         f" {t['b_higher']} | {t['sign_p']:.3f} | {t['welch_p']:.3f} |"
+                        f" {t['pearson_r']:.2f} |"
                     )
     return "\n".join(lines)
 
