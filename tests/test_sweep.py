@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from m2td3.errors import M2TD3Error
@@ -24,6 +26,16 @@ def test_preset_expansion_has_the_right_jobs_and_budgets():
     assert all(j.steps == 20_000 and j.adversary_steps == 20_000 for j in table9)
     assert dict(table9[0].overrides)["start_steps"] == "1000"
     assert preset_jobs("table7")[0].algorithm == "td3"
+    # full budgets keep the scenario's interval (20 checkpoints); a scaled job has 10, not 1
+    assert {j.interval for j in table1 if j.scenario == "Hopper-2"} == {200_000}
+    scaled = preset_jobs("table1", scale=0.01)
+    assert {j.steps // j.interval for j in scaled} == {10} and {j.checkpoints for j in scaled} == {
+        10
+    }
+    hopper = next(j for j in scaled if j.scenario == "Hopper-2")
+    assert hopper.interval == 4000 and hopper.config().checkpoint_interval == 4000
+    train_command = hopper.commands(Path("nowhere"))[0]
+    assert train_command[train_command.index("--checkpoint-interval") + 1] == "4000"
     with pytest.raises(M2TD3Error, match="unknown sweep preset 'table2'; choose one of: table1"):
         preset_jobs("table2")
     with pytest.raises(M2TD3Error, match=r"scale must lie in \(0, 1\]"):
@@ -55,12 +67,18 @@ def test_sweep_runs_resumes_skips_and_reports(tmp_path):
         "dr",
         seed=1,
         steps=1000,
+        checkpoint_interval=100,  # the scaled job's: 10 checkpoints
         overrides={"start_steps": 100, "hidden": (8, 8)},
     )
+    assert config == jobs[1].config()
     train(config, runs[1].root, stop_after=600)
     result = run_sweep(jobs, tmp_path, workers=2, retries=0)
     assert [s.status for s in result.statuses] == ["done", "done"]
     assert read_json(runs[1].summary)["steps"] == 1000
+    for run in runs:  # a learning curve: every one of the 10 checkpoints evaluated
+        assert run.policy_steps() == list(range(100, 1001, 100))
+        curve = read_json(run.evaluation_summary)["checkpoints"]
+        assert [c["step"] for c in curve] == list(range(100, 1001, 100))
     assert ReportFolder(tmp_path / "report").table_md.exists()  # the sweep's report
     stamp = runs[0].evaluation_summary.stat().st_mtime_ns
     again = run_sweep(jobs, tmp_path, workers=2, retries=0)
@@ -150,5 +168,5 @@ def test_a_sweep_can_evaluate_checkpoints_as_they_appear(tmp_path):
     assert "--evaluate-every" not in evaluate_cmd  # the evaluation step reuses those results
     assert [len(g) for g in group_jobs(jobs, 4)] == [1, 1]  # one seed per training process
     validate_jobs(jobs)
-    with pytest.raises(M2TD3Error, match="must be a multiple of its checkpoint interval 1,000"):
-        validate_jobs(expand(*args, scale=0.0005, evaluate_every=300))
+    with pytest.raises(M2TD3Error, match="must be a multiple of its checkpoint interval 100"):
+        validate_jobs(expand(*args, scale=0.0005, evaluate_every=150))

@@ -25,9 +25,37 @@ def test_jobs_group_by_configuration_in_chunks_of_k_and_on_policy_alone():
 def test_the_plan_counts_jobs_and_env_steps(tmp_path):
     jobs = expand(["td3"], ["InvertedPendulum-1"], [0, 1], scale=0.01, episodes=3)
     text = plan(jobs, tmp_path, workers=2, seeds_per_process=2)
-    # 2 jobs × 20,000 training steps; 1 checkpoint × (10 grid points + reference) × 3 × 1000.
+    # 2 jobs × 20,000 training steps; 10 checkpoints × (10 grid points + reference) × 3 × 1000.
     assert "plan: 2 jobs (0 already done)" in text
-    assert "40,000 training env-steps" in text and "up to 66,000 evaluation env-steps" in text
+    assert "40,000 training env-steps" in text and "up to 660,000 evaluation env-steps" in text
+    # one worker: 40,000 / 304 + 660,000 / 24,100 seconds, in minutes, not "0.0 h"
+    assert "about 3 min with 1 worker(s)" in plan(jobs, tmp_path, workers=1, seeds_per_process=2)
+
+
+def test_durations_read_as_minutes_hours_or_days():
+    from m2td3.evaluation.grid import describe_duration
+
+    assert describe_duration(30) == "under a minute"
+    assert describe_duration(90) == "about 2 min"
+    assert describe_duration(2 * 3600) == "about 2.0 h"
+    assert describe_duration(3 * 86400) == "about 3.0 days"
+
+
+def test_a_dry_run_lists_the_first_jobs_and_counts_the_rest(tmp_path, capsys, monkeypatch):
+    from helpers import run_cli
+
+    args = ["sweep", "--algorithms", "td3,dr", "--scenarios", "InvertedPendulum-1,Hopper-1",
+            "--seeds", "0-9", "--scale", "0.001", "--episodes", "2", "--root", str(tmp_path / "s"),
+            "--dry-run"]  # fmt: skip
+    code, out, err = run_cli(args, capsys, monkeypatch)
+    assert code == 0, err
+    listed = [line.strip() for line in out.splitlines() if "__s" in line]
+    assert len(listed) == 20 and "… and 20 more jobs" in out
+    first = f"{tmp_path / 's'}/InvertedPendulum-1__td3__s0: 2,000 steps [start_steps=100], "
+    assert (
+        listed[0] == first + "a checkpoint every 200, evaluate 10 checkpoint(s) × 10 pts/dim × 2 ep"
+    ), out
+    assert "plan: 40 jobs" in out and " h with" not in out and not (tmp_path / "s").exists()
 
 
 def test_a_grouped_sweep_gives_each_seed_its_own_resumable_folder(tmp_path):
@@ -72,3 +100,37 @@ def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
     with pool.core() as again:  # returned to the pool
         assert again in cores
     assert CorePool(workers=len(cores) + 1).free is None  # more workers than cores: no pinning
+
+
+@pytest.mark.parametrize("episodes", [30, 5])
+def test_the_readme_quotes_the_quick_looks_plan(episodes, monkeypatch):
+    """README.md's estimate of `sweep --preset table1 --scale 0.01 --workers 2` is the tool's."""
+    import re
+    from pathlib import Path
+
+    from m2td3.experiments.sweep import preset_jobs
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)  # the 2-core machine the README speaks of
+    text = plan(preset_jobs("table1", 0.01, episodes), Path("nowhere"), 2, None)
+    readme = " ".join(Path(__file__).parents[1].joinpath("README.md").read_text().split())
+    [estimate] = re.findall(r"about [\d.,]+ days", text)
+    if episodes == 30:
+        numbers = re.search(r"plan: ([\d,]+) jobs .*?, ([\d,]+) training .*? up to ([\d,]+) ", text)
+        jobs, train_steps, eval_steps = numbers.groups()
+        assert f"is {jobs} jobs" in readme and f"{train_steps} training env-steps" in readme
+        assert f"up to {eval_steps} evaluation env-steps" in readme
+        assert f"{estimate} with 2 worker(s)" in readme
+    else:
+        assert f"`--episodes 5` makes it {estimate}" in readme
+
+
+def test_the_top_level_help_names_every_command(capsys, monkeypatch):
+    from helpers import run_cli
+
+    from m2td3.cli import app
+
+    code, out, _ = run_cli(["--help"], capsys, monkeypatch)
+    summary = " ".join(out.split("╭")[0].split())  # the description, above the panels
+    assert code == 0 and "sweep" in summary
+    for command in app.registered_commands:
+        assert (command.name or command.callback.__name__) in summary, summary

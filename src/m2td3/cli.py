@@ -1,4 +1,5 @@
-"""Command-line interface: ``m2td3 scenarios | train | evaluate | report | render | demo``."""
+"""Command-line interface: ``m2td3 scenarios | train | evaluate | report | render | verify |
+sweep | demo``."""
 
 from __future__ import annotations
 
@@ -272,7 +273,9 @@ def evaluate(
     ] = False,
 ) -> None:
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref (SPEC §5).
-    Folders given that are not runs (no config.json) are skipped, one line each.
+
+    Folders given that are not runs (no config.json: runs/external/, say) are skipped, one line
+    each.
 
     With --policy MODULE:ATTR --scenario S: the same for any policy function (act(obs_batch) ->
     action_batch, or a factory returning one), results in --out (default
@@ -665,7 +668,13 @@ def sweep(
     algorithms: Annotated[str | None, typer.Option(help="Comma-separated algorithms.")] = None,
     scenarios: Annotated[str | None, typer.Option(help="Comma-separated scenarios.")] = None,
     seeds: Annotated[str, typer.Option(help="Seeds: 0-9, or 0,3,5.")] = "0",
-    scale: Annotated[float, typer.Option(help="Budget scale for quick looks (e.g. 0.01).")] = 1.0,
+    scale: Annotated[
+        float,
+        typer.Option(
+            help="Budget scale for quick looks (e.g. 0.01); warm-up and checkpoint interval scale "
+            "too (10 checkpoints a job)."
+        ),
+    ] = 1.0,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes per grid point.")] = 30,
     root: Annotated[Path, typer.Option(help="Folder of the sweep's runs.")] = Path("runs/sweep"),
     workers: Annotated[int, typer.Option(help="Jobs at a time (one thread each).")] = 1,
@@ -677,7 +686,10 @@ def sweep(
         int | None,
         typer.Option(help="Seeds trained together in one process (default: 4, measured best)."),
     ] = None,
-    dry_run: Annotated[bool, typer.Option(help="Print the plan and its cost, then stop.")] = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(help="Print the plan, its cost and the jobs (the first 20), then stop."),
+    ] = False,
     evaluate_every: Annotated[
         int,
         typer.Option(
@@ -695,6 +707,7 @@ def sweep(
     from m2td3.experiments.sweep import (
         check_job_folders,
         expand,
+        job_lines,
         parse_seeds,
         plan,
         preset_jobs,
@@ -720,8 +733,10 @@ def sweep(
     check_job_folders(jobs, root)
     if workers < 1:
         raise M2TD3Error(f"--workers must be >= 1, got {workers}")
-    console.print(plan(jobs, root, workers, seeds_per_process))
+    console.print(plan(jobs, root, workers, seeds_per_process), soft_wrap=True)
     if dry_run:
+        for line in job_lines(jobs, root):
+            console.print(escape(line), highlight=False, soft_wrap=True)
         return
     result = run_sweep(
         jobs,

@@ -74,12 +74,23 @@ def check_grid_size(scenario: str | Scenario, points_per_dim: int, episodes: int
         )
 
 
+def describe_duration(seconds: float) -> str:
+    """An estimated duration as a person reads it: ``under a minute``, ``about 7 min``,
+    ``about 5.1 h`` or ``about 49.9 days``."""
+    if seconds < 60:
+        return "under a minute"
+    if seconds < 3600:
+        return f"about {seconds / 60:.0f} min"
+    if seconds < 86400:
+        return f"about {seconds / 3600:.1f} h"
+    return f"about {seconds / 86400:,.1f} days"
+
+
 def cost_line(cost: dict[str, Any]) -> str:
-    days = cost["seconds"] / 86400
-    when = f"{days:,.1f} days" if days >= 1 else f"{cost['seconds'] / 3600:,.1f} h"
     return (
-        f"up to {cost['episodes']:,} episodes ({cost['env_steps']:,} env-steps), about {when} at "
-        f"the {cost['rate']:,.0f} env-steps/s measured on a 2-core CPU"
+        f"up to {cost['episodes']:,} episodes ({cost['env_steps']:,} env-steps), "
+        f"{describe_duration(cost['seconds'])} at the {cost['rate']:,.0f} env-steps/s measured "
+        "on a 2-core CPU"
     )
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
+from m2td3.evaluation.grid import describe_duration
 from m2td3.run_folder import RunFolder, read_json, run_name, write_json
 from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.lock import holder_pid, is_locked
@@ -62,10 +63,22 @@ class Job:
     episodes: int = 30
     #: Evaluate every N-th checkpoint while the job trains (train --evaluate-every; 0: after).
     evaluate_every: int = 0
+    #: Policy checkpoint (and resumable state) every N steps; 0: the scenario's interval.
+    checkpoint_interval: int = 0
 
     @property
     def name(self) -> str:
         return run_name(self.scenario, self.algorithm, self.seed)
+
+    @property
+    def interval(self) -> int:
+        """The checkpoint interval the job trains with."""
+        return self.checkpoint_interval or get_scenario(self.scenario).checkpoint_interval
+
+    @property
+    def checkpoints(self) -> int:
+        """Policy checkpoints the job writes: every interval, and the last step."""
+        return max(-(-self.steps // self.interval), 1)
 
     def config(self):
         """The run configuration this job asks for (what its ``train`` command creates)."""
@@ -74,8 +87,16 @@ class Job:
 
         overrides = dict(Hyperparameters.parse(f"{k}={v}") for k, v in self.overrides)
         return TrainConfig.create(
-            self.scenario, self.algorithm, seed=self.seed, steps=self.steps, overrides=overrides
-        )
+            self.scenario, self.algorithm, seed=self.seed, steps=self.steps,
+            checkpoint_interval=self.interval, overrides=overrides,
+        )  # fmt: skip
+
+    def train_options(self) -> list[str]:
+        """The ``train`` options of the job's configuration, whichever way it is trained."""
+        options = ["--steps", str(self.steps), "--checkpoint-interval", str(self.interval)]
+        for key, value in self.overrides:
+            options += ["--set", f"{key}={value}"]
+        return options
 
     def difference(self, root: Path) -> str | None:
         """How the run already in this job's folder differs from the job (None: it is this
@@ -134,20 +155,9 @@ class Job:
             train = ["train", "--resume", str(folder)]
         else:
             train = [
-                "train",
-                "--scenario",
-                self.scenario,
-                "--algorithm",
-                self.algorithm,
-                "--seed",
-                str(self.seed),
-                "--steps",
-                str(self.steps),
-                "--run-dir",
-                str(folder),
-            ]
-            for key, value in self.overrides:
-                train += ["--set", f"{key}={value}"]
+                "train", "--scenario", self.scenario, "--algorithm", self.algorithm,
+                "--seed", str(self.seed), *self.train_options(), "--run-dir", str(folder),
+            ]  # fmt: skip
         if train and self.evaluate_every and not self.adversary_steps:
             # the job's own evaluation settings: its evaluate step then reuses these results
             train += ["--evaluate-every", str(self.evaluate_every), "--eval-points", "10",
@@ -178,6 +188,10 @@ class Job:
         return [[*c, "--no-progress"] for c in (train, evaluate) if c]
 
 
+#: Checkpoints of a job of a scaled sweep (``--scale`` < 1): enough points for a learning curve.
+SCALED_CHECKPOINTS = 10
+
+
 def expand(
     algorithms: list[str],
     scenarios: list[str],
@@ -188,13 +202,15 @@ def expand(
     evaluate_every: int = 0,
 ) -> list[Job]:
     """Jobs of the Cartesian product with the paper's budgets × ``scale`` (a quick look: 0.01).
-    The warm-up T_rand scales with the budget too."""
+    The warm-up T_rand scales with the budget too, and so does the checkpoint interval: a scaled
+    job writes :data:`SCALED_CHECKPOINTS` checkpoints (a learning curve), not one."""
     if not 0 < scale <= 1:
         raise M2TD3Error(f"scale must lie in (0, 1], got {scale}")
     jobs = []
     for scenario in scenarios:
         info = get_scenario(scenario)
         steps = max(int(info.budget_steps * scale), 1000)
+        interval = max(steps // SCALED_CHECKPOINTS, 1) if scale < 1 else 0
         extra = {
             **({"start_steps": str(max(int(100_000 * scale), 100))} if scale < 1 else {}),
             **(overrides or {}),
@@ -212,6 +228,7 @@ def expand(
                         steps if force else 0,
                         episodes,
                         0 if force else int(evaluate_every),
+                        interval,
                     )
                 )
     return jobs
@@ -243,25 +260,21 @@ class JobStatus:
 def validate_jobs(jobs: list[Job]) -> None:
     """Every job's algorithm, scenario, seed, budget, overrides and evaluation settings are
     checked before the first job starts (a bad one would otherwise fail, and be retried, late)."""
-    from m2td3.algorithms.base import Hyperparameters
-    from m2td3.run_folder import TrainConfig
 
     if not jobs:
         raise M2TD3Error("the sweep has no job; give at least one algorithm, scenario and seed")
     checked: set[tuple] = set()
     for job in jobs:
-        key = (job.algorithm, job.scenario, job.steps, job.overrides, job.evaluate_every)
+        key = (job.algorithm, job.scenario, job.steps, job.overrides, job.evaluate_every,
+               job.checkpoint_interval)  # fmt: skip
         if job.episodes < 1:
             raise M2TD3Error(f"--episodes must be >= 1, got {job.episodes}")
         if job.seed < 0:
             raise M2TD3Error(f"seeds must be >= 0, got {job.seed}")
         if key in checked:
             continue
-        overrides = dict(Hyperparameters.parse(f"{k}={v}") for k, v in job.overrides)
         try:
-            config = TrainConfig.create(
-                job.scenario, job.algorithm, seed=job.seed, steps=job.steps, overrides=overrides
-            )
+            config = job.config()
         except M2TD3Error as error:
             raise M2TD3Error(f"job {job.name}: {error}") from None
         if job.evaluate_every and (
@@ -412,7 +425,7 @@ def group_jobs(jobs: list[Job], seeds_per_process: int) -> list[list[Job]]:
     by_config: dict[tuple, list[Job]] = {}
     for job in jobs:
         key = (job.algorithm, job.scenario, job.steps, job.overrides, job.adversary_steps,
-               job.episodes, job.evaluate_every)  # fmt: skip
+               job.episodes, job.evaluate_every, job.checkpoint_interval)  # fmt: skip
         by_config.setdefault(key, []).append(job)
     groups = []
     for same in by_config.values():
@@ -437,11 +450,9 @@ def _train_together(
     job = fresh[0][0]
     command = [
         "train", "--scenario", job.scenario, "--algorithm", job.algorithm,
-        "--seeds", ",".join(str(j.seed) for j, _ in fresh), "--steps", str(job.steps),
+        "--seeds", ",".join(str(j.seed) for j, _ in fresh), *job.train_options(),
         "--run-dir", str(root), "--no-progress",
     ]  # fmt: skip
-    for key, value in job.overrides:
-        command += ["--set", f"{key}={value}"]
     for _, status in fresh:
         status.status = "running"
         status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
@@ -594,29 +605,54 @@ MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
 MEASURED_EVAL_RATE = 24_100.0
 
 
+def _evaluation_steps(job: Job) -> int:
+    """Evaluation env-steps of a job at most: every checkpoint on the grid (at most 1000 steps
+    an episode); the force setting's attacks are counted as training."""
+    if job.adversary_steps:
+        return 0
+    points = 10 ** get_scenario(job.scenario).dim
+    return job.checkpoints * (points + 1) * job.episodes * 1000
+
+
 def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | None) -> str:
     """What the sweep will do and roughly cost, printed before any work."""
     todo = [job for job in jobs if not job.done(root)]
-    train_steps = sum(job.steps for job in todo)
-    eval_steps = 0
-    for job in todo:
-        info = get_scenario(job.scenario)
-        if job.adversary_steps:  # the attacks train, and records cost little
-            train_steps += 3 * job.adversary_steps
-            continue
-        checkpoints = max(job.steps // info.checkpoint_interval, 1) if job.steps else 1
-        points = 10**info.dim
-        eval_steps += checkpoints * (points + 1) * job.episodes * 1000  # at most 1000 per episode
+    # the force setting's 3 attacks train as long as the job (their records cost little)
+    train_steps = sum(job.steps + 3 * job.adversary_steps for job in todo)
+    eval_steps = sum(_evaluation_steps(job) for job in todo)
     k = seeds_per_process or AUTO_SEEDS_PER_PROCESS
     per_process = MEASURED_TRAIN_RATE.get(k, MEASURED_TRAIN_RATE[4] * (k / 4) ** 0.5)
     parallel = min(workers, os.cpu_count() or 1)
-    hours = (train_steps / (per_process * parallel) + eval_steps / MEASURED_EVAL_RATE) / 3600
+    seconds = train_steps / (per_process * parallel) + eval_steps / MEASURED_EVAL_RATE
     return (
-        f"plan: {len(jobs)} jobs ({len(jobs) - len(todo)} already done), "
+        f"plan: {len(jobs):,} jobs ({len(jobs) - len(todo):,} already done), "
         f"{train_steps:,} training env-steps, up to {eval_steps:,} evaluation env-steps; "
-        f"about {hours:,.1f} h with {workers} worker(s) × {k} seeds per process at the rates "
-        "measured on a 2-core CPU (docs/results.md)"
+        f"{describe_duration(seconds)} with {workers} worker(s) × {k} seeds per process "
+        "at the rates measured on a 2-core CPU (docs/results.md)"
     )
+
+
+#: Jobs ``sweep --dry-run`` lists one by one; the rest are counted.
+LISTED_JOBS = 20
+
+
+def job_lines(jobs: list[Job], root: Path, limit: int = LISTED_JOBS) -> list[str]:
+    """One line per job (the first ``limit``, then how many more): its folder, budget,
+    checkpoints, evaluation and whether it is already done."""
+    lines = []
+    for job in jobs[:limit]:
+        overrides = f" [{', '.join(f'{k}={v}' for k, v in job.overrides)}]" if job.overrides else ""
+        if job.adversary_steps:
+            evaluation = f"3 attacks of {job.adversary_steps:,} steps"
+        else:
+            evaluation = f"{job.checkpoints} checkpoint(s) × 10 pts/dim × {job.episodes} ep"
+        lines.append(
+            f"  {root / job.name}: {job.steps:,} steps{overrides}, a checkpoint every "
+            f"{job.interval:,}, evaluate {evaluation}{' (done)' if job.done(root) else ''}"
+        )
+    if len(jobs) > limit:
+        lines.append(f"  … and {len(jobs) - limit:,} more jobs")
+    return lines
 
 
 #: Seeds one command may name (a range of billions would only exhaust the memory).
