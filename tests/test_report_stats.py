@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import shutil
 import sys
 
 import pytest
@@ -62,3 +63,83 @@ def test_bad_bounds_are_one_line(tmp_path, capsys, monkeypatch):
         main()
     err = capsys.readouterr().err
     assert exited.value.code == 2 and "--bounds takes SCENARIO=LOW:HIGH" in err
+
+
+def _configurations(root, seeds_by_label):
+    """Fake evaluated runs: per (algorithm, overrides) the given seeds, 900 steps each."""
+    for (algorithm, overrides), seeds in seeds_by_label.items():
+        for seed in seeds:
+            cfg = TrainConfig.create(
+                "InvertedPendulum-1", algorithm, seed=seed, steps=900, overrides=overrides
+            )
+            name = f"{algorithm}{len(overrides)}_{seed}"
+            fake_evaluated_run(root, name, cfg, 10.0 * seed + len(algorithm))
+
+
+def test_a_configuration_with_one_seed_is_left_out_of_the_statistics_in_one_line(
+    tmp_path, capsys, monkeypatch
+):
+    from helpers import run_cli
+
+    _configurations(
+        tmp_path / "runs",
+        {("m2td3", (("start_steps", 200),)): [0, 1], ("td3", ()): [0, 1, 2], ("dr", ()): [0]},
+    )
+    args = ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"), "--stats",
+            "rliable", "--reps", "200"]  # fmt: skip
+    code, out, err = run_cli(args, capsys, monkeypatch)
+    assert code == 0, err
+    table = [r["algorithm"] for r in csv.DictReader((tmp_path / "rep/table.csv").open())]
+    assert sorted(table) == [
+        "dr, 900 steps",
+        "m2td3 [start_steps=200], 900 steps",
+        "td3, 900 steps",
+    ]
+    [line] = [line for line in out.splitlines() if line.startswith("--stats rliable")]
+    assert line == (
+        "--stats rliable: left out of the statistics: dr, 900 steps (1 seed on "
+        "InvertedPendulum-1); a bootstrap over seeds needs 2 or more per configuration"
+    )
+    # the labels printed and written are the table's, overrides and all (no markup eaten)
+    assert "| m2td3 [start_steps=200], 900 steps | 2 |" in out and "m2td3 , 900" not in out
+    stats = ReportFolder(tmp_path / "rep").stats_csv.read_text()
+    assert "m2td3 [start_steps=200], 900 steps" in stats and "dr," not in stats
+
+
+def test_statistics_of_runs_with_one_seed_each_are_skipped_not_the_report(
+    tmp_path, capsys, monkeypatch
+):
+    from helpers import run_cli
+
+    runs = tmp_path / "runs"
+    _configurations(runs, {("m2td3", ()): [0, 1], ("td3", ()): [0, 1]})
+    rep = ReportFolder(tmp_path / "rep")
+    assert write_report([runs], rep.root, stats="rliable", reps=200)["stats"]["skipped"] is None
+    assert rep.stats_md.exists()
+    for extra in ("m2td30_1", "td30_1"):  # now every configuration has one seed
+        shutil.rmtree(runs / extra)
+    args = ["report", str(runs), "--out", str(rep.root), "--stats", "rliable", "--reps", "200"]
+    code, out, err = run_cli(args, capsys, monkeypatch)
+    assert code == 0, err
+    assert rep.table_md.exists() and "m2td3, 900 steps" in rep.table_md.read_text()
+    [line] = [line for line in out.splitlines() if line.startswith("--stats rliable")]
+    assert line.startswith("--stats rliable: no statistics: every configuration has one seed")
+    assert not rep.stats_md.exists() and not rep.stats_csv.exists()  # no stale statistics
+
+
+def test_the_interval_figure_uses_short_labels_and_a_key():
+    import numpy as np
+
+    from m2td3.reporting import robust_stats as rs
+
+    labels = ["m2td3 [start_steps=200], 900 steps", "m2td3, 900 steps", "td3, 900 steps"]
+    scores = {label: np.array([[1.0 + i], [2.0 + i], [3.0 + i]]) for i, label in enumerate(labels)}
+    figure = rs.interval_plot(rs.robust_statistics(scores, ["InvertedPendulum-1"], reps=200))
+    axes = figure.axes[0]
+    assert [t.get_text() for t in axes.get_yticklabels()] == ["m2td3 #1", "m2td3 #2", "td3"]
+    key = " ".join(t.get_text() for t in figure.texts)
+    assert "m2td3 #1 = m2td3 [start_steps=200], 900 steps" in key
+    assert "m2td3 #2 = m2td3, 900 steps" in key and "td3 = td3, 900 steps" in key
+    colours = [patch.get_facecolor() for patch in axes.patches]
+    assert len({tuple(c) for c in colours}) == 3  # one colour per configuration
+    assert figure.get_size_inches()[0] <= 7.2 and axes.get_xlabel() == "R_worst (return)"

@@ -496,14 +496,18 @@ def report(
         console.print(_results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
         console.print(f"tables: {files.table_md}, {files.table_csv}")
         console.print(f"figures ({len(result['figures'])}): {out}/")
+    # escaped: labels such as "m2td3 [start_steps=200]" are text, not rich markup
     if result["adversarial_rows"]:
-        console.print(files.table9_md.read_text())
+        console.print(escape(files.table9_md.read_text()))
         console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
     for item in result["left_out"]:
-        console.print(f"left out {item.run_dir}: {item.reason}")
-    if result.get("stats"):
-        console.print(result["stats"]["markdown"])
+        console.print(escape(f"left out {item.run_dir}: {item.reason}"))
+    stats_result = result.get("stats")
+    if stats_result and "markdown" in stats_result:
+        console.print(escape(stats_result["markdown"]))
         console.print(f"statistics: {files.stats_md}, {files.stats_csv}")
+    if stats_result and stats_result["skipped"]:
+        console.print(escape(f"--stats rliable: {stats_result['skipped']}"), soft_wrap=True)
 
 
 def _parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]] | None:

@@ -94,7 +94,7 @@ def label_key(short: dict[str, str]) -> list[str]:
     return [f"{s} = {full}" for full, s in sorted(short.items(), key=lambda i: i[1]) if s != full]
 
 
-def _layout(fig: Figure, notes: list[str]) -> None:
+def layout_with_notes(fig: Figure, notes: list[str]) -> None:
     """Lay the axes out, with the notes (the label key, remarks) as lines under them; the
     figure grows by the height they need."""
     width, height = fig.get_size_inches()
@@ -183,7 +183,7 @@ def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecor
         notes.append(f"{', '.join(single)}: {ONE_CHECKPOINT} (mean ± s.e. over seeds).")
     if any(r.config is None for g in configurations.values() for r in g):
         notes.append("external: a policy evaluated with `evaluate --policy` (not trained here).")
-    _layout(fig, [*notes, *label_key(short)])
+    layout_with_notes(fig, [*notes, *label_key(short)])
     return fig
 
 
@@ -305,7 +305,7 @@ def omega_landscape_figure(
         caption += "; slices through ☆, the worst ω"
     width = fig.get_size_inches()[0]
     fig.suptitle("\n".join(textwrap.wrap(caption, int(width * 13))))
-    _layout(fig, label_key({a: short[a] for a in names}))
+    layout_with_notes(fig, label_key({a: short[a] for a in names}))
     return fig
 
 
@@ -404,7 +404,7 @@ def omega_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
             ax.legend(fontsize=5.5, ncol=2, title=names[j], title_fontsize=6)
         fig.suptitle(f"{record.scenario}, training seed {record.seed}: {_base_label(record.label)}")
         base = _base_label(record.label)
-        _layout(fig, [f"{base} = {record.label}"] if base != record.label else [])
+        layout_with_notes(fig, [f"{base} = {record.label}"] if base != record.label else [])
         paths.append(_save(fig, ReportFolder(out_dir).figure("omega_curves", record.run_dir.name)))
     return paths
 

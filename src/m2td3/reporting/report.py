@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +44,26 @@ def write_report(
     if out_dir.exists() and not out_dir.is_dir():
         raise M2TD3Error(f"--out {out_dir} is a file; give a folder for the report")
     records, left_out = find_runs(paths, include_unfinished)
+    if stats == "rliable":
+        from m2td3.reporting.robust_stats import rliable_metrics
+
+        rliable_metrics()  # a missing package is one line before any work
     with exclusive(ReportFolder(out_dir).lock_file, "report folder"):
         result = _write(paths, out_dir, records, left_out)
         if stats == "rliable" and records:
             result["stats"] = write_robust_statistics(records, ReportFolder(out_dir), bounds, reps)
         return result
+
+
+def bootstrappable(records: list) -> tuple[list, list[str]]:
+    """The records of configurations with at least two seeds on each scenario they ran (what a
+    bootstrap over seeds needs), and for each other configuration why it is left out."""
+    from m2td3.reporting.robust_stats import MIN_RUNS
+
+    seeds = Counter((r.label, r.scenario) for r in records)
+    few = {label: (scenario, n) for (label, scenario), n in sorted(seeds.items()) if n < MIN_RUNS}
+    reasons = [f"{label} ({n} seed on {scenario})" for label, (scenario, n) in few.items()]
+    return [r for r in records if r.label not in few], reasons
 
 
 def write_robust_statistics(
@@ -56,20 +72,41 @@ def write_robust_statistics(
     """IQM, mean and probability of improvement across seeds (and scenarios) for R_worst and
     R_average (docs/statistics.md): stats.md, stats.csv and one interval figure per metric.
     Several scenarios are normalised by ``bounds``, by default (0, the scenario's mean R_ref over
-    the reported runs)."""
+    the reported runs).
+
+    A configuration with one seed has no interval: it is left out of the statistics and
+    ``"skipped"`` says so in one line (also at the top of stats.md). With none left, or runs
+    that form no score matrices (a configuration missing on a scenario), no statistics are
+    written (earlier ones are removed) and ``"skipped"`` says why."""
     from m2td3.reporting import robust_stats
 
-    scenarios_seen = sorted({r.scenario for r in records})
+    kept, few = bootstrappable(records)
+    why = f"a bootstrap over seeds needs {robust_stats.MIN_RUNS} or more per configuration"
+    skipped = f"left out of the statistics: {', '.join(few)}; {why}" if few else None
+    try:
+        if not kept:
+            raise M2TD3Error(f"every configuration has one seed ({', '.join(few)}); {why}")
+        matrices = {
+            metric: robust_stats.score_matrices(
+                [(r.label, r.scenario, r.seed, r.summary["last"][metric]) for r in kept]
+            )
+            for metric in ("worst", "average")
+        }
+    except M2TD3Error as error:
+        intervals = [report.figure("intervals", f"R_{m}") for m in ("worst", "average")]
+        for stale in (report.stats_md, report.stats_csv, *intervals):
+            stale.unlink(missing_ok=True)
+        return {"skipped": f"no statistics: {error}"}
+    scenarios_seen = sorted({r.scenario for r in kept})
     if bounds is None and len(scenarios_seen) > 1:
         reference = {
-            s: float(np.mean([r.summary["last"]["reference"] for r in records if r.scenario == s]))
+            s: float(np.mean([r.summary["last"]["reference"] for r in kept if r.scenario == s]))
             for s in scenarios_seen
         }
         bounds = robust_stats.reference_bounds(reference)
-    markdown, rows, figures = [], [], []
-    for metric in ("worst", "average"):
-        entries = [(r.label, r.scenario, r.seed, r.summary["last"][metric]) for r in records]
-        scenarios, scores = robust_stats.score_matrices(entries)
+    markdown = [f"Left out: {', '.join(few)}; {why}.\n"] if few else []
+    rows, figures = [], []
+    for metric, (scenarios, scores) in matrices.items():
         result = robust_stats.robust_statistics(
             scores, scenarios, bounds=bounds if len(scenarios) > 1 else None, metric=metric,
             reps=reps,
@@ -83,7 +120,7 @@ def write_robust_statistics(
     header, *body = rows[0].splitlines(keepends=True)
     csv = header + "".join(body) + "".join(r.split("\n", 1)[1] for r in rows[1:])
     write_bytes(report.stats_csv, csv.encode())
-    return {"markdown": "\n".join(markdown), "figures": figures}
+    return {"markdown": "\n".join(markdown), "figures": figures, "skipped": skipped}
 
 
 def _write(paths, out_dir: Path, records, left_out) -> dict[str, object]:

@@ -29,6 +29,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -36,8 +37,13 @@ from scipy.stats import trim_mean
 
 from m2td3.errors import M2TD3Error
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 INSTALL_HINT = "install the extra: pip install 'm2td3[rliable]'"
 MIN_REPS = 100
+#: Runs per scenario a bootstrap over runs needs.
+MIN_RUNS = 2
 # Resampled values held at once while bootstrapping (float64: 8 MB per million).
 _CHUNK_ELEMENTS = 4_000_000
 
@@ -85,7 +91,7 @@ class RobustStatistics:
     improvements: tuple[ImprovementProbability, ...]  # every ordered pair (X, Y), X ≠ Y
 
 
-def _rliable_metrics() -> ModuleType:
+def rliable_metrics() -> ModuleType:
     try:
         from rliable import metrics
     except ImportError:
@@ -158,10 +164,10 @@ def _check_scores(
                 f"scores of {algorithm} have shape {matrix.shape}; expected (runs, "
                 f"{len(scenarios)}): one column per scenario ({', '.join(scenarios)})"
             )
-        if matrix.shape[0] < 2:
+        if matrix.shape[0] < MIN_RUNS:
             raise M2TD3Error(
                 f"{algorithm} has {matrix.shape[0]} run(s) per scenario; a bootstrap over runs "
-                "needs at least 2"
+                f"needs at least {MIN_RUNS}"
             )
         if not np.isfinite(matrix).all():
             raise M2TD3Error(f"scores of {algorithm} contain NaN or infinite values")
@@ -275,7 +281,7 @@ def robust_statistics(
     scenario for ``(score - low) / (high - low)``; required with more than one scenario.
     reps: bootstrap replicates (Agarwal et al. use 2000 for probabilities of improvement, rliable
     defaults to 50000). The result is the same for the same inputs and seed."""
-    metrics = _rliable_metrics()
+    metrics = rliable_metrics()
     scenarios = _check_scenarios(scenarios)
     matrices = _check_scores(scores, scenarios)
     checked_bounds = _check_bounds(bounds, scenarios)
@@ -352,7 +358,11 @@ def robust_statistics(
 
 
 def _score_name(stats: RobustStatistics) -> str:
-    return f"normalised {stats.metric}" if stats.bounds is not None else stats.metric
+    """The axis label: ``R_worst (return)`` on raw returns, ``normalised R_worst`` otherwise."""
+    name = (
+        f"R_{stats.metric}" if stats.metric in ("worst", "average", "reference") else stats.metric
+    )
+    return f"normalised {name}" if stats.bounds is not None else f"{name} (return)"
 
 
 def _description(stats: RobustStatistics) -> str:
@@ -466,43 +476,66 @@ def csv_table(stats: RobustStatistics) -> str:
     return buffer.getvalue()
 
 
-def interval_figure(stats: RobustStatistics, path: Path) -> Path:
+def interval_plot(stats: RobustStatistics) -> Figure:
     """IQM and mean per algorithm, bars spanning the confidence interval, a tick at the point
-    estimate (the layout of rliable's plot_interval_estimates), saved as an image to ``path``."""
+    estimate (the layout of rliable's plot_interval_estimates). Rows carry the short labels and
+    colours of the report's other figures, with the key to the full configuration labels under
+    the axes; sized and styled for print as they are."""
+    import matplotlib
     from matplotlib.figure import Figure  # Agg canvas, no pyplot state
 
-    names = [a.algorithm for a in stats.aggregates]
-    figure = Figure(figsize=(8, 1.2 + 0.45 * len(names)))
-    axes = figure.subplots(1, 2, sharey=True)
-    colours = [f"C{i % 10}" for i in range(len(names))]
-    for ax, statistic in zip(axes, ("iqm", "mean")):
-        estimates = [getattr(a, statistic) for a in stats.aggregates]
-        ax.barh(
-            range(len(names)),
-            [e.high - e.low for e in estimates],
-            left=[e.low for e in estimates],
-            height=0.6,
-            color=colours,
-            alpha=0.75,
-        )
-        for row, estimate in enumerate(estimates):
-            ax.vlines(estimate.value, row - 0.3, row + 0.3, color="k")
-        ax.set_title("IQM" if statistic == "iqm" else "mean")
-        ax.set_xlabel(_score_name(stats))
-        ax.grid(alpha=0.3, axis="x")
-        # Bars are sticky at their left ends, so margins() would not pad: set the limits.
-        lowest, highest = min(e.low for e in estimates), max(e.high for e in estimates)
-        pad = 0.08 * (highest - lowest) if highest > lowest else 0.05 * max(abs(highest), 1.0)
-        ax.set_xlim(lowest - pad, highest + pad)
-    axes[0].set_yticks(range(len(names)), names)
-    axes[0].invert_yaxis()  # first algorithm on top, as in the table
-    figure.suptitle(
-        f"{_score_name(stats)}: {stats.confidence:.0%} stratified bootstrap CIs "
-        f"({len(stats.scenarios)} scenario{'s' * (len(stats.scenarios) > 1)})",
-        fontsize=10,
+    from m2td3.reporting.figures import (
+        MAX_WIDTH,
+        PRINT_STYLE,
+        colours,
+        label_key,
+        layout_with_notes,
+        short_labels,
     )
-    figure.tight_layout()
+
+    full = [a.algorithm for a in stats.aggregates]
+    short = short_labels(full)
+    colour = colours(short)
+    with matplotlib.rc_context(PRINT_STYLE):
+        figure = Figure(figsize=(MAX_WIDTH, 1.0 + 0.3 * len(full)))
+        axes = figure.subplots(1, 2, sharey=True)
+        for ax, statistic in zip(axes, ("iqm", "mean")):
+            estimates = [getattr(a, statistic) for a in stats.aggregates]
+            ax.barh(
+                range(len(full)),
+                [e.high - e.low for e in estimates],
+                left=[e.low for e in estimates],
+                height=0.6,
+                color=[colour[label] for label in full],
+                alpha=0.75,
+            )
+            for row, estimate in enumerate(estimates):
+                ax.vlines(estimate.value, row - 0.3, row + 0.3, color="k")
+            ax.set_title("IQM" if statistic == "iqm" else "mean")
+            ax.set_xlabel(_score_name(stats))
+            ax.grid(alpha=0.3, axis="x")
+            # Bars are sticky at their left ends, so margins() would not pad: set the limits.
+            lowest, highest = min(e.low for e in estimates), max(e.high for e in estimates)
+            pad = 0.08 * (highest - lowest) if highest > lowest else 0.05 * max(abs(highest), 1.0)
+            ax.set_xlim(lowest - pad, highest + pad)
+        axes[0].set_yticks(range(len(full)), [short[label] for label in full])
+        axes[0].invert_yaxis()  # first algorithm on top, as in the table
+        figure.suptitle(
+            f"{_score_name(stats)}: {stats.confidence:.0%} stratified bootstrap CIs "
+            f"({len(stats.scenarios)} scenario{'s' * (len(stats.scenarios) > 1)})"
+        )
+        layout_with_notes(figure, label_key(short))
+    return figure
+
+
+def interval_figure(stats: RobustStatistics, path: Path) -> Path:
+    """:func:`interval_plot` saved as an image to ``path``."""
+    import matplotlib
+
+    from m2td3.reporting.figures import PRINT_STYLE
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=150)
+    with matplotlib.rc_context(PRINT_STYLE):  # ticks made while drawing take the print sizes
+        interval_plot(stats).savefig(path, dpi=150)
     return path
