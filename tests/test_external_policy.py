@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -213,3 +214,22 @@ def test_evaluate_of_several_folders_skips_those_that_are_not_runs(tmp_path, cap
     assert err.startswith("error: no run folder to evaluate: runs: not a run folder") and (
         "it holds 1 run folder(s): give runs/*/" in err
     ), err
+
+
+def test_an_external_policy_is_evaluated_afresh_each_time(tmp_path, capsys, monkeypatch):
+    """Nothing is cached (docs/evaluation.md): new weights in a file the source reads, with the
+    source unchanged, give new results in the same folder."""
+    monkeypatch.chdir(tmp_path)
+    Path("weights.txt").write_text("0.0")
+    Path("weighted.py").write_text(
+        "import numpy as np\n\ndef make_act():\n    gain = float(open('weights.txt').read())\n"
+        "    return lambda obs: np.clip(gain * (2.0 * obs[:, 1:2] + 0.3 * obs[:, 3:4]), -3, 3)\n"
+    )
+    worst = []
+    for gain in ("0.0", "1.0"):
+        Path("weights.txt").write_text(gain)
+        code, _, err = run_cli(_external_args("weighted.py:make_act", "--out", "o"), capsys,
+                               monkeypatch)  # fmt: skip
+        assert code == 0, err
+        worst.append(json.loads(Path("o/evaluation/summary.json").read_text())["last"]["worst"])
+    assert worst[0] != worst[1]
