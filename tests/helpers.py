@@ -130,6 +130,8 @@ def fake_evaluated_run(root, name: str, config, worst: float, average=None, refe
         "average": worst + 1 if average is None else average,
         "reference": worst + 2 if reference is None else reference,
         "worst_omega": [1.0],
+        "scenario": config.scenario,
+        "policy_sha256": "0" * 64,
         "points_per_dim": 10,
         "episodes": 30,
         "seed": 0,

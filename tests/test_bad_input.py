@@ -152,7 +152,7 @@ def test_a_stray_file_named_like_a_checkpoint_is_ignored(copy):
     (run.checkpoints / "policy_12.msgpack").write_bytes(b"stray")
     assert run.policy_steps() == [150, 300]
     assert load_policy(copy).step == 300  # type: ignore[attr-defined]
-    assert evaluate_run(copy, "all", 2, 1, workers=1)["last"]["step"] == 300
+    assert evaluate_run(copy, "all", 2, 1, workers=1).last.step == 300
 
 
 def _corrupt(path: Path, how: str) -> None:

@@ -47,7 +47,7 @@ def test_a_run_in_training_is_evaluated_at_its_finished_checkpoints_only(half_ru
     notices: list[str] = []
     with lock_held_by_another_process(run.lock_file):
         during = evaluate_run(run_dir, "all", 2, 1, workers=1, notice=notices.append)
-        assert [c["step"] for c in during["checkpoints"]] == [200]
+        assert [c.step for c in during.checkpoints] == [200]
         assert notices == [
             f"skipped step 300 of {run_dir}: not yet written by the training in progress"
         ]
@@ -56,12 +56,12 @@ def test_a_run_in_training_is_evaluated_at_its_finished_checkpoints_only(half_ru
     run.policy(300).unlink()
     train(tiny(), run_dir, resume=True)  # the training finishes
     after = evaluate_run(_copy(run_dir, tmp_path / "after"), "all", 2, 1, workers=1)
-    by_step = {c["step"]: c for c in after["checkpoints"]}
+    by_step = {c.step: c for c in after.checkpoints}
     for name in ("worst", "average", "reference", "worst_omega", "policy_sha256"):
-        assert by_step[200][name] == during["last"][name]
+        assert getattr(by_step[200], name) == getattr(during.last, name)
     notices.clear()
     cached = evaluate_run(run_dir, "all", 2, 1, workers=1, notice=notices.append)
-    assert cached["checkpoints"] == after["checkpoints"] and notices == []
+    assert cached.checkpoints == after.checkpoints and notices == []
 
 
 def test_two_evaluators_of_one_run_exclude_each_other(half_run, tmp_path):

@@ -36,11 +36,11 @@ def test_background_evaluations_equal_a_later_evaluate(tmp_path):
     before = {s: GridEvaluation.load(run.grid(s)).returns for s in (200, 300)}
     notices: list[str] = []
     summary = evaluate_run(run_dir, "all", 2, 2, workers=1, notice=notices.append)
-    by_step = {c["step"]: c for c in summary["checkpoints"]}
+    by_step = {c.step: c for c in summary.checkpoints}
     for step in (200, 300):
-        assert by_step[step]["worst"] == records[step]["R_worst"]
-        assert by_step[step]["average"] == records[step]["R_average"]
-        assert by_step[step]["reference"] == records[step]["R_ref"]
+        assert by_step[step].worst == records[step]["R_worst"]
+        assert by_step[step].average == records[step]["R_average"]
+        assert by_step[step].reference == records[step]["R_ref"]
         np.testing.assert_array_equal(GridEvaluation.load(run.grid(step)).returns, before[step])
 
 

@@ -149,9 +149,9 @@ def trained_run(tmp_path_factory) -> Path:
 def test_evaluate_run_writes_curves_and_skips_finished_work(trained_run):
     run = RunFolder(trained_run)
     summary = evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
-    assert [c["step"] for c in summary["checkpoints"]] == [200, 400]
+    assert [c.step for c in summary.checkpoints] == [200, 400]
     stored = GridEvaluation.load(run.grid(400))
-    assert summary["last"]["worst"] == stored.worst
+    assert summary.last.worst == stored.worst
     assert stored.meta["algorithm"] == "m2td3"
     stamp = run.grid(200).with_suffix(".npz").stat().st_mtime_ns
     evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
@@ -225,6 +225,7 @@ def _synthetic_run(
             "reference": worst + 100.0,
             "worst_omega": grid[0].tolist(),
             "scenario": scenario,
+            "policy_sha256": "0" * 64,
             "points_per_dim": points,
             "episodes": 2,
             "seed": 0,

@@ -201,12 +201,12 @@ def test_the_report_shows_the_runs_last_checkpoint_whatever_was_evaluated_last(
 
     run_dir = _copy(finished_run, tmp_path / "run")
     full = evaluate_run(run_dir, "all", 2, 1, workers=1)
-    by_step = {c["step"]: c for c in full["checkpoints"]}
-    assert by_step[200]["worst"] != by_step[400]["worst"]  # otherwise the test shows nothing
+    by_step = {c.step: c for c in full.checkpoints}
+    assert by_step[200].worst != by_step[400].worst  # otherwise the test shows nothing
     latest = evaluate_run(run_dir, [200], 2, 1, workers=1)
-    assert latest["last"]["step"] == 200  # the latest call's last step, not the run's
+    assert latest.last.step == 200  # the latest call's last step, not the run's
     [row] = write_report([run_dir], tmp_path / "report")["rows"]
-    assert row["worst"] == by_step[400]["worst"]
+    assert row["worst"] == by_step[400].worst
     evaluate_run(_copy(finished_run, tmp_path / "only200"), [200], 2, 1, workers=1)
     with pytest.raises(M2TD3Error, match=r"its last checkpoint \(step 400\) is not evaluated"):
         write_report([tmp_path / "only200"], tmp_path / "r2")
@@ -239,9 +239,9 @@ def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
     from m2td3.evaluation.runs import evaluate_run
 
     run_dir = _copy(finished_run, tmp_path / "run")
-    five = evaluate_run(run_dir, "last", 5, 1, workers=1)["last"]
-    three = evaluate_run(_copy(finished_run, tmp_path / "ref3"), "last", 3, 1, workers=1)["last"]
-    assert five["worst_omega"] != three["worst_omega"]  # otherwise the test shows nothing
+    five = evaluate_run(run_dir, "last", 5, 1, workers=1).last
+    three = evaluate_run(_copy(finished_run, tmp_path / "ref3"), "last", 3, 1, workers=1).last
+    assert five.worst_omega != three.worst_omega  # otherwise the test shows nothing
     real_write_json = grid_module.write_json
 
     def fail_on_grid_json(path, obj):
@@ -254,10 +254,10 @@ def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
         evaluate_run(run_dir, "last", 3, 1, workers=1)  # new arrays written, the .json not
     monkeypatch.setattr(grid_module, "write_json", real_write_json)
     notices: list[str] = []
-    again = evaluate_run(run_dir, "last", 5, 1, workers=1, notice=notices.append)["last"]
-    assert again["worst_omega"] == five["worst_omega"] and again["worst"] == five["worst"]
-    three_again = evaluate_run(run_dir, "last", 3, 1, workers=1)["last"]
-    assert three_again["worst_omega"] == three["worst_omega"]
+    again = evaluate_run(run_dir, "last", 5, 1, workers=1, notice=notices.append).last
+    assert again.worst_omega == five.worst_omega and again.worst == five.worst
+    three_again = evaluate_run(run_dir, "last", 3, 1, workers=1).last
+    assert three_again.worst_omega == three.worst_omega
 
 
 # -- checkpoints the manifest does not know, and the config's hash -----------------------------
@@ -280,7 +280,7 @@ def test_a_checkpoint_the_manifest_does_not_list_or_beyond_the_steps_is_refused(
     write_json(run.manifest_file, {**manifest, run.key(run.policy(5000)): digest})
     with pytest.raises(M2TD3Error, match=r"beyond the run's 400 steps"):
         load_policy(run_dir, 5000)
-    assert evaluate_run(run_dir, [400], 2, 1, workers=1)["last"]["step"] == 400
+    assert evaluate_run(run_dir, [400], 2, 1, workers=1).last.step == 400
 
 
 @pytest.mark.parametrize(
@@ -344,7 +344,7 @@ def test_a_folder_without_its_manifest_is_refused_until_rebuilt(
     with pytest.raises(M2TD3Error, match="beyond the run's 400 steps"):
         evaluate_run(run_dir, "last", 2, 1, workers=1)  # "last" is the stray file: refused
     run.policy(9000).unlink()
-    assert evaluate_run(run_dir, "last", 2, 1, workers=1)["last"]["step"] == 400
+    assert evaluate_run(run_dir, "last", 2, 1, workers=1).last.step == 400
     code, _, err = run_cli(["verify", str(run_dir), "--rebuild-manifest"], capsys, monkeypatch)
     assert code == 2 and "already has a checksum manifest" in err
     data = bytearray(run.policy(200).read_bytes())

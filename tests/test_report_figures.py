@@ -8,6 +8,7 @@ from m2td3.evaluation.grid import GridEvaluation
 from m2td3.reporting.figures import omega_curve_data, omega_curves
 from m2td3.reporting.tables import RunRecord
 from m2td3.run_folder import RunFolder
+from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 
 
@@ -18,12 +19,20 @@ def _grid(scenario: str, point_returns: np.ndarray) -> GridEvaluation:
                           np.ones(2), points_per_dim=2, seed=0)  # fmt: skip
 
 
+def _point(scenario, step, worst, average, reference, points_per_dim, episodes=2):
+    """A curve point of an evaluation summary (what the report reads of a checkpoint)."""
+    omega = tuple(get_scenario(scenario).uncertainty_set.low)
+    return CurvePoint(step, worst, average, reference, omega, scenario, "0" * 64,
+                      points_per_dim, episodes, 0)  # fmt: skip
+
+
 def test_each_value_of_each_dimension_is_the_mean_over_the_points_sharing_it(tmp_path):
     run = RunFolder(tmp_path / "run")
     # Hopper-2 on a 2 × 2 grid, C order: (f0, m0), (f0, m1), (f1, m0), (f1, m1).
     _grid("Hopper-2", np.array([1.0, 3.0, 5.0, 7.0])).save(run.grid(100))
     _grid("Hopper-2", np.array([2.0, 2.0, 4.0, 8.0])).save(run.grid(200))
-    summary = {"checkpoints": [{"step": 100}, {"step": 200}], "last": {"step": 200}}
+    points = tuple(_point("Hopper-2", step, 0.0, 0.0, 0.0, 2) for step in (100, 200))
+    summary = EvaluationSummary("Hopper-2", "m2td3", 0, "paper", points, points[-1])
     record = RunRecord(run, "Hopper-2", "m2td3", 0, summary, "m2td3")
     steps, axes_values, marginals = omega_curve_data(record)
     assert steps == [100, 200] and len(axes_values) == 2
@@ -66,9 +75,13 @@ def _evaluated(tmp_path, name, scenario, algorithm, seed, steps, level, external
             scenario, omegas, returns, np.ones_like(returns), np.array([level]), np.ones(1), 3, 0
         )
         grid.save(run.grid(step))
-        metrics = {"worst": grid.worst, "average": grid.average, "reference": grid.reference}
-        checkpoints.append({"step": step, **metrics, "points_per_dim": 3, "episodes": 1, "seed": 0})
-    summary = {"checkpoints": checkpoints, "last": checkpoints[-1]}
+        checkpoints.append(
+            _point(scenario, step, grid.worst, grid.average, grid.reference, 3, episodes=1)
+        )
+    preset = "external" if external else "paper"
+    summary = EvaluationSummary(
+        scenario, algorithm, seed, preset, tuple(checkpoints), checkpoints[-1]
+    )
     if external:
         label = f"{algorithm}, eval 3 pts × 1 ep, eval seed 0"
         return RunRecord(run, scenario, algorithm, 0, summary, label)
@@ -151,9 +164,7 @@ def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
     trained = [line for line in left.lines if "external" not in line.get_label()]
     assert trained and all(0 not in line.get_xdata() for line in trained)
     [level] = [line for line in left.lines if "external" in line.get_label()]
-    assert level.get_linestyle() == "--" and set(level.get_ydata()) == {
-        theirs.summary["last"]["worst"]
-    }
+    assert level.get_linestyle() == "--" and set(level.get_ydata()) == {theirs.summary.last.worst}
     assert list(level.get_xdata()) == [0, 1]  # axhline: axes coordinates, the whole width
     assert "sb3-td3 (n=1, external)" in _legend_texts(left)
     assert "not trained here" in _figure_text(fig)
@@ -270,9 +281,9 @@ def test_tensorboard_evaluation_scalars_per_checkpoint_replaced_by_a_new_evaluat
     from m2td3.run_folder.logs import log_evaluation
 
     run = RunFolder(tmp_path / "run")
-    first = [{"step": 100, "worst": 1.0, "average": 2.0, "reference": 3.0}]
+    first = [_point("Hopper-1", 100, 1.0, 2.0, 3.0, 2)]
     log_evaluation(run, first)
-    log_evaluation(run, [*first, {"step": 200, "worst": 4.0, "average": 5.0, "reference": 6.0}])
+    log_evaluation(run, [*first, _point("Hopper-1", 200, 4.0, 5.0, 6.0, 2)])
     assert len(list(run.tensorboard.glob("*.evaluation"))) == 1
     scalars = _scalars(run.tensorboard)
     assert scalars["eval/R_worst"] == [(100, 1.0), (200, 4.0)]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -158,7 +159,7 @@ def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(config(seed=1), a)
     train(config(seed=2), b)
-    first = evaluate_run(a, "last", 2, 1, workers=1)["last"]
+    first = evaluate_run(a, "last", 2, 1, workers=1).last
     run_a, run_b = RunFolder(a), RunFolder(b)
     run_a.policy(400).write_bytes(run_b.policy(400).read_bytes())
     with pytest.raises(M2TD3Error, match="is corrupt: its SHA-256 differs"):
@@ -166,10 +167,10 @@ def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
     run_a.manifest_file.unlink()  # rebuilt: it records the swap; the cache key still decides
     run_a.rebuild_manifest(400)
     notices: list[str] = []
-    second = evaluate_run(a, "last", 2, 1, workers=1, notice=notices.append)["last"]
-    expected = evaluate_run(b, "last", 2, 1, workers=1)["last"]
-    assert second["policy_sha256"] == expected["policy_sha256"] != first["policy_sha256"]
-    assert second["worst"] == expected["worst"] and second["average"] == expected["average"]
+    second = evaluate_run(a, "last", 2, 1, workers=1, notice=notices.append).last
+    expected = evaluate_run(b, "last", 2, 1, workers=1).last
+    assert second.policy_sha256 == expected.policy_sha256 != first.policy_sha256
+    assert second.worst == expected.worst and second.average == expected.average
     assert notices and "differs in policy_sha256" in notices[0]
 
 
@@ -185,7 +186,7 @@ def test_a_cached_grid_of_another_scenario_is_never_reused(finished, tmp_path):
     np.savez(grid.with_suffix(".npz"), **{**arrays, "summary_json": np.array(json.dumps(other))})
     notices: list[str] = []
     summary = evaluate_run(run_dir, "last", 2, 1, workers=1, notice=notices.append)
-    assert summary["last"]["worst"] == cached["worst"] and "differs in scenario" in notices[0]
+    assert summary.last.worst == cached["worst"] and "differs in scenario" in notices[0]
 
 
 def test_non_finite_parameters_are_never_saved_and_never_evaluated(tmp_path):
@@ -321,3 +322,52 @@ def test_two_configurations_under_one_root_are_two_rows_and_duplicates_are_left_
     assert left.run_dir.name == "dup" and "a second run of seed 1" in left.reason
     table = ReportFolder(tmp_path / "report").table_md.read_text()
     assert "| 50.0 |" in table and "Left out:" in table and "± nan" not in table
+
+
+# -- the evaluation summary's schema, once (issue 19) ---------------------------------------------
+def _summary_json() -> dict:
+    point = {
+        "step": 400, "worst": -1.5, "average": 2.0, "reference": 3.25, "worst_omega": [0.5, 2.0],
+        "scenario": "Hopper-2", "policy_sha256": "ab" * 32, "points_per_dim": 2, "episodes": 1,
+        "seed": 0,
+    }  # fmt: skip
+    return {
+        "scenario": "Hopper-2", "algorithm": "m2td3", "seed": 3, "preset": "paper",
+        "checkpoints": [{**point, "step": 200}, point], "last": point, "search": None,
+    }  # fmt: skip
+
+
+def test_evaluation_summary_round_trips_its_json_and_reads_older_points(tmp_path):
+    from m2td3.run_folder.summary import EvaluationSummary
+
+    data = _summary_json()
+    summary = EvaluationSummary.from_json(data, tmp_path / "summary.json")
+    assert summary.to_json() == data  # the file format is unchanged
+    assert summary.last.worst_omega == (0.5, 2.0) and summary.point(200).step == 200
+    assert summary.point(300) is None and summary.last.settings() == {
+        "points_per_dim": 2, "episodes": 1, "seed": 0
+    }  # fmt: skip
+    del data["last"]["scenario"]  # written before points recorded their scenario
+    assert EvaluationSummary.from_json(data, tmp_path / "s.json").last.scenario == "Hopper-2"
+
+
+@pytest.mark.parametrize(
+    ("damage", "named"),
+    [
+        (lambda d: d.pop("last"), "'last' is missing"),
+        (lambda d: d["last"].update(worst="x"), "'worst' must be finite"),
+        (lambda d: d["last"].update(average=float("nan")), "'average' must be finite"),
+        (lambda d: d["checkpoints"][0].update(worst_omega="a"), "checkpoint 0: 'worst_omega'"),
+        (lambda d: d["last"].update(step=True), "'step'"),
+        (lambda d: d.update(seed="0"), "'seed' must be an integer"),
+        (lambda d: d.update(checkpoints={}), "'checkpoints' must be a list"),
+    ],
+)
+def test_a_damaged_evaluation_summary_names_the_field_in_one_line(tmp_path, damage, named):
+    from m2td3.run_folder.summary import CorruptSummary, EvaluationSummary
+
+    data = _summary_json()
+    damage(data)
+    with pytest.raises(CorruptSummary, match=re.escape(named)) as error:
+        EvaluationSummary.from_json(data, tmp_path / "summary.json")
+    assert "\n" not in str(error.value) and "summary.json" in str(error.value)

@@ -380,7 +380,7 @@ class Run:
             search_budget=search_budget,
             progress=progress,
         )
-        step = int(summary["last"]["step"])
+        step = summary.last.step
         return WorstCase.from_grid(GridEvaluation.load(self.folder.grid(step)), step)
 
     def resume(self, *, callbacks: Iterable[Callback] = (), progress: bool = False) -> Run:

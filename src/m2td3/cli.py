@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
@@ -16,6 +16,9 @@ from rich.table import Table
 
 from m2td3.algorithms.base import Hyperparameters
 from m2td3.errors import M2TD3Error, describe_os_error
+
+if TYPE_CHECKING:
+    from m2td3.run_folder.summary import EvaluationSummary
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__
@@ -298,12 +301,12 @@ def evaluate(
 
         if run_dirs or scenario is None:
             raise M2TD3Error("--policy evaluates one policy: give --scenario and no run folder")
-        summary = evaluate_external(
+        summary, folder = evaluate_external(
             policy, scenario, out, label, points, episodes, seed, workers, search,
             search_budget, progress, overwrite, clip_actions, train_seed,
         )  # fmt: skip
         _print_evaluation(summary, search)
-        console.print(f"results: {summary['out']}")
+        console.print(f"results: {folder}")
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
@@ -450,15 +453,15 @@ def _check_cost(
         print(f"note: this evaluation runs {cost_line(total)}", file=sys.stderr)
 
 
-def _print_evaluation(summary: dict, search: bool) -> None:
-    last = summary["last"]
+def _print_evaluation(summary: EvaluationSummary, search: bool) -> None:
+    last = summary.last
     console.print(
-        f"{escape(summary['algorithm'])} on {summary['scenario']} (seed {summary['seed']}), step "
-        f"{last['step']:,}: R_worst {last['worst']:.1f} at ω = {last['worst_omega']}, "
-        f"R_average {last['average']:.1f}, R_ref {last['reference']:.1f}"
+        f"{escape(summary.algorithm)} on {summary.scenario} (seed {summary.seed}), step "
+        f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
+        f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
     )
-    if search and summary.get("search"):
-        found = summary["search"]
+    if search and summary.search:
+        found = summary.search
         verdict = "lower than" if found["improved_on_grid"] else "not lower than"
         console.print(
             f"  search ({found['method']}, {found['evaluations']} evaluations): lowest "
@@ -551,7 +554,7 @@ def render(
     if checkpoint != "last" and not checkpoint.isdigit():
         raise M2TD3Error(f"--checkpoint takes last or a step number, got {checkpoint!r}")
     if worst:
-        value = np.asarray(read_evaluation_summary(run)["last"]["worst_omega"])
+        value = np.asarray(read_evaluation_summary(run).last.worst_omega)
     else:
         try:
             value = np.array([float(v) for v in omega.split(",")])

@@ -40,6 +40,7 @@ from m2td3.run_folder import (
     write_json,
 )
 from m2td3.run_folder.config import MAX_SEED
+from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import get_scenario
 
 #: What user code may raise besides Exception: ``sys.exit()`` in a module, a factory or ``act``
@@ -252,9 +253,9 @@ def evaluate_external(
     overwrite: bool = False,
     clip_actions: bool = False,
     train_seed: int = 0,
-) -> dict[str, Any]:
-    """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); the returned
-    summary's ``"out"`` names the folder (it is not written into the file). ``train_seed`` is
+) -> tuple[EvaluationSummary, Path]:
+    """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); returns the
+    summary and the folder it was written to. ``train_seed`` is
     the seed the policy was trained with (reports average the train seeds of one label);
     ``seed`` is the evaluation's."""
     if (
@@ -293,21 +294,22 @@ def evaluate_external(
         evaluation.save(run.grid(0))
         settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
         last = curve_point(evaluation, cache_key(info.name, 0, digest, settings))
-        summary: dict[str, Any] = {
-            "scenario": info.name, "algorithm": label, "seed": train_seed, "preset": "external",
-            "checkpoints": [last], "last": last, "search": None,
-        }  # fmt: skip
+        found = None
         if search:
             result = search_worst_case(
                 act, info.name, evaluation.worst_omega, evaluation.worst, episodes,
                 search_budget, seed, workers,
             )  # fmt: skip
-            summary["search"] = {"step": 0, **result.summary()}
+            found = {"step": 0, **result.summary()}
             atomic_write(
                 run.search(0),
                 lambda f: np.savez(
                     f, omegas=result.evaluated_omegas, values=result.evaluated_values
                 ),
             )
-        write_json(run.evaluation_summary, summary)
-    return {**summary, "out": str(out)}
+        summary = EvaluationSummary(
+            scenario=info.name, algorithm=label, seed=train_seed, preset="external",
+            checkpoints=(last,), last=last, search=found,
+        )  # fmt: skip
+        summary.write(run.evaluation_summary)
+    return summary, Path(out)

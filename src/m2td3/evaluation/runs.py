@@ -22,9 +22,9 @@ from m2td3.evaluation.grid import GridEvaluation, evaluate_policy
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
 from m2td3.run_folder.config import MAX_INT, MAX_SEED
-from m2td3.run_folder.files import read_json, write_json
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.logs import log_evaluation
+from m2td3.run_folder.summary import SETTINGS, CurvePoint, EvaluationSummary, readable_points
 
 
 def _stderr(message: str) -> None:
@@ -34,9 +34,6 @@ def _stderr(message: str) -> None:
 def cache_key(scenario: str, step: int, policy_sha256: str, settings: dict[str, int]) -> dict:
     """What a cached evaluation must match to be reused."""
     return {"scenario": scenario, "step": step, "policy_sha256": policy_sha256, **settings}
-
-
-SETTINGS = ("points_per_dim", "episodes", "seed")
 
 
 def _load_cached(
@@ -92,7 +89,7 @@ def evaluate_run(
     search_budget: int = 60,
     progress: bool = False,
     notice: Callable[[str], None] = _stderr,
-) -> dict[str, Any]:
+) -> EvaluationSummary:
     """Evaluate the chosen checkpoints of a run; returns (and writes) the summary."""
     check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
     run = RunFolder(run_dir)
@@ -160,7 +157,7 @@ class Request:
     notice: Callable[[str], None]
 
 
-def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dict[str, Any]:
+def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> EvaluationSummary:
     """The work of :func:`evaluate_run`, under the folder's lock."""
     points_per_dim, episodes, seed = request.points_per_dim, request.episodes, request.seed
     workers, progress, notice = request.workers, request.progress, request.notice
@@ -189,31 +186,20 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
         evaluation.save(run.grid(step))
         results[step] = evaluation
 
-    previous = _previous_summary(run)
+    previous, old_search = readable_points(run.evaluation_summary, config.scenario)
     current = _verified_policies(run, config.steps)
     curve = {  # earlier points stay only while their policy file is unchanged
-        int(c["step"]): c
-        for c in previous.get("checkpoints", [])
-        if isinstance(c, dict)
-        and isinstance(c.get("step"), int)
-        and all(c.get(k) == v for k, v in settings.items())
-        and c.get("scenario", config.scenario) == config.scenario
-        and c.get("policy_sha256") == current.get(c["step"])
+        c.step: c
+        for c in previous
+        if c.settings() == settings
+        and c.scenario == config.scenario
+        and c.policy_sha256 == current.get(c.step)
     }
     for step, evaluation in results.items():
         curve[step] = curve_point(evaluation, keys[step])
     last_step = steps[-1]
-    old_search = previous.get("search")
     keep_search = isinstance(old_search, dict) and old_search.get("key") == keys[last_step]
-    summary: dict[str, Any] = {
-        "scenario": config.scenario,
-        "algorithm": config.algorithm,
-        "seed": config.seed,
-        "preset": config.preset,
-        "checkpoints": [curve[s] for s in sorted(curve)],
-        "last": curve[last_step],
-        "search": old_search if keep_search else None,
-    }
+    found = None
     if search:
         last = results[last_step]
         result = search_worst_case(
@@ -226,13 +212,22 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> dic
             seed,
             workers,
         )
-        summary["search"] = {"step": last_step, "key": keys[last_step], **result.summary()}
+        found = {"step": last_step, "key": keys[last_step], **result.summary()}
         atomic_write(
             run.search(last_step),
             lambda f: np.savez(f, omegas=result.evaluated_omegas, values=result.evaluated_values),
         )
-    write_json(run.evaluation_summary, summary)
-    log_evaluation(run, summary["checkpoints"])  # eval/R_worst, … per checkpoint in TensorBoard
+    summary = EvaluationSummary(
+        scenario=config.scenario,
+        algorithm=config.algorithm,
+        seed=config.seed,
+        preset=config.preset,
+        checkpoints=tuple(curve[s] for s in sorted(curve)),
+        last=curve[last_step],
+        search=found if search else (old_search if keep_search else None),
+    )
+    summary.write(run.evaluation_summary)
+    log_evaluation(run, summary.checkpoints)  # eval/R_worst, … per checkpoint in TensorBoard
     return summary
 
 
@@ -249,27 +244,18 @@ def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:
     return current
 
 
-def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> dict[str, Any]:
+def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
     """One learning-curve entry of an evaluation summary: the metrics and the cache key."""
-    return {
-        "step": key["step"],
-        "worst": evaluation.worst,
-        "average": evaluation.average,
-        "reference": evaluation.reference,
-        "worst_omega": evaluation.worst_omega.tolist(),
-        **{k: v for k, v in key.items() if k != "step"},
-    }
-
-
-def _previous_summary(run: RunFolder) -> dict[str, Any]:
-    """The earlier summary, if readable; a damaged one is rebuilt from the grids."""
-    if not run.evaluation_summary.exists():
-        return {}
-    try:
-        data = read_json(run.evaluation_summary, "evaluation summary")
-    except M2TD3Error:
-        return {}
-    return data if isinstance(data, dict) else {}
+    return CurvePoint(
+        step=key["step"],
+        worst=float(evaluation.worst),
+        average=float(evaluation.average),
+        reference=float(evaluation.reference),
+        worst_omega=tuple(float(w) for w in evaluation.worst_omega),
+        scenario=key["scenario"],
+        policy_sha256=key["policy_sha256"],
+        **{name: key[name] for name in SETTINGS},
+    )
 
 
 def _check_writable(folder: Path) -> None:
@@ -284,27 +270,6 @@ def _check_writable(folder: Path) -> None:
         ) from None
 
 
-def read_evaluation_summary(run: RunFolder) -> dict[str, Any]:
-    """The evaluation summary of a run, validated: ``last`` with finite numbers and ω."""
-    data = read_json(run.evaluation_summary, "evaluation summary (run `m2td3 evaluate` first)")
-    last = data.get("last") if isinstance(data, dict) else None
-    if not isinstance(last, dict):
-        raise M2TD3Error(
-            f"corrupt evaluation summary {run.evaluation_summary}: 'last' is missing; "
-            "run `m2td3 evaluate` again"
-        )
-    for name in ("worst", "average", "reference"):
-        value = last.get(name)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-            raise M2TD3Error(
-                f"corrupt evaluation summary {run.evaluation_summary}: {name!r} is not a number; "
-                "run `m2td3 evaluate` again"
-            )
-    omega = last.get("worst_omega")
-    if not isinstance(omega, list) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in omega
-    ):
-        raise M2TD3Error(
-            f"corrupt evaluation summary {run.evaluation_summary}: 'worst_omega' is not a vector"
-        )
-    return data
+def read_evaluation_summary(run: RunFolder) -> EvaluationSummary:
+    """The evaluation summary of a run, validated (a one-line error names what is wrong)."""
+    return EvaluationSummary.read(run.evaluation_summary)

@@ -33,6 +33,7 @@ from m2td3.evaluation.grid import describe_duration
 from m2td3.run_folder import RunFolder, read_json, run_name, write_json
 from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.lock import holder_pid, is_locked
+from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
@@ -128,23 +129,23 @@ class Job:
         summary = run.adversarial_summary if self.adversary_steps else run.evaluation_summary
         if not summary.exists() or not run.finished() or self.difference(root) is not None:
             return False
-        try:
-            data = read_json(summary, "evaluation summary")
-        except M2TD3Error:
-            return False
-        if not isinstance(data, dict):
-            return False
         if self.adversary_steps:
+            try:
+                data = read_json(summary, "adversarial summary")
+            except M2TD3Error:
+                return False
             return (
-                data.get("checkpoint") == self.steps
+                isinstance(data, dict)
+                and data.get("checkpoint") == self.steps
                 and data.get("attack_steps") == self.adversary_steps
                 and data.get("episodes") == self.episodes
             )
-        wanted = {"step": self.steps, "points_per_dim": 10, "episodes": self.episodes, "seed": 0}
-        return any(
-            isinstance(c, dict) and all(c.get(k) == v for k, v in wanted.items())
-            for c in data.get("checkpoints") or []
-        )
+        try:
+            evaluation = EvaluationSummary.read(summary)
+        except M2TD3Error:
+            return False
+        wanted = {"points_per_dim": 10, "episodes": self.episodes, "seed": 0}
+        return any(c.step == self.steps and c.settings() == wanted for c in evaluation.checkpoints)
 
     def commands(self, root: Path) -> list[list[str]]:
         run = RunFolder(root / self.name)

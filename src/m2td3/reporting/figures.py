@@ -127,16 +127,11 @@ def _band(ax, x, values: np.ndarray, label: str, **style) -> None:
 
 
 def _common_steps(group: list[RunRecord]) -> list[int]:
-    return sorted(set.intersection(*({c["step"] for c in r.summary["checkpoints"]} for r in group)))
+    return sorted(set.intersection(*({c.step for c in r.summary.checkpoints} for r in group)))
 
 
 def _metric_values(group: list[RunRecord], steps: list[int], metric: str) -> np.ndarray:
-    return np.array(
-        [
-            [{c["step"]: c[metric] for c in r.summary["checkpoints"]}[s] for s in steps]
-            for r in group
-        ]
-    )
+    return np.array([[getattr(r.summary.point(s), metric) for s in steps] for r in group])
 
 
 @_print_style
@@ -159,7 +154,7 @@ def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecor
                 values = _metric_values(trained, steps, metric)
                 _band(ax, steps, values, legend, color=colour[label])
             if external:
-                value = float(np.mean([r.summary["last"][metric] for r in external]))
+                value = float(np.mean([getattr(r.summary.last, metric) for r in external]))
                 style = EXTERNAL_STYLES[externals_drawn % len(EXTERNAL_STYLES)]
                 ax.axhline(
                     value,
@@ -201,7 +196,7 @@ def _last_grids(group: list[RunRecord]) -> list[GridEvaluation]:
     """The last checkpoint's grid of each run that still has it (cached grids may be deleted)."""
     grids = []
     for record in group:
-        path = record.run.grid(record.summary["last"]["step"])
+        path = record.run.grid(record.summary.last.step)
         if path.with_suffix(".json").exists():
             grids.append(GridEvaluation.load(path))
     return grids
@@ -358,10 +353,10 @@ def omega_curve_data(record: RunRecord) -> tuple[list[int], list[np.ndarray], li
     """(checkpoint steps, the grid's values of each dimension j, per j an array (checkpoints,
     points) of R(μ, ω) at each value of dimension j: the mean over the grid points sharing it)."""
     steps, grids = [], []
-    for point in record.summary.get("checkpoints", []):
-        path = record.run.grid(point["step"])
+    for point in record.summary.checkpoints:
+        path = record.run.grid(point.step)
         if path.with_suffix(".json").exists():
-            steps.append(point["step"])
+            steps.append(point.step)
             grids.append(GridEvaluation.load(path))
     if not grids:
         return [], [], []

@@ -88,7 +88,7 @@ def write_robust_statistics(
             raise M2TD3Error(f"every configuration has one seed ({', '.join(few)}); {why}")
         matrices = {
             metric: robust_stats.score_matrices(
-                [(r.label, r.scenario, r.seed, r.summary["last"][metric]) for r in kept]
+                [(r.label, r.scenario, r.seed, getattr(r.summary.last, metric)) for r in kept]
             )
             for metric in ("worst", "average")
         }
@@ -100,7 +100,7 @@ def write_robust_statistics(
     scenarios_seen = sorted({r.scenario for r in kept})
     if bounds is None and len(scenarios_seen) > 1:
         reference = {
-            s: float(np.mean([r.summary["last"]["reference"] for r in kept if r.scenario == s]))
+            s: float(np.mean([r.summary.last.reference for r in kept if r.scenario == s]))
             for s in scenarios_seen
         }
         bounds = robust_stats.reference_bounds(reference)

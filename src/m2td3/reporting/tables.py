@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.run_folder import RunFolder, TrainConfig, read_config
+from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
+from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 
 METRICS = ("worst", "average", "reference")
@@ -31,7 +32,9 @@ class RunRecord:
     scenario: str
     algorithm: str
     seed: int
-    summary: dict[str, Any]  # the evaluation (or adversarial) summary
+    #: The evaluation summary (its ``last``: the checkpoint reported), or for the adversarial
+    #: setting the attack's summary (reference, worst).
+    summary: EvaluationSummary | dict[str, Any]
     label: str = ""  # the row it belongs to: algorithm plus whatever differs from the defaults
     config: TrainConfig | None = None  # None: a policy evaluated with `evaluate --policy`
 
@@ -46,7 +49,7 @@ class LeftOut:
     reason: str
 
 
-def configuration_label(config: TrainConfig, evaluation: dict[str, Any] | None) -> str:
+def configuration_label(config: TrainConfig, evaluation: CurvePoint | None) -> str:
     """The algorithm, then every way the run differs from its defaults: preset, hyperparameters
     that differ from the preset's, a budget other than the scenario's, evaluation settings other
     than the protocol's. Runs with the same label (and scenario) form one table row."""
@@ -72,12 +75,12 @@ def configuration_label(config: TrainConfig, evaluation: dict[str, Any] | None) 
     return label + (f", {', '.join(notes)}" if notes else "")
 
 
-def _evaluation_note(evaluation: dict[str, Any] | None) -> str:
+def _evaluation_note(evaluation: CurvePoint | None) -> str:
     """``, eval 2 pts × 1 ep, eval seed 0`` when the settings are not the protocol's (the seed
     named as the evaluation's, not to be read as a training seed)."""
     if evaluation is None:
         return ""
-    settings = {k: evaluation.get(k) for k in PROTOCOL}
+    settings = evaluation.settings()
     if settings == PROTOCOL:
         return ""
     return (
@@ -97,42 +100,6 @@ def _steps(steps: int) -> str:
     return f"{steps // 1000}k" if steps % 1000 == 0 else f"{steps:,}"
 
 
-def reportable_folders(paths: list[Path]) -> list[RunFolder]:
-    """Every run folder and external evaluation (``evaluate --policy``) under ``paths``, at any
-    depth (``runs/`` finds ``runs/sweep/<run>`` and ``runs/external/<policy>``), in path order. A
-    run's own subfolders (checkpoints, evaluation, …) and hidden folders (``.git``, ``.venv``)
-    are not searched; a folder reached twice (a symbolic link) is listed once."""
-    found: list[RunFolder] = []
-    seen: set[Path] = set()
-
-    def visit(path: Path) -> None:
-        real = path.resolve()
-        if real in seen:
-            return
-        seen.add(real)
-        folder = RunFolder(path)
-        if folder.is_run() or folder.is_external():
-            found.append(folder)
-            return
-        try:
-            children = sorted(
-                p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")
-            )
-        except OSError:  # an unreadable folder holds nothing to report
-            return
-        for child in children:
-            visit(child)
-
-    for path in paths:
-        path = Path(path)
-        if not path.exists():
-            raise M2TD3Error(f"no such run or folder: {path}")
-        if not path.is_dir():
-            raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
-        visit(path)
-    return found
-
-
 def collect(
     paths: list[Path], kind: str, include_unfinished: bool = False
 ) -> tuple[list[RunRecord], list[LeftOut]]:
@@ -141,18 +108,22 @@ def collect(
     runs of one seed in one row are never averaged: the first (by path) is kept.
 
     A grid-evaluated run is reported at its own last checkpoint, whatever the latest
-    ``evaluate`` call chose (``summary["last"]`` is replaced by that checkpoint's point, and a run
+    ``evaluate`` call chose (``summary.last`` is replaced by that checkpoint's point, and a run
     whose last checkpoint is not evaluated is left out). An unfinished run is left out, or with
     ``include_unfinished`` reported in a row of its own labelled with the step it reached."""
     records, left_out = [], []
-    for run in reportable_folders(paths):
+    for run in run_folders(paths):
         summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
         if not summary_path.exists():
             continue
         try:
-            summary = read_json(summary_path, f"{kind} summary")
-            _check_numbers(summary, kind, summary_path)
-            evaluation = summary.get("last") if kind == "evaluation" else None
+            if kind == "evaluation":
+                summary = EvaluationSummary.read(summary_path)
+                evaluation = summary.last
+            else:
+                summary = read_json(summary_path, f"{kind} summary")
+                _check_attack_numbers(summary, summary_path)
+                evaluation = None
             if run.is_external():
                 external = read_json_object(
                     run.external, "external policy record", {"label": str, "scenario": str}
@@ -168,13 +139,12 @@ def collect(
                 config = read_config(run)
                 running = not run.finished() and run.in_use()
                 if kind == "evaluation":
-                    point = _run_last_point(run, config, summary, running)
-                    summary = {**summary, "last": point}
-                    evaluation = summary["last"]
+                    summary = summary.with_last(_run_last_point(run, config, summary, running))
+                    evaluation = summary.last
                 label = configuration_label(config, evaluation)
                 if running:
                     reached = max(run.recorded_policy_steps(), default=0)
-                    shown = evaluation["step"] if evaluation else reached
+                    shown = evaluation.step if evaluation else reached
                     if not include_unfinished:
                         raise M2TD3Error(
                             f"running: training at step {reached:,} of {config.steps:,}, "
@@ -183,9 +153,7 @@ def collect(
                         )
                     label += f", running, step {shown:,} of {config.steps:,}"
                 elif not run.finished():
-                    reached = (
-                        evaluation["step"] if evaluation else max(run.policy_steps(), default=0)
-                    )
+                    reached = evaluation.step if evaluation else max(run.policy_steps(), default=0)
                     if not include_unfinished:
                         raise M2TD3Error(
                             f"unfinished: trained to step {reached:,} of {config.steps:,} (never "
@@ -228,19 +196,14 @@ def run_last_checkpoint(run: RunFolder, config: TrainConfig) -> int | None:
 
 
 def _run_last_point(
-    run: RunFolder, config: TrainConfig, summary: dict, running: bool = False
-) -> dict[str, Any]:
+    run: RunFolder, config: TrainConfig, summary: EvaluationSummary, running: bool = False
+) -> CurvePoint:
     """The learning-curve point of the run's last checkpoint, or an error saying it is missing
     (or was computed from another policy file than the one the manifest records). A run that
     is still training is shown at its latest evaluated checkpoint among those it finished."""
     if running:
         recorded = set(run.recorded_policy_steps())
-        evaluated = [
-            c["step"]
-            for c in summary.get("checkpoints") or []
-            if isinstance(c, dict) and c.get("step") in recorded
-        ]
-        last = max(evaluated, default=None)
+        last = max((c.step for c in summary.checkpoints if c.step in recorded), default=None)
         if last is None:
             reached = max(recorded, default=0)
             raise M2TD3Error(
@@ -251,21 +214,15 @@ def _run_last_point(
         last = run_last_checkpoint(run, config)
     if last is None:
         raise M2TD3Error("no policy checkpoint yet")
-    points = [
-        c
-        for c in summary.get("checkpoints") or [summary["last"]]
-        if isinstance(c, dict) and c.get("step") == last
-    ]
+    points = [c for c in summary.checkpoints or (summary.last,) if c.step == last]
     if not points:
-        latest = summary["last"].get("step")
         raise M2TD3Error(
             f"its last checkpoint (step {last:,}) is not evaluated (the evaluation summary holds "
-            f"step {latest}); run `m2td3 evaluate {run.root} --checkpoints last`"
+            f"step {summary.last.step}); run `m2td3 evaluate {run.root} --checkpoints last`"
         )
     point = points[-1]
-    _check_numbers({"last": point}, "evaluation", run.evaluation_summary)
     recorded = run.manifest().get(run.key(run.policy(last))) if run.manifest_file.exists() else None
-    if recorded is not None and point.get("policy_sha256") not in (None, recorded):
+    if recorded is not None and point.policy_sha256 != recorded:
         raise M2TD3Error(
             f"the evaluation of step {last:,} was computed from another policy file than the "
             f"run's; run `m2td3 evaluate {run.root} --checkpoints last` again"
@@ -273,13 +230,13 @@ def _run_last_point(
     return point
 
 
-def _check_numbers(summary: Any, kind: str, path: Path) -> None:
-    block = summary.get("last") if isinstance(summary, dict) and kind == "evaluation" else summary
-    names = METRICS if kind == "evaluation" else ("reference", "worst")
-    if not isinstance(block, dict) or not all(
-        isinstance(block.get(m), int | float) and not isinstance(block.get(m), bool) for m in names
+def _check_attack_numbers(summary: Any, path: Path) -> None:
+    names = ("reference", "worst")
+    if not isinstance(summary, dict) or not all(
+        isinstance(summary.get(m), int | float) and not isinstance(summary.get(m), bool)
+        for m in names
     ):
-        raise M2TD3Error(f"corrupt {kind} summary {path}: {', '.join(names)} must be numbers")
+        raise M2TD3Error(f"corrupt adversarial summary {path}: {', '.join(names)} must be numbers")
 
 
 def _rows(
@@ -331,7 +288,7 @@ def find_runs(
     paths: list[Path], include_unfinished: bool = False
 ) -> tuple[list[RunRecord], list[LeftOut]]:
     """Grid-evaluated runs and external evaluations under ``paths`` (run folders, or folders
-    holding them at any depth: :func:`reportable_folders`)."""
+    holding them at any depth: :func:`~m2td3.run_folder.run_folders`)."""
     records, left_out = collect(paths, "evaluation", include_unfinished)
     adversarial, _ = collect(paths, "adversarial")
     if not records and not adversarial:
@@ -367,7 +324,7 @@ def cell(value: float, se: float) -> str:
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
     """One row per (scenario, algorithm): n seeds and mean ± s.e. at the last checkpoint."""
-    return _rows(records, METRICS, lambda r, m: r.summary["last"][m])
+    return _rows(records, METRICS, lambda r, m: getattr(r.summary.last, m))
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:

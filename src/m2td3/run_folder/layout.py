@@ -326,21 +326,36 @@ class ReportFolder:
 
 
 def run_folders(paths: list[Path]) -> list[RunFolder]:
-    """Run folders among ``paths``: each path a run folder or a folder holding run folders."""
-    found = []
+    """Every run folder and external evaluation (``evaluate --policy``) under ``paths``, at any
+    depth (``runs/`` finds ``runs/sweep/<run>`` and ``runs/external/<policy>``), in path order. A
+    run's own subfolders (checkpoints, evaluation, …) and hidden folders (``.git``, ``.venv``)
+    are not searched; a folder reached twice (a symbolic link) is listed once."""
+    found: list[RunFolder] = []
+    seen: set[Path] = set()
+
+    def visit(path: Path) -> None:
+        real = path.resolve()
+        if real in seen:
+            return
+        seen.add(real)
+        folder = RunFolder(path)
+        if folder.is_run() or folder.is_external():
+            found.append(folder)
+            return
+        try:
+            children = sorted(
+                p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")
+            )
+        except OSError:  # an unreadable folder holds nothing to report
+            return
+        for child in children:
+            visit(child)
+
     for path in paths:
         path = Path(path)
         if not path.exists():
             raise M2TD3Error(f"no such run or folder: {path}")
         if not path.is_dir():
             raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
-        folder = RunFolder(path)
-        if folder.is_run() or folder.is_external():
-            found.append(folder)
-        else:
-            found += [
-                RunFolder(p)
-                for p in sorted(path.iterdir())
-                if RunFolder(p).is_run() or RunFolder(p).is_external()
-            ]
+        visit(path)
     return found

@@ -24,6 +24,7 @@ from tensorboardX import SummaryWriter
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import read_json, write_bytes
 from m2td3.run_folder.layout import RunFolder
+from m2td3.run_folder.summary import CurvePoint
 
 
 def _plain(value: Any) -> Any:
@@ -148,28 +149,19 @@ def write_hparams(tb: SummaryWriter, config: Mapping[str, Any]) -> None:
 EVALUATION_SUFFIX = ".evaluation"
 
 
-def log_evaluation(run: RunFolder, checkpoints: Iterable[Mapping[str, Any]]) -> None:
+def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
     """The grid evaluation of every checkpoint (the ``checkpoints`` of the evaluation summary)
     as ``eval/R_worst``, ``eval/R_average``, ``eval/R_ref`` at its step, in an event file of its
     own beside the training's (one TensorBoard run); a later evaluation replaces it."""
-    points = sorted(
-        (p for p in checkpoints if isinstance(p, Mapping) and isinstance(p.get("step"), int)),
-        key=lambda p: p["step"],
-    )
     run.tensorboard.mkdir(parents=True, exist_ok=True)
     for old in run.tensorboard.glob(f"events.out.tfevents.*{EVALUATION_SUFFIX}"):
         old.unlink(missing_ok=True)  # the summary holds every point: write them all again
     tb = SummaryWriter(str(run.tensorboard), filename_suffix=EVALUATION_SUFFIX)
     try:
-        for point in points:
-            for key, tag in (
-                ("worst", "R_worst"),
-                ("average", "R_average"),
-                ("reference", "R_ref"),
-            ):
-                value = point.get(key)
-                if isinstance(value, int | float) and not isinstance(value, bool):
-                    tb.add_scalar(f"eval/{tag}", float(value), point["step"])
+        for point in sorted(checkpoints, key=lambda p: p.step):
+            tb.add_scalar("eval/R_worst", point.worst, point.step)
+            tb.add_scalar("eval/R_average", point.average, point.step)
+            tb.add_scalar("eval/R_ref", point.reference, point.step)
     finally:
         tb.close()
 
