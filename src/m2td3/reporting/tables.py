@@ -16,10 +16,9 @@ import numpy as np
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
-from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
+from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 
-METRICS = ("worst", "average", "reference")
 #: Evaluation settings a table row states when they are not the protocol's (SPEC §5).
 PROTOCOL = {"points_per_dim": 10, "episodes": 30, "seed": 0}
 
