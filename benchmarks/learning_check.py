@@ -12,6 +12,17 @@ dimension × 30 episodes). Finished seeds are skipped and interrupted ones resum
 ``--table-only`` reads runs trained and evaluated before (e.g. variants run by separate commands
 into one ``--out``) and only writes the table.
 
+Learning curves of the worst case (``--curve-episodes E``): every checkpoint
+(``--checkpoint-interval``) is graded on the ``--curve-points`` grid × E episodes instead of the
+last one on the full grid; ``OUT/curves.md`` gets R_worst and R_average per step (mean ± s.e. over
+seeds) and ``m2td3 report`` draws them (``OUT/report/``). ``--per-seed`` trains each seed as its own ``m2td3 train --seed``
+process (``--parallel`` seeds at a time, variants interleaved seed by seed) so that the first
+seeds of every variant finish first:
+
+    python benchmarks/learning_check.py --scenario HalfCheetah-1 --steps 100000 \\
+        --start-steps 10000 --seeds 0-4 --checkpoint-interval 10000 --curve-episodes 10 \\
+        --per-seed --out runs/curves_hc
+
 Writes ``OUT/table.md`` and ``OUT/results.json``: per variant R_worst, R_average, R_ref (avg ± s.e.
 and per seed), each seed's worst ω, the first training step at which an episode return reached
 ``--target-return`` (if given), and the training-return learning curves (``OUT/curves.png``).
@@ -76,6 +87,44 @@ def seed_dir(out: Path, scenario: str, variant: Variant, seed: int) -> Path:
     return out / variant.folder / f"{scenario}__{variant.algorithm}__s{seed}"
 
 
+def evaluate_command(args: argparse.Namespace, run: Path) -> list[str]:
+    """The last checkpoint on the full grid, or with ``--curve-episodes`` every checkpoint."""
+    curve = (
+        ["--checkpoints", "all", "--points", str(args.curve_points), "--episodes",
+         str(args.curve_episodes)]
+        if args.curve_episodes
+        else []
+    )  # fmt: skip
+    return [*CLI, "evaluate", str(run), *curve, "--workers", "1", "--no-progress"]
+
+
+def train_options(args: argparse.Namespace, variant: Variant) -> list[str]:
+    sets = [f"start_steps={args.start_steps}", *variant.overrides]
+    return [
+        "--scenario", args.scenario, "--algorithm", variant.algorithm, "--preset", variant.preset,
+        "--steps", str(args.steps), "--checkpoint-interval",
+        str(args.checkpoint_interval or args.steps // 4),
+        *[item for assignment in sets for item in ("--set", assignment)], "--no-progress",
+    ]  # fmt: skip
+
+
+def train_one_seed(args: argparse.Namespace, variant: Variant, seed: int) -> Path:
+    """``--per-seed``: one seed in its own process, resumed if interrupted, then evaluated."""
+    run = seed_dir(args.out, args.scenario, variant, seed)
+    if not args.table_only:
+        if not (run / "config.json").exists():
+            command = [*CLI, "train", *train_options(args, variant), "--seed", str(seed)]
+            subprocess.run([*command, "--run-dir", str(run)], check=True, env=ENV)
+        elif not (run / "summary.json").exists():
+            subprocess.run(
+                [*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV
+            )
+        subprocess.run(evaluate_command(args, run), check=True, env=ENV)
+    if not (run / "evaluation" / "summary.json").exists():
+        raise SystemExit(f"--table-only: {run} has no evaluation/summary.json")
+    return run
+
+
 def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) -> list[Path]:
     """All seeds of a variant in one process; any interrupted seed resumed on its own."""
     runs = [seed_dir(args.out, args.scenario, variant, s) for s in seeds]
@@ -93,37 +142,16 @@ def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) 
             )  # fmt: skip
         return runs
     if not any((run / "config.json").exists() for run in runs):
-        sets = [f"start_steps={args.start_steps}", *variant.overrides]
-        command = [
-            *CLI,
-            "train",
-            "--scenario",
-            args.scenario,
-            "--algorithm",
-            variant.algorithm,
-            "--preset",
-            variant.preset,
-            "--seeds",
-            ",".join(map(str, seeds)),
-            "--steps",
-            str(args.steps),
-            "--checkpoint-interval",
-            str(args.steps // 4),
-            *[item for assignment in sets for item in ("--set", assignment)],
-            "--run-dir",
-            str(args.out / variant.folder),
-            "--no-progress",
-        ]
-        subprocess.run(command, check=True, env=ENV)
+        seed_list = ",".join(map(str, seeds))
+        command = [*CLI, "train", *train_options(args, variant), "--seeds", seed_list]
+        subprocess.run([*command, "--run-dir", str(args.out / variant.folder)], check=True, env=ENV)
     for run in runs:
         if not (run / "summary.json").exists():
             subprocess.run(
                 [*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV
             )
     for run in runs:
-        subprocess.run(
-            [*CLI, "evaluate", str(run), "--workers", "1", "--no-progress"], check=True, env=ENV
-        )
+        subprocess.run(evaluate_command(args, run), check=True, env=ENV)
     return runs
 
 
@@ -206,6 +234,42 @@ def markdown(results: list[dict], target: float | None) -> str:
     return "\n".join(lines)
 
 
+def curve_tables(variants: list[Variant], runs: dict[str, list[Path]]) -> tuple[str, dict]:
+    """R_worst and R_average against training steps: mean ± s.e. over seeds at every step that
+    all seeds of a variant have evaluated."""
+    from m2td3.run_folder.summary import EvaluationSummary
+
+    curves = {}
+    for variant in variants:
+        files = [run / "evaluation" / "summary.json" for run in runs[variant.label]]
+        summaries = [EvaluationSummary.read(path) for path in files]
+        steps = sorted(set.intersection(*({c.step for c in s.checkpoints} for s in summaries)))
+        curves[variant.label] = {
+            "steps": steps,
+            **{
+                metric: [mean_se([getattr(s.point(t), metric) for s in summaries]) for t in steps]
+                for metric in ("worst", "average")
+            },
+        }
+    lines = []
+    for metric, name in (("worst", "R_worst"), ("average", "R_average")):
+        labels = list(curves)
+        lines += [f"{name} (mean ± s.e. over seeds)", "", "| step | " + " | ".join(labels) + " |"]
+        lines.append("|---|" + "---|" * len(labels))
+        for step in sorted(set().union(*(c["steps"] for c in curves.values()))):
+            cells = []
+            for label in labels:
+                c = curves[label]
+                if step in c["steps"]:
+                    value, se = c[metric][c["steps"].index(step)]
+                    cells.append(f"{value:.0f}" if np.isnan(se) else f"{value:.0f} ± {se:.0f}")
+                else:
+                    cells.append("—")
+            lines.append(f"| {step:,} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines), curves
+
+
 def plot_curves(results: list[dict], runs: dict[str, list[Path]], path: Path) -> None:
     """Training episode return against steps: per variant, the mean over seeds of a trailing
     average (window 10 episodes), interpolated on a common step grid."""
@@ -245,6 +309,21 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=None)
     parser.add_argument("--target-return", type=float, default=None)
     parser.add_argument("--parallel", type=int, default=2)
+    parser.add_argument(
+        "--checkpoint-interval", type=int, default=None, help="Default: a quarter of --steps."
+    )
+    parser.add_argument(
+        "--curve-episodes",
+        type=int,
+        default=None,
+        help="Grade every checkpoint on --curve-points × this many episodes (learning curves).",
+    )
+    parser.add_argument("--curve-points", type=int, default=10)
+    parser.add_argument(
+        "--per-seed",
+        action="store_true",
+        help="Each seed its own `train --seed` process, --parallel at a time (not --seeds).",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/learning_check"))
     parser.add_argument(
         "--at-step",
@@ -258,24 +337,47 @@ def main() -> None:
         help="Train and evaluate nothing: the table of runs already trained and evaluated.",
     )
     args = parser.parse_args()
+    if args.per_seed and args.at_step is not None:
+        raise SystemExit("--at-step evaluates runs trained before; leave out --per-seed")
     variants = [Variant.parse(v) for v in args.variant or ["td3", "dr", "m2td3"]]
     seeds = parse_seeds(args.seeds)
     with ThreadPoolExecutor(args.parallel) as pool:
-        all_runs = list(pool.map(lambda v: train_variant(args, v, seeds), variants))
+        if args.per_seed:  # seed by seed across variants, so that the first seeds finish first
+            jobs = [(v, s) for s in seeds for v in variants]
+            done = dict(zip(jobs, pool.map(lambda job: train_one_seed(args, *job), jobs)))
+            all_runs = [[done[(v, s)] for s in seeds] for v in variants]
+        else:
+            all_runs = list(pool.map(lambda v: train_variant(args, v, seeds), variants))
     results = [
         variant_result(v, r, args.target_return, args.at_step) for v, r in zip(variants, all_runs)
     ]
     table = markdown(results, args.target_return)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(table + "\n")
-    plot_curves(results, {v.label: r for v, r in zip(variants, all_runs)}, args.out / "curves.png")
+    by_label = {v.label: r for v, r in zip(variants, all_runs)}
+    plot_curves(results, by_label, args.out / "curves.png")
+    curves = None
+    if args.curve_episodes:
+        text, curves = curve_tables(variants, by_label)
+        (args.out / "curves.md").write_text(text)
+        runs = [str(r) for group in all_runs for r in group]
+        subprocess.run(
+            [*CLI, "report", *runs, "--out", str(args.out / "report")], check=True, env=ENV
+        )
+        table += "\n\n" + text
     summary = {
         "benchmark": "learning_check",
         "scenario": args.scenario,
         "steps": args.steps,
         "start_steps": args.start_steps,
         "evaluated_step": args.at_step or args.steps,
+        "evaluation": (
+            {"checkpoints": "all", "points": args.curve_points, "episodes": args.curve_episodes}
+            if args.curve_episodes
+            else {"checkpoints": "last", "points": 10, "episodes": 30}
+        ),
         "results": results,
+        "curves": curves,
     }
     (args.out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(table)
