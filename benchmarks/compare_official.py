@@ -507,6 +507,46 @@ def regrade_table(regrades: dict[str, dict[int, dict[int, float]]]) -> str:
             values = [by_eval[e] for e in sorted(by_eval)]
             cells = ", ".join(f"{e}: {by_eval[e]:.1f}" for e in sorted(by_eval))
             lines.append(f"| {agent} | {s} | {cells} | {max(values) - min(values):.1f} |")
+    return "\n".join(lines) + "\n\n" + regrade_summary(regrades)
+
+
+def regrade_summary(regrades: dict[str, dict[int, dict[int, float]]]) -> str:
+    """Does the comparison survive another evaluation seed? Per evaluation seed, each agent's
+    R_worst over the seeds graded with every evaluation seed, and each pair's paired sign test;
+    then the median spread of one policy's R_worst (the evaluation's own noise)."""
+    eval_seeds = sorted({e for by_seed in regrades.values() for v in by_seed.values() for e in v})
+    full = {
+        agent: {s: v for s, v in by_seed.items() if set(v) == set(eval_seeds)}
+        for agent, by_seed in regrades.items()
+    }
+    full = {agent: by_seed for agent, by_seed in full.items() if by_seed}
+    agents = list(full)
+    pairs = [(a, b) for i, a in enumerate(agents) for b in agents[i + 1 :]]
+    header = "| evaluation seed | " + " | ".join(f"{a} R_worst (seeds)" for a in agents)
+    header += "".join(f" | {a} vs {b}: a higher, b higher, sign p" for a, b in pairs) + " |"
+    lines = [header, "|" + "---|" * (1 + len(agents) + len(pairs))]
+    for e in eval_seeds:
+        cells = []
+        for agent in agents:
+            m, se = mean_se([v[e] for v in full[agent].values()])
+            cells.append(
+                f"{m:.1f}" + ("" if se is None else f" ± {se:.1f}") + f" ({len(full[agent])})"
+            )
+        for a, b in pairs:
+            t = paired_tests(
+                {s: v[e] for s, v in full[a].items()}, {s: v[e] for s, v in full[b].items()}
+            )
+            cells.append(f"{t['a_higher']}, {t['b_higher']}, {t['sign_p']:.3f}")
+        lines.append(f"| {e} | " + " | ".join(cells) + " |")
+    spreads = [
+        max(v.values()) - min(v.values()) for by_seed in full.values() for v in by_seed.values()
+    ]
+    lines += [
+        "",
+        f"Spread of one policy's R_worst over evaluation seeds {eval_seeds}: median "
+        f"{np.median(spreads):.1f}, range {min(spreads):.1f}-{max(spreads):.1f} "
+        f"({len(spreads)} policies).",
+    ]
     return "\n".join(lines)
 
 

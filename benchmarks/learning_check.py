@@ -15,9 +15,9 @@ into one ``--out``) and only writes the table.
 Learning curves of the worst case (``--curve-episodes E``): every checkpoint
 (``--checkpoint-interval``) is graded on the ``--curve-points`` grid × E episodes instead of the
 last one on the full grid; ``OUT/curves.md`` gets R_worst and R_average per step (mean ± s.e. over
-seeds) and ``m2td3 report`` draws them (``OUT/report/``). ``--per-seed`` trains each seed as its own ``m2td3 train --seed``
-process (``--parallel`` seeds at a time, variants interleaved seed by seed) so that the first
-seeds of every variant finish first:
+seeds) and ``m2td3 report`` draws them (``OUT/report/``). ``--per-seed`` trains each seed as its
+own ``m2td3 train --seed`` process (``--parallel`` seeds at a time, variants interleaved seed by
+seed) so that the first seeds of every variant finish first:
 
     python benchmarks/learning_check.py --scenario HalfCheetah-1 --steps 100000 \\
         --start-steps 10000 --seeds 0-4 --checkpoint-interval 10000 --curve-episodes 10 \\
