@@ -603,7 +603,13 @@ def run_agent(
         what = final.name
     else:
         run_dir = folder / "runs" / f"{get_scenario(args.scenario).name}__{args.algorithm}__s{seed}"
-        if not (run_dir / "summary.json").exists():
+        if (run_dir / "config.json").exists() and not (run_dir / "summary.json").exists():
+            print(f"{agent} ({OUR_PRESETS[agent]}), seed {seed}: resuming {run_dir}", flush=True)
+            command = [sys.executable, "-m", "m2td3.cli", "train", "--resume", str(run_dir)]
+            subprocess.run(
+                [*command, "--no-progress"], check=True, env={**os.environ, **THREADS_ENV}
+            )  # an interrupted run continues where its last state left it
+        elif not (run_dir / "summary.json").exists():
             print(f"{agent} ({OUR_PRESETS[agent]}), seed {seed}: training", flush=True)
             train_ours(args, agent, [seed], folder / "runs")
         act = load_ours(run_dir)
