@@ -108,20 +108,28 @@ def train_options(args: argparse.Namespace, variant: Variant) -> list[str]:
     ]  # fmt: skip
 
 
+def finish_and_evaluate(args: argparse.Namespace, run: Path) -> None:
+    """Resume the run if it was interrupted, then evaluate it."""
+    if not (run / "summary.json").exists():
+        subprocess.run([*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV)
+    subprocess.run(evaluate_command(args, run), check=True, env=ENV)
+
+
+def check_evaluated(run: Path) -> None:
+    if not (run / "evaluation" / "summary.json").exists():
+        raise SystemExit(f"--table-only: {run} has no evaluation/summary.json")
+
+
 def train_one_seed(args: argparse.Namespace, variant: Variant, seed: int) -> Path:
     """``--per-seed``: one seed in its own process, resumed if interrupted, then evaluated."""
     run = seed_dir(args.out, args.scenario, variant, seed)
-    if not args.table_only:
-        if not (run / "config.json").exists():
-            command = [*CLI, "train", *train_options(args, variant), "--seed", str(seed)]
-            subprocess.run([*command, "--run-dir", str(run)], check=True, env=ENV)
-        elif not (run / "summary.json").exists():
-            subprocess.run(
-                [*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV
-            )
-        subprocess.run(evaluate_command(args, run), check=True, env=ENV)
-    if not (run / "evaluation" / "summary.json").exists():
-        raise SystemExit(f"--table-only: {run} has no evaluation/summary.json")
+    if args.table_only:
+        check_evaluated(run)
+        return run
+    if not (run / "config.json").exists():
+        command = [*CLI, "train", *train_options(args, variant), "--seed", str(seed)]
+        subprocess.run([*command, "--run-dir", str(run)], check=True, env=ENV)
+    finish_and_evaluate(args, run)
     return run
 
 
@@ -130,8 +138,7 @@ def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) 
     runs = [seed_dir(args.out, args.scenario, variant, s) for s in seeds]
     if args.table_only:  # runs trained and evaluated before (by any commit): read them only
         for run in runs:
-            if not (run / "evaluation" / "summary.json").exists():
-                raise SystemExit(f"--table-only: {run} has no evaluation/summary.json")
+            check_evaluated(run)
         return runs
     if args.at_step is not None:  # no training: evaluate the runs' checkpoint at that step
         for run in runs:
@@ -146,12 +153,7 @@ def train_variant(args: argparse.Namespace, variant: Variant, seeds: list[int]) 
         command = [*CLI, "train", *train_options(args, variant), "--seeds", seed_list]
         subprocess.run([*command, "--run-dir", str(args.out / variant.folder)], check=True, env=ENV)
     for run in runs:
-        if not (run / "summary.json").exists():
-            subprocess.run(
-                [*CLI, "train", "--resume", str(run), "--no-progress"], check=True, env=ENV
-            )
-    for run in runs:
-        subprocess.run(evaluate_command(args, run), check=True, env=ENV)
+        finish_and_evaluate(args, run)
     return runs
 
 
