@@ -89,7 +89,8 @@ os.environ.update(THREADS_ENV)
 import gymnasium as gym  # noqa: E402
 
 import m2td3  # noqa: E402,F401  (registers the m2td3/<scenario>-v0 ids)
-from m2td3.evaluation.grid import GridEvaluation, evaluate_policy  # noqa: E402
+from m2td3.evaluation.grid import evaluate_policy  # noqa: E402
+from m2td3.run_folder.grid import GridEvaluation  # noqa: E402
 from m2td3.scenarios import get_scenario  # noqa: E402
 
 #: Our scenario -> (their algorithm config, class module, class name) and environment config.

@@ -8,6 +8,7 @@ import dataclasses
 import inspect
 import re
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -31,16 +32,6 @@ def python_blocks(text: str) -> list[str]:
 BLOCKS = python_blocks(DOC.read_text())
 
 
-def hook_available() -> bool:
-    from m2td3.training import loop
-
-    return "callbacks" in inspect.signature(loop.train).parameters
-
-
-def needs_hook(code: str) -> bool:
-    return "callbacks=" in code
-
-
 # -- the doc, block by block ---------------------------------------------------------------------
 class Notebook:
     """The doc's cells in one namespace and one working folder (per test process, so the blocks
@@ -55,8 +46,7 @@ class Notebook:
         monkeypatch.chdir(self.folder)
         while self.done <= index:
             code = BLOCKS[self.done]
-            if not (needs_hook(code) and not hook_available()):
-                exec(compile(code, f"{DOC}, python block {self.done}", "exec"), self.namespace)
+            exec(compile(code, f"{DOC}, python block {self.done}", "exec"), self.namespace)
             self.done += 1
 
 
@@ -75,8 +65,6 @@ def test_the_doc_has_the_snippets_it_promises():
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_doc_block_runs(notebook, index, monkeypatch, capsys):
-    if needs_hook(BLOCKS[index]) and not hook_available():
-        pytest.skip("m2td3.training.loop.train has no callbacks hook yet (issue 20)")
     notebook.run_through(index, monkeypatch)
     assert capsys.readouterr().out.strip()  # every cell shows something
 
@@ -90,8 +78,7 @@ def test_doc_results_are_right(notebook, monkeypatch):
     assert result.worst <= result.average and result.grid.returns.shape == (2, 1)
     assert (notebook.folder / "zero_policy_grid.npz").is_file()
     assert ns["same"] == run
-    if hook_available():
-        assert sorted(ns["worst_by_step"]) == [200, 400] and ns["early"].finished
+    assert sorted(ns["worst_by_step"]) == [200, 400] and ns["early"].finished
     figures = {p.name for p in ns["report"]["figures"]}
     assert "learning_curves_InvertedPendulum-1.png" in figures
 
@@ -235,7 +222,7 @@ def test_the_package_is_typed_and_the_api_is_at_the_top_level():
         assert name in package.__all__ and getattr(package, name) is getattr(api, name)
     hints = inspect.signature(api.train).parameters
     assert hints["steps"].kind is inspect.Parameter.KEYWORD_ONLY
-    assert inspect.signature(api.train).return_annotation in ("Run", api.Run)
+    assert inspect.signature(api.train).return_annotation in ("Run | list[Run]", api.Run)
     with pytest.raises(AttributeError):
         package.no_such_name  # noqa: B018
 
@@ -300,12 +287,13 @@ def test_callbacks_reach_the_loop_as_hooks(tmp_path, monkeypatch):
 
     calls: list[tuple[str, int]] = []
 
-    def fake_train(config, run_dir=None, *, resume=False, progress=False, callbacks=()):
+    def fake_train(config, run_dir=None, *, resume=False, progress=False, callbacks=(), **_):
         for event, step in (("checkpoint", 150), ("log", 200), ("checkpoint", 300)):
             info = _info(event=event, step=step, run_dir=run_dir)
             info["checkpoint"] = step if event == "checkpoint" else None
             if any([hook(info) == "stop" for hook in callbacks]):
                 break
+        return SimpleNamespace(run_dir=Path(run_dir))  # the loop's result, as far as read
 
     monkeypatch.setattr(loop, "train", fake_train)
 
@@ -317,19 +305,6 @@ def test_callbacks_reach_the_loop_as_hooks(tmp_path, monkeypatch):
     assert calls == [("checkpoint", 150), ("log", 200)] and run.path == tmp_path / "r"
 
 
-def test_callbacks_without_the_loop_hook_are_one_clear_error(tmp_path, monkeypatch):
-    from m2td3.training import loop
-
-    def old_train(config, run_dir=None, *, resume=False, progress=False, stop_after=None):
-        raise AssertionError("must not start")
-
-    monkeypatch.setattr(loop, "train", old_train)
-    with pytest.raises(M2TD3Error, match="no `callbacks` hook"):
-        m2td3.train("InvertedPendulum-1", steps=300, run_dir=tmp_path / "r", callbacks=[print])
-    assert not (tmp_path / "r").exists()
-
-
-@pytest.mark.skipif(not hook_available(), reason="training loop has no callbacks hook yet")
 def test_callbacks_that_return_none_do_not_change_the_run(tmp_path):
     from helpers import final_state_bytes
 
@@ -346,7 +321,6 @@ def test_callbacks_that_return_none_do_not_change_the_run(tmp_path):
     assert first.checkpoint == 150 and first.policy().step == 150
 
 
-@pytest.mark.skipif(not hook_available(), reason="training loop has no callbacks hook yet")
 def test_stop_ends_early_and_resume_reaches_the_uninterrupted_run(tmp_path):
     from helpers import final_state_bytes
 

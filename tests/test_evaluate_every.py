@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.grid import GridEvaluation
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.loop import train
 

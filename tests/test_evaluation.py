@@ -11,7 +11,7 @@ import pytest
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import rollout_seed, run_episodes
-from m2td3.evaluation.grid import REFERENCE_POINT, GridEvaluation, evaluate_policy
+from m2td3.evaluation.grid import REFERENCE_POINT, evaluate_policy
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.evaluation.search import search_worst_case
 from m2td3.reporting.report import write_report
@@ -25,6 +25,7 @@ from m2td3.run_folder import (
     write_bytes,
     write_json,
 )
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import SCENARIOS
 from m2td3.training.loop import train
 

@@ -209,11 +209,16 @@ def test_evaluate_of_several_folders_skips_those_that_are_not_runs(tmp_path, cap
         "--policy`), not runs",
         "skipped runs/notes: not a run folder (no config.json)",
     ], err
-    code, _, err = run_cli([*evaluate, "runs", "runs/notes"], capsys, monkeypatch)
+    # one rule for finding runs, the report's: at any depth, each run once, externals left alone
+    code, out, err = run_cli([*evaluate, "runs", "runs/ip", "runs/notes"], capsys, monkeypatch)
+    assert code == 0, err
+    assert out.count("m2td3 on InvertedPendulum-1") == 1, out
+    assert [line for line in err.splitlines() if line.startswith("skipped")] == [
+        "skipped runs/notes: not a run folder (no config.json)"
+    ], err
+    code, _, err = run_cli([*evaluate, "runs/external", "runs/notes"], capsys, monkeypatch)
     assert code == 2 and err.strip().count("\n") == 0, err
-    assert err.startswith("error: no run folder to evaluate: runs: not a run folder") and (
-        "it holds 1 run folder(s): give runs/*/" in err
-    ), err
+    assert err.startswith("error: no run folder to evaluate: runs/external: a folder of external")
 
 
 def test_an_external_policy_is_evaluated_afresh_each_time(tmp_path, capsys, monkeypatch):

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from helpers import run_cli
 
-from m2td3.cli import clear_demo_folder
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, write_json
+from m2td3.workflows.demo import clear_demo_folder
 
 POLICY = """
 import numpy as np
@@ -235,7 +235,7 @@ def test_an_unfinished_run_is_left_out_or_labelled_with_the_step_it_reached(fini
 def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
     finished_run, tmp_path, monkeypatch
 ):
-    import m2td3.evaluation.grid as grid_module
+    import m2td3.run_folder.grid as grid_module
     from m2td3.evaluation.runs import evaluate_run
 
     run_dir = _copy(finished_run, tmp_path / "run")
@@ -380,7 +380,7 @@ def test_a_diverged_run_says_so_with_its_step_and_the_last_finite_checkpoint(
 
 
 def test_the_divergence_message_names_the_last_finite_checkpoint(finished_run, tmp_path):
-    from m2td3.cli import diverged
+    from m2td3.workflows.train import diverged
 
     run = RunFolder(_copy(finished_run, tmp_path / "run"))
     message = str(diverged(M2TD3Error("omega must be finite, got [nan]"), run))
@@ -423,19 +423,19 @@ def test_numbers_beyond_what_the_machine_holds_are_one_line_and_make_no_folder(
 
 
 def test_the_cost_of_a_huge_evaluation_is_printed_and_it_needs_yes(capsys, monkeypatch):
-    from m2td3.cli import _check_cost
+    from m2td3.workflows.evaluate import check_cost
 
     monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
     with pytest.raises(M2TD3Error, match=r"up to 270,000,030 episodes .*days .*give --yes"):
-        _check_cost([], "Hopper-2", "last", 3000, 30, yes=False)
-    _check_cost([], "Hopper-2", "last", 3000, 30, yes=True)
+        check_cost([], "Hopper-2", "last", 3000, 30, yes=False)
+    check_cost([], "Hopper-2", "last", 3000, 30, yes=True)
     assert "note: this evaluation runs up to 270,000,030 episodes" in capsys.readouterr().err
-    _check_cost([], "Hopper-2", "last", 10, 30, yes=False)  # the protocol's size: no word
+    check_cost([], "Hopper-2", "last", 10, 30, yes=False)  # the protocol's size: no word
     assert capsys.readouterr().err == ""
 
 
 def test_more_workers_than_cores_are_capped_unless_forced(capsys, monkeypatch):
-    from m2td3.cli import cap_workers
+    from m2td3.workflows.evaluate import cap_workers
 
     monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
     assert cap_workers(40, oversubscribe=False) == 2

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from m2td3.evaluation.grid import GridEvaluation
 from m2td3.reporting.figures import omega_curve_data, omega_curves
 from m2td3.reporting.tables import RunRecord
 from m2td3.run_folder import RunFolder
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 

@@ -7,9 +7,10 @@ from pathlib import Path
 import pytest
 
 from m2td3.errors import M2TD3Error
-from m2td3.experiments.sweep import expand, parse_seeds, preset_jobs, run_sweep
 from m2td3.run_folder import ReportFolder, RunFolder, TrainConfig, read_json, run_name
+from m2td3.run_folder.config import parse_seeds
 from m2td3.training.loop import train
+from m2td3.workflows.sweep import expand, preset_jobs, run_sweep
 
 
 def test_preset_expansion_has_the_right_jobs_and_budgets():
@@ -157,7 +158,7 @@ def test_a_force_job_is_done_only_with_its_attack_settings(tmp_path):
 
 
 def test_a_sweep_can_evaluate_checkpoints_as_they_appear(tmp_path):
-    from m2td3.experiments.sweep import group_jobs, validate_jobs
+    from m2td3.workflows.sweep import group_jobs, validate_jobs
 
     args = (["dr"], ["InvertedPendulum-1"], [0, 1])
     jobs = expand(*args, scale=0.0005, episodes=2, evaluate_every=1000)

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from m2td3.experiments.sweep import expand, group_jobs, plan, run_sweep
 from m2td3.run_folder import RunFolder, read_config, read_metrics
+from m2td3.workflows.sweep import expand, group_jobs, plan, run_sweep
 
 
 def test_jobs_group_by_configuration_in_chunks_of_k_and_on_policy_alone():
@@ -33,7 +33,7 @@ def test_the_plan_counts_jobs_and_env_steps(tmp_path):
 
 
 def test_durations_read_as_minutes_hours_or_days():
-    from m2td3.evaluation.grid import describe_duration
+    from m2td3.evaluation.cost import describe_duration
 
     assert describe_duration(30) == "under a minute"
     assert describe_duration(90) == "about 2 min"
@@ -81,7 +81,7 @@ def test_a_grouped_sweep_gives_each_seed_its_own_resumable_folder(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="CPU affinity is Linux-only")
 def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
-    from m2td3.experiments.sweep import CorePool, _child_setup
+    from m2td3.workflows.sweep import CorePool, _child_setup
 
     cores = sorted(os.sched_getaffinity(0))
     pool = CorePool(workers=len(cores))
@@ -108,7 +108,7 @@ def test_the_readme_quotes_the_quick_looks_plan(episodes, monkeypatch):
     import re
     from pathlib import Path
 
-    from m2td3.experiments.sweep import preset_jobs
+    from m2td3.workflows.sweep import preset_jobs
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)  # the 2-core machine the README speaks of
     text = plan(preset_jobs("table1", 0.01, episodes), Path("nowhere"), 2, None)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import replace
 
@@ -197,3 +198,37 @@ def test_trpo_step_settings_are_hyperparameters_recorded_and_used(tmp_path, monk
     assert loaded.trpo_max_kl == TRPOConfig().max_kl and loaded.trpo_init_log_std == -0.5
     with pytest.raises(Exception, match="trpo_gae_lambda must lie in"):
         replace(loaded, trpo_gae_lambda=1.5)
+
+
+def test_rarl_trpo_logs_each_episodes_own_length(tmp_path):
+    """An episode record's length is that episode's steps, not the iteration's running count
+    (the columns are reset per iteration, not per episode)."""
+    train(_config(steps=1200), tmp_path / "run")
+    records = read_metrics(tmp_path / "run", "episode")
+    assert len(records) >= 2 and all(1 <= r["length"] <= 1000 for r in records)
+    ends = [0] + [r["step"] for r in records]
+    assert [r["length"] for r in records] == [b - a for a, b in itertools.pairwise(ends)]
+
+
+def test_rarl_trpo_takes_callbacks_and_evaluates_in_the_background(tmp_path):
+    seen: list[tuple[str, int]] = []
+
+    def stop_after_first_checkpoint(info):
+        seen.append((info["event"], info["step"]))
+        return "stop" if info["event"] == "checkpoint" else None
+
+    cut = tmp_path / "cut"
+    train(_config(), cut, callbacks=[stop_after_first_checkpoint])
+    first = RunFolder(cut).policy_steps()
+    assert len(first) == 1 and not RunFolder(cut).finished()
+    assert ("checkpoint", first[0]) in seen and all(step <= first[0] for _, step in seen)
+    assert {event for event, _ in seen} == {"checkpoint", "log"}
+    train(_config(), cut, resume=True)  # the stop left a resumable state at the iteration end
+    full = train(_config(), tmp_path / "full")
+    assert _state_bytes(cut) == _state_bytes(full.run_dir)
+
+    from m2td3.training.background import EvaluateEvery
+
+    evaluated = train(_config(), tmp_path / "eval", evaluate_every=EvaluateEvery(1200, 2, 1))
+    steps = RunFolder(evaluated.run_dir).policy_steps()
+    assert [r["step"] for r in read_metrics(evaluated.run_dir, "eval")] == steps

@@ -1,20 +1,20 @@
 """The public Python API: train a run, load it, evaluate its worst case (docs/api.md).
 
-Everything here is a thin, typed layer over what the command line uses: ``TrainConfig.create`` and
-``m2td3.training.loop.train`` to train, the run folder (``m2td3.run_folder``) to read a run, and
-the grid evaluation (``m2td3.evaluation``) for the worst case. A run trained here is an ordinary
-run folder: ``m2td3 evaluate``, ``m2td3 report`` and ``--resume`` work on it as on any other.
+One of the two doors onto the workflows (``m2td3.workflows``); the command line is the other.
+Both only translate arguments: training, evaluation and every check before them (memory,
+settings, worker cap, cost gate, resume, divergence) are the same code from either door, and the
+run folder (``m2td3.run_folder``) is read the same way. A run trained here is an ordinary run
+folder: ``m2td3 evaluate``, ``m2td3 report`` and ``--resume`` work on it as on any other.
 """
 
 from __future__ import annotations
 
-import inspect
 import os
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 
@@ -23,7 +23,6 @@ from m2td3.run_folder import (
     Policy,
     RunFolder,
     TrainConfig,
-    default_run_dir,
     load_actor_params,
     load_policy,
     read_config,
@@ -32,7 +31,7 @@ from m2td3.run_folder import (
 )
 
 if TYPE_CHECKING:
-    from m2td3.evaluation.grid import GridEvaluation
+    from m2td3.run_folder.grid import GridEvaluation
 
 __all__ = [
     "Callback",
@@ -130,6 +129,8 @@ def evaluate(
     seed: int = 0,
     workers: int | None = None,
     progress: bool = False,
+    yes: bool = False,
+    oversubscribe: bool = False,
 ) -> WorstCase:
     """The worst case of any policy ``policy_fn(obs_batch) -> action_batch`` on ``scenario``.
 
@@ -137,22 +138,21 @@ def evaluate(
     deterministic episodes per point (seeded from ``seed``), up to 1000 steps each. The function
     is called on batches of observations, shape ``(n, obs_dim)``, and must return ``(n,
     action_dim)`` finite actions; anything else is one :class:`m2td3.M2TD3Error` line. Nothing is
-    written to disk (``result.grid.save(path)`` does).
+    written to disk (``result.grid.save(path)`` does). The checks are the command line's: more
+    ``workers`` than cores are capped at the cores (``oversubscribe=True`` starts them all), and
+    an evaluation estimated to take over a day needs ``yes=True``.
     """
-    from m2td3.evaluation.external import checked
-    from m2td3.evaluation.grid import evaluate_policy
-    from m2td3.scenarios import get_scenario
+    from m2td3.workflows.external import evaluate_function
 
     if not callable(policy_fn):
         raise M2TD3Error(
             f"evaluate: the policy must be a function obs -> action, got {policy_fn!r}"
         )
     _check_settings(points, episodes, seed, workers)
-    info = get_scenario(scenario)
-    name = getattr(policy_fn, "__qualname__", None) or repr(policy_fn)
-    act = checked(policy_fn, name, info.name)
-    act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
-    grid = evaluate_policy(act, info.name, points, episodes, seed, workers, progress)
+    grid = evaluate_function(
+        policy_fn, scenario, points=points, episodes=episodes, seed=seed, workers=workers,
+        progress=progress, yes=yes, oversubscribe=oversubscribe,
+    )  # fmt: skip
     return WorstCase.from_grid(grid)
 
 
@@ -230,25 +230,13 @@ def as_hook(callback: Callback) -> Callable[[Mapping[str, Any]], str | None]:
     return hook
 
 
-def _loop_train() -> Callable[..., Any]:
-    from m2td3.training import loop
-
-    return loop.train
-
-
-def _hooks(callbacks: Iterable[Callback]) -> dict[str, Any]:
-    """Keyword arguments for ``loop.train``: the callbacks as hooks, when there are any. The hook
-    is ``loop.train(..., callbacks=[hook, ...])``; a loop without it is one clear error."""
-    callbacks = list(callbacks)
-    if not callbacks:
-        return {}
-    hooks = [as_hook(c) for c in callbacks]
-    if "callbacks" not in inspect.signature(_loop_train()).parameters:
+def _hooks(callbacks: Iterable[Callback]) -> list[Callable[[Mapping[str, Any]], str | None]]:
+    """The callbacks as the training loop's hooks, checked before any folder is created."""
+    if callable(callbacks) or isinstance(callbacks, str | bytes):
         raise M2TD3Error(
-            "callbacks are not supported by this version of the training loop "
-            "(m2td3.training.loop.train has no `callbacks` hook); train without callbacks"
+            f"callbacks takes a list of functions snapshot -> 'stop' | None, got {callbacks!r}"
         )
-    return {"callbacks": hooks}
+    return [as_hook(c) for c in callbacks]
 
 
 # -- runs ----------------------------------------------------------------------------------------
@@ -357,29 +345,26 @@ class Run:
         search: bool = False,
         search_budget: int = 60,
         progress: bool = False,
+        yes: bool = False,
+        oversubscribe: bool = False,
     ) -> WorstCase:
         """Evaluate checkpoints on the grid of Ω (what ``m2td3 evaluate RUN`` does, results
         cached in the run's ``evaluation/`` folder, so ``m2td3 report`` reads them) and return
         the worst case of the last one chosen. ``checkpoints="all"`` also evaluates every
-        earlier checkpoint: the learning curve of the report."""
-        from m2td3.evaluation.grid import GridEvaluation
-        from m2td3.evaluation.runs import evaluate_run
+        earlier checkpoint: the learning curve of the report. ``yes`` and ``oversubscribe`` are
+        as in :func:`evaluate`."""
+        from m2td3.run_folder.grid import GridEvaluation
+        from m2td3.workflows.evaluate import evaluate_runs
 
         named = isinstance(checkpoints, str) and checkpoints in ("last", "all")
         if not named and not isinstance(checkpoints, int | list):
             raise M2TD3Error(f"checkpoints takes last, all, a step or a list, got {checkpoints!r}")
         _check_settings(points, episodes, seed, workers, search_budget)
-        summary = evaluate_run(
-            self.path,
-            checkpoints,
-            points,
-            episodes,
-            seed,
-            workers,
-            search=search,
-            search_budget=search_budget,
-            progress=progress,
-        )
+        [summary] = evaluate_runs(
+            [self.path], checkpoints, points=points, episodes=episodes, seed=seed,
+            workers=workers, search=search, search_budget=search_budget, progress=progress,
+            yes=yes, oversubscribe=oversubscribe,
+        )  # fmt: skip
         step = summary.last.step
         return WorstCase.from_grid(GridEvaluation.load(self.folder.grid(step)), step)
 
@@ -387,7 +372,9 @@ class Run:
         """Continue the run from its latest full training state up to ``config.steps`` (an
         interrupted run, or one a callback stopped early). A finished run is left unchanged.
         The result equals the uninterrupted run's."""
-        _loop_train()(self.config, self.path, resume=True, progress=progress, **_hooks(callbacks))
+        from m2td3.workflows.train import resume
+
+        resume(self.path, progress=progress, callbacks=_hooks(callbacks))
         return self
 
 
@@ -402,21 +389,69 @@ def load_run(path: str | os.PathLike[str]) -> Run:
     return run
 
 
+@overload
+def train(
+    scenario: str,
+    algorithm: str = ...,
+    *,
+    steps: int,
+    seed: int = ...,
+    seeds: None = ...,
+    preset: str = ...,
+    run_dir: str | os.PathLike[str] | None = ...,
+    callbacks: Iterable[Callback] = ...,
+    checkpoint_interval: int | None = ...,
+    state_interval: int | None = ...,
+    log_interval: int = ...,
+    evaluate_every: int | None = ...,
+    eval_points: int = ...,
+    eval_episodes: int = ...,
+    progress: bool = ...,
+    **hyperparameters: Any,
+) -> Run: ...
+
+
+@overload
+def train(
+    scenario: str,
+    algorithm: str = ...,
+    *,
+    steps: int,
+    seed: int = ...,
+    seeds: str | Sequence[int],
+    preset: str = ...,
+    run_dir: str | os.PathLike[str] | None = ...,
+    callbacks: Iterable[Callback] = ...,
+    checkpoint_interval: int | None = ...,
+    state_interval: int | None = ...,
+    log_interval: int = ...,
+    evaluate_every: int | None = ...,
+    eval_points: int = ...,
+    eval_episodes: int = ...,
+    progress: bool = ...,
+    **hyperparameters: Any,
+) -> list[Run]: ...
+
+
 def train(
     scenario: str,
     algorithm: str = "m2td3",
     *,
     steps: int,
     seed: int = 0,
+    seeds: str | Sequence[int] | None = None,
     preset: str = "paper",
     run_dir: str | os.PathLike[str] | None = None,
     callbacks: Iterable[Callback] = (),
     checkpoint_interval: int | None = None,
     state_interval: int | None = None,
     log_interval: int = 1000,
+    evaluate_every: int | None = None,
+    eval_points: int = 10,
+    eval_episodes: int = 10,
     progress: bool = False,
     **hyperparameters: Any,
-) -> Run:
+) -> Run | list[Run]:
     """Train ``algorithm`` on ``scenario`` for ``steps`` environment steps and return the run.
 
     ``preset`` picks the hyperparameter preset (``"paper"``, ``"official-code"``); keyword
@@ -427,7 +462,17 @@ def train(
     called at every checkpoint and log point with a read-only :class:`Snapshot`; one that
     returns ``"stop"`` ends the run at the next episode end (a full state is saved there), left
     unfinished and resumable with :meth:`Run.resume`.
+
+    ``evaluate_every=N`` evaluates every N-th checkpoint step on the grid (``eval_points`` per
+    dimension, ``eval_episodes`` per point) in a background process while the run trains: the
+    learning curve, in ``Run.metrics("eval")``. ``seeds=[0, 1, 2]`` (or ``"0-2"``) trains
+    several seeds in one process, their updates batched by vmap, and returns one run each (in
+    ``run_dir`` when given). The checks are the command line's, before any folder exists: a run
+    whose replay buffer cannot fit in memory is refused, and a run that diverges is named with
+    its step and its last finite checkpoint.
     """
+    from m2td3.workflows import train as workflow
+
     config = TrainConfig.create(
         scenario,
         algorithm,
@@ -440,8 +485,18 @@ def train(
         overrides=hyperparameters,
     )
     hooks = _hooks(callbacks)  # before any folder is created
-    path = (
-        Path(run_dir) if run_dir is not None else default_run_dir(config.scenario, algorithm, seed)
-    )
-    _loop_train()(config, path, progress=progress, **hooks)
-    return Run(path)
+    if seeds is not None:
+        if seed != 0:
+            raise M2TD3Error("give seed or seeds, not both")
+        if hooks or evaluate_every is not None:
+            raise M2TD3Error(
+                "seeds trains several seeds in one process, without callbacks or "
+                "evaluate_every; train each seed on its own for those"
+            )
+        trained = workflow.train_several(config, seeds, run_dir, progress=progress)
+        return [Run(result.run_dir) for result in trained]
+    result = workflow.train(
+        config, run_dir, progress=progress, callbacks=hooks, evaluate_every=evaluate_every,
+        eval_points=eval_points, eval_episodes=eval_episodes,
+    )  # fmt: skip
+    return Run(result.run_dir)

@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.grid import GridEvaluation, evaluate_policy
+from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
 from m2td3.run_folder.config import MAX_INT, MAX_SEED
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.logs import log_evaluation
 from m2td3.run_folder.summary import SETTINGS, CurvePoint, EvaluationSummary, readable_points

@@ -21,9 +21,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from m2td3.evaluation.grid import GridEvaluation
 from m2td3.reporting.tables import RunRecord
 from m2td3.run_folder import ReportFolder, read_metrics
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import get_scenario
 
 #: Text sizes for a figure printed at its own size.

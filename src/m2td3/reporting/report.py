@@ -153,3 +153,20 @@ def _write(paths, out_dir: Path, records, left_out) -> dict[str, object]:
         "adversarial_rows": adversarial,
         "left_out": left_out,
     }
+
+
+def parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]] | None:
+    """``SCENARIO=LOW:HIGH`` pairs (``m2td3 report --bounds``) as ``write_report`` takes them."""
+    if not items:
+        return None
+    bounds = {}
+    for item in items:
+        scenario, sep, pair = item.partition("=")
+        low, colon, high = pair.partition(":")
+        try:
+            bounds[scenario] = (float(low), float(high))
+            if not sep or not colon:
+                raise ValueError(item)
+        except ValueError:
+            raise M2TD3Error(f"--bounds takes SCENARIO=LOW:HIGH, got {item!r}") from None
+    return bounds

@@ -19,7 +19,7 @@ from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 
-#: Evaluation settings a table row states when they are not the protocol's (SPEC §5).
+#: Evaluation settings a table row states when they are not the protocol's (docs/evaluation.md).
 PROTOCOL = {"points_per_dim": 10, "episodes": 30, "seed": 0}
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -246,6 +247,34 @@ class TrainConfig:
             if not _same(mine["hyperparameters"][k], theirs["hyperparameters"][k])
         ]
         return names
+
+
+#: Seeds one command may name (a range of billions would only exhaust the memory).
+MAX_SEEDS = 10_000
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats."""
+    seeds: list[int] = []
+    usage = (
+        f"--seeds takes the form 0-9, 0,3,5 or 0-2,7 (seeds >= 0, ranges low-high); got {text!r}"
+    )
+    for part in text.split(","):
+        match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not match:
+            raise M2TD3Error(usage)
+        low, high = int(match.group(1)), int(match.group(2) or match.group(1))
+        if high < low:
+            raise M2TD3Error(usage)
+        if high > MAX_SEED or high - low >= MAX_SEEDS:
+            raise M2TD3Error(
+                f"--seeds {text!r}: seeds must be <= {MAX_SEED} (what NumPy and JAX seeding "
+                f"take), at most {MAX_SEEDS:,} of them"
+            )
+        seeds += range(low, high + 1)
+    if len(set(seeds)) != len(seeds):
+        raise M2TD3Error(f"--seeds {text!r} names a seed twice")
+    return seeds
 
 
 def _same(a: Any, b: Any) -> bool:

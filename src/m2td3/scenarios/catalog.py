@@ -1,4 +1,4 @@
-"""The scenario table of the seed (Table 4), as Python data (SPEC §2).
+"""The scenario table of the seed (Table 4), as Python data (docs/scenarios.md).
 
 Every scenario is a Gymnasium MuJoCo **v5** environment class plus an ordered tuple of
 :class:`~m2td3.scenarios.uncertainty.Parameter`. Reference values are not written here: they are

@@ -1,6 +1,6 @@
 """What a learner needs to know of a scenario env (shapes, action bound, Ω), read on the env side.
 
-The learners receive an :class:`EnvSpec` and never an environment (DESIGN.md boundaries); this
+The learners receive an :class:`EnvSpec` and never an environment (docs/architecture.md); this
 module is where one is made, from a scenario env, a vector env or a scenario name. It imports
 numpy only, so the learners can name the type without importing any environment code.
 """

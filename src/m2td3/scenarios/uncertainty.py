@@ -1,4 +1,4 @@
-"""Uncertainty parameters and the box Ω they span (SPEC §1-§2).
+"""Uncertainty parameters and the box Ω they span (docs/scenarios.md).
 
 A :class:`Parameter` names one model constant (a body's mass or a sliding friction) and its
 interval. An :class:`UncertaintySet` is the Cartesian product of those intervals together with the
@@ -138,7 +138,8 @@ class UncertaintySet:
         return [np.linspace(lo, hi, int(points_per_dim)) for lo, hi in zip(self.low, self.high)]
 
     def grid(self, points_per_dim: int = 10) -> np.ndarray:
-        """The evaluation grid (SPEC §5): ``linspace(l_j, u_j, n)`` per dimension, both ends.
+        """The evaluation grid (docs/evaluation.md): ``linspace(l_j, u_j, n)`` per dimension,
+        both ends.
 
         Returns an array of shape ``(n**dim, dim)`` in C order: the **last** parameter varies
         fastest, so ``grid.reshape(n, …, n, dim)[i, j, …]`` is the point (axis0[i], axis1[j], …).

@@ -53,9 +53,12 @@ class BackgroundEvaluator:
         self.queue: deque[int] = deque()
         self.current: tuple[int, subprocess.Popen] | None = None
 
-    def checkpoint_written(self, step: int) -> None:
-        """Called after a checkpoint file and its manifest entry are written."""
-        if step % self.settings.every == 0 or step == self.total_steps:
+    def checkpoint_written(self, step: int, due: bool | None = None) -> None:
+        """Called after a checkpoint file and its manifest entry are written. It is evaluated
+        when ``due`` (None: when its step is a multiple of ``every``, or the last)."""
+        if due is None:
+            due = step % self.settings.every == 0 or step == self.total_steps
+        if due:
             self.queue.append(step)
             self._start_next()
 
@@ -113,7 +116,7 @@ class BackgroundEvaluator:
         return finished
 
     def _metrics(self, step: int) -> dict[str, Any]:
-        from m2td3.evaluation.grid import GridEvaluation
+        from m2td3.run_folder.grid import GridEvaluation
 
         result = GridEvaluation.load(self.run.grid(step))
         return {

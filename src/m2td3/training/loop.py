@@ -488,12 +488,10 @@ def train(
         if config.algorithm in ON_POLICY:
             from m2td3.training.onpolicy import train_rarl_trpo
 
-            if callbacks:
-                raise M2TD3Error(f"callbacks are not supported for {config.algorithm} yet")
-
             return train_rarl_trpo(
-                config, run, resume=resume, progress=progress, stop_after=stop_after
-            )
+                config, run, resume=resume, progress=progress, stop_after=stop_after,
+                callbacks=callbacks, evaluate_every=evaluate_every,
+            )  # fmt: skip
         algorithm = build(config)
         seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
         if evaluate_every is not None:

@@ -5,11 +5,17 @@ policies acting, the adversary choosing ω at every step, then one TRPO step of 
 turn it is (protagonist on even iterations on reward r, adversary on odd ones on -r; RARL's
 N_μ = N_ν = 1). Checkpoints, logs and the resumable state follow the off-policy run folder; the
 state is written at iteration ends, which are episode ends, so a resumed run is exact.
+
+Checkpoints fall at iteration ends, not at multiples of the checkpoint interval: a checkpoint
+that crosses a multiple of ``evaluate_every`` is evaluated in the background (and the last one),
+and the callbacks see every checkpoint and log record as the off-policy loop's do. A callback's
+``"stop"`` ends the run at that iteration end, with a state saved there.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +30,7 @@ from m2td3.run_folder import RunFolder, RunLogger, TrainConfig, load_state, save
 from m2td3.scenarios import MAX_EPISODE_STEPS
 from m2td3.scenarios.spec import env_spec
 from m2td3.scenarios.vector import OmegaVectorEnv
+from m2td3.training.background import BackgroundEvaluator, EvaluateEvery
 from m2td3.training.common import (
     TrainResult,
     episode_seed,
@@ -43,7 +50,14 @@ class OnPolicyLoop:
 
 
 def train_rarl_trpo(
-    config: TrainConfig, files: RunFolder, *, resume: bool, progress: bool, stop_after: int | None
+    config: TrainConfig,
+    files: RunFolder,
+    *,
+    resume: bool,
+    progress: bool,
+    stop_after: int | None,
+    callbacks: Sequence[Callable[[dict[str, Any]], str | None]] = (),
+    evaluate_every: EvaluateEvery | None = None,
 ) -> TrainResult:
     env = OmegaVectorEnv(1, config.scenario)  # one sub-env: episodes are collected one by one
     spec = env_spec(env)
@@ -84,6 +98,10 @@ def train_rarl_trpo(
     next_save = (loop.step // config.state_interval + 1) * config.state_interval
     started, first_step = time.perf_counter(), loop.step
     window_time, window_step = started, loop.step
+    evaluator = None
+    if evaluate_every is not None:
+        evaluator = BackgroundEvaluator(files, evaluate_every, config.steps)
+    evaluated_up_to = loop.step // evaluate_every.every if evaluate_every is not None else 0
     try:
         while loop.step < end:
             learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"
@@ -96,7 +114,7 @@ def train_rarl_trpo(
             while collected < hp.trpo_batch_steps and loop.step < end:
                 first, _ = env.reset(seed=[episode_seed(config.seed, loop.episode, hp.reset_seed)])
                 obs = first[0]
-                episode_return, done = 0.0, False
+                episode_return, episode_length, done = 0.0, 0, False
                 while not done and loop.step < end:
                     mean_p, mean_a = means(
                         state["protagonist"].policy,
@@ -122,6 +140,7 @@ def train_rarl_trpo(
                         columns[name].append(value)
                     obs = next_obs
                     episode_return += float(reward)
+                    episode_length += 1
                     loop.step += 1
                     collected += 1
                 if done:
@@ -130,7 +149,7 @@ def train_rarl_trpo(
                     logger.log(
                         "episode",
                         loop.step,
-                        {"return": episode_return, "length": len(columns["obs"])},
+                        {"return": episode_return, "length": episode_length},
                     )
             if not done:
                 if loop.step < config.steps:
@@ -164,15 +183,12 @@ def train_rarl_trpo(
             now = time.perf_counter()
             rate = (loop.step - window_step) / max(now - window_time, 1e-9)  # this iteration
             window_time, window_step = now, loop.step
-            logger.log(
-                "train",
-                loop.step,
-                {
-                    **{k: float(v) for k, v in info.items()},
-                    "adversary_phase": int(learner == "adversary"),
-                    "steps_per_second": rate,
-                },
-            )
+            logged = {
+                **{k: float(v) for k, v in info.items()},
+                "adversary_phase": int(learner == "adversary"),
+                "steps_per_second": rate,
+            }
+            logger.log("train", loop.step, logged)
             if bar:
                 bar.update(loop.step, rate, returns[-1] if returns else None)
             finished = loop.step >= config.steps
@@ -186,10 +202,32 @@ def train_rarl_trpo(
                 next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
                     config.checkpoint_interval
                 )
-            if loop.step >= next_save or finished:
+                checkpointed = True
+                if evaluator is not None:
+                    crossed = loop.step // evaluator.settings.every > evaluated_up_to
+                    evaluator.checkpoint_written(loop.step, crossed or finished)
+                    evaluated_up_to = loop.step // evaluator.settings.every
+            else:
+                checkpointed = False
+            if evaluator is not None:
+                for step, metrics in evaluator.poll():
+                    logger.log("eval", step, metrics, tensorboard=False)
+            stop = bool(callbacks) and _call_back(
+                callbacks, config, files, loop.step, checkpointed, logged, returns
+            )
+            if loop.step >= next_save or finished or stop:
                 loop.rng_state = rng.bit_generator.state
                 save_state(files, state, loop, flush_logs=logger.flush)
                 next_save = (loop.step // config.state_interval + 1) * config.state_interval
+            if stop:
+                break
+        if evaluator is not None:  # the queue is finished before train returns
+            for step, metrics in evaluator.poll(wait=True):
+                logger.log("eval", step, metrics, tensorboard=False)
+    except BaseException:
+        if evaluator is not None:
+            evaluator.stop()
+        raise
     finally:
         logger.close()
         if bar:
@@ -199,6 +237,32 @@ def train_rarl_trpo(
         write_summary(files, steps=loop.step, episodes=loop.episode, iterations=loop.iteration)
     rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
     return TrainResult(files.root, state, None, loop.step, loop.episode, rate, returns)
+
+
+def _call_back(
+    callbacks: Sequence[Callable[[dict[str, Any]], str | None]],
+    config: TrainConfig,
+    files: RunFolder,
+    step: int,
+    checkpointed: bool,
+    logged: dict[str, Any],
+    returns: list[float],
+) -> bool:
+    """The callbacks at an iteration end's checkpoint and log record (after their files), as
+    the off-policy loop calls them; True when one answered ``"stop"``."""
+    answers = []
+    for event in ("checkpoint", "log") if checkpointed else ("log",):
+        info = {
+            "event": event,
+            "step": step,
+            "total_steps": config.steps,
+            "run_dir": files.root,
+            "metrics": logged if event == "log" else {},
+            "episode_returns": tuple(returns),
+            "checkpoint": step if event == "checkpoint" else None,
+        }
+        answers += [callback(info) for callback in callbacks]
+    return "stop" in answers
 
 
 def _pad(array: np.ndarray, size: int, fill: float) -> jnp.ndarray:

@@ -16,22 +16,26 @@ import contextlib
 import ctypes
 import os
 import queue
-import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.grid import describe_duration
+from m2td3.evaluation.cost import (
+    MEASURED_EVAL_RATE,
+    MEASURED_TRAIN_RATE,
+    describe_duration,
+    grid_cost,
+)
 from m2td3.run_folder import RunFolder, read_json, run_name, write_json
-from m2td3.run_folder.config import MAX_SEED
+from m2td3.run_folder.config import parse_seeds
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
@@ -600,19 +604,12 @@ def run_sweep(
     return result
 
 
-#: Rates measured on the 2-core CPU of docs/results.md (M2TD3, HalfCheetah-1): aggregate
-#: training env-steps/s of one process by seeds per process, and grid-evaluation env-steps/s.
-MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
-MEASURED_EVAL_RATE = 24_100.0
-
-
 def _evaluation_steps(job: Job) -> int:
     """Evaluation env-steps of a job at most: every checkpoint on the grid (at most 1000 steps
     an episode); the force setting's attacks are counted as training."""
     if job.adversary_steps:
         return 0
-    points = 10 ** get_scenario(job.scenario).dim
-    return job.checkpoints * (points + 1) * job.episodes * 1000
+    return grid_cost(job.scenario, 10, job.episodes, job.checkpoints)["env_steps"]
 
 
 def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | None) -> str:
@@ -656,34 +653,6 @@ def job_lines(jobs: list[Job], root: Path, limit: int = LISTED_JOBS) -> list[str
     return lines
 
 
-#: Seeds one command may name (a range of billions would only exhaust the memory).
-MAX_SEEDS = 10_000
-
-
-def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats."""
-    seeds: list[int] = []
-    usage = (
-        f"--seeds takes the form 0-9, 0,3,5 or 0-2,7 (seeds >= 0, ranges low-high); got {text!r}"
-    )
-    for part in text.split(","):
-        match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
-        if not match:
-            raise M2TD3Error(usage)
-        low, high = int(match.group(1)), int(match.group(2) or match.group(1))
-        if high < low:
-            raise M2TD3Error(usage)
-        if high > MAX_SEED or high - low >= MAX_SEEDS:
-            raise M2TD3Error(
-                f"--seeds {text!r}: seeds must be <= {MAX_SEED} (what NumPy and JAX seeding "
-                f"take), at most {MAX_SEEDS:,} of them"
-            )
-        seeds += range(low, high + 1)
-    if len(set(seeds)) != len(seeds):
-        raise M2TD3Error(f"--seeds {text!r} names a seed twice")
-    return seeds
-
-
 def progress_line(result: SweepResult, workers: int) -> str:
     done = [s for s in result.statuses if s.status == "done"]
     total = len(result.statuses)
@@ -707,3 +676,48 @@ def _report(root: Path) -> None:
 
     with contextlib.suppress(M2TD3Error):  # nothing evaluated yet
         write_report([root], root / "report")
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """A sweep's checked jobs, its plan and cost line, and the jobs listed for ``--dry-run``."""
+
+    jobs: list[Job]
+    root: Path
+    text: str
+    job_lines: list[str]
+
+
+def plan_sweep(
+    *,
+    preset: str | None = None,
+    algorithms: Sequence[str] | None = None,
+    scenarios: Sequence[str] | None = None,
+    seeds: str | Sequence[int] = "0",
+    scale: float = 1.0,
+    episodes: int = 30,
+    root: str | os.PathLike[str] = "runs/sweep",
+    workers: int = 1,
+    seeds_per_process: int | None = None,
+    evaluate_every: int = 0,
+) -> SweepPlan:
+    """The sweep's jobs (a preset's, or ``algorithms`` × ``scenarios`` × ``seeds``), every one
+    checked, every job folder checked, and the plan with its cost: all before any job starts."""
+    root = Path(root)
+    if preset:
+        jobs = preset_jobs(preset, scale, episodes, evaluate_every)
+    elif algorithms and scenarios:
+        chosen = parse_seeds(seeds) if isinstance(seeds, str) else list(seeds)
+        jobs = expand(
+            list(algorithms), list(scenarios), chosen, scale, episodes=episodes,
+            evaluate_every=evaluate_every,
+        )  # fmt: skip
+    else:
+        raise M2TD3Error("give --preset, or --algorithms and --scenarios")
+    validate_jobs(jobs)
+    check_job_folders(jobs, root)
+    if workers < 1:
+        raise M2TD3Error(f"--workers must be >= 1, got {workers}")
+    return SweepPlan(
+        jobs, root, plan(jobs, root, workers, seeds_per_process), job_lines(jobs, root)
+    )

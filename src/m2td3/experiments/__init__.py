@@ -1,1 +1,0 @@
-"""Experiment sweeps over algorithms × scenarios × seeds."""

@@ -1,0 +1,89 @@
+"""Results as a terminal shows them: the scenario table, the worst-case table of a report or
+the demo, and the lines of one evaluation. Rich renderables and plain strings, printed by the
+command line; labels are escaped, so ``m2td3 [start_steps=200]`` is text, not rich markup."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rich.markup import escape
+from rich.table import Table
+
+from m2td3.reporting.tables import cell
+from m2td3.run_folder.summary import EvaluationSummary
+from m2td3.scenarios import SCENARIOS
+
+
+def scenario_table() -> Table:
+    """Every scenario: dimension, parameters, bounds, reference values, training budget."""
+    table = Table(title="Uncertainty scenarios (seed Table 4, Gymnasium MuJoCo v5)")
+    for column in ("scenario", "base env", "dim", "parameters", "bounds", "reference", "budget"):
+        table.add_column(column)
+    for scenario in SCENARIOS.values():
+        omega = scenario.uncertainty_set
+        table.add_row(
+            scenario.name,
+            scenario.base_env_id,
+            str(scenario.dim),
+            "\n".join(omega.names),
+            "\n".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(omega.low, omega.high)),
+            "\n".join(f"{r:.4g}" for r in omega.reference),
+            f"{scenario.budget_steps:,}",
+        )
+    return table
+
+
+def results_table(title: str, rows: list[dict[str, Any]]) -> Table:
+    """The worst-case table (R_worst, R_average, R_ref as mean ± s.e. over seeds)."""
+    table = Table(title=title)
+    for column in ("scenario", "algorithm", "seeds", "R_worst", "R_average", "R_ref"):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(
+            row["scenario"],
+            escape(row["algorithm"]),  # a label such as "m2td3 [omega_input=normalized]"
+            str(row["seeds"]),
+            *(cell(row[m], row[m + "_se"]) for m in ("worst", "average", "reference")),
+        )
+    return table
+
+
+def candidates_table(
+    steps: int, names: tuple[str, ...], candidates: np.ndarray, probabilities: np.ndarray
+) -> Table:
+    """M2TD3's learned candidates ω̂_k (one row each, by parameter) with their frequencies."""
+    table = Table(title=f"Worst-case candidates ω̂_k after {steps:,} steps")
+    for column in ("k", *names, "p_k"):
+        table.add_column(column)
+    for k, (omega_hat, p_k) in enumerate(zip(candidates, probabilities)):
+        table.add_row(str(k), *(f"{v:.3f}" for v in omega_hat), f"{p_k:.3f}")
+    return table
+
+
+def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
+    """One evaluation's last checkpoint (and its search, when asked for), as rich text."""
+    last = summary.last
+    lines = [
+        f"{escape(summary.algorithm)} on {summary.scenario} (seed {summary.seed}), step "
+        f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
+        f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
+    ]
+    if search and summary.search:
+        found = summary.search
+        verdict = "lower than" if found["improved_on_grid"] else "not lower than"
+        lines.append(
+            f"  search ({found['method']}, {found['evaluations']} evaluations): lowest "
+            f"{found['best_value']:.1f} at ω = {np.round(found['best_omega'], 4).tolist()}, "
+            f"{verdict} the grid's worst {found['start_value']:.1f}"
+        )
+    return lines
+
+
+def attack_line(result: dict[str, Any]) -> str:
+    """The force setting's worst case of one checkpoint (``m2td3 evaluate --adversary``)."""
+    return (
+        f"{result['algorithm']} on {result['scenario']} (seed {result['seed']}), step "
+        f"{result['checkpoint']:,}: reference {result['reference']:.1f}, worst case "
+        f"{result['worst']:.1f} over {result['repeats']} attacks"
+    )

@@ -1,0 +1,4 @@
+"""One module per job a user runs, each a typed Python function that makes every check and does
+all the work: ``train``, ``evaluate`` (run folders), ``external`` (any policy), ``attack`` (the
+force setting), ``render``, ``demo`` and ``sweep``. The two doors, ``m2td3.cli`` and ``m2td3.api``,
+only translate arguments and print (docs/architecture.md)."""

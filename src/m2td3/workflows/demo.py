@@ -1,0 +1,115 @@
+"""The demo, as ``m2td3 demo`` runs it: train M2TD3 on a small scenario, evaluate every
+checkpoint's worst case on the grid, write the report. Its folder must be new or empty, or hold
+a finished run of an earlier demo (which is replaced); any other folder is refused, never
+deleted."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
+from m2td3.reporting.report import write_report
+from m2td3.run_folder import RunFolder, TrainConfig, read_json, scenario_spec, write_json
+from m2td3.run_folder.lock import holder_pid, is_locked
+from m2td3.scenarios import get_scenario
+from m2td3.training.common import TrainResult
+from m2td3.training.loop import train
+
+#: What a finished demo run folder may hold; anything else in it is never deleted.
+DEMO_ENTRIES = frozenset(
+    {".lock", "config.json", "metrics.jsonl", "tensorboard", "checkpoints", "summary.json",
+     "evaluation", "report", "demo.json"}
+)  # fmt: skip
+#: The demo's grid: 10 points per dimension of Ω.
+DEMO_POINTS = 10
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """What the demo made: the training's result, the learned candidates ω̂_k (rows, by
+    ``parameter_names``) with their frequencies p_k, and the report (rows and figures)."""
+
+    trained: TrainResult
+    parameter_names: tuple[str, ...]
+    candidates: np.ndarray
+    probabilities: np.ndarray
+    report: dict[str, Any]
+    episodes: int
+    points: int = DEMO_POINTS
+
+
+def clear_demo_folder(run_dir: Path) -> None:
+    """Make room for a new demo run: nothing to do for a new or empty folder; a finished run
+    of an earlier demo (its ``demo.json`` naming this folder, nothing else in it) is removed;
+    anything else is refused with one line and left untouched."""
+    if not run_dir.exists():
+        return
+    if not run_dir.is_dir():
+        raise M2TD3Error(f"--run-dir {run_dir} is a file; give a folder for the demo run")
+    entries = {p.name for p in run_dir.iterdir()}
+    if not entries - {".lock"}:
+        return
+    run = RunFolder(run_dir)
+    refusal = f"refusing to replace {run_dir}: "
+    advice = "; give another --run-dir (or remove it yourself)"
+    if not run.demo_marker.is_file():
+        raise M2TD3Error(refusal + "it is not a run folder made by `m2td3 demo`" + advice)
+    marker = read_json(run.demo_marker, "demo record")
+    if not isinstance(marker, dict) or marker.get("run_dir") != str(run_dir.resolve()):
+        raise M2TD3Error(refusal + "its demo run was made in another folder" + advice)
+    if not run.finished():
+        raise M2TD3Error(refusal + "its demo run did not finish" + advice)
+    extra = sorted(entries - DEMO_ENTRIES)
+    if extra:
+        raise M2TD3Error(
+            refusal + f"it holds files the demo did not write ({', '.join(extra)})" + advice
+        )
+    if is_locked(run.lock_file):
+        raise M2TD3Error(refusal + f"it is in use by process {holder_pid(run.lock_file)}")
+    shutil.rmtree(run_dir)
+
+
+def demo(
+    scenario: str = "InvertedPendulum-1",
+    steps: int = 20_000,
+    seed: int = 0,
+    episodes: int = 10,
+    run_dir: str | os.PathLike[str] = "runs/demo",
+    progress: bool = True,
+) -> DemoResult:
+    """Train M2TD3 on ``scenario`` for ``steps`` steps, evaluate every checkpoint on the
+    10-point grid of Ω (``episodes`` per point) and write the report into the run's folder."""
+    run_dir = Path(run_dir)
+    check_evaluation_settings(DEMO_POINTS, episodes, 0, None)  # before any training
+    config = TrainConfig.create(
+        scenario,
+        "m2td3",
+        seed=seed,
+        steps=steps,
+        checkpoint_interval=max(steps // 4, 1),
+        overrides={"start_steps": min(2_000, steps)},
+    )
+    config.check_memory(scenario_spec(scenario))
+    clear_demo_folder(run_dir)
+    result = train(config, run_dir, progress=progress)
+    write_json(
+        RunFolder(run_dir).demo_marker,
+        {"created_by": "m2td3 demo", "run_dir": str(run_dir.resolve())},
+    )
+    evaluate_run(run_dir, "all", DEMO_POINTS, episodes, seed=0, progress=progress)
+    reported = write_report([run_dir], RunFolder(run_dir).report)
+    return DemoResult(
+        trained=result,
+        parameter_names=tuple(get_scenario(scenario).uncertainty_set.names),
+        candidates=np.asarray(result.algorithm.omega_hat(result.state)),
+        probabilities=np.asarray(result.state.candidates.probs),
+        report=reported,
+        episodes=episodes,
+    )

@@ -1,0 +1,37 @@
+"""A run folder's files checked against their checksum manifest, as ``m2td3 verify`` runs it,
+or a manifest made for a folder that has none (docs/run-folder.md)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder import RunFolder, TrainConfig, exclusive, read_json
+
+
+def verify(run_dir: str | os.PathLike[str]) -> int:
+    """Every recorded file of the run matches its SHA-256; returns how many were checked
+    (one line naming every mismatch otherwise)."""
+    run = _run(run_dir)
+    problems = run.check_all()
+    if problems:
+        raise M2TD3Error(f"{run_dir}: {'; '.join(problems)}")
+    return len(run.manifest())
+
+
+def rebuild_manifest(run_dir: str | os.PathLike[str]) -> tuple[list[str], list[str], int]:
+    """Record the SHA-256 of the run's files as they are now; returns the keys recorded, the
+    keys left out (checkpoints beyond the run's steps) and the run's steps."""
+    run = _run(run_dir)
+    config = TrainConfig.from_json(read_json(run.config, "run config"), str(run.config))
+    with exclusive(run.lock_file, "run folder"):
+        recorded, skipped = run.rebuild_manifest(config.steps)
+    return list(recorded), list(skipped), config.steps
+
+
+def _run(run_dir: str | os.PathLike[str]) -> RunFolder:
+    run = RunFolder(Path(run_dir))
+    if not run.is_run():
+        raise M2TD3Error(f"no run folder at {run_dir} (no config.json)")
+    return run

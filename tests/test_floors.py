@@ -1,0 +1,157 @@
+"""The package's floors (docs/architecture.md): nothing in ``src/m2td3`` imports from a higher
+floor, and no module or package imports itself through others. Every import counts, at the top
+of a file or inside a function, under ``TYPE_CHECKING`` or not: a lazy import is still a
+dependency."""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+SOURCE = Path(__file__).resolve().parent.parent / "src"
+PACKAGE = SOURCE / "m2td3"
+
+#: Top to bottom: the doors, the workflows, the three jobs' machinery, the run folder, the
+#: algorithms' maths, the scenarios, the errors. The package root (``import m2td3``) is a door.
+FLOORS = {
+    "cli": 6, "api": 6, "": 6,
+    "workflows": 5,
+    "reporting": 4, "evaluation": 4, "training": 4,
+    "run_folder": 3,
+    "algorithms": 2,
+    "scenarios": 1,
+    "errors": 0,
+}  # fmt: skip
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(SOURCE).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imported(path: Path) -> list[tuple[str, int]]:
+    """Every ``m2td3`` module ``path`` imports, with the line (``from m2td3.x import y`` names
+    ``m2td3.x`` and, when ``y`` is a module of it, ``m2td3.x.y``)."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, node.lineno) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, *([base] if base else [])])
+            found.append((base, node.lineno))
+            for alias in node.names:
+                target = f"{base}.{alias.name}"
+                as_path = SOURCE / target.replace(".", "/")
+                if as_path.with_suffix(".py").exists() or as_path.is_dir():
+                    found.append((target, node.lineno))
+    return [(target, line) for target, line in found if target.split(".")[0] == "m2td3"]
+
+
+def floor_of(module: str) -> int:
+    part = module.split(".")[1] if "." in module else ""
+    if part not in FLOORS:
+        raise AssertionError(f"{module} belongs to no floor; add its package to FLOORS")
+    return FLOORS[part]
+
+
+def package_of(module: str) -> str:
+    return module.split(".")[1] if "." in module else ""
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, list[tuple[str, int]]]:
+    return {module_name(p): imported(p) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def test_every_package_has_a_floor(graph):
+    for module in graph:
+        floor_of(module)
+
+
+def test_nothing_imports_from_a_higher_floor(graph):
+    upward = [
+        f"{module}:{line} imports {target} (floor {floor_of(target)} above {floor_of(module)})"
+        for module, targets in graph.items()
+        for target, line in targets
+        if floor_of(target) > floor_of(module)
+    ]
+    assert upward == []
+
+
+def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one member (Tarjan, iteratively)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found = []
+    for root in sorted(edges):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(edges[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(edges.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    found.append(sorted(component))
+    return found
+
+
+def test_no_package_imports_itself_through_others(graph):
+    edges: dict[str, set[str]] = defaultdict(set)
+    for module, targets in graph.items():
+        for target, _ in targets:
+            if package_of(module) != package_of(target):
+                edges[package_of(module)].add(package_of(target))
+    assert _cycles(edges) == []
+
+
+def test_no_module_imports_itself_through_others(graph):
+    edges: dict[str, set[str]] = defaultdict(set)
+    for module, targets in graph.items():
+        for target, _ in targets:
+            # a module importing its own package's __init__ is how Python imports it, not a loop
+            if target in graph and target != module and not module.startswith(target + "."):
+                edges[module].add(target)
+    assert _cycles(edges) == []
+
+
+def test_the_checks_catch_what_they_look_for():
+    """The cycle finder and the floors are not vacuous: a made-up loop and an upward import."""
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+    assert floor_of("m2td3.training.loop") > floor_of("m2td3.run_folder.grid")
+    assert floor_of("m2td3.cli") > floor_of("m2td3.workflows.train")

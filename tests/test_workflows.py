@@ -1,0 +1,107 @@
+"""One product from both doors (docs/architecture.md): the checks the command line makes are
+made for Python callers too, because both call the same workflow (``m2td3.workflows``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import run_cli
+
+import m2td3
+from m2td3.errors import M2TD3Error
+from m2td3.run_folder import RunFolder, read_config, read_metrics
+
+IP = "InvertedPendulum-1"
+TINY = {"start_steps": 100, "hidden": (16, 16), "batch_size": 32, "buffer_size": 2000}
+
+
+def zero_policy(obs: np.ndarray) -> np.ndarray:
+    return np.zeros((len(obs), 1), np.float32)
+
+
+def test_an_api_run_that_cannot_fit_gets_the_clis_refusal_before_any_folder(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
+    with pytest.raises(M2TD3Error) as from_python:
+        m2td3.train(IP, steps=2_000_000_000, buffer_size=2_000_000_000, run_dir="r")
+    assert not Path("r").exists() and not Path("runs").exists()
+    args = ["train", "--scenario", IP, "--steps", "2000000000", "--set",
+            "buffer_size=2000000000", "--run-dir", "r", "--no-progress"]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and err == f"error: {from_python.value}\n"
+    assert "GiB of memory (replay buffer" in str(from_python.value)
+    assert not Path("r").exists()
+
+
+def test_an_api_run_that_diverges_names_its_step_and_last_checkpoint(tmp_path):
+    with pytest.raises(M2TD3Error) as error:
+        m2td3.train(
+            IP, steps=600, checkpoint_interval=200, run_dir=tmp_path / "run", lr_actor=1e300,
+            **TINY,
+        )  # fmt: skip
+    message = str(error.value)
+    assert "\n" not in message
+    assert message.startswith("the run diverged after step") and "omega must be finite" in message
+    assert "stopped (no checkpoint was written)" in message
+
+
+def test_seeds_train_together_from_python_one_folder_each(tmp_path):
+    runs = m2td3.train(IP, "td3", steps=300, seeds=[0, 1], run_dir=tmp_path, **TINY)
+    assert [read_config(run.folder).seed for run in runs] == [0, 1]
+    assert all(run.finished and run.path.parent == tmp_path for run in runs)
+    assert runs[0].path.name != runs[1].path.name
+    with pytest.raises(M2TD3Error, match="seed or seeds, not both"):
+        m2td3.train(IP, "td3", steps=300, seed=3, seeds=[0, 1], run_dir=tmp_path / "x")
+    with pytest.raises(M2TD3Error, match="seeds takes distinct integers"):
+        m2td3.train(IP, "td3", steps=300, seeds=[0, -1], run_dir=tmp_path / "y")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_evaluate_every_works_from_python(tmp_path):
+    run = m2td3.train(
+        IP, "td3", steps=400, checkpoint_interval=200, run_dir=tmp_path / "run",
+        evaluate_every=200, eval_points=2, eval_episodes=1, **TINY,
+    )  # fmt: skip
+    assert [r["step"] for r in run.metrics("eval")] == [200, 400]
+    assert [r["step"] for r in read_metrics(RunFolder(run.path), "eval")] == [200, 400]
+
+
+def test_evaluation_settings_of_the_background_are_checked_before_training(tmp_path):
+    for settings, message in (
+        ({"evaluate_every": 300}, "not a multiple of the checkpoint interval"),
+        ({"evaluate_every": 200, "eval_episodes": 0}, "episodes must be an integer >= 1"),
+    ):
+        with pytest.raises(M2TD3Error, match=message):
+            m2td3.train(
+                IP, "td3", steps=400, checkpoint_interval=200, run_dir=tmp_path / "r",
+                **settings, **TINY,
+            )  # fmt: skip
+        assert not (tmp_path / "r").exists()
+
+
+def test_api_evaluate_caps_workers_at_the_cores_like_the_cli(monkeypatch, capsys):
+    import m2td3.workflows.external as external
+
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    used: list[int | None] = []
+    real = external.evaluate_policy
+
+    def recording(act, scenario, points, episodes, seed, workers, progress):
+        used.append(workers)
+        return real(act, scenario, points, episodes, seed, 1, progress)
+
+    monkeypatch.setattr(external, "evaluate_policy", recording)
+    m2td3.evaluate(zero_policy, IP, points=2, episodes=1, workers=40)
+    assert used == [2]
+    assert "--workers 40 is more than the 2 cores available: using 2" in capsys.readouterr().err
+    m2td3.evaluate(zero_policy, IP, points=2, episodes=1, workers=40, oversubscribe=True)
+    assert used == [2, 40]
+
+
+def test_api_evaluate_has_the_clis_cost_gate():
+    with pytest.raises(M2TD3Error, match="give --yes to start it"):
+        m2td3.evaluate(zero_policy, "Hopper-2", points=3000, episodes=30)
