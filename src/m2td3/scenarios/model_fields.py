@@ -87,4 +87,29 @@ def resolve_parameters(
                     )
                 geoms = np.array([geom])
             fields.append(ModelField(model, "friction", geoms))
+    _refuse_shared_fields(model, parameters, fields)
     return fields
+
+
+def _refuse_shared_fields(
+    model: mujoco.MjModel, parameters: tuple[Parameter, ...], fields: list[ModelField]
+) -> None:
+    """Two parameters writing one model entry (a body's mass named once by name and once by
+    index, or a geom's friction under both "floor" and "*") leave one axis of Ω without any
+    effect: the later write wins. Refused, on the resolved indices, where aliases show."""
+    first: dict[tuple[str, int], str] = {}
+    for p, model_field in zip(parameters, fields):
+        for index in model_field.index:
+            key = (model_field.kind, int(index))
+            if key in first:
+                obj, what = (
+                    (mujoco.mjtObj.mjOBJ_BODY, "the mass of body")
+                    if model_field.kind == "mass"
+                    else (mujoco.mjtObj.mjOBJ_GEOM, "the friction of geom")
+                )
+                name = mujoco.mj_id2name(model, obj, int(index)) or f"#{int(index)}"
+                raise M2TD3Error(
+                    f"parameters {first[key]!r} and {p.label!r} both write {what} {name!r}; "
+                    "each model field may be uncertain in one parameter only"
+                )
+            first[key] = p.label

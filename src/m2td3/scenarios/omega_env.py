@@ -87,7 +87,11 @@ class OmegaEnv(gym.Env, ABC):
         if "omega" not in rest:
             return None, None
         omega = rest.pop("omega")
-        if np.ndim(omega) == 2:
+        try:
+            rows = np.ndim(omega) == 2
+        except ValueError:  # a ragged nesting: validate refuses it in its one line
+            rows = False
+        if rows:
             raise M2TD3Error(
                 f"omega has shape {np.shape(omega)}: one row per sub-environment is for the "
                 "scenario's vector env, gymnasium.make_vec(id, num_envs) (its default mode); "

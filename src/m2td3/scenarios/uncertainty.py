@@ -19,6 +19,26 @@ FLOOR = "floor"
 ALL_GEOMS = "*"
 
 
+def is_real_number(value: object) -> bool:
+    """An int or a float (Python or numpy); never a boolean, a string or a sequence. The one
+    rule for every number of Ω: a parameter's bounds and every entry of an ω."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool | np.bool_
+    )
+
+
+def describe_value(value: object) -> str:
+    """``value`` for a one-line error: an array's repr spans several lines, so an array is
+    named by its dtype and shape; anything else by its repr."""
+    if isinstance(value, np.ndarray) or hasattr(value, "__array__"):
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError):  # never fail while describing a failure
+            return f"a {type(value).__name__}"
+        return f"a {array.dtype} array of shape {array.shape}"
+    return " ".join(repr(value).split())
+
+
 @dataclass(frozen=True)
 class Parameter:
     """One uncertain model constant.
@@ -43,6 +63,16 @@ class Parameter:
             raise M2TD3Error(
                 f"parameter kind {self.kind!r} is unknown; allowed: 'mass', 'friction'"
             )
+        for bound in ("low", "high"):
+            value = getattr(self, bound)
+            if not is_real_number(value):
+                raise M2TD3Error(
+                    f"parameter {self.label!r}: {bound} must be a real number (an int or a "
+                    f"float, not a string, a boolean or a list), got {describe_value(value)}"
+                )
+            # Stored as a Python float: numpy scalars would not survive the JSON that carries a
+            # user scenario to the worker processes, and a bound is a float whatever was typed.
+            object.__setattr__(self, bound, float(value))
         if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low < self.high):
             raise M2TD3Error(
                 f"parameter {self.label!r}: bounds must be finite with low < high, "
@@ -92,22 +122,51 @@ class UncertaintySet:
         Accepted: a real-valued vector of shape (d,) (a scalar for 1-D Ω); not strings, not
         booleans, not (d, 1) or (1, d) arrays."""
         usage = f"omega must be a vector of {self.dim} number(s) ({', '.join(self.names)})"
-        if isinstance(omega, np.ndarray) or hasattr(omega, "__array__"):  # numpy, JAX
-            raw = np.asarray(omega)
-        else:  # lists, tuples, scalars: checked element by element
-            raw = np.asarray(omega, dtype=object)
-        if raw.dtype == object:
-            items = raw.reshape(-1)
-            if any(isinstance(v, bool | np.bool_ | str | bytes) for v in items) or not all(
-                isinstance(v, int | float | np.integer | np.floating) for v in items
-            ):
-                raise M2TD3Error(f"{usage}, got {omega!r}")
-        elif raw.dtype.kind not in "iuf":  # bool, str, complex arrays
-            raise M2TD3Error(f"{usage}, got {omega!r}")
+        raw = self._real_array(omega, usage)
         scalar_ok = self.dim == 1 and raw.ndim == 0
         if not scalar_ok and raw.shape != (self.dim,):
             raise M2TD3Error(f"{usage}, got shape {raw.shape}")
-        value = np.asarray(raw, dtype=np.float64).reshape(-1)
+        return self._inside(raw.reshape(-1))
+
+    def validate_rows(self, omega: object, rows: int, used: np.ndarray | None = None) -> np.ndarray:
+        """One ω per row of a batch (the sub-envs of a vector env), as a float64 array of shape
+        ``(rows, d)``, or a one-line error. Never clips.
+
+        Accepted: shape ``(rows, d)`` (one ω each) or ``(d,)`` (the same ω for every row), under
+        :meth:`validate`'s rules for each entry (real numbers: no strings, no booleans). Only the
+        rows in ``used`` (a boolean mask; default all) must be finite and inside Ω: a row that
+        is not used (a sub-env reset to the model's own value) is never written anywhere."""
+        usage = (
+            f"omega must have shape ({rows}, {self.dim}) (one row per sub-environment) or "
+            f"({self.dim},) (every sub-environment), of numbers ({', '.join(self.names)})"
+        )
+        raw = self._real_array(omega, usage)
+        if raw.shape not in ((self.dim,), (rows, self.dim)):
+            raise M2TD3Error(f"{usage}, got shape {raw.shape}")
+        value = np.array(np.broadcast_to(raw, (rows, self.dim)))
+        for i in np.flatnonzero(np.ones(rows, bool) if used is None else used):
+            value[i] = self._inside(value[i])
+        return value
+
+    def _real_array(self, omega: object, usage: str) -> np.ndarray:
+        """ω as a float64 array of its own shape, if every entry is a real number (checked
+        before any conversion: numpy would turn True into 1.0 and "2" into 2.0 silently)."""
+        try:
+            if isinstance(omega, np.ndarray) or hasattr(omega, "__array__"):  # numpy, JAX
+                raw = np.asarray(omega)
+            else:  # lists, tuples, scalars: checked element by element
+                raw = np.asarray(omega, dtype=object)
+        except (TypeError, ValueError):  # ragged nestings numpy cannot lay out
+            raise M2TD3Error(f"{usage}, got {describe_value(omega)}") from None
+        if raw.dtype == object:
+            if not all(is_real_number(v) for v in raw.reshape(-1)):
+                raise M2TD3Error(f"{usage}, got {describe_value(omega)}")
+        elif raw.dtype.kind not in "iuf":  # bool, str, complex arrays
+            raise M2TD3Error(f"{usage}, got {describe_value(omega)}")
+        return np.asarray(raw, dtype=np.float64)
+
+    def _inside(self, value: np.ndarray) -> np.ndarray:
+        """``value`` (shape (d,)) if it is finite and inside Ω, else a one-line error."""
         if not np.all(np.isfinite(value)):
             raise M2TD3Error(f"omega must be finite, got {value.tolist()}")
         outside = (value < self.low) | (value > self.high)

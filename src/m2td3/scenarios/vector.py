@@ -11,7 +11,9 @@ it.
   (every sub-env); ``model_omega[i]``: sub-env ``i`` back to the model file's own value (the
   reference, which may lie outside Ω; its row of ``W``, if any, is not used); ``reset_mask``:
   only those sub-envs are reset (the others keep their state and ω). An int seed gives sub-env
-  ``i`` the seed ``seed + i`` (Gymnasium's rule). Unknown option keys are refused.
+  ``i`` the seed ``seed + i`` (Gymnasium's rule); seeds are non-negative ints (or None), as
+  Gymnasium's seeding takes. ω is checked by the single env's rules
+  (``UncertaintySet.validate_rows``). Unknown option keys are refused.
 - ``step(actions)`` returns ``obs, rewards, terminated, truncated, infos`` with
   ``infos["omega"]`` (``num_envs, d``): the ω of that step. Truncation is the time limit
   (``max_episode_steps``, the registered 1,000 by default).
@@ -21,7 +23,9 @@ it.
   whose episode ended is *not stepped* until it is reset (``reset_mask``): its row keeps the
   final observation, with reward 0 and both flags false; ``infos["stepped"]`` says which rows
   stepped. The project's rollouts run fixed episodes and reset exactly the sub-envs that
-  finished, which this makes cheap and explicit.
+  finished, which this makes cheap and explicit. A sub-env never reset is treated the same way,
+  but ``step`` (or ``render``) before the first reset raises ``ResetNeeded``, as a
+  ``gymnasium.make`` env does.
 
 Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)``):
 
@@ -48,11 +52,12 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -62,7 +67,7 @@ from m2td3.scenarios.catalog import MAX_EPISODE_STEPS, Scenario, get_scenario
 from m2td3.scenarios.env import UncertainEnv
 from m2td3.scenarios.force import ForceEnv, ForceScenario
 from m2td3.scenarios.omega_env import OmegaEnv
-from m2td3.scenarios.uncertainty import Parameter
+from m2td3.scenarios.uncertainty import Parameter, describe_value
 
 BACKENDS = ("native", "gymnasium")
 VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
@@ -456,6 +461,11 @@ class RemoteEnvs:
 
 
 # -- the vector env -------------------------------------------------------------------------------
+def _is_seed(value: object) -> bool:
+    """What ``gymnasium.Env.reset(seed=...)`` takes for one env: an int >= 0 (numpy's too)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0
+
+
 class OmegaVectorEnv(VectorEnv):
     """``num_envs`` sub-envs of one scenario, each with its own ω (see the module docstring)."""
 
@@ -514,6 +524,11 @@ class OmegaVectorEnv(VectorEnv):
         self.obs = np.zeros((num_envs, *self.single_observation_space.shape))
         self._omega = np.tile(model_omega, (num_envs, 1))  # the model file's own value
         self.done = np.ones(num_envs, bool)  # a sub-env steps only once it has been reset
+        # Gymnasium's OrderEnforcing, which every gymnasium.make env has: no step or render
+        # before the first reset. After it, a sub-env that was never reset is like one whose
+        # episode ended (not stepped, infos["stepped"] false): the evaluation's last wave
+        # relies on that.
+        self._has_reset = False
         self.closed = False
 
     @property
@@ -534,31 +549,31 @@ class OmegaVectorEnv(VectorEnv):
         return np.broadcast_to(array, (self.num_envs,)).copy()
 
     def _rows(self, omega: Any, where: np.ndarray) -> dict[int, np.ndarray]:
-        """Validated ω rows of the sub-envs in ``where``: ``(num_envs, d)`` or one ``(d,)``."""
-        try:
-            array = np.asarray(omega, np.float64)
-        except (TypeError, ValueError):
-            array = None
-        d = self.uncertainty_set.dim
-        if array is None or array.shape not in ((d,), (self.num_envs, d)):
-            raise M2TD3Error(
-                f"omega must have shape ({self.num_envs}, {d}) (one row per sub-environment) "
-                f"or ({d},) (every sub-environment), got "
-                f"{'an unreadable value' if array is None else array.shape}"
-            )
-        array = np.broadcast_to(array, (self.num_envs, d))
-        return {int(i): self.uncertainty_set.validate(array[i]) for i in np.flatnonzero(where)}
+        """Validated ω rows of the sub-envs in ``where``: ``(num_envs, d)`` or one ``(d,)``,
+        under the single env's rules for each entry (``UncertaintySet.validate_rows``)."""
+        rows = self.uncertainty_set.validate_rows(omega, self.num_envs, where)
+        return {int(i): rows[i] for i in np.flatnonzero(where)}
 
     def _seeds(self, seed: Any) -> list[int | None]:
+        """One seed per sub-env. Gymnasium's seeding takes non-negative ints only, so anything
+        else (1.5, "7", True) is refused here rather than truncated by ``int()`` or failing
+        deep inside a sub-env's reset."""
+        usage = (
+            f"seed must be a non-negative int (sub-env i gets seed + i), a list of "
+            f"{self.num_envs} (one per sub-environment, each a non-negative int or None) or None"
+        )
         if seed is None:
             return [None] * self.num_envs
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if _is_seed(seed):
             return [int(seed) + i for i in range(self.num_envs)]
-        seeds = list(seed)
-        if len(seeds) != self.num_envs:
-            raise M2TD3Error(
-                f"give one seed per sub-environment ({self.num_envs}), got {len(seeds)}"
-            )
+        try:
+            if isinstance(seed, str | bytes | Mapping):  # iterable, but not a list of seeds
+                raise TypeError
+            seeds = list(seed)
+        except TypeError:
+            raise M2TD3Error(f"{usage}, got {describe_value(seed)}") from None
+        if len(seeds) != self.num_envs or not all(s is None or _is_seed(s) for s in seeds):
+            raise M2TD3Error(f"{usage}, got {describe_value(seed)}")
         return [None if s is None else int(s) for s in seeds]
 
     # -- the VectorEnv API -------------------------------------------------------------------
@@ -599,6 +614,7 @@ class OmegaVectorEnv(VectorEnv):
                 self.obs[picked] = part.reset(indices, [seeds[i] for i in picked], omegas)
                 self._omega[picked] = part.omega(indices)
         self.done[where] = False
+        self._has_reset = self._has_reset or bool(where.any())
         return self.obs.copy(), {"omega": self._omega.copy()}
 
     def set_omega(self, omega: Any, mask: Any = None) -> None:
@@ -618,8 +634,10 @@ class OmegaVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         actions = np.asarray(actions)
         expected = (self.num_envs, *self.single_action_space.shape)
-        if actions.shape != expected:
+        if actions.shape != expected:  # bad input first: it is wrong whatever the env's state
             raise M2TD3Error(f"actions must have shape {expected}, got {actions.shape}")
+        if not self._has_reset:
+            raise ResetNeeded("Cannot call env.step() before calling env.reset()")
         n = self.num_envs
         rewards = np.zeros(n)
         terminated, truncated = np.zeros(n, bool), np.zeros(n, bool)
@@ -654,6 +672,8 @@ class OmegaVectorEnv(VectorEnv):
     def render(self) -> tuple[Any, ...] | None:
         if self.render_mode is None:
             return None
+        if not self._has_reset:
+            raise ResetNeeded("Cannot call env.render() before calling env.reset()")
         (part,) = self.parts
         return tuple(part.render(i) for i in range(self.num_envs))
 
