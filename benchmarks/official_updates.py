@@ -25,8 +25,8 @@ their freshly drawn candidates are then copied into ours (the two draw from diff
 streams).
 
 Target-policy smoothing noise is fed identically (``noise="fed"``): our update derives its normal
-draws from ``state.key`` (``learner.assemble``: ``key, k_critic, k_actor = split(key, 3)``;
-``Parts.smoothed_targets``: ``k_action, k_omega = split(k_critic)``); the same draws are computed
+draws from ``state.key`` (``algorithms/m2td3.py``, ``update``: ``key, k_critic, k_refresh =
+split(key, 3)``, then ``k_action, k_omega = split(k_critic)``); the same draws are computed
 on the host and handed to their ``torch.randn_like`` calls (action first, then ω), so both scale
 and clip the same standard normals. ``noise="zero"`` turns both noises off instead (their
 ``policy_noise`` and ``omega_noise``, our ``target_action_noise`` and ``target_omega_std``).
@@ -100,14 +100,6 @@ def _compare_module():
     return compare_official
 
 
-def _scenario_spec(scenario: str):
-    try:  # the module moved between releases of this repository
-        from m2td3.run_folder.policy import scenario_spec
-    except ImportError:
-        from m2td3.run_folder import scenario_spec
-    return scenario_spec(scenario)
-
-
 # -- building the pair ---------------------------------------------------------------------------
 @dataclass
 class Pair:
@@ -116,7 +108,7 @@ class Pair:
     algorithm_name: str
     theirs: Any  # their M2TD3 / SoftM2TD3 instance
     algorithm: Any  # our Algorithm record
-    parts: Any  # our learner.Parts (same structure as the algorithm's), for (un)flattening
+    learner: Any  # our td3.Learner (same structure as the algorithm's), for (un)flattening
     state: Any  # our LearnerState
     spec: Any
     noise: str
@@ -160,7 +152,7 @@ def _to_flat(flattener: Any, layers: list[Any]) -> np.ndarray:
 
 def their_networks(pair: Pair) -> dict[str, np.ndarray]:
     """Their policy, critics and targets in our flat layout (critics stacked: Q1, Q2)."""
-    t, p = pair.theirs, pair.parts
+    t, p = pair.theirs, pair.learner
     critic_target = t.critic_target if hasattr(t, "critic_target") else t.critic_target_p
 
     def critics(module: Any) -> np.ndarray:
@@ -205,7 +197,8 @@ def build_pair(
     import torch
 
     from m2td3.algorithms import make_algorithm, preset_hyperparameters
-    from m2td3.algorithms.learner import Parts
+    from m2td3.algorithms.td3 import make_learner
+    from m2td3.scenarios.spec import scenario_spec
 
     compare = _compare_module()
     torch.set_num_threads(1)
@@ -214,7 +207,7 @@ def build_pair(
     if int(config["network"]["hatomega_hidden_num"]) != 0:
         raise SystemExit("their hatomega_hidden_num != 0: ω̂_k is not a plain logit")
     agent_class = compare.import_official(official_dir, algorithm)
-    spec = _scenario_spec(scenario)
+    spec = scenario_spec(scenario)
     theirs = agent_class(
         config,
         spec.obs_dim,
@@ -268,8 +261,8 @@ def build_pair(
     # A deliberate change of ours (to see the check fail), after the consistency check.
     hp = hp.replace(**(ours_overrides or {}))
     ours = make_algorithm(algorithm, spec, hp, steps)
-    parts = Parts(spec, hp, steps, use_omega=True)
-    pair = Pair(algorithm, theirs, ours, parts, ours.init(jax.random.PRNGKey(seed)), spec, noise)
+    learner = make_learner(spec, hp, steps, critic_takes_omega=True)
+    pair = Pair(algorithm, theirs, ours, learner, ours.init(jax.random.PRNGKey(seed)), spec, noise)
     nets = pair.state.nets.replace(**{k: jnp.asarray(v) for k, v in their_networks(pair).items()})
     candidates = pair.state.candidates.replace(logits=jnp.asarray(their_logits(pair)))
     pair.state = pair.state.replace(nets=nets, candidates=candidates)
@@ -372,6 +365,8 @@ def _differences(pair: Pair) -> dict[str, Any]:
     """max |Δ| ours − theirs per network, and its bulk (median, 90th percentile of |Δ|)."""
     import jax
 
+    from m2td3.algorithms.m2td3 import candidate_omega
+
     ours = jax.device_get(pair.state)
     theirs = their_networks(pair)
     row: dict[str, Any] = {}
@@ -385,7 +380,7 @@ def _differences(pair: Pair) -> dict[str, Any]:
         for q in BULK:
             row[f"{name}_q{q}"] = float(np.percentile(delta, q))
     length = np.asarray(pair.spec.omega_high) - np.asarray(pair.spec.omega_low)
-    omega = np.asarray(pair.parts.to_omega(ours.candidates.logits), np.float64)
+    omega = np.asarray(candidate_omega(pair.learner, ours.candidates.logits), np.float64)
     row["omega"] = float((np.abs(omega - their_omega(pair)) / length).max())
     row["p"] = float(
         np.abs(np.asarray(ours.candidates.probs, np.float64) - their_probs(pair)).max()

@@ -14,7 +14,7 @@ import numpy as np
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm, preset_hyperparameters
 from m2td3.algorithms.base import Batch, transition_layout
-from m2td3.algorithms.learner import Parts
+from m2td3.algorithms.td3 import Learner
 from m2td3.run_folder import RunFolder, TrainConfig
 from m2td3.run_folder.state import LEARNER
 
@@ -91,9 +91,9 @@ def make_batch(n: int, spec: EnvSpec, omega_value: float, seed: int = 0) -> Batc
     )
 
 
-def linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
+def linear_critic(learner: Learner, obs_dim: int) -> jax.Array:
     """Critic weights giving Q(s, a, ω) = a - ω on a ∈ [-1, 1], ω ∈ [0, 5] (ReLU-exact)."""
-    h1, h2 = parts.hp.hidden
+    h1, h2 = learner.hp.hidden
     n_in = obs_dim + 2
     w0 = np.zeros((n_in, h1), np.float32)
     b0 = np.zeros(h1, np.float32)
@@ -112,7 +112,7 @@ def linear_critic(parts: Parts, obs_dim: int) -> jax.Array:
             }
         }
     }
-    flat = parts.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
+    flat = learner.critic_flat.ravel(jax.tree.map(jnp.asarray, tree))
     return jnp.stack([flat, flat])
 
 

@@ -16,8 +16,15 @@ from helpers import (
 )
 
 from m2td3.algorithms import EnvSpec, make_algorithm, preset_hyperparameters
-from m2td3.algorithms.learner import Parts
 from m2td3.algorithms.m3ddpg import adversarial_omega
+from m2td3.algorithms.td3 import (
+    init_networks,
+    make_learner,
+    policy,
+    q1,
+    smoothed_action,
+    smoothed_omega,
+)
 
 
 def test_m2ddpg_has_one_critic_no_smoothing_and_no_delay():
@@ -26,12 +33,14 @@ def test_m2ddpg_has_one_critic_no_smoothing_and_no_delay():
     algorithm = make_algorithm("m2ddpg", SPEC_1D, hp, 1000)
     state = algorithm.init(jax.random.PRNGKey(0))
     assert state.nets.critic.shape[0] == 1
-    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
-    nets = parts.init_networks(jax.random.PRNGKey(0))
+    learner = make_learner(SPEC_1D, hp, 1000, critic_takes_omega=True)
+    nets = init_networks(learner, jax.random.PRNGKey(0))
     batch = make_batch(256, SPEC_1D, 2.0)
-    next_action, next_omega = parts.smoothed_targets(nets, batch, jax.random.PRNGKey(1), 10)
+    k_action, k_omega = jax.random.split(jax.random.PRNGKey(1))  # as the update splits its key
+    next_action = smoothed_action(learner, nets.actor_target, batch.next_obs, k_action)
+    next_omega = smoothed_omega(learner, batch.omega, k_omega, 10)
     np.testing.assert_array_equal(
-        np.asarray(next_action), np.asarray(parts.policy(nets.actor_target, batch.next_obs))
+        np.asarray(next_action), np.asarray(policy(learner, nets.actor_target, batch.next_obs))
     )
     np.testing.assert_array_equal(np.asarray(next_omega), np.asarray(batch.omega))
     rows = np.random.default_rng(0).uniform(0, 1, (100, 2 + 1 + 1 + 2 + 1 + 1)).astype(np.float32)
@@ -44,15 +53,15 @@ def test_m2ddpg_has_one_critic_no_smoothing_and_no_delay():
 def test_m3ddpg_adversarial_omega_lowers_the_target_q():
     """With Q = a − ω the normalised descent step on ω is +ε·len, clipped to Ω."""
     hp = preset_hyperparameters("paper", "m3ddpg").replace(**SMALL, adversary_step=0.1)
-    parts = Parts(SPEC_1D, hp, 1000, use_omega=True)
-    critic = linear_critic(parts, 2)[:1]
+    learner = make_learner(SPEC_1D, hp, 1000, critic_takes_omega=True)
+    critic = linear_critic(learner, 2)[:1]
     obs = jnp.zeros((4, 2))
     action = jnp.zeros((4, 1))
     omega = jnp.array([[0.1], [2.0], [4.7], [5.0]])
-    worse = adversarial_omega(parts, critic, obs, action, omega)
+    worse = adversarial_omega(learner, critic, obs, action, omega)
     np.testing.assert_allclose(np.asarray(worse)[:, 0], [0.6, 2.5, 5.0, 5.0], atol=1e-6)
-    q_before = np.asarray(parts.q1(critic, obs, action, omega))
-    q_after = np.asarray(parts.q1(critic, obs, action, worse))
+    q_before = np.asarray(q1(learner, critic, obs, action, omega))
+    q_after = np.asarray(q1(learner, critic, obs, action, worse))
     assert np.all(q_after <= q_before) and np.all(q_after[:3] < q_before[:3])
 
 

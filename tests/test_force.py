@@ -10,11 +10,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import linear_critic, make_batch
+from helpers import SPEC_1D, linear_critic, make_batch
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
-from m2td3.algorithms.adversarial import Adversary
-from m2td3.algorithms.learner import Parts
+from m2td3.algorithms.adversarial import adversary_learner, delayed_update, init_adversary
+from m2td3.algorithms.omega_maps import action_to_omega
+from m2td3.algorithms.td3 import init_networks, initial_state, make_learner, policy, q1
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.adversarial import worst_of
 from m2td3.run_folder import ReportFolder, RunFolder, read_json
@@ -133,29 +134,30 @@ def test_adversary_action_box_maps_into_the_force_box():
 def test_simultaneous_ascent_and_descent_on_a_fixed_critic():
     """Q(s, a_p, f) = a_p − f (f ≥ 0 here): the protagonist's step raises mean Q at the old
     adversary, the adversary's step lowers it at the old protagonist (eqs. 15-17)."""
-    spec = EnvSpec(2, 1, 1.0, np.array([0.0]), np.array([5.0]), np.array([0.0]))
     hp = Hyperparameters(hidden=(8, 8), lr_actor=1e-2)
-    parts = Parts(spec, hp, 1000, use_omega=True)
-    adversary = Adversary(parts)
-    nets = parts.init_networks(jax.random.PRNGKey(0)).replace(critic=linear_critic(parts, 2))
-    policy = adversary.init(jax.random.PRNGKey(1))
-    batch = make_batch(64, spec, 1.0)
+    learner = make_learner(SPEC_1D, hp, 1000, critic_takes_omega=True)
+    adversary = adversary_learner(SPEC_1D, hp, 1000)
+    nets = init_networks(learner, jax.random.PRNGKey(0))
+    nets = nets.replace(critic=linear_critic(learner, 2))
+    start = init_adversary(adversary, jax.random.PRNGKey(1))
+    batch = make_batch(64, SPEC_1D, 1.0)
 
     def objective(theta_p, theta_a):
-        force = adversary.force(adversary.act(theta_a, batch.obs))
-        return float(
-            jnp.mean(parts.q1(nets.critic, batch.obs, parts.policy(theta_p, batch.obs), force))
-        )
+        force = action_to_omega(learner, policy(adversary, theta_a, batch.obs))
+        action = policy(learner, theta_p, batch.obs)
+        return float(jnp.mean(q1(learner, nets.critic, batch.obs, action, force)))
 
-    actor, _, new_policy, loss = adversary.actor_step(nets, policy, batch, None, 1000)
-    before = objective(nets.actor, policy.actor)
+    state = initial_state(nets, jax.random.PRNGKey(2), adversary=start)
+    learned = delayed_update(learner, adversary, state, batch, jax.random.PRNGKey(3), 1000)
+    actor, new_policy, loss = learned.nets.actor, learned.adversary, learned.actor_loss
+    before = objective(nets.actor, start.actor)
     assert float(loss) == pytest.approx(-before, rel=1e-5)
-    assert objective(actor, policy.actor) > before
+    assert objective(actor, start.actor) > before
     assert objective(nets.actor, new_policy.actor) < before
     # the adversary's target follows by Polyak averaging
     np.testing.assert_allclose(
         np.asarray(new_policy.actor_target),
-        np.asarray(0.995 * policy.actor_target + 0.005 * new_policy.actor),
+        np.asarray(0.995 * start.actor_target + 0.005 * new_policy.actor),
         rtol=1e-6,
     )
 

@@ -25,8 +25,8 @@ from m2td3.algorithms.base import (
     omega_std_fraction,
     transition_layout,
 )
-from m2td3.algorithms.learner import Parts
-from m2td3.algorithms.m2td3 import CandidateSet
+from m2td3.algorithms.m2td3 import fresh_candidates
+from m2td3.algorithms.td3 import Learner, critic_inputs, init_networks, make_learner, q1
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import OmegaVectorEnv
 from m2td3.training import loop as training_loop
@@ -168,32 +168,32 @@ def test_paper_stores_the_clipped_action(monkeypatch, tmp_path):
 SPEC_2D = EnvSpec(4, 1, 3.0, np.array([1.0, 1.0]), np.array([31.0, 11.0]), np.array([5.0, 10.0]))
 
 
-def _parts(omega_input: str, spec: EnvSpec = SPEC_2D) -> Parts:
+def _learner(omega_input: str, spec: EnvSpec = SPEC_2D) -> Learner:
     hp = preset_hyperparameters("paper", "m2td3").replace(hidden=(8, 8), omega_input=omega_input)
-    return Parts(spec, hp, 1000, use_omega=True)
+    return make_learner(spec, hp, 1000, critic_takes_omega=True)
 
 
 def test_normalized_omega_input_maps_the_bounds_to_minus_one_and_one():
     obs, action = jnp.ones((3, 4)) * 0.25, jnp.ones((3, 1)) * -0.5
     omega = jnp.array([[1.0, 1.0], [31.0, 11.0], [16.0, 6.0]])  # l, u, the midpoint
-    normalized = np.asarray(_parts("normalized").critic_inputs(obs, action, omega))
+    normalized = np.asarray(critic_inputs(_learner("normalized"), obs, action, omega))
     np.testing.assert_array_equal(normalized[:, 5:], [[-1.0, -1.0], [1.0, 1.0], [0.0, 0.0]])
     np.testing.assert_array_equal(normalized[:, :5], np.asarray(jnp.concatenate([obs, action], 1)))
-    raw = np.asarray(_parts("raw").critic_inputs(obs, action, omega))
+    raw = np.asarray(critic_inputs(_learner("raw"), obs, action, omega))
     np.testing.assert_array_equal(raw[:, 5:], np.asarray(omega))
 
 
 def test_normalized_critic_sees_the_affine_image_of_omega():
     """Q with ``normalized`` on ω equals Q with ``raw`` on 2(ω - l)/len - 1, same weights."""
-    normalized, raw = _parts("normalized"), _parts("raw")
-    nets = normalized.init_networks(jax.random.PRNGKey(0))
+    normalized, raw = _learner("normalized"), _learner("raw")
+    nets = init_networks(normalized, jax.random.PRNGKey(0))
     obs = jax.random.normal(jax.random.PRNGKey(1), (6, 4))
     action = jnp.zeros((6, 1))
     omega = jnp.array([[1.0, 1.0], [31.0, 11.0], [7.0, 3.0], [20.0, 9.5], [1.5, 10.0], [30, 2]])
     by_hand = 2.0 * (omega - SPEC_2D.omega_low) / (SPEC_2D.omega_high - SPEC_2D.omega_low) - 1.0
     np.testing.assert_allclose(
-        np.asarray(normalized.q1(nets.critic, obs, action, omega)),
-        np.asarray(raw.q1(nets.critic, obs, action, jnp.asarray(by_hand, jnp.float32))),
+        np.asarray(q1(normalized, nets.critic, obs, action, omega)),
+        np.asarray(q1(raw, nets.critic, obs, action, jnp.asarray(by_hand, jnp.float32))),
         rtol=1e-6,
     )
 
@@ -321,14 +321,14 @@ def test_official_code_gives_a_tie_for_the_worst_candidate_to_the_last_index():
 def _fresh_logits(monkeypatch, preset: str, fraction: float) -> np.ndarray:
     """The initial logits of candidates whose U(Ω) draw lands at ``fraction`` of Ω."""
     hp = preset_hyperparameters(preset, "m2td3").replace(hidden=(8, 8))
-    candidates = CandidateSet(Parts(SPEC_1D, hp, 1000, use_omega=True), soft=False)
+    learner = make_learner(SPEC_1D, hp, 1000, critic_takes_omega=True)
 
     def draw(key, shape, dtype=jnp.float32, minval=0.0, maxval=1.0):
         return jnp.broadcast_to(minval + fraction * (maxval - minval), shape).astype(dtype)
 
     with monkeypatch.context() as patch:
         patch.setattr(jax.random, "uniform", draw)
-        logits, _ = candidates.fresh(jax.random.PRNGKey(0))
+        logits, _ = fresh_candidates(learner, jax.random.PRNGKey(0))
     return np.asarray(logits)
 
 

@@ -1,7 +1,7 @@
 """What every learner shares: hyperparameters, the environment description it needs, the
 mini-batch, the learner state, and the :class:`Algorithm` record of pure functions.
 
-Nothing here imports an environment, a file or a logger (DESIGN.md boundaries).
+No learner opens an environment, a file or a logger (DESIGN.md boundaries).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 from flax import struct
 
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios.spec import EnvSpec  # made on the env side; a plain record of shapes
+from m2td3.scenarios.spec import EnvSpec  # made on the env side: shapes, action bound, Ω
 
 #: Fields added after run folders already existed, with the value that reproduces how those runs
 #: were trained; an older config.json without them still loads, resumes and evaluates.

@@ -53,7 +53,7 @@ class Critic(nn.Module):
     """Q_φ(x) on the concatenated input x = (s, a) or (s, a, ω); output shape (batch,).
 
     Twin critics are parameter vectors of this module stacked on a leading axis (2 for TD3) and
-    applied with ``jax.vmap`` (learner.Parts.critics_q), so Q_φ1 alone costs one critic.
+    applied with ``jax.vmap`` (td3.critics_q), so Q_φ1 alone costs one critic.
     """
 
     hidden: Sequence[int] = (256, 256)

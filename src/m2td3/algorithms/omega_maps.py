@@ -15,7 +15,7 @@ from typing import Any, NamedTuple, Protocol
 
 class OmegaBounds(Protocol):
     """Anything that knows Ω's lower corner and side lengths: an ``EnvSpec`` (numpy float64),
-    a ``learner.Parts`` (jax float32) or an :class:`OmegaBox`."""
+    a ``td3.Learner`` (jax float32) or an :class:`OmegaBox`."""
 
     @property
     def omega_low(self) -> Any: ...
