@@ -98,7 +98,7 @@ SWEEP_CASES = [
     (["--episodes", "0"], "--episodes must be >= 1"),
     (["--algorithms", "bogus"], "unknown algorithm 'bogus'"),
     (["--scenarios", "Hopper-9"], "unknown scenario 'Hopper-9'"),
-    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "0"], "--workers must be an integer >= 1"),
 ]
 
 
@@ -121,10 +121,10 @@ def test_bad_sweep_input_fails_before_the_first_job(extra, message, tmp_path, ca
         (["--checkpoints", ","], "--checkpoints takes last, all or comma-separated steps"),
         (["--checkpoints", "abc"], "--checkpoints takes last, all or comma-separated steps"),
         (["--checkpoints", "7"], "no checkpoint at step 7; choose last, all or steps among"),
-        (["--workers", "0"], "--workers must be >= 1"),
-        (["--workers", "-3"], "--workers must be >= 1"),
+        (["--workers", "0"], "--workers must be an integer >= 1"),
+        (["--workers", "-3"], "--workers must be an integer >= 1"),
         (["--episodes", "0"], "--episodes must be an integer >= 1"),
-        (["--points", "0"], "--points must be an integer >= 1"),
+        (["--points", "0"], "--points must be an integer >= 2"),
     ],
 )
 def test_bad_evaluate_input_is_one_line(args, message, copy, capsys, monkeypatch):

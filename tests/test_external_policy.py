@@ -168,7 +168,7 @@ def test_another_train_seed_is_not_written_over_and_bad_seeds_are_one_line(
         assert code == 2 and "--train-seed must be an integer in [0," in err, err
         assert err.strip().count("\n") == 0
     code, _, err = run_cli(["evaluate", "o", "--train-seed", "2"], capsys, monkeypatch)
-    assert code == 2 and "--train-seed is for --policy" in err
+    assert code == 2 and "--train-seed: for --policy only" in err
 
 
 READS_A_MISSING_FILE = {

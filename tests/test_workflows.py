@@ -105,3 +105,110 @@ def test_api_evaluate_caps_workers_at_the_cores_like_the_cli(monkeypatch, capsys
 def test_api_evaluate_has_the_clis_cost_gate():
     with pytest.raises(M2TD3Error, match="give --yes to start it"):
         m2td3.evaluate(zero_policy, "Hopper-2", points=3000, episodes=30)
+
+
+def test_a_checkpoint_whose_background_evaluation_was_interrupted_is_evaluated_on_resume(
+    tmp_path, capsys
+):
+    """Ctrl-C while step 200 is being evaluated, then resume with evaluate_every: step 200 is
+    evaluated (issue 34, case 5), and a line says so."""
+    from m2td3.workflows.train import resume
+
+    def interrupt(snapshot):  # Ctrl-C at step 300, after a state saved past step 200
+        if snapshot.event == "log" and snapshot.step == 300:
+            raise KeyboardInterrupt
+
+    folder = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        m2td3.train(
+            IP, "td3", steps=400, checkpoint_interval=200, state_interval=100, log_interval=100,
+            run_dir=folder, evaluate_every=200, eval_points=2, eval_episodes=1,
+            callbacks=[interrupt], **TINY,
+        )  # fmt: skip
+    # the evaluation of step 200 (a process that takes seconds to start) was still running
+    assert read_metrics(RunFolder(folder), "eval") == []
+    assert 200 <= read_metrics(RunFolder(folder), "train")[-1]["step"] < 400
+    resume(folder, evaluate_every=200, eval_points=2, eval_episodes=1)
+    assert [r["step"] for r in read_metrics(RunFolder(folder), "eval")] == [200, 400]
+    assert "evaluating step 200 in the background: not evaluated before" in capsys.readouterr().err
+
+
+# -- issue 34: the API validates with the CLI's one-line errors; options that do not apply ----
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> m2td3.Run:
+    folder = tmp_path_factory.mktemp("probe") / "run"
+    return m2td3.train(IP, "td3", steps=400, checkpoint_interval=200, run_dir=folder, **TINY)
+
+
+@pytest.mark.parametrize("workers", ["2", float("nan"), 1.5, True])
+def test_workers_of_the_wrong_type_are_one_line(workers, small_run):
+    """Case 17: ``m2td3.evaluate(..., workers="2")``, ``workers=nan``, ``Run.evaluate(workers=
+    "1")`` were raw TypeErrors."""
+    with pytest.raises(M2TD3Error, match="workers must be an integer >= 1"):
+        m2td3.evaluate(zero_policy, IP, points=2, episodes=1, workers=workers)
+    with pytest.raises(M2TD3Error, match="workers must be an integer >= 1"):
+        small_run.evaluate(points=2, episodes=1, workers=workers)
+
+
+@pytest.mark.parametrize("checkpoints", [[200, "400"], [], [True], "final", 2.5, [-200]])
+def test_checkpoints_that_are_not_steps_are_named_as_such(checkpoints, small_run):
+    """Case 25: ``checkpoints=[200, "400"]`` said "has no checkpoint at step 400", ``[]``
+    "at step ;"."""
+    with pytest.raises(M2TD3Error, match="checkpoints takes last, all, a step or a non-empty"):
+        small_run.evaluate(points=2, episodes=1, checkpoints=checkpoints)
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [["--out", "X"], ["--scenario", "Hopper-2"], ["--label", "mine"], ["--overwrite"],
+     ["--clip-actions"], ["--train-seed", "3"]],
+)  # fmt: skip
+def test_options_that_do_not_apply_to_run_folders_are_refused(extra, small_run, capsys,
+                                                               monkeypatch, tmp_path):  # fmt: skip
+    """Cases 27-28: ``evaluate RUN --out X`` wrote into RUN and said nothing; ``--scenario
+    Hopper-2 --label mine`` evaluated the run's own scenario."""
+    monkeypatch.chdir(tmp_path)
+    args = ["evaluate", str(small_run.path), "--points", "2", "--episodes", "1", *extra]
+    code, out, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and err.count("\n") == 1 and f"{extra[0]}: for --policy only" in err, err
+    assert not Path("X").exists() and out == ""
+
+
+def test_the_background_evaluation_settings_are_checked_before_training(tmp_path, capsys,
+                                                                         monkeypatch):  # fmt: skip
+    """Case 23: ``--eval-points 1`` failed only after training, in the background."""
+    args = ["train", "--scenario", IP, "--steps", "200", "--evaluate-every", "200",
+            "--eval-points", "1", "--run-dir", str(tmp_path / "r"), "--no-progress"]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and "--points must be an integer >= 2, got 1" in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_demo_checks_its_episodes_before_training(tmp_path, capsys, monkeypatch):
+    """Case 24: ``m2td3 demo --episodes 0`` wrote config.json before the refusal."""
+    code, _, err = run_cli(["demo", "--episodes", "0", "--run-dir", str(tmp_path / "d")],
+                           capsys, monkeypatch)  # fmt: skip
+    assert code == 2 and "--episodes must be an integer >= 1, got 0" in err
+    assert not (tmp_path / "d").exists()
+
+
+def test_an_ascii_terminal_gets_omega_spelled_out(small_run, tmp_path):
+    """Case 22: ``PYTHONIOENCODING=ascii m2td3 evaluate RUN …`` raised UnicodeEncodeError on
+    "ω" after the results were written."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONIOENCODING": "ascii", "OMP_NUM_THREADS": "1"}
+    args = [sys.executable, "-m", "m2td3.cli", "evaluate", str(small_run.path), "--points", "2",
+            "--episodes", "1", "--workers", "1", "--no-progress"]  # fmt: skip
+    done = subprocess.run(args, env=env, capture_output=True, check=False)
+    assert done.returncode == 0, done.stderr.decode(errors="replace")
+    assert b"at omega = [" in done.stdout and b"Traceback" not in done.stderr
+
+
+def test_the_cli_is_a_thin_door():
+    """The jobs live in the workflows; the command line only parses, calls and prints."""
+    import m2td3.cli
+
+    assert len(Path(m2td3.cli.__file__).read_text().splitlines()) <= 400

@@ -356,9 +356,6 @@ class Run:
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.workflows.evaluate import evaluate_runs
 
-        named = isinstance(checkpoints, str) and checkpoints in ("last", "all")
-        if not named and not isinstance(checkpoints, int | list):
-            raise M2TD3Error(f"checkpoints takes last, all, a step or a list, got {checkpoints!r}")
         _check_settings(points, episodes, seed, workers, search_budget)
         [summary] = evaluate_runs(
             [self.path], checkpoints, points=points, episodes=episodes, seed=seed,

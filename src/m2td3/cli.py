@@ -14,6 +14,7 @@ from rich.markup import escape
 
 from m2td3.algorithms.base import Hyperparameters
 from m2td3.errors import M2TD3Error, describe_os_error
+from m2td3.training.children import watch_parent
 
 if TYPE_CHECKING:
     from m2td3.run_folder.summary import EvaluationSummary
@@ -180,18 +181,19 @@ def evaluate(
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
-    if train_seed:
-        raise M2TD3Error("--train-seed is for --policy; a run folder records its own seed")
+    only_policy = {"--train-seed": train_seed, "--scenario": scenario, "--out": out, "--label":
+                   label, "--overwrite": overwrite, "--clip-actions": clip_actions}  # fmt: skip
+    if unused := [name for name, value in only_policy.items() if value]:
+        raise M2TD3Error(f"{', '.join(unused)}: for --policy only; a run folder records its own "
+                         "scenario, seed and label, and its results go into it")  # fmt: skip
     chosen = parse_checkpoints(checkpoints)
     if adversary:
         from m2td3.reporting.terminal import attack_line
         from m2td3.workflows.attack import attack_runs
 
-        for result in attack_runs(
-            run_dirs, chosen, adversary_repeats, adversary_steps, record_every, episodes, seed,
-            progress=progress,
-        ):  # fmt: skip
-            console.print(attack_line(result))
+        results = attack_runs(run_dirs, chosen, adversary_repeats, adversary_steps, record_every,
+                              episodes, seed, progress=progress)  # fmt: skip
+        console.print("\n".join(map(attack_line, results)))
         return
     for summary in evaluate_runs(
         run_dirs, chosen, points=points, episodes=episodes, seed=seed, workers=workers,
@@ -204,8 +206,7 @@ def evaluate(
 def _print_evaluation(summary: EvaluationSummary, search: bool) -> None:
     from m2td3.reporting.terminal import evaluation_lines
 
-    for line in evaluation_lines(summary, search):
-        console.print(line)
+    console.print("\n".join(evaluation_lines(summary, search)))
 
 
 @app.command()
@@ -318,6 +319,7 @@ def sweep(
         "Local: each running job on a CPU core of its own (Linux; opt-in).")] = False,
 ) -> None:  # fmt: skip
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
+    from m2td3.reporting.terminal import failure_lines
     from m2td3.workflows.sweep import plan_sweep, run_sweep
 
     planned = plan_sweep(
@@ -337,14 +339,7 @@ def sweep(
         address=address, cpus_per_job=cpus_per_job, seeds_per_process=seeds_per_process,
         gpus_per_job=gpus_per_job, pin_cores=pin_cores,
     )  # fmt: skip
-    for status in result.statuses:
-        if status.status == "failed":
-            console.print(
-                f"[red]failed[/] {status.job['scenario']} {status.job['algorithm']} "
-                f"seed {status.job['seed']} after {status.attempts} attempts:\n"
-                f"{status.error}"
-            )
-    console.print(f"report: {root / 'report'}/")
+    console.print("\n".join([*failure_lines(result), f"report: {root / 'report'}/"]))
     if result.count("failed"):
         raise typer.Exit(code=1)
 
@@ -387,6 +382,11 @@ def demo(
 def main() -> None:
     """Console entry point: a bad input prints one line and exits with status 2; so does a
     folder that cannot be written (read-only, full disk: the file is named, never a traceback)."""
+    from m2td3.reporting.terminal import degrade_unencodable
+
+    watch_parent()  # a background evaluation dies with the training that started it
+    for stream in (sys.stdout, sys.stderr):
+        degrade_unencodable(stream)
     try:
         app()
     except (M2TD3Error, OSError) as error:

@@ -65,7 +65,7 @@ def check_evaluation_settings(
 ) -> None:
     """One line for any evaluation setting out of range, before any work."""
     for name, value, low in (
-        ("--points", points_per_dim, 1),
+        ("--points", points_per_dim, 2),  # a grid has both ends of every interval
         ("--episodes", episodes, 1),
         ("--seed", seed, 0),
         ("--search-budget", search_budget, 1),
@@ -75,8 +75,12 @@ def check_evaluation_settings(
         high = MAX_SEED if name == "--seed" else MAX_INT
         if value > high:
             raise M2TD3Error(f"{name} must be <= {high:,}, got {value:,}")
-    if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise M2TD3Error(f"--workers must be >= 1 (or left out: one per core), got {workers}")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+    ):
+        raise M2TD3Error(
+            f"--workers must be an integer >= 1 (or left out: one per core), got {workers!r}"
+        )
 
 
 def evaluate_run(

@@ -4,6 +4,7 @@ command line; labels are escaped, so ``m2td3 [start_steps=200]`` is text, not ri
 
 from __future__ import annotations
 
+import codecs
 from typing import Any
 
 import numpy as np
@@ -87,3 +88,39 @@ def attack_line(result: dict[str, Any]) -> str:
         f"{result['checkpoint']:,}: reference {result['reference']:.1f}, worst case "
         f"{result['worst']:.1f} over {result['repeats']} attacks"
     )
+
+
+def failure_lines(result: Any) -> list[str]:
+    """The sweep's failed jobs (a ``workflows.sweep.SweepResult``), each with its error's end."""
+    return [
+        f"[red]failed[/] {status.job['scenario']} {status.job['algorithm']} "
+        f"seed {status.job['seed']} after {status.attempts} attempts:\n{status.error}"
+        for status in result.statuses
+        if status.status == "failed"
+    ]
+
+
+#: What the project's own symbols become on a terminal that cannot show them.
+PLAIN = {"ω": "omega", "Ω": "Omega", "μ": "mu", "ξ": "xi", "σ": "sigma", "Σ": "Sigma",
+         "±": "+/-", "×": "x", "≤": "<=", "≥": ">=", "→": "->", "…": "...", "–": "-", "—": "-",
+         "̂": "^"}  # fmt: skip
+
+
+def _plain(error: UnicodeError) -> tuple[str, int]:
+    if not isinstance(error, UnicodeEncodeError):
+        raise error
+    text = error.object[error.start : error.end]
+    return "".join(PLAIN.get(c, "?") for c in text), error.end
+
+
+def degrade_unencodable(stream: Any) -> None:
+    """A stream whose encoding cannot show ω (``PYTHONIOENCODING=ascii``, an old console)
+    writes ``omega`` instead (``?`` for anything else), never a UnicodeEncodeError after the
+    work is done."""
+    encoding = getattr(stream, "encoding", None) or "ascii"
+    try:
+        "ωΩ±×".encode(encoding)
+    except (UnicodeEncodeError, LookupError):
+        codecs.register_error("m2td3-plain", _plain)
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="m2td3-plain")

@@ -9,12 +9,13 @@ settings reuses it (the same numbers, bit for bit: it is the same code). Checkpo
 queue while an evaluation runs. When one finishes, the training loop logs its R_worst, R_average
 and R_ref as an ``eval`` record at the checkpoint's step (metrics.jsonl and TensorBoard). At the
 end of training the queue is finished before ``train`` returns; an interrupted training stops
-the evaluation in progress (its cache is written atomically, so nothing half-written remains).
+the evaluation in progress, and so does a training killed outright (``kill -9``: the child
+dies with it, :mod:`m2td3.training.children`); its cache is written atomically, so nothing
+half-written remains.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from collections import deque
@@ -23,6 +24,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder
+from m2td3.training.children import child_environment, die_with_parent
 
 #: Cheap defaults (the learning-curve protocol of issue 21: 10 points × 10 episodes).
 DEFAULT_EVAL_POINTS = 10
@@ -62,6 +64,22 @@ class BackgroundEvaluator:
             self.queue.append(step)
             self._start_next()
 
+    def catch_up(self, due: list[int]) -> list[int]:
+        """On resume: the checkpoints among ``due`` (written before the interruption, due for
+        evaluation) that have no ``eval`` record, because their evaluation was interrupted or
+        never started, are queued first, with one line saying so; returns them."""
+        from m2td3.run_folder import read_metrics
+
+        logged = {record.get("step") for record in read_metrics(self.run, "eval")}
+        missing = [step for step in due if step not in logged and step not in self.queue]
+        if missing:
+            steps = ", ".join(f"{step:,}" for step in missing)
+            print(f"evaluating step {steps} in the background: not evaluated before the "
+                  "interruption", file=sys.stderr)  # fmt: skip
+            self.queue.extend(missing)
+            self._start_next()
+        return missing
+
     def _start_next(self) -> None:
         if self.current is not None or not self.queue:
             return
@@ -90,7 +108,8 @@ class BackgroundEvaluator:
             step,
             subprocess.Popen(
                 command,
-                env={**os.environ, **threads},
+                env={**child_environment(), **threads},  # dies with this training
+                preexec_fn=die_with_parent,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
                 text=True,

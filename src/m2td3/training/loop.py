@@ -496,6 +496,11 @@ def train(
         seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
         if evaluate_every is not None:
             seed_run.evaluator = BackgroundEvaluator(run, evaluate_every, config.steps)
+            if resume:  # a checkpoint whose evaluation was interrupted is evaluated now
+                every, resumed_at = evaluate_every.every, seed_run.loop.step
+                due = [s for s in run.policy_steps() if s % every == 0 or s == config.steps]
+                # later checkpoints are written (and queued) again as the run goes on
+                seed_run.evaluator.catch_up([s for s in due if s <= resumed_at])
         learners = OneSeed(algorithm, seed_run.initial_state)
         try:
             _drive([seed_run], learners, callbacks)

@@ -102,6 +102,14 @@ def train_rarl_trpo(
     if evaluate_every is not None:
         evaluator = BackgroundEvaluator(files, evaluate_every, config.steps)
     evaluated_up_to = loop.step // evaluate_every.every if evaluate_every is not None else 0
+    if evaluator is not None and resume:  # checkpoints whose evaluation was interrupted
+        crossed, previous = [], 0
+        for step in (s for s in files.policy_steps() if s <= loop.step):  # later: rewritten
+            every = evaluator.settings.every
+            if step // every > previous // every or step == config.steps:
+                crossed.append(step)
+            previous = step
+        evaluator.catch_up(crossed)
     try:
         while loop.step < end:
             learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"

@@ -39,6 +39,22 @@ def parse_checkpoints(text: str) -> Checkpoints:
     return [int(part) for part in parts]
 
 
+def check_checkpoints(checkpoints: object) -> Checkpoints:
+    """``"last"``, ``"all"``, a step or a non-empty list of steps (integers >= 0)."""
+
+    def is_step(value: object) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    if checkpoints in ("last", "all") or is_step(checkpoints):
+        return checkpoints  # type: ignore[return-value]
+    if isinstance(checkpoints, list) and checkpoints and all(map(is_step, checkpoints)):
+        return checkpoints
+    raise M2TD3Error(
+        "checkpoints takes last, all, a step or a non-empty list of steps (integers >= 0), "
+        f"got {checkpoints!r}"
+    )
+
+
 def not_a_run(path: Path) -> str | None:
     """Why ``path`` holds no run folder to evaluate (None when it holds one)."""
     folder = RunFolder(path)
@@ -177,6 +193,7 @@ def evaluate_runs(
 ) -> list[EvaluationSummary]:
     """Evaluate the chosen checkpoints of every run among and under ``run_dirs`` on the grid of
     Ω (results cached in each run's ``evaluation/`` folder); returns each run's summary."""
+    checkpoints = check_checkpoints(checkpoints)
     workers = checked_workers(points, episodes, seed, workers, search_budget, oversubscribe, notice)
     runs = runs_among(run_dirs, notice)
     check_cost(runs, None, checkpoints, points, episodes, yes, notice)

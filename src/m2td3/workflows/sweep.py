@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import ctypes
 import os
 import queue
 import signal
@@ -39,6 +38,7 @@ from m2td3.run_folder.config import parse_seeds
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
+from m2td3.training.children import die_with_parent
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -311,14 +311,6 @@ _children: set[subprocess.Popen] = set()
 _children_lock = threading.Lock()
 
 
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGKILL when the sweep process dies, even by SIGKILL."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # the parent died between fork and prctl
-        os._exit(1)
-
-
 #: The core the current worker thread's job runs on (None: not pinned).
 _job_core = threading.local()
 
@@ -355,7 +347,7 @@ class CorePool:
 
 def _child_setup(core: int | None) -> Callable[[], None]:
     def setup() -> None:
-        _die_with_parent()
+        die_with_parent()
         if core is not None:
             os.sched_setaffinity(0, {core})
 
