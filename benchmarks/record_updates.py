@@ -19,9 +19,12 @@ What is recorded, as sha256 digests (dtype, shape and bytes):
   ``omega_hat``, ``actor_params``, ``actor_vector``, ``actor_template``, ``adversary_params``, and
   ``episode_omega`` / ``step_omega`` before and after T_rand from a fixed generator).
 
-The digests are bit-level and so belong to one JAX/XLA build and backend: they are stored under
-``jax <version> <backend>`` (``digest_key``) in tests/data/update_digests.json and
-tests/test_update_digests.py compares against the entry of the running build.
+The digests are bit-level and so belong to one JAX/XLA build, backend and processor, with the
+thread settings of ``THREADS_ENV`` (the Makefile's): they are stored under
+``jax <version> <backend> <processor>`` (``digest_key``) in tests/data/update_digests.json, and
+tests/test_update_digests.py compares against the entry of the running machine. The entry
+``jax 0.10.2 cpu x86_64+avx+avx2+fma`` was recorded at commit 7f21dbb, before the rewrite of
+issue 29; to check another machine, record its entry with ``--write`` at that commit first.
 
     python benchmarks/record_updates.py            # compare with the stored digests
     python benchmarks/record_updates.py --write    # (re)record this build's entry
@@ -37,6 +40,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import platform
 import sys
 from pathlib import Path
 from typing import Any
@@ -77,9 +82,39 @@ EPISODE_STARTS = {6: 5, 9: 40, 17: 3, 20: 1000, 31: 8, 44: 40}
 FIRST_EPISODE_LENGTH = 1000  # T_last before any episode has ended (seed, Appendix A)
 
 
+#: The thread settings the digests were recorded with (the Makefile's): a multi-threaded Eigen
+#: may split a matrix product differently and so round it differently.
+THREADS_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+#: The CPU features that change what XLA's CPU code computes (vector widths, fused multiply-add).
+VECTOR_FEATURES = ("avx", "avx2", "fma", "avx512f")
+
+
+def device_kind() -> str:
+    """The processor the compiled programs run on: the vector features of an x86 CPU (XLA
+    compiles for the host, and a wider vector sums a reduction in another order), or the
+    accelerator's kind."""
+    device = jax.devices()[0]
+    if device.platform != "cpu":
+        return device.device_kind
+    cpuinfo = Path("/proc/cpuinfo")
+    flags: set[str] = set()
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
+    return "+".join([platform.machine(), *(f for f in VECTOR_FEATURES if f in flags)])
+
+
 def digest_key() -> str:
-    """The JAX build and backend the digests belong to."""
-    return f"jax {jax.__version__} {jax.default_backend()}"
+    """The JAX build, backend and processor the digests belong to (bit-level results are only
+    reproducible on the same three)."""
+    return f"jax {jax.__version__} {jax.default_backend()} {device_kind()}"
 
 
 def sha256(value: Any) -> str:
@@ -276,6 +311,9 @@ def main() -> int:
         jax.config.update("jax_compilation_cache_dir", str(args.cache_dir))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    unlike = [k for k, v in THREADS_ENV.items() if os.environ.get(k) != v]
+    if unlike:
+        print(f"note: {', '.join(unlike)} differ from THREADS_ENV; the digests may too", flush=True)
     chosen = args.cases or cases()
     data = stored()
     entry = data.get(digest_key(), {})

@@ -4,8 +4,8 @@ benchmarks/record_updates.py built every off-policy learner × preset (``paper``
 ``official-code``) and RARL-TRPO's two TRPO learners on a tiny spec, applied 50 updates on fixed
 mini-batches with episode starts between them, and stored the sha256 of every leaf of the final
 state, of every metric over the 50 updates and of the rest of the ``Algorithm`` record in
-tests/data/update_digests.json, at commit d333b3d (before the rewrite of issue 29). This reruns
-that computation and compares every digest.
+tests/data/update_digests.json, at commit 7f21dbb (before the rewrite of issue 29; the
+algorithms as at d333b3d). This reruns that computation and compares every digest.
 
 It runs as its own process so that JAX's persistent compilation cache (kept in pytest's cache
 folder) serves only it: a rerun then compiles only the programs that changed, ~30 s instead of
@@ -15,6 +15,7 @@ strict with it as without (``python benchmarks/record_updates.py`` runs it witho
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +32,7 @@ def test_every_learner_reproduces_its_recorded_digests(request, tmp_path_factory
     key = record_updates.digest_key()
     entry = record_updates.stored().get(key)
     if entry is None:
-        pytest.skip(f"no digests recorded for {key}: bit-level results belong to one JAX build")
+        pytest.skip(f"no digests recorded for {key}: bit-level results belong to one machine")
     assert sorted(entry) == sorted(record_updates.cases()), "a learner without digests"
     cache = getattr(request.config, "cache", None)
     folder = (
@@ -44,6 +45,7 @@ def test_every_learner_reproduces_its_recorded_digests(request, tmp_path_factory
         capture_output=True,
         text=True,
         timeout=900,
+        env={**os.environ, **record_updates.THREADS_ENV},
     )
     lines = out.stdout.splitlines()
     assert out.returncode == 0, "\n".join([*(x for x in lines if "identical" not in x), out.stderr])
