@@ -17,19 +17,42 @@ WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG})
 
 
 def describe_os_error(error: OSError, reading: bool = False) -> str:
-    """``cannot read`` / ``cannot write`` / ``cannot run`` FILE: what actually failed, from
-    where the error was raised and its errno. ``reading``: the error came from loading files
-    (a user's policy module and what it opens), so anything but a write-only errno is a read;
-    a relative path is named with the working folder it was resolved against."""
-    name = os.fsdecode(error.filename) if error.filename is not None else None
+    """``cannot read`` / ``cannot write`` / ``cannot run`` / ``cannot access`` FILE: what
+    actually failed, from where the error was raised and its errno. ``reading``: the error came
+    from loading files (a user's policy module and what it opens), so anything but a write-only
+    errno is a read; a relative path is named with the working folder it was resolved against.
+
+    Never raises: it runs inside error handlers (the CLI's, discovery's), where a second
+    exception would bury the first under two tracebacks. Probing the file can itself fail
+    (``Path.exists`` raises ``PermissionError`` below an unsearchable folder, ``Path.cwd`` a
+    ``FileNotFoundError`` once the working folder is removed); then the plain wording is used."""
+    name = reason = None
+    try:
+        name = os.fsdecode(error.filename) if error.filename is not None else None
+        reason = error.strerror or str(error)
+        return _describe(error, name, reason, reading)
+    except Exception:  # see the docstring: the message must come out whatever failed
+        where = f" {name}" if name else ""
+        return f"cannot access{where}: {reason if reason else repr(error)}"
+
+
+def _describe(error: OSError, name: str | None, reason: str, reading: bool) -> str:
     where = f" {name}" if name else ""
-    reason = error.strerror or str(error)
     frames = traceback.extract_tb(error.__traceback__) if error.__traceback__ else []
     if any(Path(f.filename).name == "subprocess.py" for f in frames):
         hint = " (is it installed?)" if error.errno == errno.ENOENT else ""
         return f"cannot run{where}: {reason}{hint}"
     if error.errno in WRITE_ERRNOS:
         return f"cannot write{where}: {reason}"
+    if error.errno in (errno.EACCES, errno.EPERM) and name:
+        # A folder on the way that cannot be searched (no execute permission) denies the file
+        # whatever the file's own mode: name that folder, the one the user has to change.
+        blocked = unsearchable_folder_above(Path(name))
+        if blocked is not None:
+            return (
+                f"cannot access{where}: {reason} (the folder {blocked} cannot be searched: "
+                "it lacks execute permission)"
+            )
     if reading:
         relative = (
             f" (relative to the working folder {Path.cwd()})"
@@ -41,7 +64,26 @@ def describe_os_error(error: OSError, reading: bool = False) -> str:
         return f"cannot read{where}: {reason}"
     if error.errno in (errno.EACCES, errno.EPERM) and name:
         path = Path(name)
-        if path.exists() and not os.access(path, os.R_OK):
-            return f"cannot read{where}: {reason}"
-        return f"cannot write{where}: {reason}"
+        try:
+            readable = not path.exists() or _may(path, os.R_OK)
+        except OSError:  # cannot even be looked at: neither a read nor a write is known to fail
+            return f"cannot access{where}: {reason}"
+        return f"cannot write{where}: {reason}" if readable else f"cannot read{where}: {reason}"
     return f"cannot access{where}: {reason}"
+
+
+def unsearchable_folder_above(path: Path) -> Path | None:
+    """The outermost existing folder above ``path`` that this process may not search (enter), or
+    None. Never raises: ``os.path.isdir`` and ``os.access`` answer False where they cannot look."""
+    for folder in reversed(Path(path).parents):
+        if os.path.isdir(folder) and not _may(folder, os.X_OK):
+            return folder
+    return None
+
+
+def _may(path: Path, mode: int) -> bool:
+    """``os.access`` for the effective user, the one the kernel checks (the real one by
+    default: they differ in a set-user-ID program)."""
+    if os.access in os.supports_effective_ids:
+        return os.access(path, mode, effective_ids=True)
+    return os.access(path, mode)

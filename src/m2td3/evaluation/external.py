@@ -192,25 +192,53 @@ def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> P
     return checked_act
 
 
+#: Longest folder label kept whole, in UTF-8 bytes (file names stop at 255 bytes).
+MAX_FOLDER_LABEL_BYTES = 100
+
+
+def folder_label(text: str) -> str:
+    """``text`` as the label part of a folder name: letters and digits of any script, ``.``,
+    ``_``, ``+`` and ``-`` are kept; anything else (``/``, ``|``, a space, a combining mark)
+    becomes ``_`` and a long label is cut. Whenever the name had to change, ``-`` and 8 hex
+    digits of the label's SHA-256 are added, so two labels never share a folder (``sb3|td3``
+    and ``sb3/td3`` both read ``sb3_td3``, but each keeps its own hash); a label that needs no
+    change keeps its plain name, as before."""
+    safe = re.sub(r"[^\w.+-]", "_", text)
+    cut = safe.encode("utf-8")[:MAX_FOLDER_LABEL_BYTES].decode("utf-8", "ignore")
+    if cut == text:
+        return text
+    digest = hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    return f"{cut}-{digest}"
+
+
 def default_output(
     spec: str, scenario: str, label: str | None, digest: str, train_seed: int = 0
 ) -> Path:
     """``runs/external/<scenario>__<label>__s<train seed>`` with a label, else
     ``runs/external/<scenario>__<module>.<attr>__<content hash>__s<train seed>``: one folder per
-    policy and train seed, named as a run folder is (``<scenario>__<algorithm>__s<seed>``)."""
+    policy, label and train seed, named as a run folder is (``<scenario>__<algorithm>__s<seed>``;
+    the label as :func:`folder_label` writes it)."""
     if label:
         name = label
     else:
         module, attr = split_spec(spec)
         stem = Path(module).stem if module.endswith(".py") or "/" in module else module
         name = f"{stem}.{attr}__{digest[:10]}"
-    safe = re.sub(r"[^A-Za-z0-9._+-]", "_", name)
-    return Path("runs") / "external" / run_name(scenario, safe, train_seed)
+    return Path("runs") / "external" / run_name(scenario, folder_label(name), train_seed)
 
 
-def _check_output(run: RunFolder, spec: str, overwrite: bool, train_seed: int) -> None:
+def _check_output(
+    run: RunFolder,
+    spec: str,
+    overwrite: bool,
+    train_seed: int,
+    label: str | None = None,
+) -> None:
     """An output folder of another policy (or another train seed of it) is never overwritten
-    without ``overwrite``; a folder that is neither new nor an external evaluation is refused."""
+    without ``overwrite``; a folder that is neither new nor an external evaluation is refused.
+    ``label``: the folder is the default one of this label, so one holding another label's
+    results is refused too (two labels that a case-insensitive or normalising file system
+    reads as one name); an explicit ``--out`` may be evaluated again under a new label."""
     if run.is_run():
         raise M2TD3Error(f"--out {run.root} holds a training run; give another folder")
     if run.root.exists() and not run.root.is_dir():
@@ -235,6 +263,12 @@ def _check_output(run: RunFolder, spec: str, overwrite: bool, train_seed: int) -
         raise M2TD3Error(
             f"--out {run.root} holds train seed {recorded_seed} of this policy, not "
             f"--train-seed {train_seed}; give another --out, or --overwrite to replace them"
+        )
+    recorded_label = record.get("label") if isinstance(record, dict) else None
+    if label is not None and recorded_label != label and not overwrite:
+        raise M2TD3Error(
+            f"the folder for --label {label!r}, {run.root}, holds the results of --label "
+            f"{recorded_label!r}; give --out, or --overwrite to replace them"
         )
 
 
@@ -269,47 +303,57 @@ def evaluate_external(
     info = get_scenario(scenario)
     act, digest = load_external_policy(spec, info.name, clip_actions, train_seed)
     act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
+    chosen = out is None  # the default folder of this label: see _check_output
     if out is None:
         out = default_output(spec, info.name, label, digest, train_seed)
     run = RunFolder(out)
-    _check_output(run, spec, overwrite, train_seed)
     label = label or split_spec(spec)[1]  # the attribute's name, as in the report
+    checked_label = label if chosen else None
+    _check_output(run, spec, overwrite, train_seed, checked_label)
     with exclusive(run.lock_file, "evaluation folder"):
-        _check_output(run, spec, overwrite, train_seed)  # under the lock: no evaluator between
-        if run.is_external() and overwrite:
-            for stale in (run.evaluation_summary, run.grid(0).with_suffix(".json"),
-                          run.grid(0).with_suffix(".npz"), run.search(0)):  # fmt: skip
-                stale.unlink(missing_ok=True)
-        write_json(
-            run.external,
-            {"policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
-             "label": label, "scenario": info.name, TRAIN_SEED: train_seed},
-        )  # fmt: skip
+        # under the lock: no evaluator between
+        _check_output(run, spec, overwrite, train_seed, checked_label)
+        # Everything is computed before anything is written: a re-evaluation that fails (a
+        # policy that raises, Ctrl-C) leaves the folder's record and results as they were,
+        # never a new label and hash over the old numbers.
         evaluation = evaluate_policy(
             act, info.name, points_per_dim, episodes, seed, workers, progress
         )
         evaluation.meta = {
             "step": 0, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
         }  # fmt: skip
-        evaluation.save(run.grid(0))
         settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
         last = curve_point(evaluation, cache_key(info.name, 0, digest, settings))
-        found = None
+        result = found = None
         if search:
             result = search_worst_case(
                 act, info.name, evaluation.worst_omega, evaluation.worst, episodes,
                 search_budget, seed, workers,
             )  # fmt: skip
             found = {"step": 0, **result.summary()}
+        summary = EvaluationSummary(
+            scenario=info.name, algorithm=label, seed=train_seed, preset="external",
+            checkpoints=(last,), last=last, search=found,
+        )  # fmt: skip
+        # Then the files. The summary is what the report reads, so it is removed first and
+        # written last: a kill between two writes leaves a folder with no results (reported as
+        # not evaluated, evaluated again by the next call), never a record beside another
+        # policy's numbers. The record comes next, so a new folder is known as this policy's.
+        run.evaluation_summary.unlink(missing_ok=True)
+        write_json(
+            run.external,
+            {"policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
+             "label": label, "scenario": info.name, TRAIN_SEED: train_seed},
+        )  # fmt: skip
+        evaluation.save(run.grid(0))
+        if result is None:
+            run.search(0).unlink(missing_ok=True)  # an earlier search is not this policy's
+        else:
             atomic_write(
                 run.search(0),
                 lambda f: np.savez(
                     f, omegas=result.evaluated_omegas, values=result.evaluated_values
                 ),
             )
-        summary = EvaluationSummary(
-            scenario=info.name, algorithm=label, seed=train_seed, preset="external",
-            checkpoints=(last,), last=last, search=found,
-        )  # fmt: skip
         summary.write(run.evaluation_summary)
     return summary, Path(out)

@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike
 from scipy.stats import trim_mean
 
 from m2td3.errors import M2TD3Error
+from m2td3.reporting.tables import markdown_cell
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -398,13 +399,15 @@ def markdown_table(stats: RobustStatistics) -> str:
         "|---|---|---|---|",
     ]
     lines += [
-        f"| {a.algorithm} | {a.runs} | {cell(a.iqm, digits)} | {cell(a.mean, digits)} |"
+        f"| {markdown_cell(a.algorithm)} | {a.runs} | {cell(a.iqm, digits)} | "
+        f"{cell(a.mean, digits)} |"
         for a in stats.aggregates
     ]
     if stats.improvements:
         lines += ["", f"| X | Y | P(X > Y) {ci} |", "|---|---|---|"]
         lines += [
-            f"| {p.algorithm_x} | {p.algorithm_y} | {cell(p.probability, 2)} |"
+            f"| {markdown_cell(p.algorithm_x)} | {markdown_cell(p.algorithm_y)} | "
+            f"{cell(p.probability, 2)} |"
             for p in stats.improvements
         ]
     return "\n".join(lines) + "\n"

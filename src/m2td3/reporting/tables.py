@@ -111,7 +111,12 @@ def collect(
     whose last checkpoint is not evaluated is left out). An unfinished run is left out, or with
     ``include_unfinished`` reported in a row of its own labelled with the step it reached."""
     records, left_out = [], []
-    for run in run_folders(paths):
+    unreadable: list[tuple[Path, str]] = []
+    found = run_folders(paths, unreadable)
+    # A folder that could not be searched is listed with the runs left out, not silently
+    # dropped: a run inside it is missing from the table.
+    left_out += [LeftOut(folder, reason) for folder, reason in unreadable]
+    for run in found:
         summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
         if not summary_path.exists():
             continue
@@ -268,9 +273,9 @@ def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
     for scenario in sorted({r["scenario"] for r in rows}):
         cells = {r["algorithm"]: r for r in rows if r["scenario"] == scenario}
         lines += [
-            f"**{scenario}**",
+            f"**{markdown_cell(scenario)}**",
             "",
-            "| | " + " | ".join(methods) + " |",
+            "| | " + " | ".join(map(markdown_cell, methods)) + " |",
             "|---|" + "---|" * len(methods),
         ]
         for metric, label in (("reference", "reference"), ("worst", "worst-case")):
@@ -326,6 +331,15 @@ def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
     return _rows(records, METRICS, lambda r, m: getattr(r.summary.last, m))
 
 
+def markdown_cell(text: object) -> str:
+    r"""``text`` as one Markdown table cell. A ``|`` (a label such as ``sb3|td3``) would end
+    the cell and shift every number one column, so it becomes ``\|``; a backslash is doubled
+    first, or one already before a ``|`` (``a\|b``) would give ``a\\|b``: an escaped backslash,
+    then a bare ``|``. A line break, which would end the row, becomes a space."""
+    text = str(text).replace("\\", "\\\\").replace("|", "\\|")
+    return " ".join(text.splitlines())
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| scenario | algorithm | seeds | R_worst | R_average | R_ref |",
@@ -334,9 +348,8 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         cells = [cell(row[m], row[f"{m}_se"]) for m in METRICS]
         lines.append(
-            f"| {row['scenario']} | {row['algorithm']} | {row['seeds']} | "
-            + " | ".join(cells)
-            + " |"
+            f"| {markdown_cell(row['scenario'])} | {markdown_cell(row['algorithm'])} | "
+            f"{row['seeds']} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines) + "\n"
 

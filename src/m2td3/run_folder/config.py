@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,6 +20,30 @@ CONFIG_VERSION = 1
 MAX_SEED = 2**32 - 1
 MAX_INT = 2**31 - 1
 GIB = 2**30
+#: The integer fields of a config and the range each allows (what a refusal names).
+INTEGER_FIELDS = {
+    "seed": (0, MAX_SEED),
+    "steps": (1, MAX_INT),
+    "checkpoint_interval": (1, MAX_INT),
+    "state_interval": (1, MAX_INT),
+    "log_interval": (1, MAX_INT),
+}
+
+
+def _not_an_integer(name: str, value: Any) -> M2TD3Error:
+    low, high = INTEGER_FIELDS[name]
+    return M2TD3Error(
+        f"{name} must be an integer from {low} to {high}, got {value!r} ({type(value).__name__})"
+    )
+
+
+def _integer(name: str, value: Any) -> int:
+    """``value`` as a plain int, or one line naming the field: a float (1500.7, 0.9, NaN, inf)
+    or a bool is refused, never truncated (``int(1500.7)`` would silently train 1500 steps).
+    NumPy integers are taken (``seed=np.int64(3)`` from an array of seeds)."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    raise _not_an_integer(name, value)
 
 
 @dataclass(frozen=True)
@@ -64,18 +89,25 @@ class TrainConfig:
             # Forces are drawn at every step while acting (DR: "random forces").
             overrides.setdefault("omega_per_step", True)
         hp = preset_hyperparameters(preset, algorithm).replace(**overrides)
-        steps = info.budget_steps if steps is None else int(steps)
-        interval = info.checkpoint_interval if checkpoint_interval is None else checkpoint_interval
-        interval = min(int(interval), steps)
+        # Checked before any arithmetic: min(1500.7, …) or int(nan) would truncate or raise.
+        steps = info.budget_steps if steps is None else _integer("steps", steps)
+        interval = (
+            info.checkpoint_interval
+            if checkpoint_interval is None
+            else _integer("checkpoint_interval", checkpoint_interval)
+        )
+        interval = min(interval, steps)
         config = cls(
             scenario=info.name,
             algorithm=algorithm,
-            seed=int(seed),
+            seed=_integer("seed", seed),
             preset=preset,
             steps=steps,
             checkpoint_interval=interval,
-            state_interval=interval if state_interval is None else int(state_interval),
-            log_interval=int(log_interval),
+            state_interval=(
+                interval if state_interval is None else _integer("state_interval", state_interval)
+            ),
+            log_interval=_integer("log_interval", log_interval),
             hyperparameters=hp,
             protagonist=protagonist,
         )
@@ -83,6 +115,10 @@ class TrainConfig:
         return config
 
     def validate(self) -> None:
+        for name in INTEGER_FIELDS:  # a config built directly, not through create()
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise _not_an_integer(name, value)
         for name in ("steps", "checkpoint_interval", "state_interval", "log_interval"):
             if getattr(self, name) < 1:
                 raise M2TD3Error(f"{name} must be >= 1, got {getattr(self, name)}")

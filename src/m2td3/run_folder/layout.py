@@ -17,13 +17,15 @@
 
 from __future__ import annotations
 
+import os
 import re
+import secrets
 import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, describe_os_error
 from m2td3.run_folder.files import read_json, read_json_object, sha256_of, write_json
 
 STEP_DIGITS = 9
@@ -42,8 +44,21 @@ def run_name(scenario: str, algorithm: str, seed: int, stamp: str | None = None)
     return name if stamp is None else f"{name}__{stamp}"
 
 
+#: Random hex digits after a default folder's time stamp.
+STAMP_SUFFIX_DIGITS = 6
+
+
 def default_run_dir(scenario: str, algorithm: str, seed: int, root: Path = Path("runs")) -> Path:
-    return Path(root) / run_name(scenario, algorithm, seed, time.strftime("%Y%m%d-%H%M%S"))
+    """``runs/<scenario>__<algorithm>__s<seed>__<time>-<suffix>``: the time for people, the
+    random suffix so two runs started in the same second (two terminals, two ``m2td3.train``
+    calls in a loop) never land in one folder the user did not choose; a name that exists
+    already is drawn again."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    while True:
+        suffix = secrets.token_hex(STAMP_SUFFIX_DIGITS // 2)
+        folder = Path(root) / run_name(scenario, algorithm, seed, f"{stamp}-{suffix}")
+        if not os.path.lexists(folder):  # never raises: an unreadable root is the trainer's error
+            return folder
 
 
 class RunFolder:
@@ -325,37 +340,58 @@ class ReportFolder:
         return self.root / f"{kind}_{subject}.png"
 
 
-def run_folders(paths: list[Path]) -> list[RunFolder]:
+def run_folders(
+    paths: list[Path], unreadable: list[tuple[Path, str]] | None = None
+) -> list[RunFolder]:
     """Every run folder and external evaluation (``evaluate --policy``) under ``paths``, at any
     depth (``runs/`` finds ``runs/sweep/<run>`` and ``runs/external/<policy>``), in path order. A
     run's own subfolders (checkpoints, evaluation, …) and hidden folders (``.git``, ``.venv``)
-    are not searched; a folder reached twice (a symbolic link) is listed once."""
+    are not searched; a folder reached twice (a symbolic link) is listed once.
+
+    A folder that cannot be read (no permission, a path too long) is appended to
+    ``unreadable`` as (folder, reason) and the search goes on; without ``unreadable`` it is one
+    :class:`M2TD3Error` naming the folder, since a run inside it would be missed unsaid. The
+    search is iterative, so a tree of any depth is walked without exhausting Python's stack."""
     found: list[RunFolder] = []
-    seen: set[Path] = set()
+    seen: set[tuple[int, int]] = set()  # (device, inode): one folder under two names
 
-    def visit(path: Path) -> None:
-        real = path.resolve()
-        if real in seen:
-            return
-        seen.add(real)
-        folder = RunFolder(path)
-        if folder.is_run() or folder.is_external():
-            found.append(folder)
-            return
+    def cannot_read(folder: Path, error: OSError) -> None:
+        reason = error.strerror or str(error)
+        if unreadable is None:
+            raise M2TD3Error(
+                f"cannot read the folder {folder} ({reason}), so runs inside it cannot be "
+                "found; make it readable, or give the run folders themselves"
+            ) from None
+        unreadable.append((folder, f"cannot read this folder ({reason}): runs inside it are "
+                                   "not reported"))  # fmt: skip
+
+    for top in paths:
+        top = Path(top)
         try:
-            children = sorted(
-                p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")
-            )
-        except OSError:  # an unreadable folder holds nothing to report
-            return
-        for child in children:
-            visit(child)
-
-    for path in paths:
-        path = Path(path)
-        if not path.exists():
-            raise M2TD3Error(f"no such run or folder: {path}")
-        if not path.is_dir():
-            raise M2TD3Error(f"{path} is a file; give run folders or folders holding them")
-        visit(path)
+            os.stat(top)
+        except (FileNotFoundError, NotADirectoryError):
+            raise M2TD3Error(f"no such run or folder: {top}") from None
+        except OSError as error:  # an unsearchable folder above it: say which
+            raise M2TD3Error(describe_os_error(error)) from None
+        if not top.is_dir():
+            raise M2TD3Error(f"{top} is a file; give run folders or folders holding them")
+        stack = [top]  # depth first, children in name order: the order a recursion would give
+        while stack:
+            path = stack.pop()
+            try:
+                status = os.stat(path)
+                if (status.st_dev, status.st_ino) in seen:
+                    continue
+                seen.add((status.st_dev, status.st_ino))
+                folder = RunFolder(path)
+                if folder.is_run() or folder.is_external():
+                    found.append(folder)
+                    continue
+                children = sorted(
+                    p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")
+                )
+            except OSError as error:
+                cannot_read(path, error)
+                continue
+            stack.extend(reversed(children))
     return found
