@@ -155,7 +155,13 @@ def load_external_policy(
             digest.update(source.read_bytes())
         except OSError as error:
             raise M2TD3Error(f"--policy: {describe_os_error(error, reading=True)}") from None
-    return checked(act, spec, scenario, clip_actions), digest.hexdigest()
+    policy = checked(act, spec, scenario, clip_actions)
+    # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
+    policy.worker_spec = {  # type: ignore[attr-defined]
+        "kind": "external", "spec": policy_identity(spec), "scenario": scenario,
+        "clip_actions": clip_actions, "train_seed": train_seed, "sha256": digest.hexdigest(),
+    }  # fmt: skip
+    return policy, digest.hexdigest()
 
 
 def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> Policy:

@@ -84,6 +84,10 @@ def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Po
     act = _as_function(forward, params, spec.obs_dim, f"policy {path}")
     act.step = step  # type: ignore[attr-defined]
     act.sha256 = run.verify(path, "policy checkpoint")  # type: ignore[attr-defined]
+    # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
+    act.worker_spec = {  # type: ignore[attr-defined]
+        "kind": "run", "run": str(run.root.resolve()), "step": step, "sha256": act.sha256,
+    }  # fmt: skip
     return act
 
 

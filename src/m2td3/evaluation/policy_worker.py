@@ -1,0 +1,91 @@
+"""One evaluation worker process, ``python -m m2td3.evaluation.policy_worker``: it rebuilds the
+policy from its ``worker_spec`` and runs the waves of episodes it is sent (the protocol is
+described in :mod:`m2td3.evaluation.policy_workers`, the parent's side). Its own module, so that
+the parent's side imports nothing of the policies it ships."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.evaluation.engine import lockstep
+from m2td3.scenarios.vector import scenario_from_json, write_array
+
+
+def rebuild_policy(spec: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
+    """The policy a ``worker_spec`` describes, checked to be the very one the parent holds."""
+    if spec.get("kind") == "run":
+        from m2td3.run_folder import load_policy
+
+        act = load_policy(spec["run"], int(spec["step"]))
+        digest = act.sha256  # type: ignore[attr-defined]
+    elif spec.get("kind") == "external":
+        from m2td3.evaluation.external import load_external_policy
+
+        act, digest = load_external_policy(
+            spec["spec"], spec["scenario"], bool(spec["clip_actions"]), int(spec["train_seed"])
+        )
+    else:
+        raise M2TD3Error(f"unknown policy kind in a worker spec: {spec.get('kind')!r}")
+    if digest != spec["sha256"]:
+        raise M2TD3Error(
+            f"the policy {spec.get('spec') or spec.get('run')} changed while it was evaluated "
+            "(its SHA-256 differs in a worker); evaluate it again"
+        )
+    return act
+
+
+def _reply(sink: Any, message: dict[str, Any], *arrays: np.ndarray) -> None:
+    sink.write((json.dumps(message) + "\n").encode())
+    for array in arrays:
+        write_array(sink, array)
+    sink.flush()
+
+
+def _describe(error: BaseException) -> str:
+    if isinstance(error, M2TD3Error):
+        return str(error)
+    return f"{type(error).__name__}: {error}".splitlines()[0]
+
+
+def worker_main() -> None:
+    """One worker: rebuild the policy, then run the waves it is sent (see the module doc)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
+    sink = os.fdopen(os.dup(1), "wb")  # the protocol's own copy of stdout
+    os.dup2(2, 1)  # anything the policy prints goes to stderr, never into the protocol
+    sys.stdout = sys.stderr
+    source = sys.stdin.buffer
+    setup = json.loads(source.readline())
+    try:
+        info = scenario_from_json(setup["scenario"])
+        act = rebuild_policy(setup["policy"])
+    except BaseException as error:  # reported to the parent in one line
+        _reply(sink, {"error": _describe(error)})
+        return
+    _reply(sink, {"ok": True})
+    try:
+        while line := source.readline():
+            wave = json.loads(line)
+            omegas = [None if w is None else np.asarray(w, np.float64) for w in wave["omegas"]]
+            try:
+                returns, lengths = lockstep(
+                    act, info, omegas, wave["seeds"], 1, None, len(omegas), setup["backend"],
+                    setup["block"], wave["offset"],
+                )  # fmt: skip
+            except Exception as error:  # reported to the parent in one line
+                _reply(sink, {"error": _describe(error)})
+                continue
+            _reply(sink, {"ok": True}, returns.astype(np.float64), lengths.astype(np.int64))
+    except (EOFError, BrokenPipeError):
+        pass  # the parent stopped in the middle (an error or an interrupt)
+
+
+if __name__ == "__main__":
+    worker_main()

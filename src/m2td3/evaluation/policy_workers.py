@@ -1,0 +1,172 @@
+"""Grid episodes with the policy inside each worker process: no lockstep across workers.
+
+The lockstep engine (:func:`m2td3.evaluation.engine.lockstep`) calls the policy in the main
+process at every step while the workers wait, then waits for the slower worker. Here each
+worker process (``python -m m2td3.evaluation.policy_worker``) rebuilds the policy once from its
+``worker_spec`` (a run's verified checkpoint, or an external ``MODULE:ATTR`` with the same
+digest) and runs whole waves of episodes on its own sub-envs; the main process only hands out
+waves, as each worker finishes its last, and collects the returns.
+
+The returns are the lockstep engine's, bit for bit: a worker runs a wave with
+:func:`~m2td3.evaluation.engine.lockstep` at the wave's offset in the whole request, so every
+episode sits at the row of the policy block it has when the whole request runs in one process
+(``POLICY_BLOCK``), and every sub-env is reset from (seed, point, episode) alone.
+
+Protocol on the worker's stdin/stdout (no pickle; the worker's own prints go to stderr): one JSON
+line with the scenario, backend, block size and policy spec, answered by ``{"ok": true}`` or
+``{"error": …}``; then one JSON line per wave (its offset, seeds and ω), answered by a JSON line
+and, on success, the returns and lengths as ``.npy`` records. EOF on stdin ends a worker, so
+one whose parent died ends too; Ctrl-C is the parent's to handle (it kills its workers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import selectors
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from m2td3.errors import M2TD3Error
+from m2td3.scenarios import Scenario
+from m2td3.scenarios.force import ForceScenario
+from m2td3.scenarios.vector import read_array, scenario_to_json
+
+
+def _omega_to_json(omega: np.ndarray | None) -> list[float] | None:
+    return None if omega is None else np.asarray(omega, np.float64).tolist()
+
+
+class PolicyWorker:
+    """The parent's handle on one worker process."""
+
+    def __init__(self, setup: dict[str, Any]):
+        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        xla = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+        env = {**os.environ, **threads, "XLA_FLAGS": os.environ.get("XLA_FLAGS", xla)}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "m2td3.evaluation.policy_worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+        self.wave: tuple[int, int] | None = None  # (offset, size) of the wave it is running
+        self._send(setup)
+
+    def _died(self, error: object) -> M2TD3Error:
+        return M2TD3Error(f"an evaluation worker died (exit code {self.proc.poll()}): {error}")
+
+    def _send(self, message: dict[str, Any]) -> None:
+        try:
+            self.proc.stdin.write((json.dumps(message) + "\n").encode())
+            self.proc.stdin.flush()
+        except OSError as error:
+            raise self._died(error) from None
+
+    def answer(self) -> tuple[dict[str, Any], list[np.ndarray]]:
+        """The worker's next answer: its JSON line and, when it succeeded, its arrays."""
+        line = self.proc.stdout.readline()
+        if not line:
+            raise self._died("no answer")
+        try:
+            message = json.loads(line)
+        except ValueError as error:
+            raise self._died(error) from None
+        if "error" in message:
+            raise M2TD3Error(message["error"])
+        arrays = []
+        if self.wave is not None:
+            try:
+                arrays = [read_array(self.proc.stdout), read_array(self.proc.stdout)]
+            except (ValueError, EOFError, OSError) as error:
+                raise self._died(error) from None
+        return message, arrays
+
+    def start(self, offset: int, omegas: Sequence[np.ndarray | None], seeds: Sequence[int]) -> None:
+        self.wave = (offset, len(omegas))
+        self._send(
+            {
+                "offset": offset,
+                "seeds": [int(s) for s in seeds],
+                "omegas": [_omega_to_json(w) for w in omegas],
+            }
+        )
+
+    def close(self, kill: bool = False) -> None:
+        if kill:
+            with contextlib.suppress(OSError):
+                self.proc.kill()
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        with contextlib.suppress(OSError):
+            self.proc.stdout.close()
+
+
+def run_in_workers(
+    spec: dict[str, Any],
+    info: Scenario | ForceScenario,
+    omegas: Sequence[np.ndarray | None],
+    seeds: Sequence[int],
+    workers: int,
+    progress: Callable[[int, int], None] | None,
+    wave_size: int,
+    backend: str | None,
+    block: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The episodes in waves of ``wave_size`` contiguous episodes, each wave run by whichever
+    worker is free; returns and lengths as the lockstep engine gives them."""
+    n = len(omegas)
+    waves = [(start, min(n, start + wave_size)) for start in range(0, n, wave_size)]
+    setup = {
+        "scenario": scenario_to_json(info),
+        "backend": backend,
+        "block": block,
+        "policy": spec,
+    }
+    returns, lengths = np.zeros(n), np.zeros(n, np.int64)
+    started: list[PolicyWorker] = []
+    selector = selectors.DefaultSelector()
+    finished, pending = 0, list(reversed(waves))
+    clean = False
+    try:
+        for _ in range(min(workers, len(waves))):
+            started.append(PolicyWorker(setup))
+        for worker in started:  # every policy rebuilt (or one line saying why not)
+            worker.answer()
+            start, end = pending.pop()
+            worker.start(start, omegas[start:end], seeds[start:end])
+            selector.register(worker.proc.stdout, selectors.EVENT_READ, worker)
+            if not pending:
+                break
+        while finished < n:
+            for key, _ in selector.select():
+                worker = key.data
+                _, (wave_returns, wave_lengths) = worker.answer()
+                start, size = worker.wave
+                returns[start : start + size] = wave_returns
+                lengths[start : start + size] = wave_lengths
+                finished += size
+                if progress:
+                    progress(finished, n)
+                if pending:
+                    start, end = pending.pop()
+                    worker.start(start, omegas[start:end], seeds[start:end])
+                else:
+                    worker.wave = None
+                    selector.unregister(worker.proc.stdout)
+        clean = True
+    finally:
+        selector.close()
+        for worker in started:
+            worker.close(kill=not clean)
+    return returns, lengths
