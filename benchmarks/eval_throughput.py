@@ -2,9 +2,13 @@
 
     python benchmarks/eval_throughput.py [--scenario HalfCheetah-2] [--points 10] [--episodes 30]
         [--workers N] [--backends native,gymnasium] [--wave-sizes 16,32,64,128,all]
-        [--rounds 1] [--raw-seconds 5]
+        [--engines workers,lockstep] [--rounds 1] [--raw-seconds 5]
 
-The policy is an actor network with random weights (the same forward pass as a trained one).
+The policy is an actor network with random weights (the same forward pass as a trained one): the
+untrained checkpoint of a run folder made in a temporary folder, so that it can be rebuilt in the
+evaluation's workers. Engine ``workers`` is the default for such a policy (each worker process
+runs whole waves with its own copy); ``lockstep`` calls the same policy in this process, the
+workers stepping in lockstep (what any other function gets).
 The raw rate steps bare ``mujoco.mj_step`` with the scenario's frame skip in one process per
 worker, round-robin over as many resident models as the evaluation keeps per worker (the wave
 size), with actions drawn uniformly from the box (a moving robot steps slower than one at rest),
@@ -111,28 +115,38 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=None, help="default: one per core")
     parser.add_argument("--wave-sizes", type=_wave_sizes, default=None, help="default: engine's")
     parser.add_argument("--backends", default="native,gymnasium", help="vector env backends")
+    parser.add_argument("--engines", default="workers,lockstep", help="workers and/or lockstep")
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--raw-seconds", type=float, default=5.0)
     args = parser.parse_args()
 
-    import jax
-    import jax.numpy as jnp
+    import tempfile
+
     import numpy as np
 
-    from m2td3.algorithms.networks import Actor
     from m2td3.evaluation.engine import DEFAULT_WAVE_SIZE, POLICY_BLOCK, default_workers
     from m2td3.evaluation.grid import evaluate_policy
+    from m2td3.run_folder import TrainConfig, load_policy
     from m2td3.scenarios import get_scenario
     from m2td3.scenarios.env import UncertainEnv
     from m2td3.scenarios.vector import default_backend
+    from m2td3.training.loop import train
 
     env = UncertainEnv(args.scenario)
-    actor = Actor(env.action_space.shape[0], float(env.action_space.high[0]))
-    params = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, env.observation_space.shape[0])))
-    forward = jax.jit(actor.apply)
+    folder = tempfile.mkdtemp(prefix="eval_throughput_")
+    untrained = TrainConfig.create(  # warm-up only: the actor keeps its random initial weights
+        args.scenario, "td3", steps=200, checkpoint_interval=200, overrides={"start_steps": 200}
+    )
+    train(untrained, f"{folder}/run")
+    shippable = load_policy(f"{folder}/run")
 
-    def act(obs):
-        return np.asarray(forward(params, np.asarray(obs, np.float32)))
+    def act(obs):  # the same policy, as a plain function: the lockstep engine
+        return shippable(obs)
+
+    policies = {"workers": shippable, "lockstep": act}
+    engines = [e for e in args.engines.split(",") if e]
+    if not set(engines) <= set(policies):
+        raise SystemExit(f"--engines takes workers and/or lockstep, got {args.engines!r}")
 
     workers = args.workers or default_workers()
     sizes = args.wave_sizes or [DEFAULT_WAVE_SIZE, None]
@@ -142,9 +156,9 @@ def main() -> None:
     measured: dict[str, list[dict[str, float]]] = {}
     reference = None
     backends = [b for b in args.backends.split(",") if b]
-    configurations = [(b, size) for b in backends for size in sizes]
+    configurations = [(e, b, size) for e in engines for b in backends for size in sizes]
     for _ in range(args.rounds):
-        for backend, size in configurations:
+        for engine, backend, size in configurations:
             wave = size if size is not None else n_episodes
             resident = min(wave, -(-n_episodes // workers))
             raw_before, raw_cpu_before = raw_rate(
@@ -152,7 +166,7 @@ def main() -> None:
             )
             start, cpu_start = time.perf_counter(), _cpu_seconds()
             result = evaluate_policy(
-                act,
+                policies[engine],
                 args.scenario,
                 args.points,
                 args.episodes,
@@ -166,7 +180,7 @@ def main() -> None:
                 reference = result.returns
             if not np.array_equal(result.returns, reference):
                 raise SystemExit(
-                    f"{backend}, wave {size}: returns differ from the first evaluation"
+                    f"{engine}, {backend}, wave {size}: returns differ from the first evaluation"
                 )
             steps = int(result.lengths.sum() + result.reference_lengths.sum())
             raw = (raw_before + raw_after) / 2  # the raw rate bracketing this evaluation
@@ -179,10 +193,10 @@ def main() -> None:
                 "raw_cpu_us": raw_cpu * 1e6,
                 "cpu_ratio": raw_cpu / (cpu / steps),
             }
-            label = f"{backend}/" + ("all" if size is None else str(size))
+            label = f"{engine}/{backend}/" + ("all" if size is None else str(size))
             measured.setdefault(label, []).append(run)
             print(
-                f"{label:>14}: {run['eval']:9,.0f} env-steps/s ({steps:,} steps in "
+                f"{label:>23}: {run['eval']:9,.0f} env-steps/s ({steps:,} steps in "
                 f"{elapsed:.1f} s); raw MuJoCo {raw:9,.0f} steps/s on {workers} processes "
                 f"(before {raw_before:,.0f}, after {raw_after:,.0f}); ratio {run['ratio']:.0%}; "
                 f"CPU per step {run['eval_cpu_us']:.1f} µs vs raw {run['raw_cpu_us']:.1f} µs "
@@ -196,8 +210,9 @@ def main() -> None:
 
     waves = [
         {
-            "backend": label.split("/")[0],
-            "wave_size": label.split("/")[1],
+            "engine": label.split("/")[0],
+            "backend": label.split("/")[1],
+            "wave_size": label.split("/")[2],
             "eval_env_steps_per_second": round(median(runs, "eval")),
             "raw_mujoco_steps_per_second": round(median(runs, "raw")),
             "ratio": round(median(runs, "ratio"), 3),
@@ -209,7 +224,13 @@ def main() -> None:
     ]
     chosen = default_backend(get_scenario(args.scenario))
     default = next(
-        (w for w in waves if w["wave_size"] == str(DEFAULT_WAVE_SIZE) and w["backend"] == chosen),
+        (
+            w
+            for w in waves
+            if w["wave_size"] == str(DEFAULT_WAVE_SIZE)
+            and w["backend"] == chosen
+            and w["engine"] == engines[0]
+        ),
         None,
     )
     commit = subprocess.run(
@@ -228,6 +249,7 @@ def main() -> None:
                 "best": max(waves, key=lambda w: w["ratio"]),
                 "default_wave_size": DEFAULT_WAVE_SIZE,
                 "default_backend": chosen,
+                "default_engine": engines[0],
                 "ratio_at_default": default["ratio"] if default else None,
                 "cpu_ratio_at_default": default["cpu_ratio"] if default else None,
                 "policy_block": POLICY_BLOCK,
