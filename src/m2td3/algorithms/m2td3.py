@@ -15,6 +15,7 @@ that says so is tested where it acts.
 from __future__ import annotations
 
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -176,10 +177,10 @@ def candidate_means(
     return q.mean(axis=-1)
 
 
-def select_rows(mask: jax.Array, new, old):
+def select_rows(mask: jax.Array, new: Any, old: Any) -> Any:
     """Per-candidate select on pytrees with a leading axis N."""
 
-    def pick(n, o):
+    def pick(n: jax.Array, o: jax.Array) -> jax.Array:
         return jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o)
 
     return jax.tree.map(pick, new, old)

@@ -15,6 +15,7 @@ mean_i Q_φ1(s_i, μ_θ(s_i)). DR differs only in the ω it trains at.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -25,8 +26,10 @@ import numpy as np
 import optax
 
 from m2td3.algorithms.base import (
+    AdversaryPolicy,
     Algorithm,
     Batch,
+    Candidates,
     EnvSpec,
     Hyperparameters,
     LearnerState,
@@ -40,7 +43,11 @@ from m2td3.algorithms.omega_maps import omega_to_action
 
 @dataclass(frozen=True, eq=False)
 class Learner:
-    """The fixed part of one learner: the static first argument of its jitted functions."""
+    """The fixed part of one learner: the first argument of every function here.
+
+    Plain data: each algorithm binds it with ``functools.partial`` before ``jax.jit``, so its
+    arrays enter the compiled update as constants. Compared and hashed by identity (``eq=False``),
+    so it can also be a static argument (:data:`compiled_policy`)."""
 
     spec: EnvSpec
     hp: Hyperparameters
@@ -112,8 +119,12 @@ def init_networks(learner: Learner, key: jax.Array) -> Networks:
 
 
 def initial_state(
-    nets: Networks, key: jax.Array, candidates: Any = None, adversary: Any = None
+    nets: Networks,
+    key: jax.Array,
+    candidates: Candidates | None = None,
+    adversary: LearnerState | AdversaryPolicy | None = None,
 ) -> LearnerState:
+    """A learner's state before its first update: the losses zero."""
     return LearnerState(
         nets=nets,
         candidates=candidates,
@@ -133,7 +144,9 @@ def policy(learner: Learner, actor_flat: jax.Array, obs: jax.Array) -> jax.Array
 compiled_policy = jax.jit(policy, static_argnums=0)
 
 
-def critic_inputs(learner: Learner, obs: jax.Array, action: jax.Array, omega: jax.Array):
+def critic_inputs(
+    learner: Learner, obs: jax.Array, action: jax.Array, omega: jax.Array
+) -> jax.Array:
     """(s, a, ω) as the critic sees them: (s, a) when it does not take ω; with
     ``omega_input=normalized`` ω enters as its affine image in [-1, 1]^d (everything outside the
     critic stays in ω units)."""
@@ -286,11 +299,11 @@ def uniform_step_omega(
 def algorithm_record(
     name: str,
     learner: Learner,
-    init: Any,
-    update: Any,
-    episode_omega: Any,
-    on_episode_start: Any = None,
-    omega_hat: Any = no_omega_hat,
+    init: Callable[[jax.Array], LearnerState],
+    update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]],
+    episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None],
+    on_episode_start: Callable[[LearnerState], LearnerState] | None = None,
+    omega_hat: Callable[[LearnerState], np.ndarray | None] = no_omega_hat,
 ) -> Algorithm:
     """The :class:`Algorithm` record of a learner: its own ``init``, ``update`` and ω samplers
     (each already bound to ``learner``), and the policy and critic functions every learner has."""
@@ -370,7 +383,11 @@ def delayed_update(
 
 
 def make_td3_learner(
-    name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int, episode_omega: Any
+    name: str,
+    spec: EnvSpec,
+    hp: Hyperparameters,
+    total_steps: int,
+    episode_omega: Callable[[LearnerState, np.random.Generator, int], np.ndarray | None],
 ) -> Algorithm:
     """A TD3 (or, with DDPG's defaults, DDPG) learner with a critic on (s, a)."""
     learner = make_learner(spec, hp, total_steps, critic_takes_omega=False)
