@@ -90,7 +90,7 @@ def test_api_evaluate_caps_workers_at_the_cores_like_the_cli(monkeypatch, capsys
     used: list[int | None] = []
     real = external.evaluate_policy
 
-    def recording(act, scenario, points, episodes, seed, workers, progress):
+    def recording(act, scenario, points, episodes, seed, workers, progress, **_):
         used.append(workers)
         return real(act, scenario, points, episodes, seed, 1, progress)
 

@@ -131,6 +131,7 @@ def evaluate(
     progress: bool = False,
     yes: bool = False,
     oversubscribe: bool = False,
+    adaptive: bool | float = False,
 ) -> WorstCase:
     """The worst case of any policy ``policy_fn(obs_batch) -> action_batch`` on ``scenario``.
 
@@ -140,7 +141,10 @@ def evaluate(
     action_dim)`` finite actions; anything else is one :class:`m2td3.M2TD3Error` line. Nothing is
     written to disk (``result.grid.save(path)`` does). The checks are the command line's: more
     ``workers`` than cores are capped at the cores (``oversubscribe=True`` starts them all), and
-    an evaluation estimated to take over a day needs ``yes=True``.
+    an evaluation estimated to take over a day needs ``yes=True``. ``adaptive=True`` (or a δ
+    such as ``0.01``) spends the episodes where the minimum can be (docs/evaluation.md):
+    ``worst`` and ``worst_omega`` are the full protocol's unless a bound failed, ``average`` is
+    estimated (its standard error in ``result.grid.adaptive``).
     """
     from m2td3.workflows.external import evaluate_function
 
@@ -151,9 +155,18 @@ def evaluate(
     _check_settings(points, episodes, seed, workers)
     grid = evaluate_function(
         policy_fn, scenario, points=points, episodes=episodes, seed=seed, workers=workers,
-        progress=progress, yes=yes, oversubscribe=oversubscribe,
+        progress=progress, yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive),
     )  # fmt: skip
     return WorstCase.from_grid(grid)
+
+
+def _delta(adaptive: bool | float) -> float | None:
+    """``adaptive=`` as the evaluation's δ: False → None (the full protocol), True → 0.01."""
+    from m2td3.evaluation.adaptive import DEFAULT_DELTA, check_delta
+
+    if adaptive is False:
+        return None
+    return DEFAULT_DELTA if adaptive is True else check_delta(adaptive)
 
 
 # -- callbacks -----------------------------------------------------------------------------------
@@ -347,12 +360,14 @@ class Run:
         progress: bool = False,
         yes: bool = False,
         oversubscribe: bool = False,
+        adaptive: bool | float = False,
     ) -> WorstCase:
         """Evaluate checkpoints on the grid of Ω (what ``m2td3 evaluate RUN`` does, results
         cached in the run's ``evaluation/`` folder, so ``m2td3 report`` reads them) and return
         the worst case of the last one chosen. ``checkpoints="all"`` also evaluates every
-        earlier checkpoint: the learning curve of the report. ``yes`` and ``oversubscribe`` are
-        as in :func:`evaluate`."""
+        earlier checkpoint: the learning curve of the report. ``yes``, ``oversubscribe`` and
+        ``adaptive`` are as in :func:`evaluate` (a cached full evaluation answers an adaptive
+        request and is never replaced by one)."""
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.workflows.evaluate import evaluate_runs
 
@@ -360,7 +375,7 @@ class Run:
         [summary] = evaluate_runs(
             [self.path], checkpoints, points=points, episodes=episodes, seed=seed,
             workers=workers, search=search, search_budget=search_budget, progress=progress,
-            yes=yes, oversubscribe=oversubscribe,
+            yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive),
         )  # fmt: skip
         step = summary.last.step
         return WorstCase.from_grid(GridEvaluation.load(self.folder.grid(step)), step)

@@ -38,11 +38,6 @@ def opt(help: str, *flags: str, **settings: Any) -> Any:
     return typer.Option(*flags, help=help, **settings)
 
 
-def arg(help: str, **settings: Any) -> Any:
-    """A command's positional argument with its help text."""
-    return typer.Argument(help=help, **settings)
-
-
 @app.command()
 def scenarios() -> None:
     """Print every scenario: dimension, parameters, bounds, reference values, training budget."""
@@ -121,8 +116,8 @@ def train(
 
 @app.command()
 def evaluate(
-    run_dirs: Annotated[list[Path] | None, arg(
-        "Run folders (or folders holding them) to evaluate.", show_default=False)] = None,
+    run_dirs: Annotated[list[Path] | None, typer.Argument(
+        help="Run folders (or folders holding them) to evaluate.", show_default=False)] = None,
     checkpoints: Annotated[str, opt("last, all, or steps like 100000,200000.")] = "last",
     points: Annotated[int, opt("Grid points per dimension of Ω.")] = 10,
     episodes: Annotated[int, opt("Deterministic episodes per grid point.")] = 30,
@@ -150,6 +145,9 @@ def evaluate(
         "With --policy: replace another policy's results in --out.")] = False,
     clip_actions: Annotated[bool, opt(
         "With --policy: clip actions into the action space.")] = False,
+    adaptive: Annotated[bool, opt("Spend the episodes where the minimum can be (docs).")] = False,
+    delta: Annotated[float, opt("With --adaptive: the bounds' failure probability.")] = 0.01,
+    full_average: Annotated[bool, opt("With --adaptive: every episode (exact R_average).")] = False,
 ) -> None:  # fmt: skip
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref
     (docs/evaluation.md). Runs are found at any depth under the folders given; a folder holding
@@ -165,6 +163,8 @@ def evaluate(
     record (default 30; 10 is cheaper)."""
     from m2td3.workflows.evaluate import evaluate_runs, parse_checkpoints
 
+    delta_or_full = delta if adaptive and not full_average else None  # full: every episode
+
     if policy is not None:
         from m2td3.workflows.external import evaluate_spec
 
@@ -174,7 +174,7 @@ def evaluate(
             policy, scenario, out, label, points=points, episodes=episodes, seed=seed,
             train_seed=train_seed, workers=workers, search=search, search_budget=search_budget,
             progress=progress, overwrite=overwrite, clip_actions=clip_actions, yes=yes,
-            oversubscribe=oversubscribe,
+            oversubscribe=oversubscribe, adaptive=delta_or_full,
         )  # fmt: skip
         _print_evaluation(summary, search)
         console.print(f"results: {folder}")
@@ -198,7 +198,7 @@ def evaluate(
     for summary in evaluate_runs(
         run_dirs, chosen, points=points, episodes=episodes, seed=seed, workers=workers,
         search=search, search_budget=search_budget, progress=progress, yes=yes,
-        oversubscribe=oversubscribe,
+        oversubscribe=oversubscribe, adaptive=delta_or_full,
     ):  # fmt: skip
         _print_evaluation(summary, search)
 
@@ -211,7 +211,7 @@ def _print_evaluation(summary: EvaluationSummary, search: bool) -> None:
 
 @app.command()
 def report(
-    paths: Annotated[list[Path], arg("Evaluated run folders or their parents.")],
+    paths: Annotated[list[Path], typer.Argument(help="Evaluated run folders or their parents.")],
     out: Annotated[Path, opt("Folder for tables and figures.")] = Path("reports"),
     stats: Annotated[MaybeStr, opt(
         "rliable: IQM, mean and P(improvement) with bootstrap CIs (extra).")] = None,
@@ -249,7 +249,7 @@ def report(
 
 @app.command()
 def render(
-    run_dir: Annotated[Path, arg("Run folder.")],
+    run_dir: Annotated[Path, typer.Argument(help="Run folder.")],
     omega: Annotated[MaybeStr, opt("ω as comma-separated values.")] = None,
     worst: Annotated[bool, opt("Use the worst grid point of the evaluation.")] = False,
     checkpoint: Annotated[str, opt("Checkpoint step or last.")] = "last",
@@ -267,7 +267,7 @@ def render(
 
 @app.command()
 def verify(
-    run_dir: Annotated[Path, arg("Run folder.")],
+    run_dir: Annotated[Path, typer.Argument(help="Run folder.")],
     rebuild_manifest: Annotated[bool, opt(
         "Record the SHA-256 of the files of a folder that has no manifest.")] = False,
 ) -> None:  # fmt: skip

@@ -76,6 +76,8 @@ def run_episodes(
     progress: Callable[[int, int], None] | None = None,
     wave_size: int | None = None,
     backend: str | None = None,
+    rows: Sequence[int] | None = None,
+    block: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Undiscounted return and length of one deterministic episode per (ω, seed) pair.
 
@@ -83,6 +85,11 @@ def run_episodes(
     ``progress(finished, total)`` is called as episodes finish. ``wave_size`` is the number of
     episodes each worker steps at once (``None``: :data:`DEFAULT_WAVE_SIZE`) and ``backend`` the
     vector env's (``None``: the fastest exact one); both change the speed, never the results.
+
+    ``rows`` and ``block`` place these episodes in a larger request (the full grid, of which an
+    adaptive evaluation runs a part): episode ``i`` is at row ``rows[i]`` of that request, whose
+    policy blocks have ``block`` rows, so it gets the bits it gets there (default: this request
+    alone, ``rows = 0..n-1``, ``block = min(POLICY_BLOCK, n)``).
 
     With more than one worker and a policy that says how to rebuild itself in a worker process
     (a run's checkpoint or an external ``MODULE:ATTR``: ``act.worker_spec``), each worker runs
@@ -97,14 +104,15 @@ def run_episodes(
     if workers is None:  # a process per core, but not for a handful of episodes
         workers = min(default_workers(), max(1, n // MIN_ENVS_PER_WORKER))
     workers = max(1, min(int(workers), n))
-    block = min(POLICY_BLOCK, n)
+    block = min(POLICY_BLOCK, n) if block is None else block
+    where = np.arange(n) if rows is None else np.asarray(rows, np.int64)
     spec = getattr(act, "worker_spec", None)
     if workers > 1 and spec is not None:
         from m2td3.evaluation.policy_workers import run_in_workers
 
         return run_in_workers(spec, info, omegas, seeds, workers, progress, wave_size, backend,
-                              block)  # fmt: skip
-    return lockstep(act, info, omegas, seeds, workers, progress, wave_size, backend, block)
+                              block, where)  # fmt: skip
+    return lockstep(act, info, omegas, seeds, workers, progress, wave_size, backend, block, where)
 
 
 def lockstep(
@@ -117,21 +125,21 @@ def lockstep(
     wave_size: int,
     backend: str | None,
     block: int,
-    offset: int = 0,
+    rows: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The episodes on one vector env (its sub-envs over ``workers`` processes), the policy
-    called here on blocks of ``block`` rows. The episodes are those at ``offset`` onwards of a
-    larger request: episode ``i`` sits at row ``(offset + i) % block`` of its block, as it
-    would if the whole request ran here, so its bits do not depend on how it was split."""
+    called here on blocks of ``block`` rows. Episode ``i`` sits at row ``rows[i] % block`` of
+    block ``rows[i] // block`` of the whole request (see :func:`run_episodes`), as it would if
+    the whole request ran here, so its bits do not depend on how the request was split."""
     n = len(omegas)
     per_worker = min(wave_size, -(-n // workers))
-    base = offset - offset % block  # the first block's first row, in the whole request
-    padded = -(-(offset - base + n) // block) * block
+    base = int(rows.min()) - int(rows.min()) % block  # the first block's first row
+    padded = -(-(int(rows.max()) + 1 - base) // block) * block
     batch_obs: np.ndarray | None = None
     batch_actions: np.ndarray | None = None
     returns, lengths = np.zeros(n), np.zeros(n, np.int64)
     active = np.zeros(n, bool)
-    row = offset - base  # episode i is at row row + i of the padded batch
+    row = np.asarray(rows, np.int64) - base  # episode i is at row row[i] of the padded batch
     envs = OmegaVectorEnv(per_worker * workers, info, backend=backend, workers=workers)
     d = envs.uncertainty_set.dim
     try:
@@ -161,10 +169,10 @@ def lockstep(
             first, _ = envs.reset(seed=slot_seeds, options=options)
             if batch_obs is None:  # rows of other waves hold a valid observation too
                 batch_obs = np.repeat(first[:1], padded, axis=0)
-            batch_obs[row + episode_of] = first[used]
+            batch_obs[row[episode_of]] = first[used]
             active[wave] = True
             while active[wave].any():
-                for b in np.unique((row + wave[active[wave]]) // block):
+                for b in np.unique(row[wave[active[wave]]] // block):
                     block_rows = slice(b * block, (b + 1) * block)
                     actions = np.asarray(act(batch_obs[block_rows]))
                     if batch_actions is None:
@@ -173,11 +181,11 @@ def lockstep(
                 slot_actions = np.zeros(
                     (envs.num_envs, *batch_actions.shape[1:]), batch_actions.dtype
                 )
-                slot_actions[used] = batch_actions[row + episode_of]
+                slot_actions[used] = batch_actions[row[episode_of]]
                 obs, rewards, terminated, truncated, infos = envs.step(slot_actions)
                 stepped = infos["stepped"] & used
                 episodes = slot_episode[stepped]
-                batch_obs[row + episodes] = obs[stepped]
+                batch_obs[row[episodes]] = obs[stepped]
                 returns[episodes] += rewards[stepped]
                 lengths[episodes] += 1
                 active[episodes] &= ~(terminated | truncated)[stepped]

@@ -293,11 +293,12 @@ def evaluate_external(
     overwrite: bool = False,
     clip_actions: bool = False,
     train_seed: int = 0,
+    adaptive: float | None = None,
 ) -> tuple[EvaluationSummary, Path]:
     """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); returns the
     summary and the folder it was written to. ``train_seed`` is
     the seed the policy was trained with (reports average the train seeds of one label);
-    ``seed`` is the evaluation's."""
+    ``seed`` is the evaluation's; ``adaptive=δ`` the adaptive worst-case evaluation."""
     if (
         isinstance(train_seed, bool)
         or not isinstance(train_seed, int)
@@ -323,7 +324,7 @@ def evaluate_external(
         # policy that raises, Ctrl-C) leaves the folder's record and results as they were,
         # never a new label and hash over the old numbers.
         evaluation = evaluate_policy(
-            act, info.name, points_per_dim, episodes, seed, workers, progress
+            act, info.name, points_per_dim, episodes, seed, workers, progress, adaptive=adaptive
         )
         evaluation.meta = {
             "step": 0, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed

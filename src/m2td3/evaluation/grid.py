@@ -10,8 +10,15 @@ from __future__ import annotations
 import numpy as np
 
 from m2td3.errors import M2TD3Error
+from m2td3.evaluation.adaptive import adaptive_returns, check_delta
 from m2td3.evaluation.cost import check_grid_size
-from m2td3.evaluation.engine import Policy, check_wave_size, rollout_seed, run_episodes
+from m2td3.evaluation.engine import (
+    POLICY_BLOCK,
+    Policy,
+    check_wave_size,
+    rollout_seed,
+    run_episodes,
+)
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import Scenario, get_scenario
 
@@ -29,8 +36,12 @@ def evaluate_policy(
     progress: bool = False,
     wave_size: int | None = None,
     backend: str | None = None,
+    adaptive: float | None = None,
 ) -> GridEvaluation:
     """Evaluate ``act(obs_batch) -> action_batch`` on the scenario's grid (docs/evaluation.md).
+
+    ``adaptive=δ`` runs the protocol's episodes in rounds over the points still in play
+    (:mod:`m2td3.evaluation.adaptive`); ``None``, the default, runs every episode.
 
     Every (grid point × episode) episode and the reference-parameter episodes run in lockstep,
     deterministic (no exploration noise), up to the 1000-step time limit, ``wave_size`` episodes
@@ -44,6 +55,28 @@ def evaluate_policy(
     check_grid_size(info, points_per_dim, episodes)
     wave_size = check_wave_size(wave_size)  # before a progress bar starts
     grid = info.uncertainty_set.grid(points_per_dim)
+    if adaptive is not None:
+        draw = GridEpisodes(act, info, grid, episodes, seed, workers, wave_size, backend)
+        returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, check_delta(adaptive))
+        run = int(np.isfinite(returns).sum())
+        return GridEvaluation(
+            scenario=info.name,
+            omegas=grid,
+            returns=returns,
+            lengths=lengths,
+            reference_returns=draw.reference_returns,
+            reference_lengths=draw.reference_lengths,
+            points_per_dim=int(points_per_dim),
+            seed=int(seed),
+            adaptive={
+                "delta": float(adaptive),
+                "episodes_run": run,
+                "episodes_full": int(returns.size),
+                "saved": round(1 - run / returns.size, 6),
+                "points_in_play": sizes,
+                "average_se": average_standard_error(returns),
+            },
+        )
     omegas: list[np.ndarray | None] = []
     seeds: list[int] = []
     for p, omega in enumerate(grid):
@@ -66,6 +99,53 @@ def evaluate_policy(
         points_per_dim=int(points_per_dim),
         seed=int(seed),
     )
+
+
+class GridEpisodes:
+    """The ``draw`` of an adaptive evaluation: episodes ``first..last-1`` of some grid points,
+    each at the row and with the seed it has in the full protocol's request, so its return is the
+    full protocol's bit for bit; the reference episodes run with the first round."""
+
+    def __init__(self, act: Policy, info: Scenario, grid: np.ndarray, episodes: int, seed: int,
+                 workers: int | None, wave_size: int | None, backend: str | None):  # fmt: skip
+        self.act, self.info, self.grid, self.episodes, self.seed = act, info, grid, episodes, seed
+        self.workers, self.wave_size, self.backend = workers, wave_size, backend
+        self.block = min(POLICY_BLOCK, (len(grid) + 1) * episodes)  # the full request's
+        self.reference_returns = np.zeros(0)
+        self.reference_lengths = np.zeros(0, np.int64)
+
+    def __call__(self, points: np.ndarray, first: int, last: int) -> tuple[np.ndarray, ...]:
+        e_range = range(first, last)
+        omegas: list[np.ndarray | None] = [self.grid[p] for p in points for _ in e_range]
+        seeds = [rollout_seed(self.seed, int(p), e) for p in points for e in e_range]
+        rows = [int(p) * self.episodes + e for p in points for e in e_range]
+        reference = first == 0
+        if reference:  # at rows P·E + e of the full request, as there
+            omegas += [None] * self.episodes
+            seeds += [rollout_seed(self.seed, REFERENCE_POINT, e) for e in range(self.episodes)]
+            rows += [len(self.grid) * self.episodes + e for e in range(self.episodes)]
+        returns, lengths = run_episodes(
+            self.act, self.info, omegas, seeds, self.workers, None, self.wave_size, self.backend,
+            rows, self.block,
+        )  # fmt: skip
+        n = len(points) * len(e_range)
+        if reference:
+            self.reference_returns, self.reference_lengths = returns[n:], lengths[n:]
+        shape = (len(points), len(e_range))
+        return returns[:n].reshape(shape), lengths[:n].reshape(shape)
+
+
+def average_standard_error(returns: np.ndarray) -> float:
+    """R_average's standard error from the episodes an adaptive evaluation ran: each point's
+    mean over its ``n`` of ``N`` episodes errs by ``s·sqrt((N − n) / (n·N))`` (finite-population
+    correction: zero for a point that ran them all), independently across points."""
+    total = returns.shape[1]
+    variance = 0.0
+    for row in returns:
+        run = row[np.isfinite(row)]
+        if len(run) < total and len(run) > 1:
+            variance += run.var(ddof=1) * (total - len(run)) / (len(run) * total)
+    return float(np.sqrt(variance) / len(returns))
 
 
 def _bar(total: int, name: str):

@@ -77,7 +77,7 @@ def worker_main() -> None:
             try:
                 returns, lengths = lockstep(
                     act, info, omegas, wave["seeds"], 1, None, len(omegas), setup["backend"],
-                    setup["block"], wave["offset"],
+                    setup["block"], np.asarray(wave["rows"], np.int64),
                 )  # fmt: skip
             except Exception as error:  # reported to the parent in one line
                 _reply(sink, {"error": _describe(error)})

@@ -8,15 +8,16 @@ digest) and runs whole waves of episodes on its own sub-envs; the main process o
 waves, as each worker finishes its last, and collects the returns.
 
 The returns are the lockstep engine's, bit for bit: a worker runs a wave with
-:func:`~m2td3.evaluation.engine.lockstep` at the wave's offset in the whole request, so every
+:func:`~m2td3.evaluation.engine.lockstep` at the wave's rows in the whole request, so every
 episode sits at the row of the policy block it has when the whole request runs in one process
 (``POLICY_BLOCK``), and every sub-env is reset from (seed, point, episode) alone.
 
 Protocol on the worker's stdin/stdout (no pickle; the worker's own prints go to stderr): one JSON
 line with the scenario, backend, block size and policy spec, answered by ``{"ok": true}`` or
-``{"error": …}``; then one JSON line per wave (its offset, seeds and ω), answered by a JSON line
-and, on success, the returns and lengths as ``.npy`` records. EOF on stdin ends a worker, so
-one whose parent died ends too; Ctrl-C is the parent's to handle (it kills its workers).
+``{"error": …}``; then one JSON line per wave (its episodes' rows in the request, seeds and
+ω), answered by a JSON line and, on success, the returns and lengths as ``.npy`` records. EOF
+on stdin ends a worker, so one whose parent died ends too; Ctrl-C is the parent's to handle (it
+kills its workers).
 """
 
 from __future__ import annotations
@@ -87,11 +88,17 @@ class PolicyWorker:
                 raise self._died(error) from None
         return message, arrays
 
-    def start(self, offset: int, omegas: Sequence[np.ndarray | None], seeds: Sequence[int]) -> None:
+    def start(
+        self,
+        offset: int,
+        omegas: Sequence[np.ndarray | None],
+        seeds: Sequence[int],
+        rows: np.ndarray,
+    ) -> None:
         self.wave = (offset, len(omegas))
         self._send(
             {
-                "offset": offset,
+                "rows": [int(r) for r in rows],
                 "seeds": [int(s) for s in seeds],
                 "omegas": [_omega_to_json(w) for w in omegas],
             }
@@ -122,6 +129,7 @@ def run_in_workers(
     wave_size: int,
     backend: str | None,
     block: int,
+    rows: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The episodes in waves of ``wave_size`` contiguous episodes, each wave run by whichever
     worker is free; returns and lengths as the lockstep engine gives them."""
@@ -144,7 +152,7 @@ def run_in_workers(
         for worker in started:  # every policy rebuilt (or one line saying why not)
             worker.answer()
             start, end = pending.pop()
-            worker.start(start, omegas[start:end], seeds[start:end])
+            worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
             selector.register(worker.proc.stdout, selectors.EVENT_READ, worker)
             if not pending:
                 break
@@ -160,7 +168,7 @@ def run_in_workers(
                     progress(finished, n)
                 if pending:
                     start, end = pending.pop()
-                    worker.start(start, omegas[start:end], seeds[start:end])
+                    worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
                 else:
                     worker.wave = None
                     selector.unregister(worker.proc.stdout)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
+from m2td3.evaluation.adaptive import check_delta
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
@@ -94,14 +95,22 @@ def evaluate_run(
     search_budget: int = 60,
     progress: bool = False,
     notice: Callable[[str], None] = _stderr,
+    adaptive: float | None = None,
 ) -> EvaluationSummary:
-    """Evaluate the chosen checkpoints of a run; returns (and writes) the summary."""
+    """Evaluate the chosen checkpoints of a run; returns (and writes) the summary.
+
+    ``adaptive=δ``: the adaptive worst-case evaluation (:mod:`m2td3.evaluation.adaptive`). A
+    cached full evaluation answers an adaptive request (it is exact) and is never replaced by
+    an adaptive one; a cached adaptive one answers only an adaptive request with the same δ."""
     check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
+    if adaptive is not None:
+        check_delta(adaptive)
     run = RunFolder(run_dir)
     config = read_config(run)
     request = Request(
-        points_per_dim, episodes, seed, workers, search, search_budget, progress, notice
-    )
+        points_per_dim, episodes, seed, workers, search, search_budget, progress, notice,
+        adaptive,
+    )  # fmt: skip
     # evaluation/ has a lock of its own: a run may be evaluated while it trains (two
     # evaluators of one run still exclude each other).
     with exclusive(run.evaluation_lock, "evaluation folder"):
@@ -160,6 +169,7 @@ class Request:
     search_budget: int
     progress: bool
     notice: Callable[[str], None]
+    adaptive: float | None = None
 
 
 def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> EvaluationSummary:
@@ -176,12 +186,13 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
         policy = load_policy(run, step)
         key = keys[step] = cache_key(config.scenario, step, policy.sha256, settings)
         cached = _load_cached(run, step, key, notice)
-        if cached is not None:
+        if cached is not None and answers(cached, request.adaptive):
             results[step] = cached
             continue
         evaluation = evaluate_policy(
-            policy, config.scenario, points_per_dim, episodes, seed, workers, progress
-        )
+            policy, config.scenario, points_per_dim, episodes, seed, workers, progress,
+            adaptive=request.adaptive,
+        )  # fmt: skip
         evaluation.meta = {
             "step": step,
             "policy_sha256": policy.sha256,
@@ -236,6 +247,14 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
     return summary
 
 
+def answers(cached: GridEvaluation, adaptive: float | None) -> bool:
+    """Whether a cached grid answers a request: a full one answers any request, an adaptive one
+    only an adaptive request with its δ."""
+    if cached.adaptive is None:
+        return True
+    return adaptive is not None and cached.adaptive.get("delta") == float(adaptive)
+
+
 def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:
     """SHA-256 of each policy file that verifies (within the run's steps); a stray or damaged
     file of another step only drops that step's earlier curve point."""
@@ -260,7 +279,15 @@ def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
         scenario=key["scenario"],
         policy_sha256=key["policy_sha256"],
         **{name: key[name] for name in SETTINGS},
+        adaptive=None if evaluation.adaptive is None else adaptive_record(evaluation.adaptive),
     )
+
+
+def adaptive_record(adaptive: dict[str, Any]) -> dict[str, Any]:
+    """What a curve point keeps of an adaptive evaluation: δ, episodes run of the full count,
+    the share saved and R_average's standard error."""
+    keys = ("delta", "episodes_run", "episodes_full", "saved", "average_se")
+    return {key: adaptive[key] for key in keys if key in adaptive}
 
 
 def _check_writable(folder: Path) -> None:

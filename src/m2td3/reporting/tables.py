@@ -80,11 +80,15 @@ def _evaluation_note(evaluation: CurvePoint | None) -> str:
     if evaluation is None:
         return ""
     settings = evaluation.settings()
+    # an adaptive evaluation is its own row: its R_average is an estimate (docs/evaluation.md)
+    adaptive = (
+        f", adaptive δ={evaluation.adaptive['delta']:g}" if evaluation.adaptive is not None else ""
+    )
     if settings == PROTOCOL:
-        return ""
+        return adaptive
     return (
         f", eval {settings['points_per_dim']} pts × {settings['episodes']} ep, "
-        f"eval seed {settings['seed']}"
+        f"eval seed {settings['seed']}{adaptive}"
     )
 
 

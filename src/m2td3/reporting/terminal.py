@@ -70,6 +70,14 @@ def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
         f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
         f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
     ]
+    if last.adaptive is not None:
+        a = last.adaptive
+        lines.append(
+            f"  adaptive (δ = {a['delta']:g}): {a['episodes_run']:,} of {a['episodes_full']:,} "
+            f"grid episodes run ({a['saved']:.0%} saved); R_average ± {a['average_se']:.1f} "
+            "(s.e. from the episodes run); R_worst and its ω are the full protocol's unless a "
+            "bound failed"
+        )
     if search and summary.search:
         found = summary.search
         verdict = "lower than" if found["improved_on_grid"] else "not lower than"

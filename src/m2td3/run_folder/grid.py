@@ -17,7 +17,12 @@ from m2td3.run_folder.files import atomic_write, load_npz, read_json_object, wri
 
 @dataclass
 class GridEvaluation:
-    """Returns of a policy on the evaluation grid of a scenario, plus at its reference ω."""
+    """Returns of a policy on the evaluation grid of a scenario, plus at its reference ω.
+
+    An adaptive evaluation (``m2td3.evaluation.adaptive``) leaves the episodes it did not run
+    NaN (length -1) and records how it ran in ``adaptive``; R_worst is then the minimum over the
+    points that ran every episode, and R_average the mean of each point's mean over the
+    episodes it ran."""
 
     scenario: str
     omegas: np.ndarray  # (P, d), uncertainty_set.grid order
@@ -28,15 +33,27 @@ class GridEvaluation:
     points_per_dim: int
     seed: int
     meta: dict[str, Any] = field(default_factory=dict)
+    #: How an adaptive evaluation ran (δ, episodes run, points in play by round); None: full.
+    adaptive: dict[str, Any] | None = None
+
+    @property
+    def complete(self) -> np.ndarray:
+        """Which grid points ran every episode (all of them, for a full evaluation)."""
+        return ~np.isnan(self.returns).any(axis=1)
 
     @property
     def point_means(self) -> np.ndarray:
-        """R(μ, ω) at each grid point: the mean over its episodes."""
-        return self.returns.mean(axis=1)
+        """R(μ, ω) at each grid point: the mean over its episodes (those it ran)."""
+        means = self.returns.mean(axis=1)
+        partial = ~self.complete
+        if partial.any():
+            means[partial] = np.nanmean(self.returns[partial], axis=1)
+        return means
 
     @property
     def worst_index(self) -> int:
-        return int(np.argmin(self.point_means))
+        means = self.point_means
+        return int(np.flatnonzero(self.complete)[np.argmin(means[self.complete])])
 
     @property
     def worst_omega(self) -> np.ndarray:
@@ -45,7 +62,7 @@ class GridEvaluation:
     @property
     def worst(self) -> float:
         """R_worst = min over the grid of R(μ, ω)."""
-        return float(self.point_means.min())
+        return float(self.point_means[self.worst_index])
 
     @property
     def average(self) -> float:
@@ -62,6 +79,11 @@ class GridEvaluation:
         return int(self.returns.shape[1])
 
     def summary(self) -> dict[str, Any]:
+        if self.adaptive is not None:
+            return {**self._summary(), "adaptive": self.adaptive}
+        return self._summary()
+
+    def _summary(self) -> dict[str, Any]:
         return {
             "scenario": self.scenario,
             "worst": self.worst,
@@ -124,12 +146,15 @@ class GridEvaluation:
             "points_per_dim",
             "episodes",
             "seed",
+            "adaptive",
         }
+        adaptive = summary.get("adaptive")
         loaded = cls(
             scenario=summary["scenario"],
             points_per_dim=summary["points_per_dim"],
             seed=summary["seed"],
             meta={k: v for k, v in summary.items() if k not in known},
+            adaptive=adaptive if isinstance(adaptive, dict) else None,
             **arrays,
         )
         if embedded is None:

@@ -43,12 +43,18 @@ class CurvePoint:
     points_per_dim: int
     episodes: int
     seed: int  # the evaluation's seed (the training seed is the summary's)
+    #: An adaptive evaluation's record (δ, episodes run of the full count, the share saved,
+    #: R_average's standard error); None: the full protocol (the key is then left out).
+    adaptive: dict[str, Any] | None = None
 
     def settings(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in SETTINGS}
 
     def to_json(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "worst_omega": list(self.worst_omega)}
+        data = {**dataclasses.asdict(self), "worst_omega": list(self.worst_omega)}
+        if self.adaptive is None:
+            del data["adaptive"]
+        return data
 
     @classmethod
     def from_json(cls, data: Any, scenario: str, where: str) -> CurvePoint:
@@ -77,6 +83,7 @@ class CurvePoint:
             scenario=scenario,
             policy_sha256=digest,
             **{n: data[n] for n in SETTINGS},
+            adaptive=data["adaptive"] if isinstance(data.get("adaptive"), dict) else None,
         )
 
 

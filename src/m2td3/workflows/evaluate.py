@@ -190,12 +190,14 @@ def evaluate_runs(
     yes: bool = False,
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
+    adaptive: float | None = None,
 ) -> list[EvaluationSummary]:
     """Evaluate the chosen checkpoints of every run among and under ``run_dirs`` on the grid of
-    Ω (results cached in each run's ``evaluation/`` folder); returns each run's summary."""
+    Ω (results cached in each run's ``evaluation/`` folder); returns each run's summary.
+    ``adaptive=δ``: the adaptive worst-case evaluation (docs/evaluation.md)."""
     checkpoints = check_checkpoints(checkpoints)
     workers = checked_workers(points, episodes, seed, workers, search_budget, oversubscribe, notice)
     runs = runs_among(run_dirs, notice)
     check_cost(runs, None, checkpoints, points, episodes, yes, notice)
-    request = (points, episodes, seed, workers, search, search_budget, progress, notice)
+    request = (points, episodes, seed, workers, search, search_budget, progress, notice, adaptive)
     return [evaluate_run(run, checkpoints, *request) for run in runs]

@@ -40,6 +40,7 @@ def evaluate_spec(
     yes: bool = False,
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
+    adaptive: float | None = None,
 ) -> tuple[EvaluationSummary, Path]:
     """Evaluate the policy ``spec`` (``MODULE:ATTR`` or ``path/to/file.py:ATTR``: a function
     ``act(obs_batch) -> action_batch`` or a factory returning one) on ``scenario``; the results
@@ -48,7 +49,7 @@ def evaluate_spec(
     check_cost([], scenario, "last", points, episodes, yes, notice)
     return evaluate_external(
         spec, scenario, None if out is None else Path(out), label, points, episodes, seed,
-        workers, search, search_budget, progress, overwrite, clip_actions, train_seed,
+        workers, search, search_budget, progress, overwrite, clip_actions, train_seed, adaptive,
     )  # fmt: skip
 
 
@@ -64,6 +65,7 @@ def evaluate_function(
     yes: bool = False,
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
+    adaptive: float | None = None,
 ) -> GridEvaluation:
     """The grid evaluation of the function ``policy_fn(obs_batch) -> action_batch`` on
     ``scenario``, in memory (nothing is written)."""
@@ -77,4 +79,5 @@ def evaluate_function(
     name = getattr(policy_fn, "__qualname__", None) or repr(policy_fn)
     act = checked(policy_fn, name, info.name)
     act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
-    return evaluate_policy(act, info.name, points, episodes, seed, workers, progress)
+    return evaluate_policy(act, info.name, points, episodes, seed, workers, progress,
+                           adaptive=adaptive)  # fmt: skip

@@ -1,0 +1,116 @@
+"""Adaptive worst-case evaluation: the protocol's episodes, spent where the minimum can be.
+
+The worst case R_worst is a minimum over the grid, and most grid points are far from it. Here the
+episodes run in rounds over the points still in play (after 1/6, 1/3, 2/3 and all of the
+``episodes``: 5, 10, 20 and 30 of the protocol's 30). After each round but the last, a point
+leaves play when a confidence bound shows that its full mean (over all ``episodes``) cannot be
+the grid's minimum. Every episode is the protocol's own (the same seed from (seed, point,
+episode), the same row of its policy block), so every point kept to the end has exactly the full
+protocol's mean, bit for bit, and R_worst is the full protocol's unless a bound failed.
+
+**The bound.** At a point with ``n`` of its ``N`` episodes run, mean ``m`` and standard deviation
+``s``, the full mean lies in ``m ± t·s·sqrt((N − n) / (n·N))``: the mean of the ``N − n``
+episodes not run, predicted from the ``n`` run (a prediction interval with the finite-population
+correction: once all ``N`` have run it is exact). ``t`` is Student's t quantile with ``n − 1``
+degrees of freedom at ``1 − δ / (2·P·R)``, for ``P`` grid points and ``R`` elimination checks
+(a union bound: with probability at least ``1 − δ`` every interval of every check holds, under
+the assumptions). A point leaves play when its lower bound exceeds the smallest upper bound in
+play. If every interval holds, the point with the smallest full mean is never eliminated, so
+R_worst and the worst ω are the full protocol's.
+
+**Assumptions.** A point's episode returns are independent draws from one distribution (its
+episodes differ only in their seeded start states), and the mean of a few of them is close to
+normal (the t interval is exact for normal returns, approximate otherwise). A point whose
+returns run do not vary at all (``s = 0``) is bounded by a relative width of 1e-9 of its mean,
+so it is never taken as exactly known from a few identical returns alone. Returns with heavy
+tails (a rare fall among steady runs) are where the assumption is weakest; docs/evaluation.md
+reports how often the bound failed on saved policies.
+
+R_average is the mean over the grid of each point's mean over the episodes it ran, with a
+standard error from those episodes (zero when every point ran all of them); R_ref runs all its
+episodes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from scipy import stats
+
+from m2td3.errors import M2TD3Error
+
+#: After these shares of the episodes, the points in play are checked (the last: all of them).
+ROUND_SHARES = (1 / 6, 1 / 3, 2 / 3, 1.0)
+#: The default δ: the chance, under the assumptions, that any bound fails.
+DEFAULT_DELTA = 0.01
+#: The least standard deviation of a point, relative to its mean (see the module's docstring).
+RELATIVE_FLOOR = 1e-9
+
+
+def check_delta(delta: object) -> float:
+    if isinstance(delta, bool) or not isinstance(delta, int | float) or not 0 < delta < 1:
+        raise M2TD3Error(f"delta must be a number in (0, 1), got {delta!r}")
+    return float(delta)
+
+
+def rounds(episodes: int) -> list[int]:
+    """How many episodes each point in play has run after each round (cumulative)."""
+    cuts = {min(episodes, max(2, math.ceil(episodes * share))) for share in ROUND_SHARES}
+    return sorted(cuts | {episodes})
+
+
+def in_play_after(
+    returns: np.ndarray, playing: np.ndarray, done: int, episodes: int, t: float
+) -> np.ndarray:
+    """The points still in play after ``done`` episodes of each: those whose lower bound on the
+    full mean does not exceed the smallest upper bound among the points in play."""
+    observed = returns[playing, :done]
+    mean = observed.mean(axis=1)
+    sd = np.maximum(observed.std(axis=1, ddof=1), RELATIVE_FLOOR * np.abs(mean))
+    half = t * sd * math.sqrt((episodes - done) / (done * episodes))
+    keep = mean - half <= (mean + half).min()
+    after = np.zeros_like(playing)
+    after[np.flatnonzero(playing)[keep]] = True
+    return after
+
+
+#: ``draw(points, first, last)``: the returns and lengths of episodes ``first..last-1`` of each
+#: of ``points`` (arrays of shape ``(len(points), last - first)``).
+Draw = Callable[[np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
+
+
+def adaptive_returns(
+    draw: Draw, points: int, episodes: int, delta: float
+) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The rounds: returns and lengths of shape ``(points, episodes)``, NaN and -1 where an
+    episode was not run (its point left play), and the number of points in each round."""
+    returns = np.full((points, episodes), np.nan)
+    lengths = np.full((points, episodes), -1, np.int64)
+    cuts = rounds(episodes)
+    checks = max(1, len(cuts) - 1)
+    playing = np.ones(points, bool)
+    done, sizes = 0, []
+    for cut in cuts:
+        where = np.flatnonzero(playing)
+        sizes.append(len(where))
+        r, lengths_run = draw(where, done, cut)
+        returns[where, done:cut], lengths[where, done:cut] = r, lengths_run
+        done = cut
+        if cut < episodes and len(where) > 1:
+            t = float(stats.t.ppf(1 - delta / (2 * points * checks), done - 1))
+            playing = in_play_after(returns, playing, done, episodes, t)
+    return returns, lengths, sizes
+
+
+def replay(full_returns: np.ndarray, delta: float) -> tuple[np.ndarray, list[int]]:
+    """What the adaptive evaluation would run, given every return of a full evaluation (the
+    same episodes, so the same numbers): the returns it would see, NaN where not run."""
+
+    def draw(where: np.ndarray, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+        part = full_returns[where, first:last]
+        return part, np.ones_like(part, np.int64)
+
+    returns, _, sizes = adaptive_returns(draw, *full_returns.shape, delta)
+    return returns, sizes
