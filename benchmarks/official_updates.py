@@ -76,6 +76,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # a script: its sibling modules
+import official_agent
+
 ADAM_STEP = 2.0  # × lr: the most two Adam steps of one parameter can differ by, per update
 BULK = {50: 1e-6, 90: 1e-5}  # percentile of |Δ| over a network's parameters -> its limit
 OMEGA_ABS = 1e-5
@@ -87,17 +90,6 @@ TIE_REL = 1e-5
 LENGTHS = (1000, 5, 40, 3, 1000, 8)
 
 NETWORKS = ("actor", "critic", "actor_target", "critic_target")
-
-
-def _compare_module():
-    """compare_official's helpers (``official_config``, ``import_official``); it sits beside this
-    file and is a script, not a package."""
-    here = str(Path(__file__).resolve().parent)
-    if here not in sys.path:
-        sys.path.insert(0, here)
-    import compare_official
-
-    return compare_official
 
 
 # -- building the pair ---------------------------------------------------------------------------
@@ -200,13 +192,14 @@ def build_pair(
     from m2td3.algorithms.td3 import make_learner
     from m2td3.scenarios.spec import scenario_spec
 
-    compare = _compare_module()
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    config = compare.official_config(official_dir, scenario, algorithm, steps, start_steps, seed)
+    config = official_agent.official_config(
+        official_dir, scenario, algorithm, steps, start_steps, seed
+    )
     if int(config["network"]["hatomega_hidden_num"]) != 0:
         raise SystemExit("their hatomega_hidden_num != 0: ω̂_k is not a plain logit")
-    agent_class = compare.import_official(official_dir, algorithm)
+    agent_class = official_agent.import_official(official_dir, algorithm)
     spec = scenario_spec(scenario)
     theirs = agent_class(
         config,
