@@ -1,8 +1,9 @@
 """What a learner needs to know of a scenario env (shapes, action bound, Ω), read on the env side.
 
 The learners receive an :class:`EnvSpec` and never an environment (docs/architecture.md); this
-module is where one is made, from a scenario env, a vector env or a scenario name. It imports
-numpy only, so the learners can name the type without importing any environment code.
+module is where one is made, from a scenario env, a vector env or a scenario name. (Importing
+any ``m2td3`` module runs ``m2td3/__init__.py``, which registers the Gymnasium ids and so loads
+Gymnasium and MuJoCo; the learners take only the record, never an environment.)
 """
 
 from __future__ import annotations
