@@ -212,3 +212,16 @@ def test_the_cli_is_a_thin_door():
     import m2td3.cli
 
     assert len(Path(m2td3.cli.__file__).read_text().splitlines()) <= 400
+
+
+def test_api_arguments_of_the_wrong_type_are_one_line(small_run, tmp_path):
+    """Case 16: ``callbacks=fn``, ``hidden=32`` and ``policy("final")`` were raw errors."""
+    with pytest.raises(M2TD3Error, match="callbacks takes a list of functions"):
+        m2td3.train(IP, steps=300, run_dir=tmp_path / "a", callbacks=print)  # type: ignore[arg-type]
+    with pytest.raises(M2TD3Error, match=r"hidden must be layer widths >= 1 .* got 32"):
+        m2td3.train(IP, steps=300, run_dir=tmp_path / "b", hidden=32)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    for bad in ("final", 2.5, True):
+        with pytest.raises(M2TD3Error, match="checkpoint takes last or a step"):
+            small_run.policy(bad)  # type: ignore[arg-type]
+    assert small_run.policy(400).step == 400

@@ -159,12 +159,22 @@ class Hyperparameters:
                 raise M2TD3Error(f"hyperparameter {name} must be >= 1, got {getattr(self, name)}")
         if self.start_steps < 0:
             raise M2TD3Error(f"hyperparameter start_steps must be >= 0, got {self.start_steps}")
-        if not self.hidden or any(
-            isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 1 for w in self.hidden
+        if (
+            not isinstance(self.hidden, tuple | list)
+            or not self.hidden
+            or any(
+                isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 1
+                for w in self.hidden
+            )
         ):
+            shown = (
+                ",".join(map(str, self.hidden)) or "nothing"
+                if isinstance(self.hidden, tuple | list)
+                else repr(self.hidden)
+            )
             raise M2TD3Error(
-                f"hyperparameter hidden must be layer widths >= 1 such as 256,256; got "
-                f"{','.join(map(str, self.hidden)) or 'nothing'}"
+                "hyperparameter hidden must be layer widths >= 1 such as (256, 256) (a tuple; "
+                f"256,256 on the command line); got {shown}"
             )
         for name in ("lr_actor", "lr_critic", "lr_omega", "trpo_max_kl", "trpo_value_lr"):
             if getattr(self, name) <= 0:

@@ -70,6 +70,9 @@ def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Po
     """The deterministic policy μ_θ of a run at a checkpoint step (or ``"last"``), its file
     verified against the manifest. ``act.step`` and ``act.sha256`` name the checkpoint."""
     run = run_dir if isinstance(run_dir, RunFolder) else RunFolder(run_dir)
+    step_given = isinstance(checkpoint, int | np.integer) and not isinstance(checkpoint, bool)
+    if checkpoint != "last" and not step_given and not str(checkpoint).isdigit():
+        raise M2TD3Error(f"checkpoint takes last or a step (an integer), got {checkpoint!r}")
     config = read_config(run)
     (step,) = run.resolve_checkpoints("last" if checkpoint == "last" else int(checkpoint))
     if step > config.steps:
