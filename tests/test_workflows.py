@@ -225,3 +225,28 @@ def test_api_arguments_of_the_wrong_type_are_one_line(small_run, tmp_path):
         with pytest.raises(M2TD3Error, match="checkpoint takes last or a step"):
             small_run.policy(bad)  # type: ignore[arg-type]
     assert small_run.policy(400).step == 400
+
+
+def test_resuming_a_finished_run_says_it_is_finished(small_run, capsys):
+    """Issue 31, item 7: ``train --resume`` on a finished run said nothing."""
+    from m2td3.workflows.train import resume
+
+    result = resume(small_run.path)
+    assert result.steps == 400
+    assert "is finished (400 steps): nothing to resume" in capsys.readouterr().err
+
+
+def test_a_short_demo_spends_a_tenth_of_its_steps_in_warm_up(tmp_path, monkeypatch):
+    """Issue 31, item 7: ``m2td3 demo --steps N`` spent the whole run in its warm-up."""
+    import m2td3.workflows.demo as demo
+
+    seen = {}
+
+    def stop_before_training(config, run_dir, progress):
+        seen["config"] = config
+        raise M2TD3Error("stop here")
+
+    monkeypatch.setattr(demo, "train", stop_before_training)
+    with pytest.raises(M2TD3Error, match="stop here"):
+        demo.demo(steps=1000, run_dir=tmp_path / "d")
+    assert seen["config"].hyperparameters.start_steps == 100

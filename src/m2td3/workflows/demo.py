@@ -94,7 +94,8 @@ def demo(
         seed=seed,
         steps=steps,
         checkpoint_interval=max(steps // 4, 1),
-        overrides={"start_steps": min(2_000, steps)},
+        # a tenth of the run at most in warm-up, so a short demo still learns
+        overrides={"start_steps": min(2_000, max(steps // 10, 1))},
     )
     config.check_memory(scenario_spec(scenario))
     clear_demo_folder(run_dir)

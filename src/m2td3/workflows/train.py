@@ -24,6 +24,7 @@ from m2td3.run_folder.config import parse_seeds
 from m2td3.training import loop
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.common import TrainResult, last_finite_checkpoint
+from m2td3.workflows.evaluate import stderr
 
 #: The loop's hook: ``hook(info) -> "stop" | None`` (``m2td3.api`` turns users' callbacks into it).
 Hook = Callable[[Mapping[str, Any]], str | None]
@@ -109,6 +110,7 @@ def resume(
     evaluate_every: int | None = None,
     eval_points: int = 10,
     eval_episodes: int = 10,
+    notice: Callable[[str], None] = stderr,
 ) -> TrainResult:
     """Continue the run in ``run_dir`` from its latest full state. Settings given again
     (``given``: scenario, algorithm, seed, steps, preset, intervals; ``overrides``: hyperparameters)
@@ -124,6 +126,8 @@ def resume(
     if changed:
         raise M2TD3Error(f"refusing to resume {folder}: the config differs in {', '.join(changed)}")
     background = background_evaluation(saved, evaluate_every, eval_points, eval_episodes)
+    if RunFolder(folder).finished():
+        notice(f"{folder} is finished ({saved.steps:,} steps): nothing to resume")
     return _train_one(saved, folder, True, progress, callbacks, background)
 
 
