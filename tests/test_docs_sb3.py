@@ -35,19 +35,20 @@ def test_the_sb3_example_of_the_docs_runs_end_to_end(tmp_path, monkeypatch, caps
         line.split("#")[0].strip()
         for b in fenced(text, "bash")
         for line in b.splitlines()
-        if line.strip() == example or line.startswith(example + "  ")
+        if line.strip().startswith(example)
     ]
     assert training.count(BUDGET) == 1  # the only change to the block is its budget
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sb3_policy.py").write_text(policy_file)
     exec(compile(training.replace(BUDGET, "total_timesteps=300"), "training", "exec"), {})
-    assert (tmp_path / "td3_hopper2.zip").is_file()
+    assert all((tmp_path / f"td3_hopper2_s{seed}.zip").is_file() for seed in (0, 1))
 
-    args = [*shlex.split(command)[1:], "--points", "2", "--episodes", "1"]
-    code, out, err = run_cli(args, capsys, monkeypatch)
-    assert code == 0, err
-    folder = tmp_path / "runs" / "external" / "Hopper-2__sb3-td3__s0"  # as the doc says
-    assert (folder / "evaluation" / "summary.json").is_file() and "R_worst" in out
+    for seed in ("0", "1"):  # the doc's loop over train seeds
+        args = [*shlex.split(command.replace("$s", seed))[1:], "--points", "2", "--episodes", "1"]
+        code, out, err = run_cli(args, capsys, monkeypatch)
+        assert code == 0, err
+        folder = tmp_path / "runs" / "external" / f"Hopper-2__sb3-td3__s{seed}"  # as the doc says
+        assert (folder / "evaluation" / "summary.json").is_file() and "R_worst" in out
 
     code, out, err = run_cli(["report", "runs/", "--out", "report"], capsys, monkeypatch)
     assert code == 0, err

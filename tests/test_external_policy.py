@@ -238,3 +238,18 @@ def test_an_external_policy_is_evaluated_afresh_each_time(tmp_path, capsys, monk
         assert code == 0, err
         worst.append(json.loads(Path("o/evaluation/summary.json").read_text())["last"]["worst"])
     assert worst[0] != worst[1]
+
+
+def test_a_train_seed_that_cannot_reach_the_policy_is_refused(tmp_path, capsys, monkeypatch):
+    """Issue 31 item 1: a factory without ``train_seed`` under ``--train-seed 1`` evaluated the
+    same model again, and the report averaged it with itself (``172.9 ± 0.0``)."""
+    monkeypatch.chdir(tmp_path)
+    Path("plain.py").write_text(
+        "import numpy as np\n\ndef make_act():\n    return lambda obs: np.zeros((len(obs), 1))\n"
+    )
+    code, _, err = run_cli(_external_args("plain.py:make_act", "--train-seed", "1"), capsys,
+                           monkeypatch)  # fmt: skip
+    assert code == 2 and err.count("\n") == 1, err
+    assert "--train-seed 1: " in err and "has no train_seed parameter" in err
+    assert not Path("runs").exists()
+    assert run_cli(_external_args("plain.py:make_act"), capsys, monkeypatch)[0] == 0  # seed 0

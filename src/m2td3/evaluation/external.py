@@ -87,6 +87,17 @@ def _import(module: str):
     return loaded, Path(source) if source else None
 
 
+def _takes_train_seed(target: Callable) -> bool:
+    try:
+        parameters = inspect.signature(target).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(
+        p.name == TRAIN_SEED and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+        for p in parameters
+    )
+
+
 def _factory_call(target: Callable) -> Callable[[int], Any] | None:
     """How to call ``target`` as a factory given the train seed, or None when it is ``act``
     itself: a callable needing no argument is a factory, and one with a ``train_seed``
@@ -95,10 +106,7 @@ def _factory_call(target: Callable) -> Callable[[int], Any] | None:
         parameters = inspect.signature(target).parameters.values()
     except (TypeError, ValueError):
         return None
-    takes_seed = any(
-        p.name == TRAIN_SEED and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-        for p in parameters
-    )
+    takes_seed = _takes_train_seed(target)
     required = [
         p for p in parameters
         if p.default is p.empty and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
@@ -140,6 +148,13 @@ def load_external_policy(
     if not callable(target):
         raise M2TD3Error(f"--policy: {spec} is not callable")
     factory = _factory_call(target)
+    if train_seed != 0 and not _takes_train_seed(target):
+        # every train seed would evaluate the same policy: pseudo-replication, never silent
+        raise M2TD3Error(
+            f"--train-seed {train_seed}: {spec} has no train_seed parameter, so every train "
+            "seed would evaluate the same policy; give the factory a train_seed parameter that "
+            "loads that seed's model (docs/evaluation.md), or evaluate each seed's own module"
+        )
     if factory is not None:
         try:
             act = factory(train_seed)
