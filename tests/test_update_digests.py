@@ -32,7 +32,13 @@ def test_every_learner_reproduces_its_recorded_digests(request, tmp_path_factory
     key = record_updates.digest_key()
     entry = record_updates.stored().get(key)
     if entry is None:
-        pytest.skip(f"no digests recorded for {key}: bit-level results belong to one machine")
+        # Fail, not skip (issue 32): a machine or JAX without an entry would otherwise run no
+        # bit-identity check at all. Bit-level results belong to one build and processor.
+        pytest.fail(
+            f"no update digests for {key}: record them with "
+            "`python benchmarks/record_updates.py --write` (see its docstring)",
+            pytrace=False,
+        )
     assert sorted(entry) == sorted(record_updates.cases()), "a learner without digests"
     cache = getattr(request.config, "cache", None)
     folder = (
