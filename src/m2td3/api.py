@@ -148,10 +148,6 @@ def evaluate(
     """
     from m2td3.workflows.external import evaluate_function
 
-    if not callable(policy_fn):
-        raise M2TD3Error(
-            f"evaluate: the policy must be a function obs -> action, got {policy_fn!r}"
-        )
     _check_settings(points, episodes, seed, workers)
     grid = evaluate_function(
         policy_fn, scenario, points=points, episodes=episodes, seed=seed, workers=workers,
