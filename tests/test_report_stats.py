@@ -127,19 +127,25 @@ def test_statistics_of_runs_with_one_seed_each_are_skipped_not_the_report(
     assert not rep.stats_md.exists() and not rep.stats_csv.exists()  # no stale statistics
 
 
-def test_the_interval_figure_uses_short_labels_and_a_key():
+def test_the_interval_figure_uses_short_labels_and_the_reports_colours():
     import numpy as np
+    from matplotlib.colors import to_rgb
 
     from m2td3.reporting import robust_stats as rs
+    from m2td3.reporting.style import label_styles
 
     labels = ["m2td3 [start_steps=200], 900 steps", "m2td3, 900 steps", "td3, 900 steps"]
     scores = {label: np.array([[1.0 + i], [2.0 + i], [3.0 + i]]) for i, label in enumerate(labels)}
-    figure = rs.interval_plot(rs.robust_statistics(scores, ["InvertedPendulum-1"], reps=200))
+    stats = rs.robust_statistics(scores, ["InvertedPendulum-1"], reps=200)
+    # The report's style table holds every label of the report, here one more (dr): the bars
+    # take its colours, the colours of the same labels in every other figure.
+    styles = label_styles([*labels, "dr, 900 steps"])
+    figure = rs.interval_plot(stats, styles)
     axes = figure.axes[0]
     assert [t.get_text() for t in axes.get_yticklabels()] == ["m2td3 #1", "m2td3 #2", "td3"]
-    key = " ".join(t.get_text() for t in figure.texts)
-    assert "m2td3 #1 = m2td3 [start_steps=200], 900 steps" in key
-    assert "m2td3 #2 = m2td3, 900 steps" in key and "td3 = td3, 900 steps" in key
-    colours = [patch.get_facecolor() for patch in axes.patches]
-    assert len({tuple(c) for c in colours}) == 3  # one colour per configuration
+    colours = [to_rgb(patch.get_facecolor()) for patch in axes.patches]
+    assert colours == [to_rgb(styles[label].colour) for label in labels]
+    # no key baked into the image: it is captions.md's (written by the report)
+    assert not any("=" in t.get_text() for t in figure.texts)
     assert figure.get_size_inches()[0] <= 7.2 and axes.get_xlabel() == "R_worst (return)"
+    assert "R_worst of a run: the lowest R(μ, ω)" in rs.interval_caption(stats)

@@ -41,6 +41,8 @@ from m2td3.reporting.tables import markdown_cell
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from m2td3.reporting.style import LabelStyle
+
 INSTALL_HINT = "install the extra: pip install 'm2td3[rliable]'"
 MIN_REPS = 100
 #: Runs per scenario a bootstrap over runs needs.
@@ -358,27 +360,39 @@ def robust_statistics(
     )
 
 
+def _metric_name(metric: str) -> str:
+    """``worst`` -> ``R_worst``: the report's name for a metric (other names as given)."""
+    return f"R_{metric}" if metric in ("worst", "average", "reference") else metric
+
+
 def _score_name(stats: RobustStatistics) -> str:
     """The axis label: ``R_worst (return)`` on raw returns, ``normalised R_worst`` otherwise."""
-    name = (
-        f"R_{stats.metric}" if stats.metric in ("worst", "average", "reference") else stats.metric
-    )
+    name = _metric_name(stats.metric)
     return f"normalised {name}" if stats.bounds is not None else f"{name} (return)"
 
 
+#: What a run's score is, for the metrics of the report (the one meaning of R_worst).
+_PER_RUN = {
+    "R_worst": "R_worst of a run: the lowest R(μ, ω) over its evaluation grid, as in table.md. ",
+    "R_average": "R_average of a run: the mean of R(μ, ω) over its evaluation grid. ",
+}
+
+
 def _description(stats: RobustStatistics) -> str:
+    name = _metric_name(stats.metric)
     if stats.bounds is None:
-        scores = f"Raw {stats.metric} on {stats.scenarios[0]}"
+        scores = f"Raw {name} on {stats.scenarios[0]}"
     else:
         pairs = ", ".join(f"{s} ({lo:g}, {hi:g})" for s, (lo, hi) in stats.bounds.items())
         scores = (
-            f"{stats.metric} normalised as (score − low) / (high − low) over "
+            f"{name} normalised as (score − low) / (high − low) over "
             f"{len(stats.scenarios)} scenario{'s' * (len(stats.scenarios) > 1)}, (low, high): "
             f"{pairs}"
         )
     return (
-        f"{scores}. {stats.confidence:.0%} stratified bootstrap confidence intervals "
-        f"({stats.reps} replicates, seed {stats.seed}); runs = runs per scenario."
+        f"{scores}. {_PER_RUN.get(name, '')}{stats.confidence:.0%} stratified bootstrap "
+        f"confidence intervals ({stats.reps} replicates, seed {stats.seed}); runs = runs per "
+        "scenario."
     )
 
 
@@ -479,28 +493,21 @@ def csv_table(stats: RobustStatistics) -> str:
     return buffer.getvalue()
 
 
-def interval_plot(stats: RobustStatistics) -> Figure:
+def interval_plot(stats: RobustStatistics, styles: dict[str, LabelStyle] | None = None) -> Figure:
     """IQM and mean per algorithm, bars spanning the confidence interval, a tick at the point
     estimate (the layout of rliable's plot_interval_estimates). Rows carry the short labels and
-    colours of the report's other figures, with the key to the full configuration labels under
-    the axes; sized and styled for print as they are."""
+    colours of ``styles``, the report's style table (by default one built from these labels), so
+    a configuration looks as in the report's other figures; the key to the full labels is
+    :func:`interval_caption`'s, not drawn into the image. Sized and styled for print."""
     import matplotlib
     from matplotlib.figure import Figure  # Agg canvas, no pyplot state
 
-    from m2td3.reporting.figures import (
-        MAX_WIDTH,
-        PRINT_STYLE,
-        colours,
-        label_key,
-        layout_with_notes,
-        short_labels,
-    )
+    from m2td3.reporting.style import MAX_WIDTH, PRINT_STYLE, label_styles
 
     full = [a.algorithm for a in stats.aggregates]
-    short = short_labels(full)
-    colour = colours(short)
+    styles = styles if styles and all(label in styles for label in full) else label_styles(full)
     with matplotlib.rc_context(PRINT_STYLE):
-        figure = Figure(figsize=(MAX_WIDTH, 1.0 + 0.3 * len(full)))
+        figure = Figure(figsize=(MAX_WIDTH, 1.0 + 0.3 * len(full)), layout="constrained")
         axes = figure.subplots(1, 2, sharey=True)
         for ax, statistic in zip(axes, ("iqm", "mean")):
             estimates = [getattr(a, statistic) for a in stats.aggregates]
@@ -509,7 +516,7 @@ def interval_plot(stats: RobustStatistics) -> Figure:
                 [e.high - e.low for e in estimates],
                 left=[e.low for e in estimates],
                 height=0.6,
-                color=[colour[label] for label in full],
+                color=[styles[label].colour for label in full],
                 alpha=0.75,
             )
             for row, estimate in enumerate(estimates):
@@ -521,24 +528,33 @@ def interval_plot(stats: RobustStatistics) -> Figure:
             lowest, highest = min(e.low for e in estimates), max(e.high for e in estimates)
             pad = 0.08 * (highest - lowest) if highest > lowest else 0.05 * max(abs(highest), 1.0)
             ax.set_xlim(lowest - pad, highest + pad)
-        axes[0].set_yticks(range(len(full)), [short[label] for label in full])
+        axes[0].set_yticks(range(len(full)), [styles[label].short for label in full])
         axes[0].invert_yaxis()  # first algorithm on top, as in the table
         figure.suptitle(
             f"{_score_name(stats)}: {stats.confidence:.0%} stratified bootstrap CIs "
             f"({len(stats.scenarios)} scenario{'s' * (len(stats.scenarios) > 1)})"
         )
-        layout_with_notes(figure, label_key(short))
     return figure
 
 
-def interval_figure(stats: RobustStatistics, path: Path) -> Path:
-    """:func:`interval_plot` saved as an image to ``path``."""
+def interval_caption(stats: RobustStatistics) -> str:
+    """What :func:`interval_plot` shows, for captions.md (the labels' key is the report's)."""
+    return (
+        f"Interval estimates of {_score_name(stats)} per configuration: the IQM (left) and the "
+        "mean (right) over runs × scenarios, bars spanning the confidence interval, a tick at "
+        f"the point estimate. {_description(stats)} See stats.md for the numbers and "
+        "P(X > Y)."
+    )
+
+
+def interval_figure(stats: RobustStatistics, path: Path | str) -> Path:
+    """:func:`interval_plot` saved as an image to ``path`` (its suffix names the format)."""
     import matplotlib
 
-    from m2td3.reporting.figures import PRINT_STYLE
+    from m2td3.reporting.style import DPI, PRINT_STYLE
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with matplotlib.rc_context(PRINT_STYLE):  # ticks made while drawing take the print sizes
-        interval_plot(stats).savefig(path, dpi=150)
+        interval_plot(stats).savefig(path, dpi=DPI)
     return path
