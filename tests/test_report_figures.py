@@ -1,12 +1,26 @@
-"""Seed Fig. 7 (upper panels): R(μ, ω) per ω value against training steps, from hand-made grids."""
+"""Figures from hand-made grids: R(μ, ω) per ω value over training (seed Fig. 7), learning
+curves, R(μ, ω) over Ω; and TensorBoard's tags."""
 
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.colors import to_rgba
+from matplotlib.text import Text
 
-from m2td3.reporting.figures import omega_curve_data, omega_curves
-from m2td3.reporting.tables import RunRecord
-from m2td3.run_folder import RunFolder
+from m2td3.reporting.figures import (
+    ONE_CHECKPOINT,
+    SHARED_SCALE,
+    WORST_MARKER,
+    Drawn,
+    learning_curve_figure,
+    omega_curve_data,
+    omega_curve_figure,
+    omega_landscape_figure,
+    report_figures,
+)
+from m2td3.reporting.style import label_key, short_labels
+from m2td3.reporting.tables import RunRecord, configuration_label
+from m2td3.run_folder import RunFolder, TrainConfig
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
@@ -38,28 +52,14 @@ def test_each_value_of_each_dimension_is_the_mean_over_the_points_sharing_it(tmp
     assert steps == [100, 200] and len(axes_values) == 2
     np.testing.assert_allclose(marginals[0], [[2.0, 6.0], [2.0, 6.0]])  # by friction
     np.testing.assert_allclose(marginals[1], [[3.0, 5.0], [3.0, 5.0]])  # by torso mass
-    [figure] = omega_curves([record], tmp_path / "report")
-    assert figure.name == "omega_curves_run.png" and figure.stat().st_size > 0
+    drawn = omega_curve_figure("Hopper-2", "m2td3", [record])
+    assert isinstance(drawn, Drawn) and drawn.stem == "omega_curves_Hopper-2__m2td3"
+    paths = report_figures([record], tmp_path / "report").paths
+    [path] = [p for p in paths if p.name.startswith("omega_curves")]
+    assert path.name == "omega_curves_Hopper-2__m2td3.png" and path.stat().st_size > 0
 
 
 # -- figures a paper can print (issue 20) ---------------------------------------------------------
-from matplotlib.colors import to_rgba  # noqa: E402
-
-from m2td3.reporting.figures import (  # noqa: E402
-    ONE_CHECKPOINT,
-    SHARED_SCALE,
-    WORST_MARKER,
-    label_key,
-    learning_curve_figure,
-    learning_curves,
-    omega_landscape_figure,
-    omega_landscapes,
-    short_labels,
-)
-from m2td3.reporting.tables import configuration_label  # noqa: E402
-from m2td3.run_folder import TrainConfig  # noqa: E402
-
-
 def _evaluated(tmp_path, name, scenario, algorithm, seed, steps, level, external=False, **hp):
     """A record of a run (or an external policy) with a grid at each checkpoint of ``steps``;
     R(μ, ω) = level + step/1000 - |ω - ω_mid|, so the worst point is a corner of Ω."""
@@ -115,43 +115,44 @@ def test_short_labels_and_their_key():
     assert "td3 = td3 (official-code)" in key and len(key) == 4
 
 
-def _legend_texts(ax) -> list[str]:
-    return [t.get_text() for t in ax.get_legend().get_texts()]
+def _legend_texts(fig) -> list[str]:
+    return [t.get_text() for legend in fig.legends for t in legend.get_texts()]
 
 
 def _figure_text(fig) -> str:
-    return (
-        "\n".join(t.get_text() for t in fig.texts)
-        + "\n"
-        + "\n".join(t.get_text() for ax in fig.axes for t in ax.texts)
-    )
+    return "\n".join(t.get_text() for t in fig.findobj(Text))
 
 
-def test_learning_curves_have_markers_units_and_a_label_key(tmp_path):
+def test_learning_curves_have_markers_units_and_short_labels(tmp_path):
     configurations = _two_algorithms(tmp_path)
-    fig = learning_curve_figure("Hopper-2", configurations)
+    drawn = learning_curve_figure("Hopper-2", configurations)
+    assert isinstance(drawn, Drawn)
+    fig = drawn.figure
     left, right = fig.axes
     assert left.get_ylabel() == "R_worst (return)" and right.get_ylabel() == "R_average (return)"
     assert left.get_xlabel() == "environment steps"
     curves = [line for line in left.lines if len(line.get_xdata()) == 3]
     assert len(curves) == 3 and all(line.get_marker() == "o" for line in curves)
-    assert sorted(_legend_texts(left)) == ["m2td3 #1 (n=2)", "m2td3 #2 (n=2)", "td3 (n=2)"]
-    text = _figure_text(fig).replace("\n", " ")
-    assert all(f"= {full}" in text for full in configurations)  # the key: short = full
-    assert ONE_CHECKPOINT not in text
+    assert sorted(_legend_texts(fig)) == ["m2td3 #1 (n=2)", "m2td3 #2 (n=2)", "td3 (n=2)"]
+    assert ONE_CHECKPOINT not in _figure_text(fig)
+    # the key from short labels to configurations is captions.md's, not drawn into the image
+    assert not any(f"= {full}" in _figure_text(fig) for full in configurations)
     width, _ = fig.get_size_inches()
     assert width <= 7.2
 
 
 def test_one_checkpoint_is_a_marker_and_the_figure_says_so(tmp_path):
     record = _evaluated(tmp_path, "one", "InvertedPendulum-1", "m2td3", 0, [600], 3.0)
-    fig = learning_curve_figure("InvertedPendulum-1", {record.label: [record]})
-    left = fig.axes[0]
+    drawn = learning_curve_figure("InvertedPendulum-1", {record.label: [record]})
+    left = drawn.figure.axes[0]
     [point] = [line for line in left.lines if line.get_label().startswith("m2td3")]
     assert list(point.get_xdata()) == [600] and point.get_marker() == "o"
-    assert ONE_CHECKPOINT in _figure_text(fig)
-    [path] = learning_curves([record], tmp_path / "report")
-    assert path.stat().st_size > 0
+    assert left.get_xlim()[0] == 0  # the point at its step on an axis from 0, not alone
+    assert f"m2td3 (n=1, {ONE_CHECKPOINT})" in _legend_texts(drawn.figure)
+    assert "one evaluated checkpoint" in drawn.caption
+    paths = report_figures([record], tmp_path / "report").paths
+    [path] = [p for p in paths if p.name.startswith("learning_curves")]
+    assert path.name == "learning_curves_InvertedPendulum-1.png" and path.stat().st_size > 0
 
 
 def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
@@ -159,64 +160,66 @@ def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
     theirs = _evaluated(
         tmp_path, "sb3", "InvertedPendulum-1", "sb3-td3", 0, [0], 2.0, external=True
     )
-    fig = learning_curve_figure("InvertedPendulum-1", {ours.label: [ours], theirs.label: [theirs]})
-    left = fig.axes[0]
-    trained = [line for line in left.lines if "external" not in line.get_label()]
+    drawn = learning_curve_figure(
+        "InvertedPendulum-1", {ours.label: [ours], theirs.label: [theirs]}
+    )
+    left = drawn.figure.axes[0]
+    trained = [line for line in left.lines if line.get_label().startswith("m2td3")]
     assert trained and all(0 not in line.get_xdata() for line in trained)
-    [level] = [line for line in left.lines if "external" in line.get_label()]
-    assert level.get_linestyle() == "--" and set(level.get_ydata()) == {theirs.summary.last.worst}
+    [level] = [line for line in left.lines if line.get_linestyle() == "--"]
+    assert set(level.get_ydata()) == {theirs.summary.last.worst}
     assert list(level.get_xdata()) == [0, 1]  # axhline: axes coordinates, the whole width
-    assert "sb3-td3 (n=1, external)" in _legend_texts(left)
-    assert "not trained here" in _figure_text(fig)
+    assert "sb3-td3 (n=1, external)" in _legend_texts(drawn.figure)
+    assert "not trained here" in drawn.caption
+
+
+def _maps(fig):
+    return [(ax, ax.collections[0]) for ax in fig.axes if ax.collections and ax.get_title()]
 
 
 def test_heat_maps_share_one_colour_scale_with_a_labelled_bar(tmp_path):
     configurations = _two_algorithms(tmp_path)
-    fig = omega_landscape_figure("Hopper-2", configurations)
-    images = [ax.images[0] for ax in fig.axes if ax.images]
-    assert len(images) == 3
-    limits = {image.get_clim() for image in images}
+    drawn = omega_landscape_figure("Hopper-2", configurations)
+    fig = drawn.figure
+    meshes = [mesh for _, mesh in _maps(fig)]
+    assert len(meshes) == 3
+    limits = {mesh.get_clim() for mesh in meshes}
     assert len(limits) == 1
     low, high = limits.pop()
-    surfaces = [image.get_array() for image in images]
+    surfaces = [np.asarray(mesh.get_array()) for mesh in meshes]
     assert low == min(float(s.min()) for s in surfaces) and high == max(
         float(s.max()) for s in surfaces
     )
-    bars = [ax for ax in fig.axes if not ax.images and ax.get_ylabel()]
-    assert [ax.get_ylabel() for ax in bars if "R(μ, ω)" in ax.get_ylabel()] == ["R(μ, ω) (return)"]
-    assert SHARED_SCALE in fig._suptitle.get_text()
-    titles = sorted(ax.get_title().split(":")[0] for ax in fig.axes if ax.images)
+    bars = [ax.get_ylabel() for ax in fig.axes if "R(μ, ω)" in ax.get_ylabel()]
+    assert bars == ["R(μ, ω), mean over seeds (return)"]
+    assert SHARED_SCALE in drawn.caption
+    titles = sorted(ax.get_title().split(":")[0] for ax, _ in _maps(fig))
     assert titles == ["m2td3 #1", "m2td3 #2", "td3"]
-    text = _figure_text(fig).replace("\n", " ")
-    assert all(f"= {full}" in text for full in configurations)  # the key: short = full
 
 
 def test_the_worst_point_marker_is_visible_on_any_colour(tmp_path):
     configurations = _two_algorithms(tmp_path)
-    fig = omega_landscape_figure("Hopper-2", configurations)
-    for ax in (ax for ax in fig.axes if ax.images):
+    fig = omega_landscape_figure("Hopper-2", configurations).figure
+    omega_set = get_scenario("Hopper-2").uncertainty_set
+    for ax, _ in _maps(fig):
         [marker] = [line for line in ax.lines if line.get_marker() == WORST_MARKER["marker"]]
         # white fill with a black edge: one of the two contrasts with every colour of the map
         assert to_rgba(marker.get_markerfacecolor()) == to_rgba("white")
         assert to_rgba(marker.get_markeredgecolor()) == to_rgba("black")
-        surface = ax.images[0].get_array()
-        x, y = marker.get_xdata()[0], marker.get_ydata()[0]
-        omega_set = get_scenario("Hopper-2").uncertainty_set
-        axes_values = omega_set.grid_axes(3)
-        i, j = list(axes_values[0]).index(x), list(axes_values[1]).index(y)
-        assert surface.T[i, j] == surface.min()  # imshow shows surface.T: [row y, column x]
+        # R(μ, ω) is lowest at Ω's lowest corner in these runs: every seed's worst is there
+        assert (marker.get_xdata()[0], marker.get_ydata()[0]) == tuple(omega_set.low)
 
 
 def test_one_dimensional_and_three_dimensional_landscapes_label_returns(tmp_path):
     one = _evaluated(tmp_path, "p", "InvertedPendulum-1", "m2td3", 0, [300], 3.0)
-    fig = omega_landscape_figure("InvertedPendulum-1", {one.label: [one]})
+    fig = omega_landscape_figure("InvertedPendulum-1", {one.label: [one]}).figure
     [ax] = fig.axes
-    assert ax.get_ylabel() == "R(μ, ω) (return)" and "worst ω" in _legend_texts(ax)
+    assert ax.get_ylabel() == "R(μ, ω) (return)" and "a seed's worst ω" in _legend_texts(fig)
     three = _evaluated(tmp_path, "h3", "Hopper-3", "td3", 0, [300], 3.0)
-    fig = omega_landscape_figure("Hopper-3", {three.label: [three]})
-    assert fig.axes[0].get_ylabel() == "R(μ, ω) (return)" and len(fig.axes) == 3
-    paths = omega_landscapes([one, three], tmp_path / "report")
-    assert sorted(p.name for p in paths) == [
+    fig = omega_landscape_figure("Hopper-3", {three.label: [three]}).figure
+    assert fig.axes[0].get_ylabel() == "R(μ, ω), mean over seeds (return)" and len(fig.axes) == 3
+    paths = report_figures([one, three], tmp_path / "report").paths
+    assert sorted(p.name for p in paths if p.name.startswith("omega_landscape")) == [
         "omega_landscape_Hopper-3.png",
         "omega_landscape_InvertedPendulum-1.png",
     ]

@@ -12,22 +12,22 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+import m2td3
 from m2td3.algorithms.base import Hyperparameters
 from m2td3.errors import M2TD3Error, describe_os_error
 from m2td3.training.children import watch_parent
 
 if TYPE_CHECKING:
-    from m2td3.run_folder.summary import EvaluationSummary
     from m2td3.workflows.sweep import SweepResult
 
 app = typer.Typer(
-    add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__
-)
+    add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)  # fmt: skip
 # Wide enough for the scenario table when the output is not a terminal (files, pipes, CI).
 console = Console(width=None if sys.stdout.isatty() else 160)
 
 
-#: Optional values of the commands' options (None: not given).
 MaybeInt = int | None
 MaybeStr = str | None
 MaybePath = Path | None
@@ -36,6 +36,18 @@ MaybePath = Path | None
 def opt(help: str, *flags: str, **settings: Any) -> Any:
     """A command's option with its help text (typer.Option, one line a parameter)."""
     return typer.Option(*flags, help=help, **settings)
+
+
+def _version(given: bool) -> None:
+    if given:
+        print(f"m2td3 {m2td3.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def options(version: Annotated[bool, opt("Print the version and exit.", "--version",
+            callback=_version, is_eager=True)] = False) -> None:  # fmt: skip
+    """Worst-case robust RL under model misspecification: M2TD3, its variants and baselines."""
 
 
 @app.command()
@@ -161,10 +173,10 @@ def evaluate(
     With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
     record (default 30; 10 is cheaper)."""
+    from m2td3.reporting.terminal import evaluation_lines
     from m2td3.workflows.evaluate import evaluate_runs, parse_checkpoints
 
     delta_or_full = delta if adaptive and not full_average else None  # full: every episode
-
     if policy is not None:
         from m2td3.workflows.external import evaluate_spec
 
@@ -176,8 +188,7 @@ def evaluate(
             progress=progress, overwrite=overwrite, clip_actions=clip_actions, yes=yes,
             oversubscribe=oversubscribe, adaptive=delta_or_full,
         )  # fmt: skip
-        _print_evaluation(summary, search)
-        console.print(f"results: {folder}")
+        console.print("\n".join([*evaluation_lines(summary, search), f"results: {folder}"]))
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
@@ -200,13 +211,7 @@ def evaluate(
         search=search, search_budget=search_budget, progress=progress, yes=yes,
         oversubscribe=oversubscribe, adaptive=delta_or_full,
     ):  # fmt: skip
-        _print_evaluation(summary, search)
-
-
-def _print_evaluation(summary: EvaluationSummary, search: bool) -> None:
-    from m2td3.reporting.terminal import evaluation_lines
-
-    console.print("\n".join(evaluation_lines(summary, search)))
+        console.print("\n".join(evaluation_lines(summary, search)))
 
 
 @app.command()
@@ -220,6 +225,7 @@ def report(
     reps: Annotated[int, opt("With --stats: bootstrap replicates.")] = 2000,
     include_unfinished: Annotated[bool, opt(
         "Report unfinished runs too, in rows of their own (the step reached).")] = False,
+    fmt: Annotated[str, opt("Figure formats: png, pdf, svg, comma-separated.", "--format")] = "png",
 ) -> None:  # fmt: skip
     """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs, each run at its
     last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
@@ -227,7 +233,7 @@ def report(
     from m2td3.reporting.terminal import results_table
     from m2td3.run_folder import ReportFolder
 
-    result = write_report(paths, out, stats, parse_bounds(bounds), reps, include_unfinished)
+    result = write_report(paths, out, stats, parse_bounds(bounds), reps, include_unfinished, fmt)
     files = ReportFolder(out)
     if result["rows"]:
         console.print(results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
@@ -276,16 +282,7 @@ def verify(
     from m2td3.workflows import verify as workflow
 
     if rebuild_manifest:
-        recorded, skipped, steps = workflow.rebuild_manifest(run_dir)
-        console.print(
-            f"recorded {len(recorded)} files of {run_dir} as they are now ({', '.join(recorded)})"
-        )
-        console.print(
-            "not checked: whether any of them changed before now (there was no earlier record);"
-            " from here on any change is detected"
-        )
-        for key in skipped:
-            console.print(f"not recorded: {key} (beyond the run's {steps:,} steps)")
+        console.print("\n".join(workflow.manifest_lines(run_dir)))
         return
     count = workflow.verify(run_dir)
     console.print(f"{run_dir}: all {count} recorded files match their SHA-256")

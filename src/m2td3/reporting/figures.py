@@ -1,59 +1,97 @@
-"""Figures (PNG): learning curves (seed Fig. 2-3), R(μ, ω) over Ω (Fig. 4-6), ω̂_k (Fig. 7).
+"""Figures: learning curves (seed Fig. 2-3), R(μ, ω) over Ω (Fig. 4-6), ω̂_k and R(μ, ω) per ω
+value over training (Fig. 7).
 
-Sized for print: a figure is at most 7.2 in wide (a two-column paper's text width) with 7-8 pt
-text, so it is legible at 100 % in a paper. Curves carry markers (a configuration with one
-checkpoint is a point, and the figure says so); legends use short labels, with a key under the
-figure that maps each to its full configuration (the row label of table.md).
+Sized for print (style.py): at most 7.2 in wide with 7-8 pt text. Every figure draws each
+configuration with the report's one style table (its short label, colour and line), keeps its
+legend outside the axes, and carries no caption: what a figure shows, the key from short labels
+to configurations and the definitions of its numbers are written beside it, in captions.md. A
+figure with nothing to show is not drawn; a :class:`Skip` says why in one line.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import textwrap
-from collections import defaultdict
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, TypeVar
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axis import Axis
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import BoundaryNorm
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
+from m2td3.reporting.style import (
+    FORMATS,
+    MAX_WIDTH,
+    PRINT_STYLE,
+    R_WORST_SHORT,
+    RETURN,
+    LabelStyle,
+    file_slug,
+    label_styles,
+    save_figure,
+)
 from m2td3.reporting.tables import RunRecord
 from m2td3.run_folder import ReportFolder, read_metrics
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import get_scenario
 
-#: Text sizes for a figure printed at its own size.
-PRINT_STYLE = {
-    "font.size": 8,
-    "axes.titlesize": 8,
-    "axes.labelsize": 8,
-    "legend.fontsize": 7,
-    "xtick.labelsize": 7,
-    "ytick.labelsize": 7,
-    "figure.titlesize": 9,
-}
-#: The widest figure (inches): a two-column paper's text width.
-MAX_WIDTH = 7.2
-RETURN = "(return)"
-ONE_CHECKPOINT = "one checkpoint: a point, not a curve"
+#: Grid values are the ticks of an ω axis up to this many points; more get round numbers.
+GRID_TICKS = 6
+ONE_CHECKPOINT = "1 checkpoint"
 SHARED_SCALE = "one colour scale for all panels"
-#: The worst grid point: a white star edged in black, visible on any colour of the map.
-#: Policies evaluated from elsewhere: dark grey horizontal lines, one line style each.
-EXTERNAL_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))
-WORST_MARKER = {"marker": "*", "ms": 11, "mfc": "white", "mec": "black", "mew": 1.2, "ls": "none"}
+#: A seed's worst grid point: a white star edged in black, visible on any colour of the map.
+WORST_MARKER = {"marker": "*", "ms": 10, "mfc": "white", "mec": "black", "mew": 1.1, "ls": "none"}
+#: The horizontal line at a configuration's R_worst (the table's number).
+R_WORST_LINE = {"ls": ":", "lw": 1.0}
+SEED_WORST = "a seed's worst ω"
+R_WORST_MEAN = "R_worst"
 
 
-def _print_style(function):
+@dataclass
+class Drawn:
+    """A figure and what captions.md says of it; ``stem``: its file name without the format."""
+
+    stem: str
+    figure: Figure
+    caption: str
+
+
+@dataclass
+class Skip:
+    """A figure not drawn: ``note``, one line saying why; ``stems``, the files it would have
+    had (an earlier report's are removed, so no stale figure stays beside the new ones)."""
+
+    note: str
+    stems: tuple[str, ...] = ()
+
+
+@dataclass
+class FigureSet:
+    """What :func:`report_figures` wrote: the files, a caption per figure, the notes."""
+
+    paths: list[Path] = field(default_factory=list)
+    captions: list[tuple[list[Path], str]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _print_style(function: _F) -> _F:
     @functools.wraps(function)
-    def styled(*args, **kwargs):
-        with plt.rc_context(PRINT_STYLE):
+    def styled(*args: Any, **kwargs: Any) -> Any:
+        with matplotlib.rc_context(PRINT_STYLE):
             return function(*args, **kwargs)
 
-    return styled
+    return styled  # type: ignore[return-value]
 
 
 def _by_scenario(records: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
@@ -63,132 +101,187 @@ def _by_scenario(records: list[RunRecord]) -> dict[str, dict[str, list[RunRecord
     return groups
 
 
-# -- short labels and their key ------------------------------------------------------------------
-def _base_label(label: str) -> str:
-    """The algorithm (or external policy) name that starts a configuration label."""
-    return label.split(" [", 1)[0].split(" (", 1)[0].split(", ", 1)[0].strip() or label
+def styles_of(records: list[RunRecord]) -> dict[str, LabelStyle]:
+    """The report's style table: one short label, colour and line per configuration label."""
+    return label_styles([r.label for r in records], [r.label for r in records if r.config is None])
 
 
-def short_labels(labels: list[str]) -> dict[str, str]:
-    """A short legend label for each full configuration label: its algorithm's name, numbered
-    (``m2td3 #1``, ``m2td3 #2``) when several configurations share it."""
-    ordered = sorted(set(labels))
-    by_base: dict[str, list[str]] = defaultdict(list)
-    for label in ordered:
-        by_base[_base_label(label)].append(label)
-    short = {}
-    for base, members in by_base.items():
-        for i, label in enumerate(members, 1):
-            short[label] = base if len(members) == 1 else f"{base} #{i}"
-    return short
+def _styles(
+    configurations: dict[str, list[RunRecord]], styles: dict[str, LabelStyle] | None
+) -> dict[str, LabelStyle]:
+    return styles or styles_of([r for group in configurations.values() for r in group])
 
 
-def colours(short: dict[str, str]) -> dict[str, str]:
-    """One colour per configuration, the same in every figure of a scenario."""
-    order = sorted(short, key=short.get)
-    return {label: f"C{i % 10}" for i, label in enumerate(order)}
+def _ordered(labels: Any, styles: dict[str, LabelStyle]) -> list[str]:
+    """Labels in the style table's order, so legends list configurations alike everywhere."""
+    order = list(styles)
+    return sorted(labels, key=order.index)
 
 
-def label_key(short: dict[str, str]) -> list[str]:
-    """``short = full configuration`` for every label that was shortened."""
-    return [f"{s} = {full}" for full, s in sorted(short.items(), key=lambda i: i[1]) if s != full]
+def _legend_below(fig: Figure, handles: list[Any], labels: list[str]) -> None:
+    """One legend for the figure, under its axes (constrained layout makes room): never on
+    the data. As many columns as fit the figure's width (at 7 pt, about 0.06 in a character
+    plus the handle), so no entry is cut at the edges."""
+    width = fig.get_size_inches()[0]
+    entry = 0.06 * max(len(label) for label in labels) + 0.6
+    columns = max(1, min(len(labels), 4, int(width // entry)))
+    fig.legend(handles, labels, loc="outside lower center", ncol=columns, frameon=False)
 
 
-def layout_with_notes(fig: Figure, notes: list[str]) -> None:
-    """Lay the axes out, with the notes (the label key, remarks) as lines under them; the
-    figure grows by the height they need."""
-    width, height = fig.get_size_inches()
-    lines = [wrapped for note in notes for wrapped in textwrap.wrap(note, int(width * 15))]
-    extra = 0.13 * len(lines) + (0.1 if lines else 0.0)
-    fig.set_size_inches(width, height + extra)
-    bottom = extra / (height + extra)
-    engine = fig.get_layout_engine()
-    if engine is not None:  # constrained (a colour bar beside the axes)
-        engine.set(rect=(0, bottom, 1, 1 - bottom))
+# -- Ω axes --------------------------------------------------------------------------------------
+def cell_edges(values: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Edges of the cells around grid values: midway between neighbours, the outer ones at Ω's
+    bounds. The grid's ends are the bounds, so the outer cells are half as wide and the map
+    covers Ω exactly, never values outside it (a negative mass)."""
+    values = np.asarray(values, float)
+    return np.concatenate([[low], (values[1:] + values[:-1]) / 2, [high]])
+
+
+def omega_ticks(values: np.ndarray, low: float, high: float) -> tuple[list[float], list[str]]:
+    """Ticks of an ω axis: the grid values when there are few of them, else round numbers
+    inside Ω (never a tick outside the bounds, as a value of no grid point)."""
+    if len(values) <= GRID_TICKS:
+        ticks = [float(v) for v in values]
     else:
-        fig.tight_layout(rect=(0, bottom, 1, 1))
-    if lines:
-        fig.text(
-            0.01, 0.04 / (height + extra), "\n".join(lines), fontsize=6.5, va="bottom", ha="left"
-        )
+        found = MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10]).tick_values(low, high)
+        rounded = [round(float(t), 12) for t in found]  # 3.0000000000000004 is 3
+        ticks = [t for t in rounded if low <= t <= high]
+    return ticks, [f"{t:.3g}" for t in ticks]
+
+
+def omega_axis(axis: Axis, values: np.ndarray, low: float, high: float) -> None:
+    """An ω axis: limits at Ω's bounds, ticks by :func:`omega_ticks`."""
+    if axis.axis_name == "x":
+        axis.axes.set_xlim(low, high)
+    else:
+        axis.axes.set_ylim(low, high)
+    axis.set_ticks(*omega_ticks(values, low, high))
+
+
+def _grid_shape(grid: GridEvaluation, scenario: str) -> tuple[list[np.ndarray], tuple[int, ...]]:
+    omega_set = get_scenario(scenario).uncertainty_set
+    points = int(grid.points_per_dim)
+    return omega_set.grid_axes(points), (points,) * omega_set.dim
 
 
 # -- learning curves -----------------------------------------------------------------------------
-def _band(ax, x, values: np.ndarray, label: str, **style) -> None:
+def _band(ax: Any, x: Any, values: np.ndarray, style: LabelStyle, label: str) -> Line2D:
     """Mean ± s.e. over seeds (rows of ``values``), markers at the checkpoints; one checkpoint is
     a marker with an error bar (a band of one point would be invisible)."""
     mean = values.mean(axis=0)
     se = values.std(axis=0, ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0 * mean
-    (line,) = ax.plot(x, mean, marker="o", ms=3.5, label=label, **style)
+    (line,) = ax.plot(
+        x,
+        mean,
+        marker=style.marker,
+        ms=3.5,
+        color=style.colour,
+        ls=style.linestyle,
+        lw=1.3,
+        label=label,
+    )
     if len(x) == 1:
-        ax.errorbar(x, mean, yerr=se, color=line.get_color(), capsize=3, ls="none")
+        ax.errorbar(x, mean, yerr=se, color=style.colour, capsize=3, ls="none")
     else:
-        ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.25, lw=0)
+        ax.fill_between(x, mean - se, mean + se, color=style.colour, alpha=0.2, lw=0)
+    return line
+
+
+def _points(record: RunRecord) -> list[Any]:
+    """The record's evaluated checkpoints up to the one reported, with its settings (a point
+    of other settings is another experiment)."""
+    last = record.summary.last
+    return [
+        c
+        for c in record.summary.checkpoints
+        if c.step <= last.step and c.settings() == last.settings()
+    ] or [last]
 
 
 def _common_steps(group: list[RunRecord]) -> list[int]:
-    return sorted(set.intersection(*({c.step for c in r.summary.checkpoints} for r in group)))
+    return sorted(set.intersection(*({c.step for c in _points(r)} for r in group)))
+
+
+def _is_level(group: list[RunRecord]) -> bool:
+    """Policies evaluated from elsewhere at no training step (``evaluate --policy`` without a
+    step): a level, not a point at step 0."""
+    return all(r.config is None and {c.step for c in _points(r)} == {0} for r in group)
 
 
 def _metric_values(group: list[RunRecord], steps: list[int], metric: str) -> np.ndarray:
-    return np.array([[getattr(r.summary.point(s), metric) for s in steps] for r in group])
+    by_step = [{c.step: c for c in _points(r)} for r in group]
+    return np.array([[getattr(points[s], metric) for s in steps] for points in by_step])
 
 
 @_print_style
-def learning_curve_figure(scenario: str, configurations: dict[str, list[RunRecord]]) -> Figure:
+def learning_curve_figure(
+    scenario: str,
+    configurations: dict[str, list[RunRecord]],
+    styles: dict[str, LabelStyle] | None = None,
+) -> Drawn | Skip:
     """R_worst and R_average against training steps, mean ± s.e. over seeds, one line per
-    configuration. A policy evaluated from elsewhere (``evaluate --policy``) has no training
-    steps: it is a dashed horizontal line at its value, not a point at step 0."""
-    fig, axes = plt.subplots(1, 2, figsize=(MAX_WIDTH, 2.8))
-    short = short_labels(list(configurations))
-    colour = colours(short)
-    single, externals_drawn = [], 0
-    for label, group in sorted(configurations.items(), key=lambda item: short[item[0]]):
-        trained = [r for r in group if r.config is not None]
-        external = [r for r in group if r.config is None]
-        steps = _common_steps(trained) if trained else []
+    configuration. A policy evaluated from elsewhere at no step is a dashed horizontal line at
+    its value, not a point at step 0; a scenario with only such policies has no step axis to
+    draw: a :class:`Skip`."""
+    styles = _styles(configurations, styles)
+    stem = f"learning_curves_{scenario}"
+    levels = [a for a, group in configurations.items() if _is_level(group)]
+    curves = {a: _common_steps(g) for a, g in configurations.items() if a not in levels}
+    curves = {a: steps for a, steps in curves.items() if steps}
+    if not curves:
+        return Skip(
+            f"{stem}: not drawn: only policies evaluated with `evaluate --policy` at no training "
+            "step, so no steps to draw against (their numbers are in table.md)",
+            (stem,),
+        )
+    fig = Figure(figsize=(MAX_WIDTH, 3.0), layout="constrained")
+    axes = fig.subplots(1, 2)
+    handles, names = [], []
+    single = []
+    for label in _ordered([*curves, *levels], styles):
+        style, group = styles[label], configurations[label]
         for ax, metric in zip(axes, ("worst", "average")):
-            if steps:
-                one = ", 1 checkpoint" if len(steps) == 1 else ""
-                legend = f"{short[label]} (n={len(trained)}{one})"
-                values = _metric_values(trained, steps, metric)
-                _band(ax, steps, values, legend, color=colour[label])
-            if external:
-                value = float(np.mean([getattr(r.summary.last, metric) for r in external]))
-                style = EXTERNAL_STYLES[externals_drawn % len(EXTERNAL_STYLES)]
-                ax.axhline(
-                    value,
-                    ls=style,
-                    lw=1.2,
-                    color="0.25",
-                    label=f"{short[label]} (n={len(external)}, external)",
-                )
-        externals_drawn += bool(external)
-        if len(steps) == 1:
-            single.append(short[label])
+            if label in curves:
+                steps = curves[label]
+                line = _band(ax, steps, _metric_values(group, steps, metric), style, style.short)
+            else:
+                value = float(np.mean([getattr(r.summary.last, metric) for r in group]))
+                line = ax.axhline(value, color=style.colour, ls=style.linestyle, lw=1.3)
+        if label in curves:
+            one = f", {ONE_CHECKPOINT}" if len(curves[label]) == 1 else ""
+            names.append(f"{style.short} (n={len(group)}{one})")
+            single += [style.short] if one else []
+        else:
+            names.append(f"{style.short} (n={len(group)}, external)")
+        handles.append(line)
+    last = max(max(steps) for steps in curves.values())
     for ax, metric in zip(axes, ("R_worst", "R_average")):
         ax.set_xlabel("environment steps")
         ax.set_ylabel(f"{metric} {RETURN}")
-        ax.set_title(f"{scenario}: {'worst-case' if metric == 'R_worst' else 'average'} return")
+        ax.set_xlim(0, max(last, 1) * 1.04)  # from step 0: a lone checkpoint sits at its step
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
-    axes[0].legend(fontsize=6.5)
-    notes = ["Lines: mean over training seeds (n); bands: ± standard error."]
+    fig.suptitle(f"{scenario}: learning curves")
+    _legend_below(fig, handles, names)
+    caption = [
+        f"Learning curves on {scenario}: R_worst (left) and R_average (right) of each "
+        "evaluated checkpoint against environment steps. Lines: mean over training seeds (n in "
+        f"the legend); bands: ± standard error. {R_WORST_SHORT}."
+    ]
+    if levels:
+        caption.append(
+            "Dashed horizontal lines: policies evaluated with `m2td3 evaluate --policy` (not "
+            "trained here), at the mean over their train seeds."
+        )
+    unshared = [styles[a].short for a in configurations if a not in curves and a not in levels]
+    if unshared:
+        caption.append(f"Not drawn: {', '.join(unshared)} (its seeds share no checkpoint).")
     if single:
-        notes.append(f"{', '.join(single)}: {ONE_CHECKPOINT} (mean ± s.e. over seeds).")
-    if any(r.config is None for g in configurations.values() for r in g):
-        notes.append("external: a policy evaluated with `evaluate --policy` (not trained here).")
-    layout_with_notes(fig, [*notes, *label_key(short)])
-    return fig
-
-
-def learning_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
-    """R_worst and R_average against training steps, mean ± s.e. over seeds."""
-    paths = []
-    for scenario, configurations in _by_scenario(records).items():
-        fig = learning_curve_figure(scenario, configurations)
-        paths.append(_save(fig, ReportFolder(out_dir).figure("learning_curves", scenario)))
-    return paths
+        caption.append(
+            f"{', '.join(single)}: one evaluated checkpoint, a point with its standard error "
+            "(`m2td3 evaluate RUN --checkpoints all` evaluates every checkpoint)."
+        )
+    return Drawn(stem, fig, " ".join(caption))
 
 
 # -- the return over Ω ---------------------------------------------------------------------------
@@ -202,212 +295,377 @@ def _last_grids(group: list[RunRecord]) -> list[GridEvaluation]:
     return grids
 
 
+@dataclass
+class _Landscape:
+    """R(μ, ω) of one configuration's seeds at their last checkpoint."""
+
+    axes: list[np.ndarray]  # the grid values of each dimension
+    shape: tuple[int, ...]
+    returns: np.ndarray  # (seeds, grid points)
+    worst: np.ndarray  # (seeds,): each seed's R_worst, the grid's own (as the summary's)
+    worst_index: list[int]  # each seed's worst grid point
+    seeds: int  # runs in the row (some may have lost their grid)
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.returns.mean(axis=0).reshape(self.shape)
+
+    @property
+    def r_worst(self) -> float:
+        """The table's R_worst: the mean over seeds of each seed's minimum over the grid."""
+        return float(self.worst.mean())
+
+    def seed_worst(self) -> list[tuple[int, ...]]:
+        """Each seed's worst grid point (index per dimension), in seed order."""
+        return [tuple(int(i) for i in np.unravel_index(p, self.shape)) for p in self.worst_index]
+
+    def title(self, short: str) -> str:
+        runs = len(self.returns)
+        missing = f", {runs} of {self.seeds} seeds" if runs < self.seeds else ""
+        return f"{short}: R_worst {self.r_worst:.1f}{missing}"
+
+
+def _landscapes(scenario: str, configurations: dict[str, list[RunRecord]]) -> dict[str, _Landscape]:
+    found = {}
+    for label, group in configurations.items():
+        grids = _last_grids(group)
+        if grids:
+            axes, shape = _grid_shape(grids[0], scenario)
+            returns = np.array([g.point_means for g in grids])
+            worst = np.array([g.worst for g in grids])
+            index = [g.worst_index for g in grids]
+            found[label] = _Landscape(axes, shape, returns, worst, index, len(group))
+    return found
+
+
+def _seed_worst_legend() -> tuple[list[Any], list[str]]:
+    star = Line2D([], [], **{**WORST_MARKER, "mec": "0.2"})
+    return [star, Line2D([], [], color="0.2", **R_WORST_LINE)], [SEED_WORST, R_WORST_MEAN]
+
+
 @_print_style
 def omega_landscape_figure(
-    scenario: str, configurations: dict[str, list[RunRecord]]
-) -> Figure | None:
-    """R(μ, ω) over Ω per configuration (mean over seeds), the worst grid point marked: curves
-    for 1-D Ω, heat maps on one shared colour scale for 2-D, slices through the worst point
-    for 3-D. None when no run has its last grid."""
+    scenario: str,
+    configurations: dict[str, list[RunRecord]],
+    styles: dict[str, LabelStyle] | None = None,
+) -> Drawn | Skip:
+    """R(μ, ω) over Ω per configuration (mean over seeds), each seed's worst grid point marked:
+    curves for 1-D Ω, heat maps on one shared colour scale for 2-D (cells bounded by Ω), slices
+    for 3-D. Every "R_worst" is the table's: the mean over seeds of each seed's minimum."""
+    styles = _styles(configurations, styles)
+    stem = f"omega_landscape_{scenario}"
     omega_set = get_scenario(scenario).uncertainty_set
-    grids = {a: _last_grids(group) for a, group in configurations.items()}
-    short = short_labels(list(configurations))  # the learning curves' labels and colours
-    colour = colours(short)
-    names = sorted((a for a in grids if grids[a]), key=short.get)
-    if not names:
-        return None
-    means = {a: np.array([g.point_means for g in grids[a]]) for a in names}
-    n = len(grids[names[0]][0].omegas)
-    points = round(n ** (1 / omega_set.dim))
-    axes_values = omega_set.grid_axes(points)
-    caption = f"{scenario}: R(μ, ω) at the last checkpoint, mean over seeds"
+    maps = _landscapes(scenario, configurations)
+    if not maps:
+        return Skip(
+            f"{stem}: not drawn: no run has the grid of its last checkpoint (evaluation/grid_*)",
+            (stem,),
+        )
+    names = _ordered(maps, styles)
+    low, high = omega_set.low, omega_set.high
+    definition = (
+        f"{R_WORST_SHORT}; it is at most the lowest value of the mean over seeds, "
+        "since each seed's minimum may lie at another ω."
+    )
     if omega_set.dim == 1:
-        fig, ax = plt.subplots(figsize=(4.8, 3.0))
+        fig = Figure(figsize=(MAX_WIDTH * 0.75, 3.2), layout="constrained")
+        ax = fig.subplots()
+        handles = []
         for a in names:
-            _band(ax, axes_values[0], means[a], short[a], color=colour[a])
-            avg = means[a].mean(axis=0)
-            ax.axhline(avg.min(), ls="--", lw=0.8, color=colour[a])
-            ax.plot(axes_values[0][avg.argmin()], avg.min(), **WORST_MARKER)
-        ax.plot([], [], **WORST_MARKER, label="worst ω")
+            land, style = maps[a], styles[a]
+            x = land.axes[0]
+            handles.append(_band(ax, x, land.returns, style, style.short))
+            ax.axhline(land.r_worst, color=style.colour, **R_WORST_LINE)
+            for seed_worst, (i,) in zip(land.worst, land.seed_worst()):
+                ax.plot(
+                    x[i],
+                    seed_worst,
+                    **{**WORST_MARKER, "mec": style.colour},
+                    clip_on=False,
+                    zorder=5,
+                )
+        omega_axis(ax.xaxis, x, low[0], high[0])
         ax.set_xlabel(omega_set.names[0])
         ax.set_ylabel(f"R(μ, ω) {RETURN}")
-        ax.legend(fontsize=6.5)
         ax.grid(alpha=0.3)
+        extra, extra_names = _seed_worst_legend()
+        _legend_below(fig, [*handles, *extra], [styles[a].short for a in names] + extra_names)
+        caption = (
+            f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint: lines, the mean over "
+            "seeds at each grid value of "
+            f"{omega_set.names[0]}; bands, ± standard error; stars, each seed's worst grid point "
+            "(its own minimum); dotted lines, R_worst. " + definition
+        )
     elif omega_set.dim == 2:
-        surfaces = {a: means[a].mean(axis=0).reshape(points, points) for a in names}
-        low = min(float(s.min()) for s in surfaces.values())
-        high = max(float(s.max()) for s in surfaces.values())
+        low_value = min(float(maps[a].mean.min()) for a in names)
+        high_value = max(float(maps[a].mean.max()) for a in names)
         cols = min(len(names), 3)
         rows = math.ceil(len(names) / cols)
-        fig, axs = plt.subplots(
-            rows,
-            cols,
-            figsize=(min(MAX_WIDTH, 2.3 * cols + 0.8), 2.1 * rows + 0.3),
-            squeeze=False,
-            layout="constrained",
+        fig = Figure(
+            figsize=(min(MAX_WIDTH, 2.3 * cols + 0.9), 2.1 * rows + 0.5), layout="constrained"
         )
-        # pixels centred on the grid points (the worst point's marker sits on its pixel)
-        half = [(v[1] - v[0]) / 2 for v in axes_values]
-        extent = (
-            axes_values[0][0] - half[0],
-            axes_values[0][-1] + half[0],
-            axes_values[1][0] - half[1],
-            axes_values[1][-1] + half[1],
-        )
-        image = None
+        axs = fig.subplots(rows, cols, squeeze=False)
+        mesh = None
         for ax, a in zip(axs.flat, names):
-            surface = surfaces[a]
-            image = ax.imshow(
-                surface.T,
-                origin="lower",
-                aspect="auto",
-                vmin=low,
-                vmax=high,
-                extent=extent,
+            land = maps[a]
+            x, y = land.axes
+            mesh = ax.pcolormesh(
+                cell_edges(x, low[0], high[0]),
+                cell_edges(y, low[1], high[1]),
+                land.mean.T,  # rows: the second parameter (y)
+                vmin=low_value,
+                vmax=high_value,
+                shading="flat",
             )
-            i, j = np.unravel_index(surface.argmin(), surface.shape)
-            ax.plot(axes_values[0][i], axes_values[1][j], **WORST_MARKER)
-            ax.set_title(f"{short[a]}: worst {surface.min():.1f}")
+            for i, j in sorted(set(land.seed_worst())):
+                ax.plot(x[i], y[j], **WORST_MARKER, clip_on=False, zorder=5)
+            omega_axis(ax.xaxis, x, low[0], high[0])
+            omega_axis(ax.yaxis, y, low[1], high[1])
+            ax.set_title(land.title(styles[a].short))
             ax.set_xlabel(omega_set.names[0])
             ax.set_ylabel(omega_set.names[1])
         for ax in list(axs.flat)[len(names) :]:
             ax.set_visible(False)
-        bar = fig.colorbar(image, ax=axs, shrink=0.9, aspect=25)
-        bar.set_label(f"R(μ, ω) {RETURN}")
-        caption += f"; {SHARED_SCALE}; ☆ worst ω"
+        bar = fig.colorbar(mesh, ax=axs, shrink=0.9, aspect=25)
+        bar.set_label(f"R(μ, ω), mean over seeds {RETURN}")
+        caption = (
+            f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint, the mean over seeds, "
+            f"{SHARED_SCALE}. Each cell is a grid point, bounded halfway to its neighbours and "
+            "by Ω's bounds; ticks at the grid values (round numbers for larger grids). Stars: "
+            "each seed's worst grid point. Panel titles: R_worst. " + definition
+        )
     else:
-        fig, axs = plt.subplots(1, omega_set.dim, figsize=(MAX_WIDTH, 2.6))
+        fig = Figure(figsize=(MAX_WIDTH, 2.9), layout="constrained")
+        axs = fig.subplots(1, omega_set.dim, sharey=True)
+        handles = []
         for a in names:
-            cube = means[a].mean(axis=0).reshape((points,) * omega_set.dim)
-            worst = np.unravel_index(cube.argmin(), cube.shape)
+            land, style = maps[a], styles[a]
+            cube = land.mean
+            # Slices through the grid point that is the worst of most seeds (of those, the one
+            # lowest on average): a point where R_worst is attained, drawn as in 2-D.
+            counts = Counter(land.seed_worst())
+            point = min(counts, key=lambda p: (-counts[p], cube[p]))
             for j, ax in enumerate(axs):
-                index = list(worst)
+                index: list[Any] = list(point)
                 index[j] = slice(None)
                 (line,) = ax.plot(
-                    axes_values[j],
+                    land.axes[j],
                     cube[tuple(index)],
-                    marker="o",
+                    marker=style.marker,
                     ms=3,
-                    color=colour[a],
-                    label=short[a],
+                    color=style.colour,
+                    ls=style.linestyle,
                 )
-                edged = {**WORST_MARKER, "mec": line.get_color()}
-                ax.plot(axes_values[j][worst[j]], cube[worst], **edged)
-                ax.set_xlabel(omega_set.names[j])
-                ax.grid(alpha=0.3)
-        axs[0].set_ylabel(f"R(μ, ω) {RETURN}")
-        axs[0].legend(fontsize=6.5)
-        caption += "; slices through ☆, the worst ω"
-    width = fig.get_size_inches()[0]
-    fig.suptitle("\n".join(textwrap.wrap(caption, int(width * 13))))
-    layout_with_notes(fig, label_key({a: short[a] for a in names}))
-    return fig
-
-
-def omega_landscapes(records: list[RunRecord], out_dir: Path) -> list[Path]:
-    """R(μ, ω) over Ω per configuration, one figure per scenario (see
-    :func:`omega_landscape_figure`)."""
-    paths = []
-    for scenario, configurations in _by_scenario(records).items():
-        fig = omega_landscape_figure(scenario, configurations)
-        if fig is not None:
-            paths.append(_save(fig, ReportFolder(out_dir).figure("omega_landscape", scenario)))
-    return paths
+                star = {**WORST_MARKER, "mec": style.colour}
+                ax.plot(land.axes[j][point[j]], cube[point], **star, clip_on=False, zorder=5)
+                ax.axhline(land.r_worst, color=style.colour, **R_WORST_LINE)
+            handles.append(line)
+        for j, ax in enumerate(axs):
+            omega_axis(ax.xaxis, maps[names[0]].axes[j], low[j], high[j])
+            ax.set_xlabel(omega_set.names[j])
+            ax.grid(alpha=0.3)
+        axs[0].set_ylabel(f"R(μ, ω), mean over seeds {RETURN}")
+        extra, extra_names = _seed_worst_legend()
+        _legend_below(fig, [*handles, *extra], [styles[a].short for a in names] + extra_names)
+        caption = (
+            f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint, the mean over seeds, "
+            "along each parameter through one grid point per configuration (star): the point "
+            "that is the worst of most of its seeds. Dotted lines: R_worst. " + definition
+        )
+    fig.suptitle(f"{scenario}: R(μ, ω) at the last checkpoint")
+    return Drawn(stem, fig, caption)
 
 
 # -- per-run traces ------------------------------------------------------------------------------
 @_print_style
-def candidate_traces(records: list[RunRecord], out_dir: Path) -> list[Path]:
-    """ω̂_k and p_k over training for every run that has candidates (seed Fig. 7)."""
-    paths = []
-    for record in records:
-        if not record.run.metrics.is_file():
-            continue  # the training log was deleted: no trace to draw
-        logs = [r for r in read_metrics(record.run, "train") if "candidate_omega" in r]
-        if not logs:
-            continue
-        steps = np.array([r["step"] for r in logs])
-        omega = np.array([r["candidate_omega"] for r in logs])  # (T, N, d)
-        prob = np.array([r["candidate_prob"] for r in logs])  # (T, N)
-        worst = np.array([r["worst_candidate"] for r in logs])
-        names = get_scenario(record.scenario).uncertainty_set.names
-        d = omega.shape[2]
-        fig, axs = plt.subplots(d + 1, 1, figsize=(5, 1.6 * (d + 1)), sharex=True)
-        for j in range(d):
-            for k in range(omega.shape[1]):
-                axs[j].plot(steps, omega[:, k, j], lw=0.8, label=f"ω̂_{k}")
-            axs[j].plot(steps, omega[np.arange(len(steps)), worst, j], "k.", ms=2, label="worst k'")
-            axs[j].set_ylabel(names[j])
-        axs[0].legend(fontsize=6, ncol=3)
-        for k in range(prob.shape[1]):
-            axs[d].plot(steps, prob[:, k], lw=0.8)
-        axs[d].set_ylabel("p_k")
-        axs[d].set_xlabel("environment steps")
-        fig.suptitle(f"{record.scenario}, {record.algorithm}, seed {record.seed}: candidates")
-        fig.tight_layout()
-        paths.append(_save(fig, ReportFolder(out_dir).figure("candidates", record.run_dir.name)))
-    return paths
+def candidate_figure(
+    record: RunRecord, styles: dict[str, LabelStyle] | None = None
+) -> Drawn | None:
+    """ω̂_k, the chosen k' and p_k over training of one run (seed Fig. 7); None when its
+    algorithm logs no candidates (or its training log was deleted)."""
+    if record.config is None or not record.run.metrics.is_file():
+        return None
+    logs = [r for r in read_metrics(record.run, "train") if "candidate_omega" in r]
+    if not logs:
+        return None
+    short = (styles or styles_of([record]))[record.label].short
+    steps = np.array([r["step"] for r in logs])
+    omega = np.array([r["candidate_omega"] for r in logs])  # (T, N, d)
+    prob = np.array([r["candidate_prob"] for r in logs])  # (T, N)
+    chosen = np.array([r["worst_candidate"] for r in logs])
+    omega_set = get_scenario(record.scenario).uncertainty_set
+    d, n = omega.shape[2], omega.shape[1]
+    fig = Figure(figsize=(5.6, 1.45 * (d + 1) + 0.5), layout="constrained")
+    axs = fig.subplots(d + 1, 1, sharex=True)
+    colours = matplotlib.colormaps["tab10"].colors
+    handles = []
+    for j in range(d):
+        for k in range(n):
+            (line,) = axs[j].plot(steps, omega[:, k, j], lw=0.8, color=colours[k % 10])
+            handles += [line] if j == 0 else []
+        axs[j].plot(steps, omega[np.arange(len(steps)), chosen, j], "k.", ms=2)
+        axs[j].set_ylim(omega_set.low[j], omega_set.high[j])  # the candidates stay in Ω
+        axs[j].set_ylabel(omega_set.names[j])
+    for k in range(n):
+        axs[d].plot(steps, prob[:, k], lw=0.8, color=colours[k % 10])
+    axs[d].set_ylim(bottom=0)
+    axs[d].set_ylabel("p_k")
+    axs[d].set_xlabel("environment steps")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    handles.append(Line2D([], [], color="k", marker=".", ls="none", ms=4))
+    names = [f"ω̂_{k}" for k in range(n)] + ["k′ (chosen)"]
+    fig.legend(handles, names, loc="outside right upper", frameon=False)
+    fig.suptitle(f"{record.scenario}, {short}, training seed {record.seed}: candidates")
+    caption = (
+        f"M2TD3's candidates on {record.scenario}, {short} (training seed {record.seed}, run "
+        f"`{record.run_dir.name}`): each candidate ω̂_k by parameter (upper panels, limits at "
+        "Ω's bounds), its frequency p_k (lowest panel), and dots at k′, the candidate with the "
+        "lowest critic value that the actor is trained against at that step."
+    )
+    return Drawn(f"candidates_{record.run_dir.name}", fig, caption)
 
 
-def omega_curve_data(record: RunRecord) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+def omega_curve_data(
+    record: RunRecord, steps: list[int] | None = None
+) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
     """(checkpoint steps, the grid's values of each dimension j, per j an array (checkpoints,
-    points) of R(μ, ω) at each value of dimension j: the mean over the grid points sharing it)."""
-    steps, grids = [], []
-    for point in record.summary.checkpoints:
+    points) of R(μ, ω) at each value of dimension j: the mean over the grid points sharing it),
+    over the checkpoints with a grid (of ``steps`` only, when given)."""
+    found, grids = [], []
+    for point in _points(record):
         path = record.run.grid(point.step)
-        if path.with_suffix(".json").exists():
-            steps.append(point.step)
+        if (steps is None or point.step in steps) and path.with_suffix(".json").exists():
+            found.append(point.step)
             grids.append(GridEvaluation.load(path))
     if not grids:
         return [], [], []
-    omega_set = get_scenario(record.scenario).uncertainty_set
-    points = round(len(grids[0].omegas) ** (1 / omega_set.dim))
-    cubes = np.array([g.point_means.reshape((points,) * omega_set.dim) for g in grids])
+    axes, shape = _grid_shape(grids[0], record.scenario)
+    cubes = np.array([g.point_means.reshape(shape) for g in grids])
     marginals = []
-    for j in range(omega_set.dim):
-        others = tuple(a + 1 for a in range(omega_set.dim) if a != j)
+    for j in range(len(shape)):
+        others = tuple(a + 1 for a in range(len(shape)) if a != j)
         marginals.append(cubes.mean(axis=others) if others else cubes)
-    return steps, omega_set.grid_axes(points), marginals
+    return found, axes, marginals
+
+
+def _grid_steps(record: RunRecord) -> set[int]:
+    grid = record.run.grid
+    return {c.step for c in _points(record) if grid(c.step).with_suffix(".json").exists()}
 
 
 @_print_style
-def omega_curves(records: list[RunRecord], out_dir: Path) -> list[Path]:
-    """Seed Fig. 7 (upper panels): R(μ, ω) at the equally spaced ω of each dimension against
-    training steps, one line per ω, from the grid evaluation of every checkpoint."""
-    paths = []
+def omega_curve_figure(
+    scenario: str, label: str, group: list[RunRecord], styles: dict[str, LabelStyle] | None = None
+) -> Drawn | None:
+    """Seed Fig. 7 (upper panels) for one configuration: R(μ, ω) at each grid value of each
+    parameter against training steps, the mean over seeds (± s.e.), one line per value, from
+    the grids of the checkpoints its seeds share. None with fewer than two such checkpoints."""
+    style = (styles or styles_of(group))[label]
+    steps = sorted(set.intersection(*(_grid_steps(r) for r in group)))
+    if len(steps) < 2:
+        return None
+    data = [omega_curve_data(r, steps) for r in group]
+    axes_values = data[0][1]
+    names = get_scenario(scenario).uncertainty_set.names
+    omega_set = get_scenario(scenario).uncertainty_set
+    fig = Figure(figsize=(min(MAX_WIDTH, 3.3 * len(names) + 0.4), 3.2), layout="constrained")
+    axs = fig.subplots(1, len(names), squeeze=False, sharey=True)[0]
+    cmap = matplotlib.colormaps["viridis"]
+    for j, ax in enumerate(axs):
+        values = axes_values[j]
+        per_seed = np.array([marginals[j] for _, _, marginals in data])  # (seeds, steps, values)
+        edges = cell_edges(values, omega_set.low[j], omega_set.high[j])
+        norm = BoundaryNorm(edges, cmap.N)
+        for i, value in enumerate(values):
+            curve = per_seed[:, :, i]
+            mean = curve.mean(axis=0)
+            colour = cmap(norm(value))
+            ax.plot(steps, mean, color=colour, lw=1, marker="o", ms=2)
+            if len(group) > 1:
+                se = curve.std(axis=0, ddof=1) / np.sqrt(len(group))
+                ax.fill_between(steps, mean - se, mean + se, color=colour, alpha=0.15, lw=0)
+        # The colour scale under its panel, labelled with its parameter: beside the panel it
+        # would read as the next panel's y label.
+        mappable = ScalarMappable(norm=norm, cmap=cmap)
+        bar = fig.colorbar(mappable, ax=ax, location="bottom", aspect=30, pad=0.01)
+        bar.set_label(names[j])
+        ticks, labels = omega_ticks(values, omega_set.low[j], omega_set.high[j])
+        bar.set_ticks(ticks, labels=labels)
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+    axs[0].set_ylabel(f"R(μ, ω), mean over seeds {RETURN}")
+    fig.suptitle(f"{scenario}, {style.short}: R(μ, ω) by parameter value (n={len(group)})")
+    caption = (
+        f"R(μ, ω) by parameter value over training on {scenario}, {style.short} (n = "
+        f"{len(group)} seed{'s' * (len(group) > 1)}): for each value of a parameter (colour, "
+        "its scale under the panel), the mean of R(μ, ω) over the grid points sharing that "
+        "value, then the mean over seeds"
+        + (", band ± standard error" if len(group) > 1 else "")
+        + "; at the checkpoints evaluated on the grid for every seed."
+    )
+    return Drawn(f"omega_curves_{scenario}__{file_slug(style.short)}", fig, caption)
+
+
+# -- the whole set -------------------------------------------------------------------------------
+def report_figures(
+    records: list[RunRecord],
+    out_dir: Path,
+    formats: tuple[str, ...] = ("png",),
+    styles: dict[str, LabelStyle] | None = None,
+) -> FigureSet:
+    """Every figure of a report, saved in each of ``formats``: the learning curves and R(μ, ω)
+    over Ω per scenario, the candidates per run, R(μ, ω) per ω value per configuration. A
+    figure with nothing to show is a note of one line (and an earlier report's file of it is
+    removed)."""
+    styles = styles or styles_of(records)
+    report = ReportFolder(out_dir)
+    result = FigureSet()
+    stems: list[str] = []
+
+    def keep(item: Drawn | Skip | None) -> None:
+        if isinstance(item, Drawn):
+            paths = save_figure(item.figure, report.root / item.stem, formats)
+            result.paths += paths
+            result.captions.append((paths, item.caption))
+            stems.append(item.stem)
+        elif isinstance(item, Skip):
+            result.notes.append(item.note)
+            for stem in item.stems:
+                _remove(report, stem, FORMATS)
+
+    groups = _by_scenario(records)
+    for scenario, configurations in groups.items():
+        keep(learning_curve_figure(scenario, configurations, styles))
+    for scenario, configurations in groups.items():
+        keep(omega_landscape_figure(scenario, configurations, styles))
     for record in records:
-        steps, axes_values, marginals = omega_curve_data(record)
-        if len(steps) < 2:
-            continue  # one checkpoint is no curve
-        names = get_scenario(record.scenario).uncertainty_set.names
-        width = min(MAX_WIDTH, 3.6 * len(names))
-        fig, axs = plt.subplots(1, len(names), figsize=(width, 2.8), squeeze=False)
-        for j, ax in enumerate(axs[0]):
-            colors = plt.cm.viridis(np.linspace(0, 1, len(axes_values[j])))
-            for i, value in enumerate(axes_values[j]):
-                ax.plot(
-                    steps,
-                    marginals[j][:, i],
-                    color=colors[i],
-                    lw=1,
-                    marker="o",
-                    ms=2,
-                    label=f"{value:.3g}",
+        keep(candidate_figure(record, styles))
+    for scenario, configurations in groups.items():
+        flat = []
+        for label in _ordered(configurations, styles):
+            if _is_level(configurations[label]):
+                continue  # one evaluation at no training step: nothing over training to draw
+            drawn = omega_curve_figure(scenario, label, configurations[label], styles)
+            keep(drawn)
+            if drawn is None:
+                flat.append(label)
+        if flat:
+            keep(
+                Skip(
+                    f"omega_curves ({scenario}): not drawn for "
+                    f"{', '.join(styles[a].short for a in flat)}: fewer than 2 checkpoints "
+                    "evaluated on the grid for every seed (`m2td3 evaluate RUN --checkpoints "
+                    "all` evaluates each)",
+                    tuple(f"omega_curves_{scenario}__{file_slug(styles[a].short)}" for a in flat),
                 )
-            ax.set_xlabel("environment steps")
-            ax.set_ylabel(f"R(μ, ω) by {names[j]} {RETURN}")
-            ax.legend(fontsize=5.5, ncol=2, title=names[j], title_fontsize=6)
-        fig.suptitle(f"{record.scenario}, training seed {record.seed}: {_base_label(record.label)}")
-        base = _base_label(record.label)
-        layout_with_notes(fig, [f"{base} = {record.label}"] if base != record.label else [])
-        paths.append(_save(fig, ReportFolder(out_dir).figure("omega_curves", record.run_dir.name)))
-    return paths
+            )
+    for stem in stems:  # formats not asked for this time are an earlier report's: not these
+        _remove(report, stem, [f for f in FORMATS if f not in formats])
+    return result
 
 
-def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=150)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+def _remove(report: ReportFolder, stem: str, formats: Any) -> None:
+    for fmt in formats:
+        (report.root / f"{stem}.{fmt}").unlink(missing_ok=True)

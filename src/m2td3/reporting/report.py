@@ -1,44 +1,68 @@
-"""``m2td3 report``: tables (Markdown, CSV) and figures (PNG) from evaluated run folders."""
+"""``m2td3 report``: tables (Markdown, CSV), figures (PNG, PDF, SVG) and their captions from
+evaluated run folders."""
 
 from __future__ import annotations
 
+import csv
+import io
+import os
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.reporting.figures import (
-    candidate_traces,
-    learning_curves,
-    omega_curves,
-    omega_landscapes,
-)
+from m2td3.reporting.figures import FigureSet, report_figures, styles_of
+from m2td3.reporting.style import R_AVERAGE, R_REF, R_WORST, LabelStyle, parse_formats
 from m2td3.reporting.tables import (
+    RunRecord,
     adversarial_markdown,
     adversarial_rows,
     aggregate,
     csv_table,
     find_adversarial_runs,
     find_runs,
+    markdown_cell,
     markdown_table,
 )
 from m2td3.run_folder import ReportFolder, exclusive, write_bytes
+from m2td3.run_folder.lock import holder_pid
+
+#: Beside table.csv: one row per run, with table.csv's column names (docs/evaluation.md).
+PER_SEED_CSV = "table_per_seed.csv"
+PER_SEED_FIELDS = (
+    "scenario", "algorithm", "seed", "worst", "average", "reference", "step", "worst_omega",
+    "points_per_dim", "episodes", "eval_seed", "run",
+)  # fmt: skip
+#: Beside the figures: what each one shows (docs/evaluation.md).
+CAPTIONS = "captions.md"
+#: What the numbers of table.md are, under the table.
+DEFINITIONS = (
+    f"{R_WORST}. {R_AVERAGE}. {R_REF}. Each cell: mean ± standard error over seeds (the value "
+    "alone with one seed)."
+)
 
 
 def write_report(
-    paths: list[Path],
-    out_dir: Path,
+    paths: Sequence[Path | str],
+    out_dir: Path | str,
     stats: str | None = None,
     bounds: dict[str, tuple[float, float]] | None = None,
     reps: int = 2000,
     include_unfinished: bool = False,
-) -> dict[str, object]:
-    """Grid-evaluated runs give table.md/csv and the figures; force-setting runs with an
-    adversarial estimate give table9.md/csv (the seed's Table 9 layout). Runs that could not
-    be reported are listed under the table with the reason. Every run is reported at its own
-    last checkpoint; unfinished runs are left out unless ``include_unfinished``."""
+    formats: str | Sequence[str] = "png",
+) -> dict[str, Any]:
+    """Grid-evaluated runs give table.md/csv, table_per_seed.csv, the figures (in each of
+    ``formats``: png, pdf, svg, or several, e.g. ``"png,pdf"``) and captions.md; force-setting
+    runs with an adversarial estimate give table9.md/csv (the seed's Table 9 layout). Runs that
+    could not be reported are listed under the table with the reason; figures with nothing to
+    show are not drawn, one line each in ``"notes"``. Every run is reported at its own last
+    checkpoint; unfinished runs are left out unless ``include_unfinished``."""
     out_dir = Path(out_dir)
+    paths = [Path(p) for p in paths]
+    chosen = parse_formats(formats)
     if stats not in (None, "rliable"):
         raise M2TD3Error(f"--stats takes rliable, got {stats!r}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -48,11 +72,28 @@ def write_report(
         from m2td3.reporting.robust_stats import rliable_metrics
 
         rliable_metrics()  # a missing package is one line before any work
-    with exclusive(ReportFolder(out_dir).lock_file, "report folder"):
-        result = _write(paths, out_dir, records, left_out)
-        if stats == "rliable" and records:
-            result["stats"] = write_robust_statistics(records, ReportFolder(out_dir), bounds, reps)
-        return result
+    folder = ReportFolder(out_dir)
+    with exclusive(folder.lock_file, "report folder"):
+        # A report that opened the lock file just before the last one removed it holds a lock
+        # on a file no longer in the folder; the PID in the folder's file is then not its own.
+        if holder_pid(folder.lock_file) != os.getpid():
+            raise M2TD3Error(f"report folder {out_dir} is in use by another process; try again")
+        try:
+            styles = styles_of(records)
+            result = _write(paths, out_dir, records, left_out, chosen, styles)
+            captions = result.pop("captions")
+            if stats == "rliable" and records:
+                result["stats"] = write_robust_statistics(
+                    records, folder, bounds, reps, chosen, styles
+                )
+                captions.captions += result["stats"].pop("captions", [])
+            if records:
+                write_bytes(out_dir / CAPTIONS, captions_markdown(captions, styles).encode())
+            return result
+        finally:
+            # No report leaves its lock behind (a stale .lock among the figures). It is removed
+            # while still held; a report that opened it just before fails the check above.
+            folder.lock_file.unlink(missing_ok=True)
 
 
 def bootstrappable(records: list) -> tuple[list, list[str]]:
@@ -67,10 +108,16 @@ def bootstrappable(records: list) -> tuple[list, list[str]]:
 
 
 def write_robust_statistics(
-    records: list, report: ReportFolder, bounds: dict[str, tuple[float, float]] | None, reps: int
-) -> dict[str, object]:
+    records: list[RunRecord],
+    report: ReportFolder,
+    bounds: dict[str, tuple[float, float]] | None,
+    reps: int,
+    formats: Sequence[str] = ("png",),
+    styles: dict[str, LabelStyle] | None = None,
+) -> dict[str, Any]:
     """IQM, mean and probability of improvement across seeds (and scenarios) for R_worst and
-    R_average (docs/statistics.md): stats.md, stats.csv and one interval figure per metric.
+    R_average (docs/statistics.md): stats.md, stats.csv and one interval figure per metric (in
+    each of ``formats``, drawn with the report's ``styles``; ``"captions"`` for captions.md).
     Several scenarios are normalised by ``bounds``, by default (0, the scenario's mean R_ref over
     the reported runs).
 
@@ -79,10 +126,13 @@ def write_robust_statistics(
     that form no score matrices (a configuration missing on a scenario), no statistics are
     written (earlier ones are removed) and ``"skipped"`` says why."""
     from m2td3.reporting import robust_stats
+    from m2td3.reporting.style import FORMATS, save_figure
 
+    styles = styles or styles_of(records)
     kept, few = bootstrappable(records)
     why = f"a bootstrap over seeds needs {robust_stats.MIN_RUNS} or more per configuration"
     skipped = f"left out of the statistics: {', '.join(few)}; {why}" if few else None
+    stems = {metric: report.root / f"intervals_R_{metric}" for metric in ("worst", "average")}
     try:
         if not kept:
             raise M2TD3Error(f"every configuration has one seed ({', '.join(few)}); {why}")
@@ -93,7 +143,7 @@ def write_robust_statistics(
             for metric in ("worst", "average")
         }
     except M2TD3Error as error:
-        intervals = [report.figure("intervals", f"R_{m}") for m in ("worst", "average")]
+        intervals = [stem.with_name(f"{stem.name}.{f}") for stem in stems.values() for f in FORMATS]
         for stale in (report.stats_md, report.stats_csv, *intervals):
             stale.unlink(missing_ok=True)
         return {"skipped": f"no statistics: {error}"}
@@ -105,7 +155,7 @@ def write_robust_statistics(
         }
         bounds = robust_stats.reference_bounds(reference)
     markdown = [f"Left out: {', '.join(few)}; {why}.\n"] if few else []
-    rows, figures = [], []
+    rows, figures, captions = [], [], []
     for metric, (scenarios, scores) in matrices.items():
         result = robust_stats.robust_statistics(
             scores, scenarios, bounds=bounds if len(scenarios) > 1 else None, metric=metric,
@@ -113,34 +163,103 @@ def write_robust_statistics(
         )  # fmt: skip
         markdown.append(robust_stats.markdown_table(result))
         rows.append(robust_stats.csv_table(result))
-        figures.append(
-            robust_stats.interval_figure(result, report.figure("intervals", f"R_{metric}"))
-        )
+        paths = save_figure(robust_stats.interval_plot(result, styles), stems[metric], formats)
+        for stale in set(FORMATS) - set(formats):  # an earlier report's, of other numbers
+            stems[metric].with_name(f"{stems[metric].name}.{stale}").unlink(missing_ok=True)
+        figures += paths
+        captions.append((paths, robust_stats.interval_caption(result)))
     write_bytes(report.stats_md, "\n".join(markdown).encode())
     header, *body = rows[0].splitlines(keepends=True)
-    csv = header + "".join(body) + "".join(r.split("\n", 1)[1] for r in rows[1:])
-    write_bytes(report.stats_csv, csv.encode())
-    return {"markdown": "\n".join(markdown), "figures": figures, "skipped": skipped}
+    csv_text = header + "".join(body) + "".join(r.split("\n", 1)[1] for r in rows[1:])
+    write_bytes(report.stats_csv, csv_text.encode())
+    return {
+        "markdown": "\n".join(markdown),
+        "figures": figures,
+        "skipped": skipped,
+        "captions": captions,
+    }
 
 
-def _write(paths, out_dir: Path, records, left_out) -> dict[str, object]:
+def per_seed_csv(records: list[RunRecord]) -> str:
+    """One row per run at the checkpoint reported, with table.csv's column names: grouped by
+    (scenario, algorithm), the mean of ``worst`` is table.csv's ``worst``, and so on. ``seed``
+    is the training seed, ``eval_seed`` the evaluation episodes' seed; ``worst_omega`` the
+    run's worst grid point, its values separated by spaces."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=PER_SEED_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for r in sorted(records, key=lambda r: (r.scenario, r.label, r.seed)):
+        last = r.summary.last
+        writer.writerow(
+            {
+                "scenario": r.scenario,
+                "algorithm": r.label,
+                "seed": r.seed,
+                "worst": last.worst,
+                "average": last.average,
+                "reference": last.reference,
+                "step": last.step,
+                "worst_omega": " ".join(f"{v:g}" for v in last.worst_omega),
+                "points_per_dim": last.points_per_dim,
+                "episodes": last.episodes,
+                "eval_seed": last.seed,
+                "run": str(r.run_dir),
+            }
+        )
+    return buffer.getvalue()
+
+
+def captions_markdown(figures: FigureSet, styles: dict[str, LabelStyle]) -> str:
+    """captions.md: what every figure of the report shows, the key from its short labels to the
+    configurations (with their colours, the same in every figure), the figures not drawn."""
+    lines = [
+        "# Figures of this report",
+        "",
+        "Captions of the figures in this folder (`m2td3 report`), one section per figure. "
+        f"{R_WORST}; every figure and table of the report uses this one definition. "
+        f"{R_AVERAGE}. {R_REF}.",
+        "",
+        "## Labels",
+        "",
+        "Each configuration has one short label, colour and line in every figure (dashed: a "
+        "policy evaluated with `m2td3 evaluate --policy`).",
+        "",
+        "| label | colour | configuration |",
+        "|---|---|---|",
+        *(
+            f"| {markdown_cell(s.short)} | {s.colour} | {markdown_cell(label)} |"
+            for label, s in styles.items()
+        ),
+    ]
+    for paths, caption in figures.captions:
+        files = ", ".join(f"`{p.name}`" for p in paths)
+        lines += ["", f"## {paths[0].stem}", "", f"Files: {files}.", "", caption]
+    if figures.notes:
+        lines += ["", "## Not drawn", "", *(f"- {note}" for note in figures.notes)]
+    return "\n".join(lines) + "\n"
+
+
+def _write(
+    paths: list[Path],
+    out_dir: Path,
+    records: list[RunRecord],
+    left_out: list[Any],
+    formats: tuple[str, ...],
+    styles: dict[str, LabelStyle],
+) -> dict[str, Any]:
     report = ReportFolder(out_dir)
     rows = aggregate(records)
-    markdown = markdown_table(rows) if rows else ""
+    markdown = markdown_table(rows) + f"\n{DEFINITIONS}\n" if rows else ""
     if left_out:
         markdown += "\nLeft out:\n\n" + "".join(
             f"- {item.run_dir}: {item.reason}\n" for item in left_out
         )
-    figures = []
+    figures = FigureSet()
     if rows:
         write_bytes(report.table_md, markdown.encode())
         write_bytes(report.table_csv, csv_table(rows).encode())
-        figures = [
-            *learning_curves(records, out_dir),
-            *omega_landscapes(records, out_dir),
-            *candidate_traces(records, out_dir),
-            *omega_curves(records, out_dir),
-        ]
+        write_bytes(out_dir / PER_SEED_CSV, per_seed_csv(records).encode())
+        figures = report_figures(records, out_dir, formats, styles)
     adversarial = adversarial_rows(find_adversarial_runs(paths)[0])
     if adversarial:
         write_bytes(report.table9_md, adversarial_markdown(adversarial).encode())
@@ -148,7 +267,9 @@ def _write(paths, out_dir: Path, records, left_out) -> dict[str, object]:
     return {
         "rows": rows,
         "markdown": markdown,
-        "figures": figures,
+        "figures": figures.paths,
+        "notes": figures.notes,
+        "captions": figures,
         "out_dir": out_dir,
         "adversarial_rows": adversarial,
         "left_out": left_out,
