@@ -250,3 +250,11 @@ def test_a_short_demo_spends_a_tenth_of_its_steps_in_warm_up(tmp_path, monkeypat
     with pytest.raises(M2TD3Error, match="stop here"):
         demo.demo(steps=1000, run_dir=tmp_path / "d")
     assert seen["config"].hyperparameters.start_steps == 100
+
+
+def test_version_and_short_help(capsys, monkeypatch):
+    """Issue 31, item 7: ``m2td3 --version`` and ``-h``."""
+    code, out, _ = run_cli(["--version"], capsys, monkeypatch)
+    assert code == 0 and out.strip() == f"m2td3 {m2td3.__version__}"
+    code, out, _ = run_cli(["train", "-h"], capsys, monkeypatch)
+    assert code == 0 and "--scenario" in out and "--evaluate-every" in out

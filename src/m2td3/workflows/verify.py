@@ -35,3 +35,14 @@ def _run(run_dir: str | os.PathLike[str]) -> RunFolder:
     if not run.is_run():
         raise M2TD3Error(f"no run folder at {run_dir} (no config.json)")
     return run
+
+
+def manifest_lines(run_dir: str | os.PathLike[str]) -> list[str]:
+    """:func:`rebuild_manifest`, said as ``m2td3 verify --rebuild-manifest`` says it."""
+    recorded, skipped, steps = rebuild_manifest(run_dir)
+    return [
+        f"recorded {len(recorded)} files of {run_dir} as they are now ({', '.join(recorded)})",
+        "not checked: whether any of them changed before now (there was no earlier record); "
+        "from here on any change is detected",
+        *(f"not recorded: {key} (beyond the run's {steps:,} steps)" for key in skipped),
+    ]
