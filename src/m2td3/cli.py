@@ -227,7 +227,7 @@ def report(
         "Report unfinished runs too, in rows of their own (the step reached).")] = False,
     fmt: Annotated[str, opt("Figure formats: png, pdf, svg, comma-separated.", "--format")] = "png",
 ) -> None:  # fmt: skip
-    """Paper-style tables (Markdown, CSV) and figures (PNG) from evaluated runs, each run at its
+    """Paper-style tables (Markdown, CSV) and figures (PNG, PDF, SVG) from evaluated runs, each run at its
     last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
     from m2td3.reporting.report import parse_bounds, write_report
     from m2td3.reporting.terminal import results_table
@@ -245,6 +245,8 @@ def report(
         console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
     for item in result["left_out"]:
         console.print(escape(f"left out {item.run_dir}: {item.reason}"))
+    for note in result.get("notes", []):  # figures with nothing to show, skipped
+        console.print(escape(note), soft_wrap=True)
     stats_result = result.get("stats")
     if stats_result and "markdown" in stats_result:
         console.print(escape(stats_result["markdown"]))
