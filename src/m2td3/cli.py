@@ -227,8 +227,8 @@ def report(
         "Report unfinished runs too, in rows of their own (the step reached).")] = False,
     fmt: Annotated[str, opt("Figure formats: png, pdf, svg, comma-separated.", "--format")] = "png",
 ) -> None:  # fmt: skip
-    """Paper-style tables (Markdown, CSV) and figures (PNG, PDF, SVG) from evaluated runs, each run at its
-    last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
+    """Paper-style tables (Markdown, CSV) and figures (--format) from evaluated runs, each run at
+    its last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
     from m2td3.reporting.report import parse_bounds, write_report
     from m2td3.reporting.terminal import results_table
     from m2td3.run_folder import ReportFolder
