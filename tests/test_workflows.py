@@ -258,3 +258,30 @@ def test_version_and_short_help(capsys, monkeypatch):
     assert code == 0 and out.strip() == f"m2td3 {m2td3.__version__}"
     code, out, _ = run_cli(["train", "-h"], capsys, monkeypatch)
     assert code == 0 and "--scenario" in out and "--evaluate-every" in out
+
+
+def test_a_users_file_inside_a_demos_subfolders_is_never_deleted(tmp_path):
+    """Issue 34, case 2: ``m2td3 demo --run-dir D`` on a finished demo deleted
+    ``D/report/notes.md`` and ``D/evaluation/mine/analysis.txt``."""
+    from m2td3.run_folder import write_json
+    from m2td3.workflows.demo import _write_marker, clear_demo_folder
+
+    folder = tmp_path / "D"
+    run = RunFolder(folder)
+    write_json(run.config, {"version": 1})
+    write_json(run.summary, {"steps": 10, "episodes": 1})
+    (folder / "report").mkdir(parents=True)
+    (folder / "report" / "table.md").write_text("| the demo's |")
+    (folder / "evaluation").mkdir()
+    _write_marker(folder)  # what the demo wrote
+    (folder / "report" / "notes.md").write_text("mine")
+    (folder / "evaluation" / "mine").mkdir()
+    (folder / "evaluation" / "mine" / "analysis.txt").write_text("mine too")
+    with pytest.raises(M2TD3Error, match=r"evaluation/mine/analysis\.txt, report/notes\.md"):
+        clear_demo_folder(folder)
+    assert (folder / "report" / "notes.md").read_text() == "mine"
+    (folder / "report" / "notes.md").unlink()
+    (folder / "evaluation" / "mine" / "analysis.txt").unlink()
+    (folder / "evaluation" / "mine").rmdir()
+    clear_demo_folder(folder)  # only the demo's own files: replaced
+    assert not folder.exists()

@@ -66,14 +66,32 @@ def clear_demo_folder(run_dir: Path) -> None:
         raise M2TD3Error(refusal + "its demo run was made in another folder" + advice)
     if not run.finished():
         raise M2TD3Error(refusal + "its demo run did not finish" + advice)
-    extra = sorted(entries - DEMO_ENTRIES)
+    extra = set(entries - DEMO_ENTRIES)
+    recorded = marker.get("files")
+    if isinstance(recorded, list):  # every file the demo wrote, at any depth
+        extra |= set(_files(run_dir)) - set(recorded) - {".lock", "demo.json"}
+    extra = sorted(extra)
     if extra:
-        raise M2TD3Error(
-            refusal + f"it holds files the demo did not write ({', '.join(extra)})" + advice
-        )
+        shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+        raise M2TD3Error(refusal + f"it holds files the demo did not write ({shown})" + advice)
     if is_locked(run.lock_file):
         raise M2TD3Error(refusal + f"it is in use by process {holder_pid(run.lock_file)}")
     shutil.rmtree(run_dir)
+
+
+def _files(folder: Path) -> list[str]:
+    """Every file under ``folder``, as paths relative to it (``/``-separated)."""
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir())
+
+
+def _write_marker(run_dir: Path) -> None:
+    """``demo.json``: this folder is a demo's, and these are the files the demo wrote in it
+    (a later demo replaces the folder only while it holds nothing else)."""
+    files = [f for f in _files(run_dir) if f not in (".lock", "demo.json")]
+    write_json(
+        RunFolder(run_dir).demo_marker,
+        {"created_by": "m2td3 demo", "run_dir": str(run_dir.resolve()), "files": files},
+    )
 
 
 def demo(
@@ -100,12 +118,10 @@ def demo(
     config.check_memory(scenario_spec(scenario))
     clear_demo_folder(run_dir)
     result = train(config, run_dir, progress=progress)
-    write_json(
-        RunFolder(run_dir).demo_marker,
-        {"created_by": "m2td3 demo", "run_dir": str(run_dir.resolve())},
-    )
+    _write_marker(run_dir)
     evaluate_run(run_dir, "all", DEMO_POINTS, episodes, seed=0, progress=progress)
     reported = write_report([run_dir], RunFolder(run_dir).report)
+    _write_marker(run_dir)  # with the evaluation's and the report's files
     return DemoResult(
         trained=result,
         parameter_names=tuple(get_scenario(scenario).uncertainty_set.names),
