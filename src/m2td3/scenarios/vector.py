@@ -53,7 +53,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -69,7 +69,10 @@ from m2td3.scenarios.force import ForceEnv, ForceScenario
 from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.uncertainty import Parameter, describe_value
 
-BACKENDS = ("native", "gymnasium")
+if TYPE_CHECKING:
+    from m2td3.scenarios.mjx_backend import MjxDynamics
+
+BACKENDS = ("native", "gymnasium", "mjx")
 VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
 
 
@@ -88,6 +91,10 @@ def check_backend(backend: str | None, scenario: Scenario | ForceScenario) -> st
             f"backend 'native' covers {', '.join(native.NATIVE_FAMILIES)}; {scenario.name} is "
             f"built on {scenario.base_env_id}: use backend='gymnasium'"
         )
+    if backend == "mjx":  # optional (m2td3[mjx]), never the default
+        from m2td3.scenarios import mjx_backend
+
+        mjx_backend.check_supported(scenario)
     return backend
 
 
@@ -133,7 +140,7 @@ class LocalEnvs:
         self.force = isinstance(scenario, ForceScenario)
         self.max_episode_steps = max_episode_steps
         self.elapsed = np.zeros(num_envs, np.int64)
-        self.dynamics: native.NativeDynamics | None = None
+        self.dynamics: native.NativeDynamics | MjxDynamics | None = None
         if backend == "gymnasium":  # the reference semantics: Gymnasium's wrappers, TimeLimit
             self.wrapped = [
                 gymnasium_make(scenario, max_episode_steps, render_mode) for _ in range(num_envs)
@@ -141,7 +148,10 @@ class LocalEnvs:
             self.envs: list[OmegaEnv] = [env.unwrapped for env in self.wrapped]
         else:
             self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
-            self._native()
+            if backend == "mjx":
+                self._mjx()
+            else:
+                self._native()
         # Each sub-env's ω for its next step, kept here (it changes only on reset, set_omega
         # and, for a force env, after a step that had a push): asking 32 envs costs 30 µs.
         self.current = np.array([env.omega for env in self.envs])
@@ -157,6 +167,12 @@ class LocalEnvs:
             first.init_qpos,
             first.init_qvel,
         )
+
+    def _mjx(self) -> None:
+        from m2td3.scenarios.mjx_backend import MjxDynamics
+
+        models = [env.model for env in self.envs]
+        self.dynamics = MjxDynamics(self.scenario, models, self.envs[0].base)
 
     def omega(self, indices: Sequence[int]) -> np.ndarray:
         return self.current[list(indices)]
@@ -495,6 +511,10 @@ class OmegaVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self.max_episode_steps = max_episode_steps
         workers = min(workers, num_envs)
+        if self.backend == "mjx":
+            from m2td3.scenarios.mjx_backend import check_vector_settings
+
+            check_vector_settings(workers, render_mode)
         if render_mode is not None and workers > 1:
             raise M2TD3Error("render_mode needs workers=1 (frames are drawn in this process)")
         self.slices = [s for s in np.array_split(np.arange(num_envs), workers) if len(s)]
