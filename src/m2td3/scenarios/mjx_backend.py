@@ -9,23 +9,26 @@ its sub-envs as one batch of ``mjx.Data`` and steps them with one compiled progr
   ``geom_friction``) from those models and runs each row on the shared ``mjx.Model`` with its
   own rows of those fields.
 - **step**: ``ctrl`` set, ``frame_skip`` calls of ``mjx.step`` (the model's own integrator and
-  solver settings), ``mjx.rne_postconstraint`` where the family reads ``cfrc_ext``, then the
-  observations, rewards and termination of :mod:`m2td3.scenarios.native` restated in
-  ``jax.numpy`` (the same formulas, here per sub-env and vmapped).
+  solver settings), then the observations, rewards and termination of
+  :mod:`m2td3.scenarios.native` restated in ``jax.numpy`` (the same formulas, here per sub-env
+  and vmapped; none of the families covered reads the force quantities).
 - **reset**: the qpos/qvel noise is drawn in numpy from a per-sub-env generator seeded as the
   native backend seeds it (``gymnasium.utils.seeding.np_random(seed)``, then uniform qpos noise,
   then uniform or normal qvel noise), so the start states are the native ones, rounded to
-  float32. A fresh ``mjx.Data`` holds them (zero warm start, ctrl and ``cfrc_ext``, as after
-  ``mj_resetData``); ``mjx.kinematics`` gives the body positions the first step's displacement
-  is measured from (``mj_forward`` on native).
+  float32. A fresh ``mjx.Data`` holds them (zero warm start and ctrl, as after
+  ``mj_resetData``). Native's ``mj_forward`` after a reset has no counterpart: every
+  ``mjx.step`` begins with its own forward pass, and the families covered observe only qpos
+  and qvel.
 
 It is not bit-identical to native MuJoCo: JAX computes in float32 here (native: float64) and
 MJX is another implementation of the solver and the collisions. docs/scenarios.md states the
 measured agreement and what may be compared across backends; tests/test_mjx.py checks it.
 
-Families: Ant, HalfCheetah, Hopper, InvertedPendulum, Swimmer, Walker2d (every model-constant
-scenario but HumanoidStandup's, whose model uses the PGS solver, which MJX does not implement).
-The force envs are not covered (their push is written into the CPU ``MjData`` by hooks).
+Families: HalfCheetah, Hopper, InvertedPendulum, Swimmer, Walker2d. Not Ant (MJX orients the
+friction pyramid of a plane contact otherwise than MuJoCo, which changes the 3-D Ant's contact
+forces: :data:`NOT_ON_MJX`) nor HumanoidStandup (its model uses the PGS solver, which MJX does
+not implement). The force envs are not covered (their push is written into the CPU ``MjData``
+by hooks).
 """
 
 from __future__ import annotations
@@ -49,10 +52,20 @@ from m2td3.scenarios.model_fields import resolve_parameters
 
 #: Base env id -> family name, for the families restated here in JAX.
 MJX_FAMILIES: dict[str, str] = {
-    base: family for base, family in native.NATIVE_FAMILIES.items() if family != "humanoid_standup"
+    "HalfCheetah-v5": "half_cheetah",
+    "Hopper-v5": "hopper",
+    "InvertedPendulum-v5": "inverted_pendulum",
+    "Swimmer-v5": "swimmer",
+    "Walker2d-v5": "walker2d",
 }
 #: Why a family of the native backend is not on this one.
 NOT_ON_MJX: dict[str, str] = {
+    "Ant-v5": (
+        "MJX gives a plane contact a tangent frame along the world axes, MuJoCo one along the "
+        "geom, so the friction pyramids of Ant's slanted legs differ and so do its contact "
+        "forces, observed and costed (measured from one state: cfrc_ext apart by the whole "
+        "clip range, rewards by 0.18)"
+    ),
     "HumanoidStandup-v5": "its model uses the PGS solver, which MJX does not implement",
 }
 #: The model fields an ω writes (``model_fields.ModelField``: masses and sliding friction).
@@ -137,7 +150,6 @@ def check_vector_settings(workers: int, render_mode: str | None) -> None:
 # numpy of native.py's class of the same name, formula for formula.
 class JaxFamily:
     displacement: str | None = "qpos_x"  # as native.Family.displacement
-    reads_forces = False
 
     def __init__(self, constants: dict[str, Any], model: mujoco.MjModel, frame_skip: int):
         self.c = constants
@@ -238,50 +250,7 @@ class InvertedPendulum(JaxFamily):
         return (~terminated).astype(jnp.float32), terminated
 
 
-class Ant(JaxFamily):
-    displacement = "body_xy"
-    reads_forces = True
-
-    def __init__(self, constants, model, frame_skip):
-        super().__init__(constants, model, frame_skip)
-        body = constants["main_body"]
-        self.main_body = (
-            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
-            if isinstance(body, str)
-            else int(body)
-        )
-
-    def position(self, d):
-        return d.xpos[self.main_body, :2]
-
-    def contact_forces(self, d):
-        _, jnp, _ = load_mjx()
-        low, high = self.c["contact_force_range"]
-        return jnp.clip(d._impl.cfrc_ext, low, high)
-
-    def observe(self, d):
-        _, jnp, _ = load_mjx()
-        parts = [self.positions_without(d, 2), d.qvel]
-        if self.c["include_cfrc_ext_in_observation"]:
-            parts.append(self.contact_forces(d)[1:].reshape(-1))
-        return jnp.concatenate(parts)
-
-    def outcome(self, before, d, action):
-        _, jnp, _ = load_mjx()
-        x_velocity = ((self.position(d) - before) / self.dt)[0]
-        state = jnp.concatenate((d.qpos, d.qvel))
-        low, high = self.c["healthy_z_range"]
-        healthy = jnp.all(jnp.isfinite(state)) & (low <= state[2]) & (state[2] <= high)
-        rewards = x_velocity * self.c["forward_reward_weight"] + healthy * self.c["healthy_reward"]
-        contact = self.contact_forces(d).reshape(-1)
-        contact_cost = self.c["contact_cost_weight"] * jnp.sum(jnp.square(contact))
-        costs = self.control_cost(action) + contact_cost
-        terminated = ~healthy & bool(self.c["terminate_when_unhealthy"])
-        return rewards - costs, terminated
-
-
 JAX_FAMILIES: dict[str, type[JaxFamily]] = {
-    "ant": Ant,
     "half_cheetah": HalfCheetah,
     "hopper": Hopper,
     "inverted_pendulum": InvertedPendulum,
@@ -387,19 +356,15 @@ class MjxPhysics:
     def _row_model(self, row_fields: Fields) -> Any:
         return self.model.replace(**row_fields)
 
-    def start(self, fields: Fields, qpos: Any, qvel: Any) -> tuple[Any, Any]:
+    def start(self, qpos: Any, qvel: Any) -> tuple[Any, Any]:
         """Fresh data at the start states ``qpos``, ``qvel`` (n rows each): (data, obs)."""
-        jax, jnp, mjx = load_mjx()
+        jax, jnp, _ = load_mjx()
 
-        def one(row_fields, q, v):
-            q, v = q.astype(jnp.float32), v.astype(jnp.float32)
-            data = self.template.replace(qpos=q, qvel=v)
-            # mjx.kinematics also normalises a free joint's quaternion in qpos; mj_forward does
-            # not (the step normalises it, on both), so the drawn qpos is kept, as on native.
-            data = mjx.kinematics(self._row_model(row_fields), data).replace(qpos=q)
+        def one(q, v):
+            data = self.template.replace(qpos=q.astype(jnp.float32), qvel=v.astype(jnp.float32))
             return data, self.family.observe(data)
 
-        return jax.vmap(one)(fields, qpos, qvel)
+        return jax.vmap(one)(qpos, qvel)
 
     def step(self, fields: Fields, data: Any, actions: Any, active: Any) -> tuple[Any, ...]:
         """One env step of the rows where ``active``; the others keep their data.
@@ -412,8 +377,6 @@ class MjxPhysics:
             before = family.position(d)
             stepped = d.replace(ctrl=action.astype(jnp.float32))
             stepped = jax.lax.fori_loop(0, skip, lambda _, x: mjx.step(model, x), stepped)
-            if family.reads_forces:  # cfrc_ext is computed only on request, as on native
-                stepped = mjx.rne_postconstraint(model, stepped)
             reward, terminated = family.outcome(before, stepped, action)
             kept = jax.tree.map(lambda new, old: jnp.where(on, new, old), stepped, d)
             return kept, family.observe(stepped), reward.astype(jnp.float32), terminated
@@ -449,9 +412,9 @@ class MjxDynamics:
         self._start = jax.jit(self._start_rows)
         self._step = jax.jit(self.physics.step)
 
-    def _start_rows(self, fields, data, mask, qpos, qvel):
+    def _start_rows(self, data, mask, qpos, qvel):
         jax, jnp, _ = load_mjx()
-        fresh, obs = self.physics.start(fields, qpos, qvel)
+        fresh, obs = self.physics.start(qpos, qvel)
         merged = jax.tree.map(
             lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
             fresh,
@@ -473,14 +436,13 @@ class MjxDynamics:
         return mask
 
     def reset(self, indices: Sequence[int], seeds: Sequence[int | None]) -> np.ndarray:
-        self._sync_fields()
         where = list(indices)
         qpos_rows, qvel_rows = self.starts.draw(where, seeds)
         n = len(self.models)
         qpos = np.zeros((n, qpos_rows.shape[1]))
         qvel = np.zeros((n, qvel_rows.shape[1]))
         qpos[where], qvel[where] = qpos_rows, qvel_rows
-        self.data, obs = self._start(self.fields, self.data, self._mask(where), qpos, qvel)
+        self.data, obs = self._start(self.data, self._mask(where), qpos, qvel)
         return np.asarray(obs, np.float64)[where]
 
     def step(
