@@ -28,7 +28,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
-DEFAULT_PLAN = "Hopper-2:td3:8000:2000,Hopper-3:td3:8000:2000,HalfCheetah-2:td3:8000:4000"
+DEFAULT_PLAN = "Hopper-2:td3:8000:2000,Hopper-3:td3:4000:1000,HalfCheetah-2:td3:4000:2000"
 
 
 def main() -> None:
@@ -38,6 +38,11 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1")
     parser.add_argument("--delta", type=float, default=0.01)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--replay-only",
+        action="store_true",
+        help="no training or evaluation: replay every full grid already saved under --root",
+    )
     args = parser.parse_args()
 
     import numpy as np
@@ -53,15 +58,20 @@ def main() -> None:
         scenario, algorithm, steps, interval = entry.split(":")
         for seed in (int(s) for s in args.seeds.split(",")):
             folder = args.root / run_name(scenario, algorithm, seed)
+            if args.replay_only and not folder.is_dir():
+                continue
             config = TrainConfig.create(
                 scenario, algorithm, seed=seed, steps=int(steps),
                 checkpoint_interval=int(interval), overrides={"start_steps": 1000},
             )  # fmt: skip
             run = RunFolder(folder)
-            if not run.finished():
-                train(config, folder, resume=run.is_run())
-            evaluate_run(folder, "all", 10, 30, seed=0, workers=args.workers)
+            if not args.replay_only:
+                if not run.finished():
+                    train(config, folder, resume=run.is_run())
+                evaluate_run(folder, "all", 10, 30, seed=0, workers=args.workers)
             for step in run.policy_steps():
+                if not run.grid(step).with_suffix(".npz").exists():
+                    continue  # --replay-only: not evaluated (yet)
                 full = GridEvaluation.load(run.grid(step))
                 seen, sizes = replay(full.returns, args.delta)
                 complete = ~np.isnan(seen).any(axis=1)
@@ -87,6 +97,8 @@ def main() -> None:
                     file=sys.stderr,
                     flush=True,
                 )
+    if not per_scenario:
+        raise SystemExit(f"no evaluated policy under {args.root}")
     summary = {}
     for scenario, data in per_scenario.items():
         rows = data["policies"]

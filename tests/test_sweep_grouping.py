@@ -113,13 +113,15 @@ def test_the_readme_quotes_the_quick_looks_plan(episodes, monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: 2)  # the 2-core machine the README speaks of
     text = plan(preset_jobs("table1", 0.01, episodes), Path("nowhere"), 2, None)
     readme = " ".join(Path(__file__).parents[1].joinpath("README.md").read_text().split())
-    [estimate] = re.findall(r"about [\d.,]+ days", text)
+    estimate, adaptive_estimate = re.findall(r"about [\d.,]+ days", text)  # full, adaptive
     if episodes == 30:
         numbers = re.search(r"plan: ([\d,]+) jobs .*?, ([\d,]+) training .*? up to ([\d,]+) ", text)
         jobs, train_steps, eval_steps = numbers.groups()
         assert f"is {jobs} jobs" in readme and f"{train_steps} training env-steps" in readme
         assert f"up to {eval_steps} evaluation env-steps" in readme
         assert f"{estimate} with 2 worker(s)" in readme
+        [adaptive_steps] = re.findall(r"--adaptive` instead: about ([\d,]+) evaluation", text)
+        assert f"the full protocol {adaptive_estimate} ({adaptive_steps} evaluation" in readme
     else:
         assert f"`--episodes 5` makes it {estimate}" in readme
 

@@ -28,6 +28,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.cost import (
+    MEASURED_ADAPTIVE_SHARE,
     MEASURED_EVAL_RATE,
     MEASURED_TRAIN_RATE,
     describe_duration,
@@ -613,12 +614,21 @@ def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | Non
     k = seeds_per_process or AUTO_SEEDS_PER_PROCESS
     per_process = MEASURED_TRAIN_RATE.get(k, MEASURED_TRAIN_RATE[4] * (k / 4) ** 0.5)
     parallel = min(workers, os.cpu_count() or 1)
-    seconds = train_steps / (per_process * parallel) + eval_steps / MEASURED_EVAL_RATE
+    training = train_steps / (per_process * parallel)
+    seconds = training + eval_steps / MEASURED_EVAL_RATE
+    adaptive_steps = sum(
+        round(_evaluation_steps(job) * MEASURED_ADAPTIVE_SHARE[get_scenario(job.scenario).dim])
+        for job in todo
+    )
+    adaptive_seconds = training + adaptive_steps / MEASURED_EVAL_RATE
     return (
         f"plan: {len(jobs):,} jobs ({len(jobs) - len(todo):,} already done), "
         f"{train_steps:,} training env-steps, up to {eval_steps:,} evaluation env-steps; "
         f"{describe_duration(seconds)} with {workers} worker(s) × {k} seeds per process "
-        "at the rates measured on a 2-core CPU (docs/results.md)"
+        "at the rates measured on a 2-core CPU (docs/results.md); evaluated with "
+        f"`m2td3 evaluate --adaptive` instead: about {adaptive_steps:,} evaluation env-steps, "
+        f"{describe_duration(adaptive_seconds)} (the shares it ran on saved policies, "
+        "docs/results.md)"
     )
 
 
