@@ -719,7 +719,7 @@ def plan_sweep(
     validate_jobs(jobs)
     check_job_folders(jobs, root)
     if workers < 1:
-        raise M2TD3Error(f"--workers must be >= 1, got {workers}")
+        raise M2TD3Error(f"--workers must be an integer >= 1, got {workers}")
     return SweepPlan(
         jobs, root, plan(jobs, root, workers, seeds_per_process), job_lines(jobs, root)
     )
