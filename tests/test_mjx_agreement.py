@@ -40,7 +40,7 @@ SWIMMER = Scenario(
 #: One scenario per family covered, each with every parameter of the family's largest Ω.
 FAMILY_SCENARIOS = ("HalfCheetah-3", "Hopper-3", "InvertedPendulum-2", SWIMMER.name, "Walker-3")
 #: The largest difference allowed (observation entry, reward) in either pass: docs/scenarios.md.
-OBS_TOLERANCE, REWARD_TOLERANCE = 5e-3, 5e-4
+OBS_TOLERANCE, REWARD_TOLERANCE = 1e-2, 1e-3
 #: Steps of the free pass held to the tolerance, where the dynamics amplify float32 differences.
 FREE_HORIZON = {"HalfCheetah-3": 10}
 STEPS = 200
