@@ -35,11 +35,15 @@ Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)`
   the five force envs).
 - ``"gymnasium"``: every sub-env built by ``gymnasium.make`` and stepped through its wrappers:
   the reference semantics, and the fallback for a user scenario on another base env.
+- ``"mjx"`` (optional, ``m2td3[mjx]``; never the default): the whole batch stepped by one
+  vmapped, jitted MuJoCo MJX program on the JAX device (:mod:`m2td3.scenarios.mjx_backend`);
+  float32, so close to native but not bit-identical (docs/scenarios.md states the tolerances).
 
 ``workers=W`` splits the sub-envs into ``W`` contiguous slices, each stepped by a worker process
 of its own (``python -m m2td3.scenarios.worker``, one thread, ``.npy`` records over pipes: nothing
 is pickled, a user scenario travels as JSON, and a user's script needs no ``__main__`` guard).
-Results never depend on the backend or the number of workers.
+Results never depend on the number of workers, nor on the backend among the exact ones
+(native, gymnasium).
 """
 
 from __future__ import annotations
@@ -72,7 +76,11 @@ from m2td3.scenarios.uncertainty import Parameter, describe_value
 if TYPE_CHECKING:
     from m2td3.scenarios.mjx_backend import MjxDynamics
 
-BACKENDS = ("native", "gymnasium", "mjx")
+#: The exact backends: the same bits on each (tests/test_vector_env.py steps every one).
+BACKENDS = ("native", "gymnasium")
+#: Backends of another physics implementation: close to native, never bit-identical, never the
+#: default (docs/scenarios.md states their tolerances; tests/test_mjx_agreement.py checks them).
+APPROXIMATE_BACKENDS = ("mjx",)
 VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
 
 
@@ -84,8 +92,9 @@ def default_backend(scenario: Scenario | ForceScenario) -> str:
 def check_backend(backend: str | None, scenario: Scenario | ForceScenario) -> str:
     if backend is None:
         return default_backend(scenario)
-    if backend not in BACKENDS:
-        raise M2TD3Error(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    known = (*BACKENDS, *APPROXIMATE_BACKENDS)
+    if backend not in known:
+        raise M2TD3Error(f"backend must be one of {', '.join(known)}, got {backend!r}")
     if backend == "native" and not native.supports(scenario.base_env_id):
         raise M2TD3Error(
             f"backend 'native' covers {', '.join(native.NATIVE_FAMILIES)}; {scenario.name} is "
