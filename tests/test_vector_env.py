@@ -218,8 +218,8 @@ def test_bad_input_is_a_one_line_error():
             envs.step(np.zeros((2, 3)))
     finally:
         envs.close()
-    with pytest.raises(M2TD3Error, match=r"backend must be one of native, gymnasium"):
-        gym.make_vec("m2td3/Hopper-2-v0", 2, backend="mjx")
+    with pytest.raises(M2TD3Error, match=r"backend must be one of native, gymnasium, mjx"):
+        gym.make_vec("m2td3/Hopper-2-v0", 2, backend="warp")
     env = UncertainEnv("Hopper-2")
     with pytest.raises(M2TD3Error, match=r"shape \(3, 2\): one row per sub-environment is for"):
         env.reset(options={"omega": HOPPER_OMEGAS})
