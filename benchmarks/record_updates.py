@@ -208,18 +208,7 @@ def record_functions(algorithm: Any, state: Any) -> dict[str, str]:
 
 def trpo_config(hp: Hyperparameters) -> TRPOConfig:
     """As training.onpolicy builds it."""
-    return TRPOConfig(
-        max_kl=hp.trpo_max_kl,
-        cg_iterations=hp.trpo_cg_iterations,
-        cg_damping=hp.trpo_cg_damping,
-        backtrack_steps=hp.trpo_backtrack_steps,
-        backtrack_ratio=hp.trpo_backtrack_ratio,
-        gae_lambda=hp.trpo_gae_lambda,
-        value_lr=hp.trpo_value_lr,
-        value_epochs=hp.trpo_value_epochs,
-        value_batch=hp.trpo_value_batch,
-        init_log_std=hp.trpo_init_log_std,
-    )
+    return TRPOConfig.from_hyperparameters(hp)
 
 
 def rollouts(action_dim: int, n: int, length: int, sign: float, seed: int) -> list[Rollout]:

@@ -11,6 +11,7 @@ mean KL ≤ δ and whose surrogate advantage improves (else the parameters stay 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -34,6 +35,11 @@ class TRPOConfig:
     value_epochs: int = 5
     value_batch: int = 256
     init_log_std: float = -0.5
+
+    @classmethod
+    def from_hyperparameters(cls, hp: Any) -> TRPOConfig:
+        """Each of them a hyperparameter (``--set trpo_max_kl=0.02``, …): ``trpo_<name>``."""
+        return cls(**{name: getattr(hp, f"trpo_{name}") for name in cls.__dataclass_fields__})
 
 
 class Value(nn.Module):

@@ -62,18 +62,7 @@ def train_rarl_trpo(
     env = OmegaVectorEnv(1, config.scenario)  # one sub-env: episodes are collected one by one
     spec = env_spec(env)
     hp = config.hyperparameters
-    trpo_config = TRPOConfig(  # each of them a hyperparameter (--set trpo_max_kl=0.02, ...)
-        max_kl=hp.trpo_max_kl,
-        cg_iterations=hp.trpo_cg_iterations,
-        cg_damping=hp.trpo_cg_damping,
-        backtrack_steps=hp.trpo_backtrack_steps,
-        backtrack_ratio=hp.trpo_backtrack_ratio,
-        gae_lambda=hp.trpo_gae_lambda,
-        value_lr=hp.trpo_value_lr,
-        value_epochs=hp.trpo_value_epochs,
-        value_batch=hp.trpo_value_batch,
-        init_log_std=hp.trpo_init_log_std,
-    )
+    trpo_config = TRPOConfig.from_hyperparameters(hp)
     protagonist = TRPO(
         spec.obs_dim, spec.action_dim, spec.max_action, tuple(hp.hidden), hp.gamma, trpo_config
     )
