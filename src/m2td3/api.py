@@ -357,13 +357,15 @@ class Run:
         yes: bool = False,
         oversubscribe: bool = False,
         adaptive: bool | float = False,
+        backend: Literal["native", "mjx"] = "native",
     ) -> WorstCase:
         """Evaluate checkpoints on the grid of Ω (what ``m2td3 evaluate RUN`` does, results
         cached in the run's ``evaluation/`` folder, so ``m2td3 report`` reads them) and return
         the worst case of the last one chosen. ``checkpoints="all"`` also evaluates every
         earlier checkpoint: the learning curve of the report. ``yes``, ``oversubscribe`` and
         ``adaptive`` are as in :func:`evaluate` (a cached full evaluation answers an adaptive
-        request and is never replaced by one)."""
+        request and is never replaced by one). ``backend="mjx"`` runs the episodes on MJX
+        physics (approximate; results in ``evaluation-mjx/``, docs/scenarios.md)."""
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.workflows.evaluate import evaluate_runs
 
@@ -371,10 +373,11 @@ class Run:
         [summary] = evaluate_runs(
             [self.path], checkpoints, points=points, episodes=episodes, seed=seed,
             workers=workers, search=search, search_budget=search_budget, progress=progress,
-            yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive),
+            yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive), backend=backend,
         )  # fmt: skip
         step = summary.last.step
-        return WorstCase.from_grid(GridEvaluation.load(self.folder.grid(step)), step)
+        grid = self.folder.on_backend(backend).grid(step)
+        return WorstCase.from_grid(GridEvaluation.load(grid), step)
 
     def resume(self, *, callbacks: Iterable[Callback] = (), progress: bool = False) -> Run:
         """Continue the run from its latest full training state up to ``config.steps`` (an

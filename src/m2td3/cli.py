@@ -160,6 +160,7 @@ def evaluate(
     adaptive: Annotated[bool, opt("Spend the episodes where the minimum can be (docs).")] = False,
     delta: Annotated[float, opt("With --adaptive: the bounds' failure probability.")] = 0.01,
     full_average: Annotated[bool, opt("With --adaptive: every episode (exact R_average).")] = False,
+    backend: Annotated[str, opt("Physics: native, or mjx (approximate, apart; docs).")] = "native",
 ) -> None:  # fmt: skip
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref
     (docs/evaluation.md). Runs are found at any depth under the folders given; a folder holding
@@ -180,8 +181,9 @@ def evaluate(
     if policy is not None:
         from m2td3.workflows.external import evaluate_spec
 
-        if run_dirs or scenario is None:
-            raise M2TD3Error("--policy evaluates one policy: give --scenario and no run folder")
+        if run_dirs or scenario is None or backend != "native":
+            raise M2TD3Error("--policy evaluates one policy on native: give --scenario and no run "
+                             "folder or --backend")  # fmt: skip
         summary, folder = evaluate_spec(
             policy, scenario, out, label, points=points, episodes=episodes, seed=seed,
             train_seed=train_seed, workers=workers, search=search, search_budget=search_budget,
@@ -209,7 +211,7 @@ def evaluate(
     for summary in evaluate_runs(
         run_dirs, chosen, points=points, episodes=episodes, seed=seed, workers=workers,
         search=search, search_budget=search_budget, progress=progress, yes=yes,
-        oversubscribe=oversubscribe, adaptive=delta_or_full,
+        oversubscribe=oversubscribe, adaptive=delta_or_full, backend=backend,
     ):  # fmt: skip
         console.print("\n".join(evaluation_lines(summary, search)))
 

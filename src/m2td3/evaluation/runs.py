@@ -96,8 +96,12 @@ def evaluate_run(
     progress: bool = False,
     notice: Callable[[str], None] = _stderr,
     adaptive: float | None = None,
+    backend: str = "native",
 ) -> EvaluationSummary:
     """Evaluate the chosen checkpoints of a run; returns (and writes) the summary.
+
+    ``backend="mjx"``: the episodes on MJX physics (:mod:`m2td3.evaluation.mjx_grid`), results
+    in the run's ``evaluation-mjx/`` folder, apart from the native ones.
 
     ``adaptive=δ``: the adaptive worst-case evaluation (:mod:`m2td3.evaluation.adaptive`). A
     cached full evaluation answers an adaptive request (it is exact) and is never replaced by
@@ -105,11 +109,12 @@ def evaluate_run(
     check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
     if adaptive is not None:
         check_delta(adaptive)
-    run = RunFolder(run_dir)
+    run = RunFolder(run_dir).on_backend(backend)
     config = read_config(run)
+    check_backend_request(backend, config.scenario, search, adaptive)
     request = Request(
         points_per_dim, episodes, seed, workers, search, search_budget, progress, notice,
-        adaptive,
+        adaptive, backend,
     )  # fmt: skip
     # evaluation/ has a lock of its own: a run may be evaluated while it trains (two
     # evaluators of one run still exclude each other).
@@ -170,6 +175,48 @@ class Request:
     progress: bool
     notice: Callable[[str], None]
     adaptive: float | None = None
+    backend: str = "native"
+
+
+def check_backend_request(
+    backend: str, scenario: str, search: bool = False, adaptive: float | None = None
+) -> None:
+    """One line for a backend the evaluation of a run cannot use, before any work: ``native``
+    runs everything; ``mjx`` (approximate physics) runs the grid of a supported scenario, with
+    mujoco-mjx installed, and neither the search nor the adaptive evaluation."""
+    if backend == "native":
+        return
+    if backend != "mjx":
+        raise M2TD3Error(f"--backend takes native or mjx, got {backend!r}")
+    if search or adaptive is not None:
+        raise M2TD3Error(
+            "--backend mjx runs the full grid only: leave out --search and --adaptive (they run "
+            "on the native backend)"
+        )
+    from m2td3.scenarios import get_scenario
+    from m2td3.scenarios.mjx_backend import check_supported, load_mjx
+
+    check_supported(get_scenario(scenario))
+    load_mjx()
+
+
+def _grid_on_mjx(run: RunFolder, config, step: int, request: Request) -> GridEvaluation:
+    """The checkpoint's actor (its Flax module and parameters) evaluated in one compiled loop
+    per wave on MJX physics."""
+    import jax
+    import jax.numpy as jnp
+
+    from m2td3.algorithms.networks import Actor
+    from m2td3.evaluation.mjx_grid import evaluate_policy_mjx
+    from m2td3.run_folder.policy import load_actor_params, scenario_spec
+
+    spec = scenario_spec(config.scenario)
+    actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
+    template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim), jnp.float32))
+    params = load_actor_params(run, step, template, "policy checkpoint")
+    return evaluate_policy_mjx(
+        actor, params, config.scenario, request.points_per_dim, request.episodes, request.seed
+    )
 
 
 def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> EvaluationSummary:
@@ -185,15 +232,21 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
     for step in steps:
         policy = load_policy(run, step)
         key = keys[step] = cache_key(config.scenario, step, policy.sha256, settings)
+        if request.backend != "native":
+            key["backend"] = request.backend  # the cached grid's meta records it
         cached = _load_cached(run, step, key, notice)
         if cached is not None and answers(cached, request.adaptive):
             results[step] = cached
             continue
-        evaluation = evaluate_policy(
-            policy, config.scenario, points_per_dim, episodes, seed, workers, progress,
-            adaptive=request.adaptive,
-        )  # fmt: skip
+        if request.backend == "mjx":
+            evaluation = _grid_on_mjx(run, config, step, request)
+        else:
+            evaluation = evaluate_policy(
+                policy, config.scenario, points_per_dim, episodes, seed, workers, progress,
+                adaptive=request.adaptive,
+            )  # fmt: skip
         evaluation.meta = {
+            **evaluation.meta,
             "step": step,
             "policy_sha256": policy.sha256,
             "algorithm": config.algorithm,
@@ -210,6 +263,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
         if c.settings() == settings
         and c.scenario == config.scenario
         and c.policy_sha256 == current.get(c.step)
+        and c.backend == request.backend
     }
     for step, evaluation in results.items():
         curve[step] = curve_point(evaluation, keys[step])
@@ -280,6 +334,7 @@ def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
         policy_sha256=key["policy_sha256"],
         **{name: key[name] for name in SETTINGS},
         adaptive=None if evaluation.adaptive is None else adaptive_record(evaluation.adaptive),
+        backend=key.get("backend", "native"),
     )
 
 

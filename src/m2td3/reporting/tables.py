@@ -84,6 +84,8 @@ def _evaluation_note(evaluation: CurvePoint | None) -> str:
     adaptive = (
         f", adaptive δ={evaluation.adaptive['delta']:g}" if evaluation.adaptive is not None else ""
     )
+    if evaluation.backend != "native":  # approximate physics: a row of its own
+        adaptive += f", {evaluation.backend} backend"
     if settings == PROTOCOL:
         return adaptive
     return (
@@ -120,7 +122,7 @@ def collect(
     # A folder that could not be searched is listed with the runs left out, not silently
     # dropped: a run inside it is missing from the table.
     left_out += [LeftOut(folder, reason) for folder, reason in unreadable]
-    for run in found:
+    for run in _backend_views(found, kind):
         summary_path = run.evaluation_summary if kind == "evaluation" else run.adversarial_summary
         if not summary_path.exists():
             continue
@@ -192,6 +194,14 @@ def collect(
         seen[key] = record.run_dir
         kept.append(record)
     return kept, left_out
+
+
+def _backend_views(runs: list[RunFolder], kind: str) -> list[RunFolder]:
+    """Each run, and for the grid evaluation each run as evaluated on the mjx backend (its
+    ``evaluation-mjx/`` folder): a row of its own, never averaged with native results."""
+    if kind != "evaluation":
+        return runs
+    return [view for run in runs for view in (run, run.on_backend("mjx"))]
 
 
 def run_last_checkpoint(run: RunFolder, config: TrainConfig) -> int | None:

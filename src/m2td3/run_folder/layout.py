@@ -88,6 +88,18 @@ class RunFolder:
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"
 
+    def on_backend(self, backend: str) -> RunFolder:
+        """The same run with the evaluation folder of a physics backend: ``evaluation/`` for
+        ``native``, ``evaluation-mjx/`` for ``mjx``. An approximate backend's results live
+        apart (their own grids, summary, lock and learning curve), so they are never mixed with
+        the native ones a paper table is made of (docs/scenarios.md)."""
+        view = RunFolder(self.root)
+        if backend != "native":
+            view.evaluation = self.root / f"evaluation-{backend}"
+            view.evaluation_summary = view.evaluation / "summary.json"
+            view.evaluation_lock = view.evaluation / ".lock"
+        return view
+
     # -- what kind of folder -------------------------------------------------------------------
     def is_run(self) -> bool:
         return self.config.is_file()

@@ -152,16 +152,21 @@ EVALUATION_SUFFIX = ".evaluation"
 def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
     """The grid evaluation of every checkpoint (the ``checkpoints`` of the evaluation summary)
     as ``eval/R_worst``, ``eval/R_average``, ``eval/R_ref`` at its step, in an event file of its
-    own beside the training's (one TensorBoard run); a later evaluation replaces it."""
+    own beside the training's (one TensorBoard run); a later evaluation replaces it. Points of
+    an approximate backend (``mjx``) go to ``eval-mjx/…`` in a file of their own."""
+    points = sorted(checkpoints, key=lambda p: p.step)
+    backend = points[0].backend if points else "native"
+    suffix = EVALUATION_SUFFIX if backend == "native" else f"{EVALUATION_SUFFIX}-{backend}"
+    prefix = "eval" if backend == "native" else f"eval-{backend}"
     run.tensorboard.mkdir(parents=True, exist_ok=True)
-    for old in run.tensorboard.glob(f"events.out.tfevents.*{EVALUATION_SUFFIX}"):
+    for old in run.tensorboard.glob(f"events.out.tfevents.*{suffix}"):
         old.unlink(missing_ok=True)  # the summary holds every point: write them all again
-    tb = SummaryWriter(str(run.tensorboard), filename_suffix=EVALUATION_SUFFIX)
+    tb = SummaryWriter(str(run.tensorboard), filename_suffix=suffix)
     try:
-        for point in sorted(checkpoints, key=lambda p: p.step):
-            tb.add_scalar("eval/R_worst", point.worst, point.step)
-            tb.add_scalar("eval/R_average", point.average, point.step)
-            tb.add_scalar("eval/R_ref", point.reference, point.step)
+        for point in points:
+            tb.add_scalar(f"{prefix}/R_worst", point.worst, point.step)
+            tb.add_scalar(f"{prefix}/R_average", point.average, point.step)
+            tb.add_scalar(f"{prefix}/R_ref", point.reference, point.step)
     finally:
         tb.close()
 

@@ -46,6 +46,8 @@ class CurvePoint:
     #: An adaptive evaluation's record (δ, episodes run of the full count, the share saved,
     #: R_average's standard error); None: the full protocol (the key is then left out).
     adaptive: dict[str, Any] | None = None
+    #: The physics backend the episodes ran on; ``native`` is left out of the JSON.
+    backend: str = "native"
 
     def settings(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in SETTINGS}
@@ -54,6 +56,8 @@ class CurvePoint:
         data = {**dataclasses.asdict(self), "worst_omega": list(self.worst_omega)}
         if self.adaptive is None:
             del data["adaptive"]
+        if self.backend == "native":
+            del data["backend"]
         return data
 
     @classmethod
@@ -71,7 +75,9 @@ class CurvePoint:
         if missing or data["step"] < 0:
             raise CorruptSummary(f"{where}: {', '.join(map(repr, missing or ['step']))} invalid")
         scenario = data.get("scenario", scenario)
-        digest = data.get("policy_sha256")
+        digest, backend = data.get("policy_sha256"), data.get("backend", "native")
+        if not isinstance(backend, str):
+            raise CorruptSummary(f"{where}: 'backend' must be a string")
         if not isinstance(scenario, str) or not isinstance(digest, str):
             raise CorruptSummary(f"{where}: 'scenario' and 'policy_sha256' must be strings")
         return cls(
@@ -84,6 +90,7 @@ class CurvePoint:
             policy_sha256=digest,
             **{n: data[n] for n in SETTINGS},
             adaptive=data["adaptive"] if isinstance(data.get("adaptive"), dict) else None,
+            backend=backend,
         )
 
 

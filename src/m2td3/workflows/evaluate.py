@@ -18,7 +18,7 @@ from m2td3.evaluation.cost import (
     cost_line,
     grid_cost,
 )
-from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
+from m2td3.evaluation.runs import check_backend_request, check_evaluation_settings, evaluate_run
 from m2td3.run_folder import RunFolder, read_config, run_folders
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.summary import EvaluationSummary
@@ -191,13 +191,17 @@ def evaluate_runs(
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
     adaptive: float | None = None,
+    backend: str = "native",
 ) -> list[EvaluationSummary]:
     """Evaluate the chosen checkpoints of every run among and under ``run_dirs`` on the grid of
     Ω (results cached in each run's ``evaluation/`` folder); returns each run's summary.
-    ``adaptive=δ``: the adaptive worst-case evaluation (docs/evaluation.md)."""
+    ``adaptive=δ``: the adaptive worst-case evaluation (docs/evaluation.md). ``backend="mjx"``:
+    on MJX physics, results in each run's ``evaluation-mjx/`` (docs/scenarios.md)."""
     checkpoints = check_checkpoints(checkpoints)
     workers = checked_workers(points, episodes, seed, workers, search_budget, oversubscribe, notice)
     runs = runs_among(run_dirs, notice)
+    for run in runs:  # every run's scenario on the backend, before the first one's work
+        check_backend_request(backend, read_config(run).scenario, search, adaptive)
     check_cost(runs, None, checkpoints, points, episodes, yes, notice)
     request = (points, episodes, seed, workers, search, search_budget, progress, notice, adaptive)
-    return [evaluate_run(run, checkpoints, *request) for run in runs]
+    return [evaluate_run(run, checkpoints, *request, backend=backend) for run in runs]
