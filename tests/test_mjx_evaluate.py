@@ -38,6 +38,7 @@ def test_mjx_results_live_apart_and_agree_with_native_on_inverted_pendulum(
     assert code == 0, err
     code, out, err = run_cli([*args, "--backend", "mjx"], capsys, monkeypatch)
     assert code == 0, err
+    assert "on the mjx backend" in out
     folder = RunFolder(ip_run)
     native = GridEvaluation.load(folder.grid(400))
     mjx = GridEvaluation.load(folder.on_backend("mjx").grid(400))
@@ -60,10 +61,11 @@ def test_mjx_results_live_apart_and_agree_with_native_on_inverted_pendulum(
     assert folder.on_backend("mjx").grid(400).with_suffix(".npz").stat().st_mtime_ns == before
 
     # two rows in the report: the native one and the mjx one, never averaged together
-    code, out, err = run_cli(
+    code, _, err = run_cli(
         ["report", str(ip_run), "--include-unfinished", "--out", str(ip_run / "report")],
         capsys, monkeypatch,
     )  # fmt: skip
+    assert code == 0, err
     table = (ip_run / "report" / "table.md").read_text()
     rows = [line for line in table.splitlines() if line.startswith("| InvertedPendulum-1 | m2td3")]
     assert len(rows) == 2, table

@@ -70,6 +70,11 @@ def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
         f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
         f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
     ]
+    if last.backend != "native":
+        lines.append(
+            f"  on the {last.backend} backend (approximate physics; kept apart from native "
+            "results, docs/scenarios.md)"
+        )
     if last.adaptive is not None:
         a = last.adaptive
         lines.append(
