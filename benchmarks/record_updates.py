@@ -28,6 +28,15 @@ issue 29; to check another machine, record its entry with ``--write`` at that co
 
     python benchmarks/record_updates.py            # compare with the stored digests
     python benchmarks/record_updates.py --write    # (re)record this build's entry
+    python benchmarks/record_updates.py --commit 7f21dbb   # this build's entry, from 7f21dbb
+
+``--commit REV`` regenerates this machine's entry from a named commit's code: it checks REV out
+into a temporary ``git worktree`` and runs this script (the harness as it is here: the same spec,
+batches, episode starts and cases) in a process whose ``m2td3`` is REV's
+(``PYTHONPATH=<worktree>/src``; this virtual environment's packages and JAX), with
+``THREADS_ENV``; the digests it prints are stored under this machine's ``digest_key``, and the
+commit and command under ``recorded_from`` (the same file). A commit whose ``TRPOConfig`` has no
+``from_hyperparameters`` gets it written out (``trpo_config``), as the harness did before 1f0ecf7.
 
 Almost all of the time is XLA compiling some 80 small programs (about 1 minute on one CPU
 core); ``--cache-dir`` keeps the compiled programs in JAX's persistent compilation cache, so a
@@ -42,7 +51,9 @@ import hashlib
 import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -207,8 +218,21 @@ def record_functions(algorithm: Any, state: Any) -> dict[str, str]:
 
 
 def trpo_config(hp: Hyperparameters) -> TRPOConfig:
-    """As training.onpolicy builds it."""
-    return TRPOConfig.from_hyperparameters(hp)
+    """As training.onpolicy builds it (written out for a commit before 1f0ecf7, ``--commit``)."""
+    if hasattr(TRPOConfig, "from_hyperparameters"):
+        return TRPOConfig.from_hyperparameters(hp)
+    return TRPOConfig(
+        max_kl=hp.trpo_max_kl,
+        cg_iterations=hp.trpo_cg_iterations,
+        cg_damping=hp.trpo_cg_damping,
+        backtrack_steps=hp.trpo_backtrack_steps,
+        backtrack_ratio=hp.trpo_backtrack_ratio,
+        gae_lambda=hp.trpo_gae_lambda,
+        value_lr=hp.trpo_value_lr,
+        value_epochs=hp.trpo_value_epochs,
+        value_batch=hp.trpo_value_batch,
+        init_log_std=hp.trpo_init_log_std,
+    )
 
 
 def rollouts(action_dim: int, n: int, length: int, sign: float, seed: int) -> list[Rollout]:
@@ -277,8 +301,46 @@ def record(case: str) -> dict[str, dict[str, str]]:
     return record_trpo(name, preset) if name in ON_POLICY else record_off_policy(name, preset)
 
 
-def stored() -> dict[str, Any]:
-    return json.loads(DIGESTS.read_text()) if DIGESTS.exists() else {}
+def stored(path: Path = DIGESTS) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def git(*args: str) -> str:
+    out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"git {' '.join(args)}: {out.stderr.strip()}")
+    return out.stdout.strip()
+
+
+def digests_at(commit: str, chosen: list[str], cache_dir: Path | None) -> dict[str, Any]:
+    """Run ``--here`` in a process whose ``m2td3`` is ``commit``'s (a temporary worktree)."""
+    full = git("rev-parse", "--verify", f"{commit}^{{commit}}")
+    with tempfile.TemporaryDirectory(prefix="update-digests-") as folder:
+        tree = Path(folder) / "tree"
+        git("worktree", "add", "--detach", str(tree), full)
+        try:
+            result = Path(folder) / "digests.json"
+            # PYTHONPATH comes before the editable install's path entry, so that commit's
+            # ``m2td3`` is imported; the packages stay this environment's.
+            env = {**os.environ, **THREADS_ENV, "PYTHONPATH": str(tree / "src")}
+            command = [sys.executable, str(Path(__file__).resolve()), "--here", str(result)]
+            if cache_dir is not None:
+                command += ["--cache-dir", str(cache_dir)]
+            out = subprocess.run(
+                [*command, *chosen], cwd=folder, env=env, capture_output=True, text=True
+            )
+            if out.returncode != 0:
+                tail = "\n".join(out.stderr.strip().splitlines()[-15:])
+                raise SystemExit(f"{commit}'s code did not run the updates:\n{tail}")
+            data = json.loads(result.read_text())
+        finally:
+            git("worktree", "remove", "--force", str(tree))
+        if Path(data["m2td3"]) != (tree / "src" / "m2td3").resolve():
+            raise SystemExit(f"the updates imported m2td3 from {data['m2td3']}, not {commit}")
+    return {"commit": full, **data}
 
 
 def differences(expected: dict[str, dict[str, str]], got: dict[str, dict[str, str]]) -> list[str]:
@@ -293,6 +355,11 @@ def differences(expected: dict[str, dict[str, str]], got: dict[str, dict[str, st
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--write", action="store_true", help="store this build's digests")
+    parser.add_argument(
+        "--commit", help="store this build's digests as that commit's code computes them"
+    )
+    parser.add_argument("--here", type=Path, help=argparse.SUPPRESS)  # (--commit's child)
+    parser.add_argument("--digests", type=Path, default=DIGESTS, help="the digest file")
     parser.add_argument("--cache-dir", type=Path, help="JAX's persistent compilation cache")
     parser.add_argument("cases", nargs="*", help="algorithm/preset (default: every one)")
     args = parser.parse_args()
@@ -304,7 +371,34 @@ def main() -> int:
     if unlike:
         print(f"note: {', '.join(unlike)} differ from THREADS_ENV; the digests may too", flush=True)
     chosen = args.cases or cases()
-    data = stored()
+    if args.here is not None:
+        import m2td3
+
+        made = {case: record(case) for case in chosen}
+        origin = str(Path(m2td3.__file__).resolve().parent)
+        args.here.write_text(json.dumps({"m2td3": origin, "digests": made}) + "\n")
+        return 0
+    if args.commit is not None:
+        made = digests_at(args.commit, chosen, args.cache_dir)
+        data = stored(args.digests)
+        key = digest_key()
+        entry = data.get(key, {})
+        from_commit = data.get("recorded_from", {}).get(key, {})
+        if set(chosen) != set(cases()) and entry and from_commit.get("commit") != made["commit"]:
+            raise SystemExit(f"{key} holds digests of another commit; record every case")
+        data[key] = dict(sorted({**entry, **made["digests"]}.items()))
+        data.setdefault("recorded_from", {})[key] = {
+            "commit": made["commit"],
+            "command": f"python benchmarks/record_updates.py --commit {args.commit}",
+        }
+        args.digests.parent.mkdir(parents=True, exist_ok=True)
+        args.digests.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        for case in chosen:
+            digests = made["digests"][case]
+            print(f"{case}: recorded {sum(len(part) for part in digests.values())} digests")
+        print(f"wrote {args.digests} [{key}] from {made['commit'][:7]}")
+        return 0
+    data = stored(args.digests)
     entry = data.get(digest_key(), {})
     failed = 0
     for case in chosen:
@@ -322,9 +416,10 @@ def main() -> int:
         print(f"{case}: " + ("identical" if not diff else "DIFFERS in " + ", ".join(diff)))
     if args.write:
         data[digest_key()] = dict(sorted(entry.items()))
-        DIGESTS.parent.mkdir(parents=True, exist_ok=True)
-        DIGESTS.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-        print(f"wrote {DIGESTS} [{digest_key()}]")
+        data.get("recorded_from", {}).pop(digest_key(), None)  # this checkout's code, not a commit
+        args.digests.parent.mkdir(parents=True, exist_ok=True)
+        args.digests.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {args.digests} [{digest_key()}]")
     return 1 if failed else 0
 
 
