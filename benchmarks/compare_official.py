@@ -58,7 +58,8 @@ on the same weights and candidates get the same N mini-batches, and every update
 float32 drift (what, and the tolerance: ``benchmarks/official_updates.py``; docs/algorithms.md,
 "Update-level equivalence with the authors' code"). With ``--algorithm``, ``--scenario``, the
 first of ``--seeds``, ``--start-steps`` (the first step number), ``--target-noise fed|zero``,
-``--episode-every`` and ``--ours-set name=value`` (a deliberate difference, to see it fail). Writes
+``--episode-every``, ``--lengths episodes|cycle``, ``--ties 8,20``, ``--critic-bias`` and
+``--ours-set name=value`` (a deliberate difference, to see it fail). Writes
 ``OUT/updates/*.md`` and ``*.json``, prints the table and, last, one JSON line; exit status 1 when
 a difference exceeds float32 drift::
 
@@ -536,13 +537,17 @@ def update_equivalence(args: argparse.Namespace) -> dict[str, Any]:
         episode_every=args.episode_every,
         noise=args.target_noise,
         ours_overrides=overrides,
+        lengths=args.lengths,
+        ties=tuple(int(t) for t in args.ties.split(",") if t),
+        critic_bias=args.critic_bias,
     )
     text = official_updates.table(result)
     folder = args.out / "updates"
     folder.mkdir(parents=True, exist_ok=True)
     name = f"{args.algorithm}_{args.scenario}_n{args.updates}_s{seed}_{args.target_noise}"
-    if overrides:
-        name += "_" + short_hash(overrides)
+    schedule = [args.episode_every, args.lengths, args.ties, args.critic_bias]
+    if overrides or schedule != [10, "episodes", "", 0.0]:
+        name += "_" + short_hash([overrides, schedule])
     (folder / f"{name}.md").write_text(text + "\n")
     (folder / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
     print(text)
@@ -604,6 +609,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         type=int,
         default=10,
         help="--updates: an episode start (candidate refresh) every this many updates",
+    )
+    parser.add_argument(
+        "--lengths",
+        choices=("episodes", "cycle"),
+        default="episodes",
+        help="--updates: T_last per episode (EPISODE_LENGTHS) or per update (issue 21's LENGTHS)",
+    )
+    parser.add_argument(
+        "--ties",
+        default="",
+        help="--updates: a comma list of updates before which two candidates are made identical "
+        "(e.g. 8,20: official_updates.TIES)",
+    )
+    parser.add_argument(
+        "--critic-bias",
+        type=float,
+        default=0.0,
+        help="--updates: their network.p_bias (both critics' output bias), for both",
     )
     parser.add_argument(
         "--ours-set",

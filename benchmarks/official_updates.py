@@ -18,11 +18,26 @@ outside A as the unclipped actions of their buffer do, about 10 % terminal rows,
 Both get the same step number (their 0-based count, from T_rand on) so that the actor, candidate,
 frequency and target updates run on the same calls; the parity of the training loops differs by
 one (docs/algorithms.md, "Off-by-one differences"), which this check leaves out on purpose. The
-episode length the frequency update divides by changes along a schedule (``LENGTHS``), the same
-for both. Every ``episode_every`` updates an episode starts: their ``get_omega()`` and our
-``on_episode_start`` refresh the candidates; the refreshed indices and the p_k must agree, and
-their freshly drawn candidates are then copied into ours (the two draw from different random
-streams).
+episode length the frequency update divides by changes along a schedule, the same for both:
+per episode (``EPISODE_LENGTHS``, the default: 1000, 3, 1000, 1, 40, 2, 1000, 5, so that short
+and long T_last reach actor updates and p_k crosses p_thre) or issue 21's per-update cycle
+(``LENGTHS``, ``lengths="cycle"``). Every ``episode_every`` updates an episode starts: their
+``get_omega()`` and our ``on_episode_start`` refresh the candidates; the refreshed indices and
+the p_k must agree, and their freshly drawn candidates are then copied into ours (the two draw
+from different random streams). Before the updates in ``ties`` two candidates are made
+bit-identical in both (``make_tie``): the next actor update sees an exact tie for the worst
+mean (the official `>=` gives it to the last index), the next episode start a pair at distance 0.
+
+Also compared per update: the critic loss (their two ``F.mse_loss`` values, recorded, against
+our ``critic_loss``; relative, ``LOSS_REL`` = 1e-5), which reads the TD target directly (γ, the
+target noises and clips, the target networks): 1e-7 to 7e-7 without a perturbation over 40
+updates, 1e-5 to 2e-4 at the first update with one of them 10 % off; and Σ_ω, the behaviour
+std of the episode ω draw (D2): their ``omega_std`` after ``train(step)`` against our
+``omega_std_fraction`` for an episode starting at ``step + 1``, |Δ| ≤ ``SIGMA_ABS`` = 1e-6·len
+(one step of SoftM2TD3's decay is 0.45·len / (max_steps / 2) = 9e-6·len at 100k steps). The
+actor objective (their worst mean, or Σ p_k J_k, against our ``actor_loss``) is reported,
+relative to mean |Q|, not judged: it is ~1e-5 of mean |Q| at update 0 already, without any
+perturbation.
 
 Target-policy smoothing noise is fed identically (``noise="fed"``): our update derives its normal
 draws from ``state.key`` (``algorithms/m2td3.py``, ``update``: ``key, k_critic, k_refresh =
@@ -69,7 +84,9 @@ within ``PROB_ABS``, and (constructed cases) the ones the official rule picks by
 from __future__ import annotations
 
 import contextlib
+import io
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -85,9 +102,24 @@ OMEGA_ABS = 1e-5
 PROB_ABS = 1e-5
 TIE_REL = 1e-5
 
-#: The episode length (the frequency update's 1/T) used for update i, cycling: long and short
-#: episodes so that p_k moves fast enough to fall under p_thre within a few dozen updates.
+LOSS_REL = 1e-5  # |Δ| / |theirs| of the critic loss and the actor objective, per update
+SIGMA_ABS = 1e-6  # |ΔΣ_ω| / len(Ω): float32 rounding is 3e-8; one step of D2's decay is 9e-6
+
+#: ``lengths="cycle"`` (the schedule of issue 21): the episode length (the frequency update's
+#: 1/T) used for update i, cycling. With T_rand even and policy_delay 2 the actor updates (even
+#: i) only ever see 1000 and 40: the short lengths fall on critic-only updates.
 LENGTHS = (1000, 5, 40, 3, 1000, 8)
+#: ``lengths="episodes"`` (issue 32, the default): T_last of episode e (the updates between two
+#: episode starts; episode 0 is the one before the first start), cycling. It changes only at an
+#: episode start, as in the training loop, and every episode holds actor updates, so each length
+#: reaches the frequency update: T = 1 sets p to the one-hot of k' (the next start refreshes the
+#: other four, a cascade of the mean-of-others p), T = 2 and 3 move p by 1/2 and 1/3 (p_thre is
+#: crossed), 1000 and 40 by little.
+EPISODE_LENGTHS = (1000, 3, 1000, 1, 40, 2, 1000, 5)
+#: Updates before which two candidates are made bit-identical (``make_tie``): a worst-case tie
+#: that the official `>=` gives to the last index, and a pair at distance 0 that the next
+#: episode start must refresh (its first member).
+TIES = (8, 20)
 
 NETWORKS = ("actor", "critic", "actor_target", "critic_target")
 
@@ -104,6 +136,7 @@ class Pair:
     state: Any  # our LearnerState
     spec: Any
     noise: str
+    algorithm_steps: int = 100_000  # the run length our Σ_ω schedule is relative to
     log: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -183,7 +216,13 @@ def build_pair(
     start_steps: int = 10_000,
     noise: str = "fed",
     ours_overrides: dict[str, Any] | None = None,
+    critic_bias: float = 0.0,
 ) -> Pair:
+    """Both agents on the same weights. ``critic_bias`` is their own ``network.p_bias`` option
+    (utils/network.py 91-99: both critics' output bias set to it, the targets copied after), so
+    that Q ≈ critic_bias, the scale of a trained critic (about r / (1 - γ)), where γ weighs on
+    the target as it does in training; at their default p_bias = 0, Q ≈ 0.1 and γ barely
+    matters."""
     import jax
     import jax.numpy as jnp
     import torch
@@ -197,19 +236,22 @@ def build_pair(
     config = official_agent.official_config(
         official_dir, scenario, algorithm, steps, start_steps, seed
     )
+    if critic_bias:
+        config["network"]["p_bias"] = float(critic_bias)
     if int(config["network"]["hatomega_hidden_num"]) != 0:
         raise SystemExit("their hatomega_hidden_num != 0: ω̂_k is not a plain logit")
     agent_class = official_agent.import_official(official_dir, algorithm)
     spec = scenario_spec(scenario)
-    theirs = agent_class(
-        config,
-        spec.obs_dim,
-        spec.action_dim,
-        spec.omega_dim,
-        float(spec.max_action),
-        np.random.RandomState(seed),
-        torch.device("cpu"),
-    )
+    with contextlib.redirect_stdout(io.StringIO()):  # their p_bias branch prints the biases
+        theirs = agent_class(
+            config,
+            spec.obs_dim,
+            spec.action_dim,
+            spec.omega_dim,
+            float(spec.max_action),
+            np.random.RandomState(seed),
+            torch.device("cpu"),
+        )
     net = config["network"]
     hidden = (int(net["policy_hidden_size"]),) * (int(net["policy_hidden_num"]) + 1)
     if (int(net["critic_hidden_size"]),) * (int(net["critic_hidden_num"]) + 1) != hidden:
@@ -255,7 +297,8 @@ def build_pair(
     hp = hp.replace(**(ours_overrides or {}))
     ours = make_algorithm(algorithm, spec, hp, steps)
     learner = make_learner(spec, hp, steps, critic_takes_omega=True)
-    pair = Pair(algorithm, theirs, ours, learner, ours.init(jax.random.PRNGKey(seed)), spec, noise)
+    state = ours.init(jax.random.PRNGKey(seed))
+    pair = Pair(algorithm, theirs, ours, learner, state, spec, noise, int(steps))
     nets = pair.state.nets.replace(**{k: jnp.asarray(v) for k, v in their_networks(pair).items()})
     candidates = pair.state.candidates.replace(logits=jnp.asarray(their_logits(pair)))
     pair.state = pair.state.replace(nets=nets, candidates=candidates)
@@ -339,19 +382,19 @@ def _fed_randn_like(normals: list[np.ndarray]):
 
 
 # -- one update and its comparison ---------------------------------------------------------------
-def _their_means(pair: Pair, state_batch: Any) -> np.ndarray:
-    """mean_i Q1(s_i, μ(s_i), ω̂_k) for every k, as their _update_actor computes them."""
+def _their_means(pair: Pair, state_batch: Any) -> tuple[np.ndarray, np.ndarray]:
+    """mean_i Q1(s_i, μ(s_i), ω̂_k) for every k, as their _update_actor computes them, and
+    mean_i |Q1| (the scale the float32 rounding of the mean is relative to)."""
     import torch
 
     t = pair.theirs
     with torch.no_grad():
         action = t.policy_network(state_batch)
-        return np.array(
-            [
-                t.critic_network.Q1(state_batch, action, h(t.hatomega_input_batch)).mean().item()
-                for h in t.hatomega_list
-            ]
-        )
+        q = [
+            t.critic_network.Q1(state_batch, action, h(t.hatomega_input_batch))
+            for h in t.hatomega_list
+        ]
+        return np.array([v.mean().item() for v in q]), np.array([v.abs().mean().item() for v in q])
 
 
 def _differences(pair: Pair) -> dict[str, Any]:
@@ -385,6 +428,43 @@ def their_probs(pair: Pair) -> np.ndarray:
     return np.asarray(pair.theirs.hatomega_prob, np.float64)
 
 
+@contextlib.contextmanager
+def _recorded_mse(losses: list[float]):
+    """Their ``F.mse_loss`` calls (the two critics' losses, _update_critic) recorded."""
+    import torch.nn.functional as F
+
+    original = F.mse_loss
+
+    def recording(*args: Any, **kwargs: Any) -> Any:
+        value = original(*args, **kwargs)
+        losses.append(float(value.item()))
+        return value
+
+    F.mse_loss = recording
+    try:
+        yield
+    finally:
+        F.mse_loss = original
+
+
+def their_sigma(pair: Pair) -> np.ndarray:
+    """Their Σ_ω (omega_std, ω units), which SoftM2TD3 lowers in every train() call (D2)."""
+    return np.asarray(pair.theirs.omega_std, np.float64)
+
+
+def our_sigma(pair: Pair, step: int) -> np.ndarray:
+    """Our Σ_ω (ω units) for an episode starting at ``step``, as ``episode_omega`` computes it."""
+    from m2td3.algorithms.base import omega_std_fraction
+
+    length = np.asarray(pair.spec.omega_high) - np.asarray(pair.spec.omega_low)
+    hp = pair.algorithm.hp
+    return float(omega_std_fraction(hp, step, pair.algorithm_steps)) * length
+
+
+def _relative(ours: float, theirs: float) -> float:
+    return abs(ours - theirs) / max(abs(theirs), 1e-12)
+
+
 def one_update(pair: Pair, rows: np.ndarray, step: int, length: int) -> dict[str, Any]:
     import jax
 
@@ -398,34 +478,51 @@ def one_update(pair: Pair, rows: np.ndarray, step: int, length: int) -> dict[str
         update_prob(index)
 
     def record_actor(state_batch: Any) -> None:
-        recorded["means"] = _their_means(pair, state_batch)
+        recorded["means"], recorded["scales"] = _their_means(pair, state_batch)
+        recorded["probs"] = their_probs(pair).copy()  # before their frequency update
         update_actor(state_batch)
 
     t._buffer2batch = lambda: batch
     t._update_hatomega_prob, t._update_actor = record_prob, record_actor
     t.set_current_episode_len(length)
     normals = list(_our_target_normals(pair, rows.shape[0])) if pair.noise == "fed" else []
+    losses: list[float] = []
     try:
-        with _fed_randn_like(normals) as left:
+        with _fed_randn_like(normals) as left, _recorded_mse(losses):
             t.train(step)
         if left:
             raise SystemExit("their update did not draw the two target noises it should")
     finally:
         del t._buffer2batch, t._update_hatomega_prob, t._update_actor
-    pair.state, _ = pair.algorithm.update(pair.state, rows, np.int32(step), np.int32(length))
+    if len(losses) != 2:
+        raise SystemExit(f"their critic update computed {len(losses)} MSE losses, not 2")
+    pair.state, out = pair.algorithm.update(pair.state, rows, np.int32(step), np.int32(length))
+    out = jax.device_get(out)
     row: dict[str, Any] = {"step": step, "length": length, **_differences(pair)}
+    row["critic_loss"] = _relative(float(out["critic_loss"]), sum(losses))
+    # Σ_ω after their train(step) is what their next episode start draws with; ours for an
+    # episode starting at the next step (both count steps alike here, see the docstring).
+    length_omega = np.asarray(pair.spec.omega_high) - np.asarray(pair.spec.omega_low)
+    row["sigma"] = float(
+        np.max(np.abs(our_sigma(pair, step + 1) - their_sigma(pair)) / length_omega)
+    )
     actor_update = step % pair.algorithm.hp.policy_delay == 0
     row["actor_update"] = actor_update
     if actor_update:
         cand = jax.device_get(pair.state.candidates)
         means = recorded["means"]
         lowest = np.sort(means)[:2]
+        soft = pair.algorithm_name == "soft-m2td3"
+        weights = recorded["probs"] if soft else np.eye(len(means))[recorded["worst"]]
+        their_objective = float(np.dot(weights, means))
+        scale = float(np.dot(weights, recorded["scales"]))  # mean |Q| of what is averaged
         row |= {
             "worst_ours": int(cand.worst),
             "worst_theirs": recorded["worst"],
             "worst_agree": int(cand.worst) == recorded["worst"],
             "tie_gap": float((lowest[1] - lowest[0]) / max(abs(lowest[0]), 1e-12)),
             "means": float(np.abs(np.asarray(cand.objective, np.float64) - means).max()),
+            "actor_loss": abs(-float(out["actor_loss"]) - their_objective) / max(scale, 1e-12),
         }
     return row
 
@@ -477,6 +574,29 @@ def cand_with(state: Any, logits: np.ndarray) -> Any:
     import jax.numpy as jnp
 
     return state.candidates.replace(logits=jnp.asarray(logits, jnp.float32))
+
+
+def make_tie(pair: Pair, rows: np.ndarray, step: int, length: int) -> dict[str, Any]:
+    """Make two candidates bit-identical in both agents (each keeps its own Adam state), so that
+    the next actor update (update ``step``, on ``rows``) sees an exact tie for the lowest mean:
+    a trial of our update on a copy of the state says which candidate k* will be the worst
+    there (the critic step before it does not read the candidates), and k* is copied onto the
+    runner-up. k' is then the tie-break (official: the last of the two), and the next episode
+    start finds the pair at distance 0 (the first of it is refreshed)."""
+    import jax
+    import torch
+
+    copy = jax.tree.map(lambda leaf: leaf.copy(), pair.state)  # update() donates its state
+    trial, _ = pair.algorithm.update(copy, rows, np.int32(step), np.int32(length))
+    means = np.asarray(jax.device_get(trial.candidates.objective))
+    worst, other = (int(k) for k in np.argsort(means, kind="stable")[:2])
+    logits = np.asarray(jax.device_get(pair.state.candidates.logits)).copy()
+    logits[other] = logits[worst]
+    with torch.no_grad():
+        weight = pair.theirs.hatomega_list[other].input_layer.weight
+        weight.data[:, 0] = torch.tensor(logits[worst])
+    pair.state = pair.state.replace(candidates=cand_with(pair.state, logits))
+    return {"tied": sorted((worst, other))}
 
 
 def omega_logits(spec: Any, omega: np.ndarray) -> np.ndarray:
@@ -563,10 +683,26 @@ def judge_update(row: dict[str, Any], lr: float, updates: int) -> list[str]:
         bad.append(f"ω̂ max|Δ|/len {row['omega']:.2e} > {OMEGA_ABS:.0e}")
     if row["p"] > PROB_ABS:
         bad.append(f"p max|Δ| {row['p']:.2e} > {PROB_ABS:.0e}")
+    if not row["critic_loss"] <= LOSS_REL:  # (a NaN fails too)
+        bad.append(f"critic loss |Δ|/|theirs| {row['critic_loss']:.1e} > {LOSS_REL:.0e}")
+    if not row["sigma"] <= SIGMA_ABS:
+        bad.append(f"Σ_ω |Δ|/len {row['sigma']:.1e} > {SIGMA_ABS:.0e}")
     if row.get("actor_update") and not row["worst_agree"]:
         tie = " (a float32 near-tie)" if row["tie_gap"] <= TIE_REL else ""
+        tie = " (an exact tie, broken differently)" if row["tie_gap"] == 0.0 else tie
         bad.append(f"worst candidate ours {row['worst_ours']} theirs {row['worst_theirs']}{tie}")
     return bad
+
+
+def episode_length(i: int, episode_every: int, lengths: str) -> int:
+    """T_last seen by update i: ``"episodes"`` (``EPISODE_LENGTHS``, per episode) or
+    ``"cycle"`` (``LENGTHS``, per update: issue 21's schedule)."""
+    if lengths == "cycle":
+        return LENGTHS[i % len(LENGTHS)]
+    if lengths != "episodes":
+        raise SystemExit(f"lengths: 'episodes' or 'cycle', got {lengths!r}")
+    episode = i // episode_every if episode_every else 0
+    return EPISODE_LENGTHS[episode % len(EPISODE_LENGTHS)]
 
 
 def check_updates(
@@ -580,40 +716,80 @@ def check_updates(
     episode_every: int = 10,
     noise: str = "fed",
     ours_overrides: dict[str, Any] | None = None,
+    *,
+    lengths: str = "episodes",
+    ties: tuple[int, ...] = (),
+    critic_bias: float = 0.0,
+    perturb: Callable[[Pair], None] | None = None,
+    stop_at_first: bool = False,
+    cases: bool = True,
 ) -> dict[str, Any]:
-    """N updates of both agents on the same mini-batches; the result's ``ok`` is the verdict."""
+    """N updates of both agents on the same mini-batches; the result's ``ok`` is the verdict.
+
+    ``lengths``, ``ties`` and ``critic_bias``: the schedule (``episode_length``, ``make_tie``,
+    ``build_pair``). ``perturb(pair)`` changes our side after the build (a deliberate
+    difference, as ``ours_overrides`` for hyperparameters); ``stop_at_first`` ends the run at
+    the first failure (``first_red``: the update it happened at); ``cases=False`` skips the
+    constructed refresh cases."""
     pair = build_pair(
-        official_dir, scenario, algorithm, seed, steps, start_steps, noise, ours_overrides
-    )
+        official_dir, scenario, algorithm, seed, steps, start_steps, noise, ours_overrides,
+        critic_bias,
+    )  # fmt: skip
+    if perturb is not None:
+        perturb(pair)
     batches = make_batches(pair.spec, updates, pair.algorithm.hp.batch_size, seed)
-    rows, refreshes, failures = [], [], []
+    rows, refreshes, failures, tied = [], [], [], []
+    first_red: int | None = None
     for i in range(updates):
         if episode_every and i and i % episode_every == 0:
             refresh = {"before_update": i, **episode_start(pair)}
             refreshes.append(refresh)
             if not refresh["refresh_agree"] or refresh["p"] > PROB_ABS:
                 failures.append(f"episode start before update {i}: {refresh}")
+                first_red = i
                 break
-        row = one_update(pair, batches[i], start_steps + i, LENGTHS[i % len(LENGTHS)])
+        length = episode_length(i, episode_every, lengths)
+        if i in ties:
+            if (start_steps + i) % pair.algorithm.hp.policy_delay:
+                raise SystemExit(f"ties: update {i} is not an actor update")
+            tied.append({"before_update": i, **make_tie(pair, batches[i], start_steps + i, length)})
+        row = one_update(pair, batches[i], start_steps + i, length)
         rows.append(row)
         lr = max(pair.algorithm.hp.lr_actor, pair.algorithm.hp.lr_critic)
         bad = judge_update(row, lr, i + 1)
         if bad:
             failures.append(f"update {i} (step {row['step']}): " + "; ".join(bad))
-            if row.get("actor_update") and not row["worst_agree"]:
-                break  # the two runs now follow different candidates
-    cases = run_refresh_cases(pair)
-    for case in cases:
+            first_red = i if first_red is None else first_red
+            if stop_at_first or (row.get("actor_update") and not row["worst_agree"]):
+                break  # (a k' disagreement: the two runs now follow different candidates)
+    case_rows = run_refresh_cases(pair) if cases and not (stop_at_first and failures) else []
+    for case in case_rows:
         if not case["refresh_agree"] or case["p"] > PROB_ABS or not case["as_expected"]:
             failures.append(f"refresh case {case['case']!r}: {case}")
-    result = summarise(algorithm, scenario, rows, refreshes, cases, failures, noise)
-    result["ours_overrides"] = dict(ours_overrides or {})
+    result = summarise(algorithm, scenario, rows, refreshes, case_rows, failures, noise)
+    result |= {
+        "ours_overrides": dict(ours_overrides or {}),
+        "first_red": first_red,
+        "schedule": {
+            "lengths": lengths,
+            "episode_every": episode_every,
+            "episode_lengths": EPISODE_LENGTHS if lengths == "episodes" else LENGTHS,
+            "ties": list(ties),
+            "critic_bias": critic_bias,
+            "start_steps": start_steps,
+            "steps": steps,
+        },
+        "ties": tied,
+        "exact_ties": sum(1 for r in rows if r.get("actor_update") and r["tie_gap"] == 0.0),
+    }
     return result
 
 
 def summarise(algorithm, scenario, rows, refreshes, cases, failures, noise) -> dict[str, Any]:
     columns = ("actor", "critic1", "critic2", "actor_target", "critic_target", "omega", "p")
     worst = {c: max((r[c] for r in rows), default=0.0) for c in columns}
+    for c in ("critic_loss", "actor_loss", "sigma"):
+        worst[c] = max((r[c] for r in rows if c in r), default=0.0)
     for n in NETWORKS:
         for q in BULK:
             worst[f"{n}_q{q}"] = max((r[f"{n}_q{q}"] for r in rows), default=0.0)
@@ -638,6 +814,8 @@ def summarise(algorithm, scenario, rows, refreshes, cases, failures, noise) -> d
             "omega_abs_per_len": OMEGA_ABS,
             "p_abs": PROB_ABS,
             "tie_rel": TIE_REL,
+            "loss_rel": LOSS_REL,
+            "sigma_abs_per_len": SIGMA_ABS,
         },
         "failures": failures,
         "ok": not failures,
@@ -650,9 +828,9 @@ def summarise(algorithm, scenario, rows, refreshes, cases, failures, noise) -> d
 def table(result: dict[str, Any]) -> str:
     head = (
         "| update | step | T | actor | critic 1 | critic 2 | target actor | target critics "
-        "| ω̂/len | p | worst ours/theirs |"
+        "| ω̂/len | p | critic loss (rel) | actor objective (rel) | Σ_ω/len | worst ours/theirs |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 14]
     for i, r in enumerate(result["rows"]):
         worst = f"{r['worst_ours']}/{r['worst_theirs']}" if r.get("actor_update") else "–"
         if r.get("actor_update") and not r["worst_agree"]:
@@ -661,6 +839,7 @@ def table(result: dict[str, Any]) -> str:
             f"{r[c]:.1e}"
             for c in ("actor", "critic1", "critic2", "actor_target", "critic_target", "omega", "p")
         ]
+        cells += [f"{r[c]:.1e}" if c in r else "–" for c in ("critic_loss", "actor_loss", "sigma")]
         lines.append(
             f"| {i} | {r['step']} | {r['length']} | " + " | ".join(cells) + f" | {worst} |"
         )
@@ -689,7 +868,9 @@ def table(result: dict[str, Any]) -> str:
         f"target noise {result['noise']}",
         "max over updates: "
         + ", ".join(f"{k} {m[k]:.1e}" for k in ("actor", "critic1", "critic2", "actor_target"))
-        + f", critic_target {m['critic_target']:.1e}, ω̂/len {m['omega']:.1e}, p {m['p']:.1e}; "
+        + f", critic_target {m['critic_target']:.1e}, ω̂/len {m['omega']:.1e}, p {m['p']:.1e}, "
+        + f"critic loss (rel) {m['critic_loss']:.1e}, actor objective (rel) "
+        + f"{m['actor_loss']:.1e}, Σ_ω/len {m['sigma']:.1e}; "
         + "; median / 90th percentile of |Δ|: "
         + ", ".join(f"{n} {m[f'{n}_q50']:.0e} / {m[f'{n}_q90']:.0e}" for n in NETWORKS),
         "verdict: " + ("within float32 drift" if result["ok"] else "; ".join(result["failures"])),
