@@ -1,8 +1,9 @@
 """M2TD3: worst-case robust reinforcement learning under model misspecification.
 
 The Python API (docs/api.md): :func:`train`, :func:`load_run`, :func:`evaluate`, :class:`Run`,
-:class:`WorstCase`, :class:`Snapshot`. They are imported on first use, so ``import m2td3`` (which
-registers the Gymnasium ids ``m2td3/<scenario>-v0``) stays light.
+:class:`WorstCase`, :class:`Snapshot`, :func:`register_algorithm` (docs/algorithms.md). They are
+imported on first use, so ``import m2td3`` (which registers the Gymnasium ids
+``m2td3/<scenario>-v0``) stays light.
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ from m2td3 import scenarios  # registers the Gymnasium ids m2td3/<scenario>-v0
 from m2td3.errors import M2TD3Error
 
 if TYPE_CHECKING:
-    from m2td3.api import Run, Snapshot, WorstCase, evaluate, load_run, train
+    from m2td3.api import (
+        Run,
+        Snapshot,
+        WorstCase,
+        evaluate,
+        load_run,
+        register_algorithm,
+        train,
+    )
 
 __version__ = "0.1.0"
 __all__ = [
@@ -24,11 +33,12 @@ __all__ = [
     "__version__",
     "evaluate",
     "load_run",
+    "register_algorithm",
     "scenarios",
     "train",
 ]
 
-_API = ("Run", "Snapshot", "WorstCase", "evaluate", "load_run", "train")
+_API = ("Run", "Snapshot", "WorstCase", "evaluate", "load_run", "register_algorithm", "train")
 
 
 def __getattr__(name: str) -> Any:

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 
+from m2td3.algorithms import register_algorithm
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import (
     Policy,
@@ -40,6 +41,7 @@ __all__ = [
     "WorstCase",
     "evaluate",
     "load_run",
+    "register_algorithm",
     "train",
 ]
 

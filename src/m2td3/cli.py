@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 
 import m2td3
-from m2td3.algorithms.base import Hyperparameters
+from m2td3.algorithms import Hyperparameters, algorithm_help
 from m2td3.errors import M2TD3Error, describe_os_error
 from m2td3.training.children import watch_parent
 
@@ -61,8 +61,7 @@ def scenarios() -> None:
 @app.command()
 def train(
     scenario: Annotated[MaybeStr, opt("Scenario name, e.g. Hopper-2.")] = None,
-    algorithm: Annotated[MaybeStr, opt(
-        "td3, dr, m2td3, soft-m2td3, m2ddpg, m3ddpg, rarl-ddpg, rarl-td3, rarl-trpo.")] = None,
+    algorithm: Annotated[MaybeStr, opt(algorithm_help())] = None,
     seed: Annotated[MaybeInt, opt("Seed of networks, noise and env.")] = None,
     steps: Annotated[MaybeInt, opt("Environment steps (default: the scenario's budget).")] = None,
     preset: Annotated[MaybeStr, opt("paper (default) or official-code.")] = None,

@@ -10,7 +10,14 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from m2td3.algorithms import ALGORITHMS, ON_POLICY, Hyperparameters, preset_hyperparameters
+from m2td3.algorithms import ON_POLICY, Hyperparameters, preset_hyperparameters
+from m2td3.algorithms.registry import (
+    built_in,
+    record_algorithm,
+    registered_target,
+    resolve_algorithm,
+    unknown_algorithm,
+)
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import ForceScenario, get_scenario
 
@@ -63,6 +70,9 @@ class TrainConfig:
     hyperparameters: Hyperparameters = field(default_factory=Hyperparameters)
     #: td3-attack: the attacked policy checkpoint, ``RUN_DIR@STEP`` (its parameters are frozen).
     protagonist: str = ""
+    #: A registered algorithm (``m2td3.register_algorithm``): its builder's ``module:qualname``,
+    #: imported by every process that builds the learner; empty for ours (and then not saved).
+    algorithm_builder: str = ""
 
     @classmethod
     def create(
@@ -79,11 +89,11 @@ class TrainConfig:
         protagonist: str = "",
     ) -> TrainConfig:
         """Resolve defaults: the preset's hyperparameters with ``overrides`` on top, and the
-        scenario's budget and checkpoint interval."""
+        scenario's budget and checkpoint interval. ``algorithm`` is one of ours, a registered
+        one, or ``MODULE:NAME`` (``MODULE`` imported first: it registers ``NAME``)."""
         info = get_scenario(scenario)
-        if algorithm not in ALGORITHMS and algorithm not in ON_POLICY:
-            names = ", ".join([*ALGORITHMS, *ON_POLICY])
-            raise M2TD3Error(f"unknown algorithm {algorithm!r}; choose one of: {names}")
+        algorithm = resolve_algorithm(algorithm)
+        builder = "" if built_in(algorithm) else registered_target(algorithm)
         overrides = dict(overrides or {})
         if isinstance(info, ForceScenario) and algorithm in ("dr", "m3ddpg"):
             # Forces are drawn at every step while acting (DR: "random forces").
@@ -110,6 +120,7 @@ class TrainConfig:
             log_interval=_integer("log_interval", log_interval),
             hyperparameters=hp,
             protagonist=protagonist,
+            algorithm_builder=builder,
         )
         config.validate()
         return config
@@ -140,9 +151,7 @@ class TrainConfig:
                     "(an int32 of the compiled update)"
                 )
         get_scenario(self.scenario)
-        if self.algorithm not in ALGORITHMS and self.algorithm not in ON_POLICY:
-            names = ", ".join([*ALGORITHMS, *ON_POLICY])
-            raise M2TD3Error(f"unknown algorithm {self.algorithm!r}; choose one of: {names}")
+        self.check_algorithm()
         hp = self.hyperparameters
         if self.algorithm not in ON_POLICY:
             if hp.batch_size > self.steps:
@@ -155,6 +164,25 @@ class TrainConfig:
                     f"start_steps={hp.start_steps} leaves none of the {self.steps} steps to "
                     "learn from (this preset learns only after the warm-up); lower start_steps"
                 )
+
+    def check_algorithm(self) -> None:
+        """Ours without a builder; any other with its builder's ``module:qualname``, recorded in
+        this process under the run's name (imported only when the learner is built)."""
+        if built_in(self.algorithm):
+            if self.algorithm_builder:
+                raise M2TD3Error(
+                    f"algorithm {self.algorithm} is one of ours; algorithm_builder must be empty, "
+                    f"got {self.algorithm_builder!r}"
+                )
+            return
+        if not self.algorithm_builder:
+            raise unknown_algorithm(self.algorithm)
+        module, colon, qualname = self.algorithm_builder.partition(":")
+        if not (module and colon and qualname):
+            raise M2TD3Error(
+                f"algorithm_builder must be module:qualname, got {self.algorithm_builder!r}"
+            )
+        record_algorithm(self.algorithm, self.algorithm_builder)
 
     def memory_estimate(self, spec: Any, seeds: int = 1) -> dict[str, int]:
         """Bytes the run will allocate, estimated before anything is: the replay buffer
@@ -205,6 +233,8 @@ class TrainConfig:
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["hyperparameters"]["hidden"] = list(self.hyperparameters.hidden)
+        if not self.algorithm_builder:  # ours: config.json as before registered algorithms
+            del data["algorithm_builder"]
         return {"version": CONFIG_VERSION, **data}
 
     @classmethod
@@ -220,6 +250,7 @@ class TrainConfig:
                 f"run config {source}: version {version!r} is not supported "
                 f"(expected {CONFIG_VERSION})"
             )
+        data.setdefault("algorithm_builder", "")  # saved for registered algorithms only
         expected = {f.name: f for f in dataclasses.fields(cls)}
         if set(data) != set(expected):
             missing = sorted(set(expected) - set(data))
@@ -236,7 +267,7 @@ class TrainConfig:
         for name in ("steps", "checkpoint_interval", "state_interval", "log_interval", "seed"):
             if not isinstance(data[name], int) or isinstance(data[name], bool):
                 raise M2TD3Error(f"corrupt run config {source}: {name} must be an integer")
-        for name in ("scenario", "algorithm", "preset", "protagonist"):
+        for name in ("scenario", "algorithm", "preset", "protagonist", "algorithm_builder"):
             if not isinstance(data[name], str):
                 raise M2TD3Error(f"corrupt run config {source}: {name} must be a string")
         hp = data.pop("hyperparameters")
@@ -256,7 +287,10 @@ class TrainConfig:
     def command_line(self, run_dir: str = "NEW_FOLDER") -> str:
         """The ``m2td3 train`` command that starts a new run with this configuration."""
         default = TrainConfig.create(self.scenario, self.algorithm, preset=self.preset)
-        parts = ["m2td3 train", f"--scenario {self.scenario}", f"--algorithm {self.algorithm}"]
+        # A registered algorithm as MODULE:NAME: its builder's module registers it (the docs').
+        module = self.algorithm_builder.partition(":")[0]
+        algorithm = f"{module}:{self.algorithm}" if module else self.algorithm
+        parts = ["m2td3 train", f"--scenario {self.scenario}", f"--algorithm {algorithm}"]
         parts += [f"--seed {self.seed}", f"--steps {self.steps}"]
         if self.preset != "paper":
             parts.append(f"--preset {self.preset}")
@@ -276,7 +310,10 @@ class TrainConfig:
     def differences(self, other: TrainConfig) -> list[str]:
         """Names of the fields (``hyperparameters.x`` for nested ones) that differ."""
         mine, theirs = self.to_json(), other.to_json()
-        names = [k for k in mine if k != "hyperparameters" and not _same(mine[k], theirs[k])]
+        keys = [*mine, *(k for k in theirs if k not in mine)]  # algorithm_builder: one side only
+        names = [
+            k for k in keys if k != "hyperparameters" and not _same(mine.get(k), theirs.get(k))
+        ]
         names += [
             f"hyperparameters.{k}"
             for k in mine["hyperparameters"]
