@@ -21,7 +21,6 @@ import numpy as np
 from m2td3.algorithms import register_algorithm
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import (
-    Policy,
     RunFolder,
     TrainConfig,
     load_actor_params,
@@ -33,6 +32,7 @@ from m2td3.run_folder import (
 
 if TYPE_CHECKING:
     from m2td3.run_folder.grid import GridEvaluation
+    from m2td3.run_folder.policy import CheckpointPolicy
 
 __all__ = [
     "Callback",
@@ -60,7 +60,8 @@ class WorstCase:
     ``worst`` is R_worst (the minimum over the grid of the mean return at each point),
     ``average`` R_average, ``reference`` R_ref (at the model's nominal parameters);
     ``worst_omega`` the grid point of R_worst, by parameter name. ``grid`` holds every episode's
-    return (``grid.returns``, rows in grid order) and saves itself with ``grid.save(path)``.
+    return (``grid.returns``, rows in grid order) and saves itself with ``grid.save(path)``;
+    every ``WorstCase`` has one (:meth:`from_grid`).
     """
 
     scenario: str
@@ -73,7 +74,7 @@ class WorstCase:
     seed: int
     #: The checkpoint step evaluated (None: a policy function given to :func:`evaluate`).
     step: int | None = None
-    grid: GridEvaluation | None = field(default=None, repr=False, compare=False)
+    grid: GridEvaluation = field(kw_only=True, repr=False, compare=False)
 
     @classmethod
     def from_grid(cls, grid: GridEvaluation, step: int | None = None) -> WorstCase:
@@ -188,7 +189,7 @@ class Snapshot:
     episode_returns: tuple[float, ...] = ()
     checkpoint: int | None = None
 
-    def policy(self) -> Policy:
+    def policy(self) -> CheckpointPolicy:
         """The policy of this snapshot's checkpoint (or the latest one at a log point), loaded
         from its verified file."""
         return load_policy(self.run_dir, "last" if self.checkpoint is None else self.checkpoint)
@@ -300,7 +301,7 @@ class Run:
         """The training log's records (``"train"``, ``"episode"``; None: all)."""
         return read_metrics(self.folder, kind)
 
-    def policy(self, checkpoint: Checkpoint = "last") -> Policy:
+    def policy(self, checkpoint: Checkpoint = "last") -> CheckpointPolicy:
         """The deterministic policy μ_θ at ``checkpoint``: ``act(obs) -> action`` on one
         observation or a batch, its file verified (``act.step``, ``act.sha256``)."""
         return load_policy(self.folder, checkpoint)

@@ -21,7 +21,7 @@ import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from m2td3.run_folder import (
     write_json,
 )
 from m2td3.run_folder.config import MAX_SEED
+from m2td3.run_folder.policy import WorkerPolicy
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import get_scenario
 
@@ -137,7 +138,7 @@ def policy_identity(spec: str) -> str:
 
 def load_external_policy(
     spec: str, scenario: str, clip_actions: bool = False, train_seed: int = 0
-) -> tuple[Policy, str]:
+) -> tuple[WorkerPolicy, str]:
     """(a checked ``act``, the SHA-256 identifying it) for ``MODULE:ATTR`` on ``scenario``; a
     factory with a ``train_seed`` parameter is called with ``train_seed``."""
     module, attr = split_spec(spec)
@@ -170,9 +171,9 @@ def load_external_policy(
             digest.update(source.read_bytes())
         except OSError as error:
             raise M2TD3Error(f"--policy: {describe_os_error(error, reading=True)}") from None
-    policy = checked(act, spec, scenario, clip_actions)
+    policy = cast(WorkerPolicy, checked(act, spec, scenario, clip_actions))
     # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
-    policy.worker_spec = {  # type: ignore[attr-defined]
+    policy.worker_spec = {
         "kind": "external", "spec": policy_identity(spec), "scenario": scenario,
         "clip_actions": clip_actions, "train_seed": train_seed, "sha256": digest.hexdigest(),
     }  # fmt: skip

@@ -9,7 +9,7 @@ import os
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NotRequired, TypedDict, cast
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from m2td3.errors import M2TD3Error
 from m2td3.reporting.figures import FigureSet, report_figures, styles_of
 from m2td3.reporting.style import R_AVERAGE, R_REF, R_WORST, LabelStyle, parse_formats
 from m2td3.reporting.tables import (
+    LeftOut,
     RunRecord,
     adversarial_markdown,
     adversarial_rows,
@@ -45,15 +46,40 @@ DEFINITIONS = (
 )
 
 
+class Statistics(TypedDict, total=False):
+    """``write_report(..., stats="rliable")["stats"]``: stats.md's text and the interval
+    figures, or only ``skipped`` (why nothing was written)."""
+
+    markdown: str
+    figures: list[Path]
+    skipped: str | None
+
+
+class Report(TypedDict):
+    """What :func:`write_report` returns: the table's ``rows`` (one per scenario ×
+    configuration) and ``markdown`` (table.md), the figure files written, a line per figure
+    not drawn (``notes``), the Table 9 rows of force-setting runs, the runs left out and why;
+    ``stats`` with ``stats="rliable"``."""
+
+    rows: list[dict[str, Any]]
+    markdown: str
+    figures: list[Path]
+    notes: list[str]
+    out_dir: Path
+    adversarial_rows: list[dict[str, Any]]
+    left_out: list[LeftOut]
+    stats: NotRequired[Statistics]
+
+
 def write_report(
-    paths: Sequence[Path | str],
-    out_dir: Path | str,
+    paths: Sequence[str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
     stats: str | None = None,
     bounds: dict[str, tuple[float, float]] | None = None,
     reps: int = 2000,
     include_unfinished: bool = False,
     formats: str | Sequence[str] = "png",
-) -> dict[str, Any]:
+) -> Report:
     """Grid-evaluated runs give table.md/csv, table_per_seed.csv, the figures (in each of
     ``formats``: png, pdf, svg, or several, e.g. ``"png,pdf"``) and captions.md; force-setting
     runs with an adversarial estimate give table9.md/csv (the seed's Table 9 layout). Runs that
@@ -89,7 +115,7 @@ def write_report(
                 captions.captions += result["stats"].pop("captions", [])
             if records:
                 write_bytes(out_dir / CAPTIONS, captions_markdown(captions, styles).encode())
-            return result
+            return cast(Report, result)
         finally:
             # No report leaves its lock behind (a stale .lock among the figures). It is removed
             # while still held; a report that opened it just before fails the check above.

@@ -5,6 +5,7 @@ report, the figures and the API, so it lives in the run folder's floor, below al
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -96,7 +97,7 @@ class GridEvaluation:
             **self.meta,
         }
 
-    def save(self, path: Path) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         """``path.npz``: the arrays and, inside the same file, the summary that keys the cache
         (one atomic rename: a kill or a failed write can never pair new arrays with an old
         key); then ``path.json``, a copy of the summary for people and plots."""
@@ -117,7 +118,7 @@ class GridEvaluation:
         write_json(path.with_suffix(".json"), summary)
 
     @classmethod
-    def load(cls, path: Path) -> GridEvaluation:
+    def load(cls, path: str | os.PathLike[str]) -> GridEvaluation:
         """The evaluation saved by :meth:`save`, keyed by the summary inside its ``.npz``. An
         array file from before the summary moved inside it is keyed by its ``.json`` only when
         every number of that summary agrees with the arrays."""

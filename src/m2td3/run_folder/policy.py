@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, Protocol, cast
 
 import jax
 import jax.numpy as jnp
@@ -20,11 +22,29 @@ from m2td3.scenarios.spec import env_spec, scenario_spec  # noqa: F401 (re-expor
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-def read_config(run: RunFolder | Path) -> TrainConfig:
+class WorkerPolicy(Protocol):
+    """A :data:`Policy` an evaluation worker process can rebuild: ``worker_spec`` says how
+    (a run's checkpoint or an external ``MODULE:ATTR``; ``m2td3.evaluation.engine``)."""
+
+    worker_spec: dict[str, Any]
+
+    def __call__(self, obs: np.ndarray, /) -> np.ndarray: ...
+
+
+class CheckpointPolicy(WorkerPolicy, Protocol):
+    """What :func:`load_policy` (and ``Run.policy``) returns: ``act(obs) -> action`` on one
+    observation or a batch, with the checkpoint it was loaded from: ``act.step`` and the
+    SHA-256 of its verified file, ``act.sha256``."""
+
+    step: int
+    sha256: str
+
+
+def read_config(run: RunFolder | str | os.PathLike[str]) -> TrainConfig:
     """The run's configuration; one that differs from the ``config.json`` recorded in the
     manifest when the run started is refused (the policy would be labelled, evaluated or
     resumed as another run)."""
-    run = run if isinstance(run, RunFolder) else RunFolder(run)
+    run = run if isinstance(run, RunFolder) else RunFolder(Path(run))
     if not run.root.is_dir():
         raise M2TD3Error(f"no run folder at {run.root}")
     data = read_json(run.config, "run config")
@@ -66,10 +86,12 @@ def _as_function(forward: Callable, params: object, obs_dim: int, what: str) -> 
     return act
 
 
-def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Policy:
+def load_policy(
+    run_dir: str | os.PathLike[str] | RunFolder, checkpoint: int | str = "last"
+) -> CheckpointPolicy:
     """The deterministic policy μ_θ of a run at a checkpoint step (or ``"last"``), its file
     verified against the manifest. ``act.step`` and ``act.sha256`` name the checkpoint."""
-    run = run_dir if isinstance(run_dir, RunFolder) else RunFolder(run_dir)
+    run = run_dir if isinstance(run_dir, RunFolder) else RunFolder(Path(run_dir))
     step_given = isinstance(checkpoint, int | np.integer) and not isinstance(checkpoint, bool)
     if checkpoint != "last" and not step_given and not str(checkpoint).isdigit():
         raise M2TD3Error(f"checkpoint takes last or a step (an integer), got {checkpoint!r}")
@@ -84,11 +106,11 @@ def load_policy(run_dir: Path | RunFolder, checkpoint: int | str = "last") -> Po
     actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
     path = run.policy(step)
     forward, params = _frozen_actor(path, run, actor, spec.obs_dim, "policy checkpoint")
-    act = _as_function(forward, params, spec.obs_dim, f"policy {path}")
-    act.step = step  # type: ignore[attr-defined]
-    act.sha256 = run.verify(path, "policy checkpoint")  # type: ignore[attr-defined]
+    act = cast(CheckpointPolicy, _as_function(forward, params, spec.obs_dim, f"policy {path}"))
+    act.step = step
+    act.sha256 = run.verify(path, "policy checkpoint")
     # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
-    act.worker_spec = {  # type: ignore[attr-defined]
+    act.worker_spec = {
         "kind": "run", "run": str(run.root.resolve()), "step": step, "sha256": act.sha256,
     }  # fmt: skip
     return act
