@@ -14,7 +14,7 @@ from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.errors import M2TD3Error, describe_os_error
+from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, describe_os_error
 from m2td3.training.children import watch_parent
 
 if TYPE_CHECKING:
@@ -380,8 +380,8 @@ def demo(
 
 
 def main() -> None:
-    """Console entry point: a bad input prints one line and exits with status 2; so does a
-    folder that cannot be written (read-only, full disk: the file is named, never a traceback)."""
+    """Console entry point: a bad input prints one line and exits with status 2; so does a folder
+    that cannot be written (the file named, never a traceback); a folder in use by another: 75."""
     from m2td3.reporting.terminal import degrade_unencodable
 
     watch_parent()  # a background evaluation dies with the training that started it
@@ -392,7 +392,7 @@ def main() -> None:
     except (M2TD3Error, OSError) as error:
         message = describe_os_error(error) if isinstance(error, OSError) else str(error)
         print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(EXIT_IN_USE if isinstance(error, FolderInUse) else 2)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,15 @@ class M2TD3Error(ValueError):
     """A user-facing error whose message names what is allowed."""
 
 
+class FolderInUse(M2TD3Error):
+    """A folder another live process holds (its lock): trying again later may succeed. The
+    command line exits with :data:`EXIT_IN_USE` for it, so a caller can tell it from bad input."""
+
+
+#: The exit status of a command refused because a folder is in use (EX_TEMPFAIL: try again).
+EXIT_IN_USE = 75
+
+
 #: Errors that only a write raises (a full disk, a read-only file system, a quota, a size limit).
 WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG})
 

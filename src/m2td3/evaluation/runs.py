@@ -25,7 +25,7 @@ from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, re
 from m2td3.run_folder.config import MAX_INT, MAX_SEED
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.layout import Checkpoints
-from m2td3.run_folder.logs import log_evaluation
+from m2td3.run_folder.logs import append_evaluation_records, log_evaluation
 from m2td3.run_folder.summary import SETTINGS, CurvePoint, EvaluationSummary, readable_points
 
 
@@ -298,6 +298,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
     )
     summary.write(run.evaluation_summary)
     log_evaluation(run, summary.checkpoints)  # eval/R_worst, … per checkpoint in TensorBoard
+    append_evaluation_records(run, [curve[step] for step in sorted(results)])  # metrics.jsonl
     return summary
 
 

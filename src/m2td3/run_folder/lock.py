@@ -13,7 +13,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import FolderInUse, M2TD3Error
 
 _held: dict[Path, tuple[int, int]] = {}  # resolved lock path -> (fd, depth)
 
@@ -65,7 +65,7 @@ def exclusive(lock_file: Path, what: str) -> Iterator[None]:
         os.close(fd)
         pid = holder_pid(path)
         who = f"process {pid}" if pid else "another process"
-        raise M2TD3Error(
+        raise FolderInUse(
             f"{what} {path.parent} is in use by {who} (lock {path}); wait for it to end or stop it"
         ) from None
     os.ftruncate(fd, 0)

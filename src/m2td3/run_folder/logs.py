@@ -46,7 +46,9 @@ class RunLogger:
             kept = [line for line in kept if _step_of(line) <= resume_step]
             write_bytes(self.path, "".join(line + "\n" for line in kept).encode())
         try:
-            self.file = self.path.open("a")
+            # line-buffered: each record reaches the file in one append (write(2) with
+            # O_APPEND), so an evaluation's records appended beside it never cut a line
+            self.file = self.path.open("a", buffering=1)
         except OSError as error:
             raise M2TD3Error(f"cannot write {self.path}: {error.strerror or error}") from None
         purge = None if resume_step is None else resume_step + 1
@@ -169,6 +171,52 @@ def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
             tb.add_scalar(f"{prefix}/R_ref", point.reference, point.step)
     finally:
         tb.close()
+
+
+def evaluation_record(point: CurvePoint) -> dict[str, Any]:
+    """A checkpoint's grid evaluation as its ``metrics.jsonl`` record (kind ``eval``; ``eval-mjx``
+    on the mjx backend): the metrics, the worst ω and the settings it was computed with."""
+    record = {
+        "kind": "eval" if point.backend == "native" else f"eval-{point.backend}",
+        "step": point.step,
+        "R_worst": point.worst,
+        "R_average": point.average,
+        "R_ref": point.reference,
+        "worst_omega": list(point.worst_omega),
+        "points_per_dim": point.points_per_dim,
+        "episodes": point.episodes,
+        "seed": point.seed,
+    }
+    if point.adaptive is not None:
+        record["adaptive_delta"] = point.adaptive.get("delta")
+    return record
+
+
+def append_evaluation_records(run: RunFolder, points: Iterable[CurvePoint]) -> None:
+    """Every evaluation, from any door (a background one while training, ``m2td3 evaluate``,
+    ``Run.evaluate``), appends its checkpoints' records to the run's ``metrics.jsonl``, the
+    same ones its TensorBoard file holds; a record already there (the same step, settings and
+    numbers: a cached grid evaluated again) is not repeated. One ``write(2)`` in append mode:
+    a training writing beside it (line-buffered) never interleaves within a line."""
+    if not run.metrics.is_file():
+        return  # an external policy's folder, or a run without a log: nothing to add to
+    present = [_parsed(line) for line in _lines(run.metrics) if '"kind": "eval' in line]
+    new = [record for record in map(evaluation_record, points) if record not in present]
+    if not new:
+        return
+    data = "".join(json.dumps(record) + "\n" for record in new).encode()
+    fd = os.open(run.metrics, os.O_WRONLY | os.O_APPEND)
+    try:
+        os.write(fd, data)
+    finally:
+        os.close(fd)
+
+
+def _parsed(line: str) -> Any:
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError:
+        return None  # a line cut by a kill, or damaged
 
 
 def _lines(path) -> list[str]:

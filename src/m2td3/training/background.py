@@ -6,9 +6,14 @@ training keeps its core and the evaluation takes the other. The evaluation is an
 it reads only checkpoints the manifest lists, writes only into the run's evaluation folder
 under that folder's own lock, and caches its grid, so a later ``m2td3 evaluate`` with the same
 settings reuses it (the same numbers, bit for bit: it is the same code). Checkpoints wait in a
-queue while an evaluation runs. When one finishes, the training loop logs its R_worst, R_average
-and R_ref as an ``eval`` record at the checkpoint's step (metrics.jsonl and TensorBoard). At the
-end of training the queue is finished before ``train`` returns; an interrupted training stops
+queue while an evaluation runs. The evaluation writes its R_worst, R_average and R_ref as an
+``eval`` record at the checkpoint's step (metrics.jsonl and TensorBoard), as every evaluation
+does. When the evaluation folder is in use by another process (an ``m2td3 evaluate RUN`` the user
+started beside the training), the checkpoint waits in the queue and is tried again every
+:data:`RETRY_SECONDS`, with one line saying so; at the end of training the queue is finished
+before ``train`` returns, waiting up to :data:`BUSY_LIMIT_SECONDS` for a busy folder (a
+checkpoint still not evaluated then is named with the command that evaluates it). An
+interrupted training stops
 the evaluation in progress, and so does a training killed outright (``kill -9``: the child
 dies with it, :mod:`m2td3.training.children`); its cache is written atomically, so nothing
 half-written remains.
@@ -18,17 +23,21 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import EXIT_IN_USE, M2TD3Error
 from m2td3.run_folder import RunFolder
 from m2td3.training.children import child_environment, die_with_parent
 
 #: Cheap defaults (the learning-curve protocol of issue 21: 10 points × 10 episodes).
 DEFAULT_EVAL_POINTS = 10
 DEFAULT_EVAL_EPISODES = 10
+#: How long a checkpoint waits before its evaluation is tried again in a busy evaluation folder.
+RETRY_SECONDS = 5.0
+#: How long the end of training waits, in all, for an evaluation folder that stays busy.
+BUSY_LIMIT_SECONDS = 1800.0
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,8 @@ class BackgroundEvaluator:
         self.run, self.settings, self.total_steps = run, settings, total_steps
         self.queue: deque[int] = deque()
         self.current: tuple[int, subprocess.Popen] | None = None
+        self.retry_at = 0.0  # a busy evaluation folder: no new start before this time
+        self.busy_noted = False
 
     def checkpoint_written(self, step: int, due: bool | None = None) -> None:
         """Called after a checkpoint file and its manifest entry are written. It is evaluated
@@ -81,7 +92,7 @@ class BackgroundEvaluator:
         return missing
 
     def _start_next(self) -> None:
-        if self.current is not None or not self.queue:
+        if self.current is not None or not self.queue or time.monotonic() < self.retry_at:
             return
         step = self.queue.popleft()
         s = self.settings
@@ -116,36 +127,63 @@ class BackgroundEvaluator:
             ),
         )
 
-    def poll(self, wait: bool = False) -> list[tuple[int, dict[str, Any]]]:
-        """Results of the evaluations that finished (all of them with ``wait``), as
-        ``(step, metrics)``; a failed one is reported on stderr in one line, not raised."""
+    def poll(self, wait: bool = False) -> list[int]:
+        """The steps whose evaluation finished (with ``wait``: every queued one, a busy folder
+        waited for up to :data:`BUSY_LIMIT_SECONDS`). A failed one is reported on stderr in one
+        line, not raised; one refused because the evaluation folder is in use goes back to the
+        queue and is tried again."""
         finished = []
-        while self.current is not None:
+        deadline = time.monotonic() + BUSY_LIMIT_SECONDS
+        self._start_next()  # a step waiting out a busy folder, once its time has come
+        while self.current is not None or (wait and self.queue):
+            if self.current is None:  # waiting out a busy evaluation folder
+                if time.monotonic() > deadline:
+                    self._give_up()
+                    break
+                time.sleep(max(0.0, self.retry_at - time.monotonic()))
+                self._start_next()
+                continue
             step, proc = self.current
             if proc.poll() is None and not wait:
                 break
             _, error = proc.communicate()
             self.current = None
             if proc.returncode == 0:
-                finished.append((step, self._metrics(step)))
+                finished.append(step)
+            elif proc.returncode == EXIT_IN_USE:
+                self._busy(step, (error or "").strip().splitlines()[-1:])
             else:
                 last = (error or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
                 print(f"background evaluation of step {step} failed: {last[0]}", file=sys.stderr)
             self._start_next()
         return finished
 
-    def _metrics(self, step: int) -> dict[str, Any]:
-        from m2td3.run_folder.grid import GridEvaluation
+    def _busy(self, step: int, error: list[str]) -> None:
+        """The evaluation folder was in use: the step goes back to the head of the queue."""
+        self.queue.appendleft(step)
+        self.retry_at = time.monotonic() + RETRY_SECONDS
+        if not self.busy_noted:
+            self.busy_noted = True
+            why = error[0].removeprefix("error: ") if error else "in use by another process"
+            print(
+                f"background evaluation of step {step} waits: {why}; it is tried again every "
+                f"{RETRY_SECONDS:g} s (training goes on)",
+                file=sys.stderr,
+            )
 
-        result = GridEvaluation.load(self.run.grid(step))
-        return {
-            "R_worst": result.worst,
-            "R_average": result.average,
-            "R_ref": result.reference,
-            "worst_omega": result.worst_omega.tolist(),
-            "points_per_dim": self.settings.points,
-            "episodes": self.settings.episodes,
-        }
+    def _give_up(self) -> None:
+        """The end of training waited :data:`BUSY_LIMIT_SECONDS`: the steps left are named with
+        the command that evaluates them (it writes the same records)."""
+        steps = ",".join(str(step) for step in self.queue)
+        s = self.settings
+        print(
+            f"background evaluation of step {steps.replace(',', ', ')} not done: the evaluation "
+            f"folder stayed in use for {BUSY_LIMIT_SECONDS:g} s; evaluate it with `m2td3 evaluate "
+            f"{self.run.root} --checkpoints {steps} --points {s.points} --episodes {s.episodes} "
+            f"--seed {s.seed}`",
+            file=sys.stderr,
+        )
+        self.queue.clear()
 
     def stop(self) -> None:
         """Interrupted: stop the evaluation in progress, forget the queue."""

@@ -300,12 +300,6 @@ class SeedRun:
             if "stop" in [callback(info) for callback in callbacks]:
                 self.stop_requested = True
 
-    def log_evaluations(self, results: list[tuple[int, dict[str, Any]]]) -> None:
-        """Background evaluations that finished, at their checkpoints' steps (metrics.jsonl;
-        their TensorBoard scalars ``eval/R_worst``, … are written by the evaluation itself)."""
-        for step, metrics in results:
-            self.logger.log("eval", step, metrics, tensorboard=False)
-
     def end_episode(self, t: int) -> None:
         self.loop.episode += 1
         self.loop.last_episode_length = self.episode_length
@@ -442,7 +436,7 @@ def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback
                 if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
                     logged = run.log_training(t, metrics)
                 if run.evaluator is not None and (checkpointed or logged is not None):
-                    run.log_evaluations(run.evaluator.poll())
+                    run.evaluator.poll()  # the evaluation writes its own eval records
                 if run.done:
                     run.end_episode(t)
                 stop_now = run.stop_requested and run.done
@@ -505,7 +499,7 @@ def train(
         try:
             _drive([seed_run], learners, callbacks)
             if seed_run.evaluator is not None:  # the queue is finished before train returns
-                seed_run.log_evaluations(seed_run.evaluator.poll(wait=True))
+                seed_run.evaluator.poll(wait=True)
         except BaseException:
             if seed_run.evaluator is not None:
                 seed_run.evaluator.stop()

@@ -207,8 +207,7 @@ def train_rarl_trpo(
             else:
                 checkpointed = False
             if evaluator is not None:
-                for step, metrics in evaluator.poll():
-                    logger.log("eval", step, metrics, tensorboard=False)
+                evaluator.poll()  # the evaluation writes its own eval records
             stop = bool(callbacks) and _call_back(
                 callbacks, config, files, loop.step, checkpointed, logged, returns
             )
@@ -219,8 +218,7 @@ def train_rarl_trpo(
             if stop:
                 break
         if evaluator is not None:  # the queue is finished before train returns
-            for step, metrics in evaluator.poll(wait=True):
-                logger.log("eval", step, metrics, tensorboard=False)
+            evaluator.poll(wait=True)
     except BaseException:
         if evaluator is not None:
             evaluator.stop()
