@@ -20,6 +20,7 @@ import inspect
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -226,8 +227,8 @@ def make_algorithm(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: i
     if name not in REGISTERED:
         raise unknown_algorithm(name)
     entry = REGISTERED[name]
-    if entry.builder is None:
-        entry.builder = import_target(entry.target)  # type: ignore[assignment]
+    if entry.builder is None:  # recorded from a run's config: imported now
+        entry.builder = cast(Builder, import_target(entry.target))
     algorithm = entry.builder(spec, hp, total_steps)
     check_record(name, entry.target, algorithm, spec, hp)
     return algorithm
