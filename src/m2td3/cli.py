@@ -246,7 +246,7 @@ def report(
         console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
     for item in result["left_out"]:
         console.print(escape(f"left out {item.run_dir}: {item.reason}"))
-    for note in result.get("notes", []):  # figures with nothing to show, skipped
+    for note in [*result["warnings"], *result["notes"]]:  # pseudo-replication; figures skipped
         console.print(escape(note), soft_wrap=True)
     stats_result = result.get("stats")
     if stats_result and "markdown" in stats_result:

@@ -25,6 +25,7 @@ from m2td3.reporting.tables import (
     csv_table,
     find_adversarial_runs,
     find_runs,
+    identical_seeds,
     markdown_cell,
     markdown_table,
 )
@@ -66,6 +67,8 @@ class Report(TypedDict):
     figures: list[Path]
     notes: list[str]
     out_dir: Path
+    #: Lines about the data a reader must know (train seeds with identical returns).
+    warnings: list[str]
     adversarial_rows: list[dict[str, Any]]
     left_out: list[LeftOut]
     stats: NotRequired[Statistics]
@@ -276,6 +279,9 @@ def _write(
     report = ReportFolder(out_dir)
     rows = aggregate(records)
     markdown = markdown_table(rows) + f"\n{DEFINITIONS}\n" if rows else ""
+    warnings = identical_seeds(records)
+    if warnings:
+        markdown += "\n" + "".join(f"- {line}\n" for line in warnings)
     if left_out:
         markdown += "\nLeft out:\n\n" + "".join(
             f"- {item.run_dir}: {item.reason}\n" for item in left_out
@@ -295,6 +301,7 @@ def _write(
         "markdown": markdown,
         "figures": figures.paths,
         "notes": figures.notes,
+        "warnings": warnings,
         "captions": figures,
         "out_dir": out_dir,
         "adversarial_rows": adversarial,

@@ -340,6 +340,36 @@ def cell(value: float, se: float) -> str:
     return f"{value:.1f}" if math.isnan(se) else f"{value:.1f} ± {se:.1f}"
 
 
+def identical_seeds(records: list[RunRecord]) -> list[str]:
+    """A line for each pair of train seeds in one row whose grids hold the same per-episode
+    returns, bit for bit: the same policy evaluated under two seeds (pseudo-replication, e.g. a
+    factory that ignores its ``train_seed``), which a mean ± s.e. over seeds would hide."""
+    from m2td3.run_folder.grid import GridEvaluation
+
+    groups: dict[tuple[str, str], list[tuple[int, np.ndarray]]] = {}
+    for r in records:
+        try:
+            grid = GridEvaluation.load(r.run.grid(r.summary.last.step))
+        except M2TD3Error:
+            continue  # no grid file to compare (the summary alone): nothing to say
+        returns = np.concatenate([grid.returns.ravel(), grid.reference_returns.ravel()])
+        groups.setdefault((r.scenario, r.label), []).append((r.seed, returns))
+    lines = []
+    for (scenario, label), seeds in sorted(groups.items(), key=lambda item: item[0]):
+        matched: set[int] = set()
+        for i, (seed, returns) in enumerate(seeds):
+            same = [other for other, values in seeds[i + 1 :] if np.array_equal(values, returns)]
+            if same and seed not in matched:
+                matched.update(same)
+                lines.append(
+                    f"warning: {label} on {scenario}: train seeds {seed} and "
+                    f"{', '.join(map(str, same))} have identical per-episode returns, the same "
+                    "policy evaluated twice? Each seed must be its own trained model "
+                    "(docs/evaluation.md)"
+                )
+    return lines
+
+
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
     """One row per (scenario, algorithm): n seeds and mean ± s.e. at the last checkpoint."""
     return _rows(records, METRICS, lambda r, m: getattr(r.summary.last, m))
