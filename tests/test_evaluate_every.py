@@ -50,3 +50,28 @@ def test_background_evaluations_equal_a_later_evaluate(tmp_path):
 def test_bad_settings_are_one_line_errors(kwargs):
     with pytest.raises(M2TD3Error, match=r"evaluate-every \w+ must be an integer >= 1"):
         EvaluateEvery(**kwargs)
+
+
+def test_the_final_rate_leaves_out_the_wait_for_the_evaluation_queue(tmp_path, monkeypatch):
+    """Issue 31, item 7: the env-steps/s a training reports is its own, not the background
+    queue's: a 2 s wait at the end (standing in for the last evaluations) is not in it."""
+    import time
+
+    from m2td3.training.background import BackgroundEvaluator
+
+    real_poll = BackgroundEvaluator.poll
+
+    def slow_end(self, wait=False):
+        if wait:
+            time.sleep(2.0)
+        return real_poll(self, wait)
+
+    monkeypatch.setattr(BackgroundEvaluator, "poll", slow_end)
+    config = TrainConfig.create(
+        "InvertedPendulum-1", "td3", seed=0, steps=200, checkpoint_interval=100,
+        log_interval=100, overrides=SMALL,
+    )  # fmt: skip
+    started = time.perf_counter()
+    result = train(config, tmp_path / "run", evaluate_every=EvaluateEvery(100, 2, 1))
+    wall = time.perf_counter() - started
+    assert result.steps_per_second > 200 / (wall - 1.9)  # the 2 s are not in the rate

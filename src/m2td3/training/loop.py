@@ -182,6 +182,8 @@ class SeedRun:
         self.stop_requested = False  # a callback answered "stop": end at the next episode end
         self.evaluator: BackgroundEvaluator | None = None  # --evaluate-every
         self.started = self.session_start = time.perf_counter()
+        #: When the last step was taken: the rate leaves out the wait for the evaluation queue.
+        self.ended: float | None = None
         self.started_step = self.loop.step
         self.window_time, self.window_step = self.started, self.loop.step
         self.in_episode = self.done = False
@@ -335,7 +337,8 @@ class SeedRun:
             write_summary(
                 self.run, steps=loop.step, episodes=loop.episode, wall_seconds=loop.wall_seconds
             )
-        rate = (loop.step - self.started_step) / max(time.perf_counter() - self.session_start, 1e-9)
+        seconds = (self.ended or time.perf_counter()) - self.session_start
+        rate = (loop.step - self.started_step) / max(seconds, 1e-9)
         return TrainResult(
             self.run.root, state, self.algorithm, loop.step, loop.episode, rate, self.returns
         )
@@ -498,6 +501,7 @@ def train(
         learners = OneSeed(algorithm, seed_run.initial_state)
         try:
             _drive([seed_run], learners, callbacks)
+            seed_run.ended = time.perf_counter()
             if seed_run.evaluator is not None:  # the queue is finished before train returns
                 seed_run.evaluator.poll(wait=True)
         except BaseException:

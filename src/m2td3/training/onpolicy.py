@@ -217,6 +217,7 @@ def train_rarl_trpo(
                 next_save = (loop.step // config.state_interval + 1) * config.state_interval
             if stop:
                 break
+        ended = time.perf_counter()  # the rate leaves out the wait for the evaluation queue
         if evaluator is not None:  # the queue is finished before train returns
             evaluator.poll(wait=True)
     except BaseException:
@@ -230,7 +231,7 @@ def train_rarl_trpo(
         env.close()
     if loop.step >= config.steps and not files.finished():
         write_summary(files, steps=loop.step, episodes=loop.episode, iterations=loop.iteration)
-    rate = (loop.step - first_step) / max(time.perf_counter() - started, 1e-9)
+    rate = (loop.step - first_step) / max(ended - started, 1e-9)
     return TrainResult(files.root, state, None, loop.step, loop.episode, rate, returns)
 
 
