@@ -146,6 +146,8 @@ def run_one(args: argparse.Namespace, algorithm: str, p: Perturbation | None) ->
         "why": result["failures"][0] if result["failures"] else "",
         "updates": result["updates"],
         "exact_ties": result["exact_ties"],
+        "episode_starts": result["episode_starts"],
+        "refreshed": result["refreshed"],
         "seconds": round(time.perf_counter() - started, 1),
     }
 
@@ -210,6 +212,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.ties = [int(t) for t in args.ties.split(",") if t]
     algorithms = [a for a in args.algorithms.split(",") if a]
     chosen = [p for p in PERTURBATIONS if not args.only or p.name in args.only]
+    code = commit()  # the code the runs import, before they start (others may commit meanwhile)
     rows = []
     for algorithm in algorithms:
         for p in [None, *chosen]:
@@ -227,7 +230,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "command": " ".join(
             [Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]
         ),
-        "commit": commit(),
+        "commit": code,
         "machine": platform.processor() or platform.machine(),
         "load_average": os.getloadavg(),
         "scenario": args.scenario,

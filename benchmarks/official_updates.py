@@ -578,25 +578,43 @@ def cand_with(state: Any, logits: np.ndarray) -> Any:
 
 def make_tie(pair: Pair, rows: np.ndarray, step: int, length: int) -> dict[str, Any]:
     """Make two candidates bit-identical in both agents (each keeps its own Adam state), so that
-    the next actor update (update ``step``, on ``rows``) sees an exact tie for the lowest mean:
-    a trial of our update on a copy of the state says which candidate k* will be the worst
-    there (the critic step before it does not read the candidates), and k* is copied onto the
-    runner-up. k' is then the tie-break (official: the last of the two), and the next episode
-    start finds the pair at distance 0 (the first of it is refreshed)."""
+    the next actor update (update ``step``, on ``rows``) sees an exact tie for the lowest mean.
+    A trial of our update on a copy of the state says which candidate k* will be the worst
+    there (the critic step before it does not read the candidates); k* is copied onto another
+    index j, the runner-up first. Their means of two identical candidates are always equal (one
+    forward pass each); ours are not always: our N candidates go through one batched
+    computation, and two identical candidates can come out an ulp apart. So each j is tried
+    (our update on a copy again) until ours are equal too; if none is, no tie is made (this
+    update cannot test the tie-break) and ``tied`` is empty. k' is then the tie-break
+    (official: the last of the two), and the next episode start finds the pair at distance 0
+    (the first of it refreshed)."""
     import jax
     import torch
 
-    copy = jax.tree.map(lambda leaf: leaf.copy(), pair.state)  # update() donates its state
-    trial, _ = pair.algorithm.update(copy, rows, np.int32(step), np.int32(length))
-    means = np.asarray(jax.device_get(trial.candidates.objective))
-    worst, other = (int(k) for k in np.argsort(means, kind="stable")[:2])
+    def trial(logits: np.ndarray) -> np.ndarray:
+        state = jax.tree.map(lambda leaf: leaf.copy(), pair.state)  # update() donates its state
+        state = state.replace(candidates=cand_with(state, logits))
+        after, _ = pair.algorithm.update(state, rows, np.int32(step), np.int32(length))
+        return np.asarray(jax.device_get(after.candidates.objective))
+
     logits = np.asarray(jax.device_get(pair.state.candidates.logits)).copy()
-    logits[other] = logits[worst]
+    order = [int(k) for k in np.argsort(trial(logits), kind="stable")]
+    worst, choice = order[0], None
+    for other in order[1:]:
+        tied = logits.copy()
+        tied[other] = logits[worst]
+        means = trial(tied)
+        if means[other] == means[worst] == means.min():
+            choice = other
+            break
+    if choice is None:  # no tie ours computes exactly here: nothing to test, nothing changed
+        return {"tied": [], "exact_in_ours": False}
+    logits[choice] = logits[worst]
     with torch.no_grad():
-        weight = pair.theirs.hatomega_list[other].input_layer.weight
+        weight = pair.theirs.hatomega_list[choice].input_layer.weight
         weight.data[:, 0] = torch.tensor(logits[worst])
     pair.state = pair.state.replace(candidates=cand_with(pair.state, logits))
-    return {"tied": sorted((worst, other))}
+    return {"tied": sorted((worst, choice)), "exact_in_ours": True}
 
 
 def omega_logits(spec: Any, omega: np.ndarray) -> np.ndarray:
@@ -752,7 +770,8 @@ def check_updates(
         if i in ties:
             if (start_steps + i) % pair.algorithm.hp.policy_delay:
                 raise SystemExit(f"ties: update {i} is not an actor update")
-            tied.append({"before_update": i, **make_tie(pair, batches[i], start_steps + i, length)})
+            tie = make_tie(pair, batches[i], start_steps + i, length)
+            tied.append({"before_update": i, **tie})
         row = one_update(pair, batches[i], start_steps + i, length)
         rows.append(row)
         lr = max(pair.algorithm.hp.lr_actor, pair.algorithm.hp.lr_critic)

@@ -61,7 +61,7 @@ CASES = [
 def test_the_unperturbed_pair_stays_green_on_this_schedule(algorithm):
     row = agreement_sensitivity.run_one(settings(), algorithm, None)
     assert row["first_red"] is None, row["why"]
-    assert row["updates"] == UPDATES and row["exact_ties"] == len(TIES)
+    assert row["updates"] == UPDATES and row["exact_ties"] == len(TIES)  # the tie-break tested
 
 
 @pytest.mark.parametrize(

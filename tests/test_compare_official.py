@@ -31,15 +31,17 @@ def test_updates_agree_within_float32_drift(algorithm):
     import official_updates
 
     result = official_updates.check_updates(
-        Path(OFFICIAL), SCENARIO, algorithm, updates=12, episode_every=4, ties=(8,)
+        Path(OFFICIAL), SCENARIO, algorithm, updates=12, episode_every=4, ties=(4, 8)
     )
     assert result["ok"], result["failures"]
     assert result["updates"] == 12 and result["actor_updates"] == 6
     assert result["worst_agree"] == 6
     assert result["episode_starts"] == 2
-    # T_last 1000, 3, 1000 (EPISODE_LENGTHS) on actor updates; one exact tie, given to the last.
+    # T_last 1000, 3, 1000 (EPISODE_LENGTHS) on actor updates; exact ties, given to the last
+    # (a tie is made only where our batched means of two identical candidates are equal too).
     assert {r["length"] for r in result["rows"] if r["actor_update"]} == {1000, 3}
-    assert result["exact_ties"] == 1
+    made = [t for t in result["ties"] if t["tied"]]
+    assert made and result["exact_ties"] == len(made)
     assert result["max"]["critic_loss"] <= official_updates.LOSS_REL
     assert result["max"]["sigma"] <= official_updates.SIGMA_ABS
     assert result["refresh_cases_agree"] == result["refresh_cases"] == 8
