@@ -152,11 +152,14 @@ def _bar(total: int, name: str):
     """A progress callback backed by a rich progress bar that closes itself at the end."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    from m2td3.training.progress import bar_console
+
     bar = Progress(
         TextColumn(f"evaluating on {name}"),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("episodes"),
+        console=bar_console(),  # a log file gets one whole line, not one cut at 80 columns
     )
     task = bar.add_task("eval", total=total)
     bar.start()
