@@ -60,9 +60,9 @@ def scenarios() -> None:
 
 @app.command()
 def train(
-    scenario: Annotated[MaybeStr, opt("Scenario name, e.g. Hopper-2.")] = None,
+    scenario: Annotated[MaybeStr, opt("Scenario, e.g. Hopper-2 (required).")] = None,
     algorithm: Annotated[MaybeStr, opt(algorithm_help())] = None,
-    seed: Annotated[MaybeInt, opt("Seed of networks, noise and env.")] = None,
+    seed: Annotated[MaybeInt, opt("Seed of networks, noise and env (default: 0).")] = None,
     steps: Annotated[MaybeInt, opt("Environment steps (default: the scenario's budget).")] = None,
     preset: Annotated[MaybeStr, opt("paper (default) or official-code.")] = None,
     set_: Annotated[list[str] | None, opt(
@@ -71,15 +71,15 @@ def train(
         "Policy checkpoint every N steps (default: scenario's).")] = None,
     state_interval: Annotated[MaybeInt, opt(
         "Full resumable state every N steps (default: as above).")] = None,
-    log_interval: Annotated[MaybeInt, opt("Log losses every N steps.")] = None,
+    log_interval: Annotated[MaybeInt, opt("Log losses every N steps (default: 1000).")] = None,
     run_dir: Annotated[MaybePath, opt("Run folder (default: runs/<name>).")] = None,
     resume: Annotated[MaybePath, opt("Continue the interrupted run in this folder.")] = None,
     progress: Annotated[bool, opt("Show a progress bar.")] = True,
     seeds: Annotated[MaybeStr, opt(
-        "Several seeds in one process (0-9 or 0,3,5), updates batched by vmap.")] = None,
+        "Several seeds in one process (0-9 or 0,3,5), updates vmapped (default: one).")] = None,
     evaluate_every: Annotated[MaybeInt, opt(
         "Evaluate every N-th checkpoint step on the grid in a background process (learning "
-        "curves while training; N a multiple of the checkpoint interval).")] = None,
+        "curves while training; N a multiple of the checkpoint interval; default: off).")] = None,
     eval_points: Annotated[int, opt("With --evaluate-every: points per dim.")] = 10,
     eval_episodes: Annotated[int, opt("With --evaluate-every: episodes per grid point.")] = 10,
 ) -> None:  # fmt: skip
