@@ -133,9 +133,9 @@ def evaluate(
     points: Annotated[int, opt("Grid points per dimension of Ω.")] = 10,
     episodes: Annotated[int, opt("Deterministic episodes per grid point.")] = 30,
     seed: Annotated[int, opt("Seed of the evaluation episodes.")] = 0,
-    train_seed: Annotated[int, opt(
-        "With --policy: the seed the policy was trained with (a factory with a train_seed "
-        "parameter is given it); train seeds of one --label form one report row.")] = 0,
+    train_seed: Annotated[int, opt("With --policy: the seed it was trained with (a factory's "
+        "train_seed parameter is given it); one --label's train seeds form one row.")] = 0,
+    step: Annotated[MaybeStr, opt("With --policy: checkpoint steps like 10000,20000.")] = None,
     workers: Annotated[MaybeInt, opt("Worker processes (default: cores).")] = None,
     search: Annotated[bool, opt("Search beyond the grid for a worse ω.")] = False,
     search_budget: Annotated[int, opt("ω evaluations of the search.")] = 60,
@@ -187,14 +187,15 @@ def evaluate(
             policy, scenario, out, label, points=points, episodes=episodes, seed=seed,
             train_seed=train_seed, workers=workers, search=search, search_budget=search_budget,
             progress=progress, overwrite=overwrite, clip_actions=clip_actions, yes=yes,
-            oversubscribe=oversubscribe, adaptive=delta_or_full,
+            oversubscribe=oversubscribe, adaptive=delta_or_full, step=step,
         )  # fmt: skip
         console.print("\n".join([*evaluation_lines(summary, search), f"results: {folder}"]))
         return
     if not run_dirs:
         raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
-    only_policy = {"--train-seed": train_seed, "--scenario": scenario, "--out": out, "--label":
-                   label, "--overwrite": overwrite, "--clip-actions": clip_actions}  # fmt: skip
+    only_policy = {"--train-seed": train_seed, "--step": step, "--scenario": scenario, "--out":
+                   out, "--label": label, "--overwrite": overwrite, "--clip-actions":
+                   clip_actions}  # fmt: skip
     if unused := [name for name, value in only_policy.items() if value]:
         raise M2TD3Error(f"{', '.join(unused)}: for --policy only; a run folder records its own "
                          "scenario, seed and label, and its results go into it")  # fmt: skip

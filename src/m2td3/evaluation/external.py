@@ -1,14 +1,16 @@
 """The worst case of anyone's policy: ``m2td3 evaluate --policy MODULE:ATTR --scenario S``.
 
 ``MODULE:ATTR`` names a callable ``act(obs_batch) -> action_batch`` or a factory returning one (a
-callable that needs no argument; one with a ``train_seed`` parameter is given ``--train-seed``);
-``MODULE`` is an importable module (``my_pkg.policies``) or a file (``path/to/file.py``). Results
-go to an evaluation folder laid out like a run folder's (``external.json`` beside
-``evaluation/``), by default ``runs/external/<scenario>__<label>__s<train seed>``, so
-``m2td3 report`` lists it under its label beside trained runs, the train seeds of one label in
-one row. An external policy is evaluated afresh on every call (its weights may live in files
-that no key could cover); the SHA-256 of its source file and attribute is recorded with the
-results and names the policy.
+callable that needs no argument; one with a ``train_seed`` parameter is given ``--train-seed``,
+one with a ``step`` parameter each ``--step``: that checkpoint's ``act``); ``MODULE`` is an
+importable module (``my_pkg.policies``) or a file (``path/to/file.py``). Results go to an
+evaluation folder laid out like a run folder's (``external.json`` beside ``evaluation/``), by
+default ``runs/external/<scenario>__<label>__s<train seed>``, so ``m2td3 report`` lists it under
+its label beside trained runs, the train seeds of one label in one row. Each step is one point of
+the label's learning curve (``grid_<step>``); steps evaluated later into the same folder add
+points to it, a step evaluated again replaces its own. An external policy is evaluated afresh on
+every call (its weights may live in files that no key could cover); the SHA-256 of its source
+file and attribute is recorded with the results and names the policy.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import importlib.util
 import inspect
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, cast
 
@@ -41,7 +43,7 @@ from m2td3.run_folder import (
 )
 from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.policy import WorkerPolicy
-from m2td3.run_folder.summary import EvaluationSummary
+from m2td3.run_folder.summary import CurvePoint, EvaluationSummary, readable_points
 from m2td3.scenarios import get_scenario
 
 #: What user code may raise besides Exception: ``sys.exit()`` in a module, a factory or ``act``
@@ -51,6 +53,15 @@ USER_ERRORS = (Exception, SystemExit)
 
 #: The factory parameter that receives ``--train-seed``.
 TRAIN_SEED = "train_seed"
+#: The factory parameter that receives each ``--step``.
+STEP = "step"
+#: ``external.json``'s flag: the policy was evaluated at ``--step`` checkpoints (a curve), not
+#: once at no step (a level, recorded at step 0). Records without it: no step.
+STEPPED = "stepped"
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr)
 
 
 def _user_error(error: BaseException) -> str:
@@ -88,36 +99,69 @@ def _import(module: str):
     return loaded, Path(source) if source else None
 
 
-def _takes_train_seed(target: Callable) -> bool:
+def _keyword(target: Callable, name: str) -> inspect.Parameter | None:
+    """``target``'s parameter ``name`` when it can be given by keyword, else None."""
     try:
-        parameters = inspect.signature(target).parameters.values()
+        parameters = inspect.signature(target).parameters
     except (TypeError, ValueError):
-        return False
-    return any(
-        p.name == TRAIN_SEED and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-        for p in parameters
-    )
+        return None
+    found = parameters.get(name)
+    if found is None or found.kind not in (found.POSITIONAL_OR_KEYWORD, found.KEYWORD_ONLY):
+        return None
+    return found
 
 
-def _factory_call(target: Callable) -> Callable[[int], Any] | None:
-    """How to call ``target`` as a factory given the train seed, or None when it is ``act``
-    itself: a callable needing no argument is a factory, and one with a ``train_seed``
-    parameter (all others optional) is given the seed by keyword."""
+def _takes_train_seed(target: Callable) -> bool:
+    return _keyword(target, TRAIN_SEED) is not None
+
+
+def _factory_call(target: Callable) -> Callable[[int, int | None], Any] | None:
+    """How to call ``target`` as a factory given the train seed and the step (None: no
+    ``--step``), or None when it is ``act`` itself: a callable needing no argument is a factory,
+    and so is one whose only required parameters are ``train_seed`` and ``step``; each is given
+    by keyword when the factory has it (the step only when there is one)."""
     try:
         parameters = inspect.signature(target).parameters.values()
     except (TypeError, ValueError):
         return None
-    takes_seed = _takes_train_seed(target)
+    takes = {name for name in (TRAIN_SEED, STEP) if _keyword(target, name) is not None}
     required = [
         p for p in parameters
         if p.default is p.empty and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-        and not (takes_seed and p.name == TRAIN_SEED)
+        and p.name not in takes
     ]  # fmt: skip
     if required:
         return None
-    if takes_seed:
-        return lambda seed: target(**{TRAIN_SEED: seed})
-    return lambda seed: target()
+
+    def call(seed: int, step: int | None) -> Any:
+        given = {TRAIN_SEED: seed, STEP: step}
+        return target(**{k: v for k, v in given.items() if k in takes and v is not None})
+
+    return call
+
+
+def parse_steps(steps: int | str | Iterable[int] | None) -> list[int] | None:
+    """``--step``'s checkpoint steps in increasing order, once each: an integer, a list of
+    them, or text like ``10000,20000``; None: no step. Anything else is one line."""
+    if steps is None:
+        return None
+    if isinstance(steps, str):
+        parts = [p.strip() for p in steps.split(",")]
+        found: list[Any] = [int(p) if re.fullmatch(r"\d+", p) else p for p in parts]
+    elif isinstance(steps, int):
+        found = [steps]
+    else:
+        try:
+            found = list(steps)
+        except TypeError:
+            found = [steps]
+    bad = [s for s in found if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if bad or not found:
+        raise M2TD3Error(
+            f"--step takes checkpoint steps like 10000 or 10000,20000,30000 (integers >= 0), "
+            f"got {steps!r}"
+        )
+    return sorted(set(found))
 
 
 def split_spec(spec: str) -> tuple[str, str]:
@@ -137,10 +181,15 @@ def policy_identity(spec: str) -> str:
 
 
 def load_external_policy(
-    spec: str, scenario: str, clip_actions: bool = False, train_seed: int = 0
+    spec: str,
+    scenario: str,
+    clip_actions: bool = False,
+    train_seed: int = 0,
+    step: int | None = None,
 ) -> tuple[WorkerPolicy, str]:
     """(a checked ``act``, the SHA-256 identifying it) for ``MODULE:ATTR`` on ``scenario``; a
-    factory with a ``train_seed`` parameter is called with ``train_seed``."""
+    factory with a ``train_seed`` parameter is called with ``train_seed``, one with a ``step``
+    parameter with ``step`` (that checkpoint's policy; None: the factory's own default)."""
     module, attr = split_spec(spec)
     loaded, source = _import(module)
     if not hasattr(loaded, attr):
@@ -156,11 +205,30 @@ def load_external_policy(
             "seed would evaluate the same policy; give the factory a train_seed parameter that "
             "loads that seed's model (docs/evaluation.md), or evaluate each seed's own module"
         )
+    takes_step = factory is not None and _keyword(target, STEP) is not None
+    if step is not None and not takes_step:
+        # every step would evaluate the same policy: a flat "curve" of one model, never silent
+        raise M2TD3Error(
+            f"--step: {spec} is not a factory with a step parameter, so every step would "
+            "evaluate the same policy; give the factory a step parameter that loads that "
+            "step's checkpoint (docs/evaluation.md)"
+        )
+    needs_step = takes_step and cast(inspect.Parameter, _keyword(target, STEP)).default is (
+        inspect.Parameter.empty
+    )
+    if step is None and needs_step:
+        raise M2TD3Error(
+            f"--policy: the factory {spec} needs a step (its step parameter has no default); "
+            "give --step with the checkpoint steps to evaluate"
+        )
     if factory is not None:
         try:
-            act = factory(train_seed)
+            act = factory(train_seed, step)
         except USER_ERRORS as error:
-            raise M2TD3Error(f"--policy: the factory {spec} failed: {_user_error(error)}") from None
+            at = "" if step is None else f" at step {step}"
+            raise M2TD3Error(
+                f"--policy: the factory {spec} failed{at}: {_user_error(error)}"
+            ) from None
     else:
         act = target
     if not callable(act):
@@ -175,7 +243,8 @@ def load_external_policy(
     # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
     policy.worker_spec = {
         "kind": "external", "spec": policy_identity(spec), "scenario": scenario,
-        "clip_actions": clip_actions, "train_seed": train_seed, "sha256": digest.hexdigest(),
+        "clip_actions": clip_actions, "train_seed": train_seed, "step": step,
+        "sha256": digest.hexdigest(),
     }  # fmt: skip
     return policy, digest.hexdigest()
 
@@ -255,12 +324,16 @@ def _check_output(
     overwrite: bool,
     train_seed: int,
     label: str | None = None,
+    stepped: bool = False,
 ) -> None:
     """An output folder of another policy (or another train seed of it) is never overwritten
     without ``overwrite``; a folder that is neither new nor an external evaluation is refused.
     ``label``: the folder is the default one of this label, so one holding another label's
     results is refused too (two labels that a case-insensitive or normalising file system
-    reads as one name); an explicit ``--out`` may be evaluated again under a new label."""
+    reads as one name); an explicit ``--out`` may be evaluated again under a new label.
+    ``stepped``: this call evaluates ``--step`` checkpoints (a learning curve, which another
+    step adds to); a folder holding the policy evaluated at no step (a level) is not turned into
+    a curve without ``overwrite``, nor a curve into a level."""
     if run.is_run():
         raise M2TD3Error(f"--out {run.root} holds a training run; give another folder")
     if run.root.exists() and not run.root.is_dir():
@@ -292,6 +365,64 @@ def _check_output(
             f"the folder for --label {label!r}, {run.root}, holds the results of --label "
             f"{recorded_label!r}; give --out, or --overwrite to replace them"
         )
+    recorded_stepped = isinstance(record, dict) and record.get(STEPPED) is True
+    if recorded_stepped != stepped and run.evaluation_summary.exists() and not overwrite:
+        raise M2TD3Error(
+            f"--out {run.root} holds the learning curve of this policy (evaluated with --step); "
+            "give --step to add points to it, another --out, or --overwrite to replace it"
+            if recorded_stepped
+            else f"--out {run.root} holds this policy evaluated without --step (a level, not a "
+            "learning curve); give another --out, or --overwrite to replace it by the curve"
+        )
+
+
+def _kept_points(
+    run: RunFolder,
+    spec: str,
+    scenario: str,
+    train_seed: int,
+    stepped: bool,
+    digest: str,
+    settings: dict[str, int],
+    evaluated: Iterable[int],
+    notice: Callable[[str], None],
+) -> tuple[list[CurvePoint], list[CurvePoint], Any]:
+    """(the earlier curve points this evaluation keeps, those it drops, the earlier search
+    entry): the points of this policy (the same identity, train seed and source), scenario and
+    settings, evaluated with ``--step`` as this call is or without it as this call is. A dropped
+    point at a step this call does not evaluate is named in one line, unless the folder held
+    another policy, train seed or kind (a curve, a level), replaced under ``--overwrite``."""
+    if not run.is_external():
+        return [], [], None
+    record = read_json(run.external, "external policy record")
+    record = record if isinstance(record, dict) else {}
+    previous, old_search = readable_points(run.evaluation_summary, scenario)
+    same_policy = record.get("identity", record.get("policy")) in (policy_identity(spec), spec)
+    same_kind = (record.get(STEPPED) is True) == stepped
+    if not same_policy or record.get(TRAIN_SEED, 0) != train_seed or not same_kind:
+        return [], previous, None
+    reasons: dict[str, list[int]] = {}
+    kept = []
+    for point in previous:
+        reason = (
+            "another scenario" if point.scenario != scenario
+            else "other --points/--episodes/--seed" if point.settings() != settings
+            else "the policy's source file changed" if point.policy_sha256 != digest
+            else "another backend" if point.backend != "native"
+            else None
+        )  # fmt: skip
+        if reason is None:
+            kept.append(point)
+        elif point.step not in evaluated:
+            reasons.setdefault(reason, []).append(point.step)
+    for reason, steps in reasons.items():
+        which = f"step{'s' if len(steps) > 1 else ''} {', '.join(map(str, steps))}"
+        notice(
+            f"{run.root}: earlier curve points dropped ({reason}): {which}; evaluate them "
+            "again to have them back"
+        )
+    dropped = [p for p in previous if p not in kept]
+    return kept, dropped, old_search
 
 
 def evaluate_external(
@@ -310,11 +441,18 @@ def evaluate_external(
     clip_actions: bool = False,
     train_seed: int = 0,
     adaptive: float | None = None,
+    steps: int | str | Iterable[int] | None = None,
+    notice: Callable[[str], None] = _stderr,
 ) -> tuple[EvaluationSummary, Path]:
     """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); returns the
     summary and the folder it was written to. ``train_seed`` is
     the seed the policy was trained with (reports average the train seeds of one label);
-    ``seed`` is the evaluation's; ``adaptive=δ`` the adaptive worst-case evaluation."""
+    ``seed`` is the evaluation's; ``adaptive=δ`` the adaptive worst-case evaluation.
+    ``steps`` (see :func:`parse_steps`): the checkpoint steps a factory with a ``step``
+    parameter is called with, one curve point each, added to the folder's earlier points of the
+    same policy and settings (a step evaluated again replaces its point); the summary's ``last``
+    is the highest step. None: the policy once, a level recorded at step 0. ``--search`` runs at
+    the highest step of this call."""
     if (
         isinstance(train_seed, bool)
         or not isinstance(train_seed, int)
@@ -323,57 +461,105 @@ def evaluate_external(
         raise M2TD3Error(
             f"--train-seed must be an integer in [0, {MAX_SEED:,}], got {train_seed!r}"
         )
+    chosen_steps = parse_steps(steps)
+    stepped = chosen_steps is not None
     info = get_scenario(scenario)
-    act, digest = load_external_policy(spec, info.name, clip_actions, train_seed)
-    act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
+    dummy = np.zeros((2, scenario_spec(info.name).obs_dim), np.float32)
+    order: list[int | None] = [*chosen_steps] if chosen_steps is not None else [None]
+    loaded: dict[int | None, WorkerPolicy] = {}
+    digest = ""
+    for step in order:  # every checkpoint loads and acts before any work
+        act, found = load_external_policy(spec, info.name, clip_actions, train_seed, step)
+        if digest and found != digest:
+            raise M2TD3Error(f"the policy {spec} changed while it was loaded; evaluate it again")
+        digest = found
+        act(dummy)
+        if not loaded:
+            loaded[step] = act  # the first is evaluated first; the others are loaded again then
+        del act  # at most two checkpoints in memory at a time
     chosen = out is None  # the default folder of this label: see _check_output
     if out is None:
         out = default_output(spec, info.name, label, digest, train_seed)
     run = RunFolder(out)
     label = label or split_spec(spec)[1]  # the attribute's name, as in the report
     checked_label = label if chosen else None
-    _check_output(run, spec, overwrite, train_seed, checked_label)
+    _check_output(run, spec, overwrite, train_seed, checked_label, stepped)
+    settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
     with exclusive(run.lock_file, "evaluation folder"):
         # under the lock: no evaluator between
-        _check_output(run, spec, overwrite, train_seed, checked_label)
+        _check_output(run, spec, overwrite, train_seed, checked_label, stepped)
         # Everything is computed before anything is written: a re-evaluation that fails (a
         # policy that raises, Ctrl-C) leaves the folder's record and results as they were,
         # never a new label and hash over the old numbers.
-        evaluation = evaluate_policy(
-            act, info.name, points_per_dim, episodes, seed, workers, progress, adaptive=adaptive
-        )
-        evaluation.meta = {
-            "step": 0, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
-        }  # fmt: skip
-        settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
-        last = curve_point(evaluation, cache_key(info.name, 0, digest, settings))
-        result = found = None
-        if search:
+        evaluations, keys = {}, {}
+        for step in order:
+            if step in loaded:
+                act = loaded.pop(step)
+            else:
+                act, found = load_external_policy(spec, info.name, clip_actions, train_seed, step)
+                if found != digest:
+                    raise M2TD3Error(
+                        f"the policy {spec} changed while it was evaluated; evaluate it again"
+                    )
+            at = 0 if step is None else step
+            evaluation = evaluate_policy(
+                act, info.name, points_per_dim, episodes, seed, workers, progress,
+                adaptive=adaptive,
+            )  # fmt: skip
+            evaluation.meta = {
+                "step": at, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
+            }  # fmt: skip
+            evaluations[at], keys[at] = evaluation, cache_key(info.name, at, digest, settings)
+        top = max(evaluations)
+        result = found_search = None
+        if search:  # steps run in increasing order: ``act`` is the highest step's
             result = search_worst_case(
-                act, info.name, evaluation.worst_omega, evaluation.worst, episodes,
+                act, info.name, evaluations[top].worst_omega, evaluations[top].worst, episodes,
                 search_budget, seed, workers,
             )  # fmt: skip
-            found = {"step": 0, **result.summary()}
+            found_search = {"step": top, **result.summary()}
+        kept, dropped, old_search = _kept_points(
+            run, spec, info.name, train_seed, stepped, digest, settings, evaluations, notice
+        )
+        curve = {p.step: p for p in kept}
+        for at, evaluation in evaluations.items():
+            curve[at] = curve_point(evaluation, keys[at])
+        if (
+            not search
+            and isinstance(old_search, dict)
+            and old_search.get("step") in (set(curve) - set(evaluations))
+        ):
+            found_search = old_search  # an earlier search of a point this call keeps
+        last = curve[max(curve)]
         summary = EvaluationSummary(
             scenario=info.name, algorithm=label, seed=train_seed, preset="external",
-            checkpoints=(last,), last=last, search=found,
+            checkpoints=tuple(curve[s] for s in sorted(curve)), last=last, search=found_search,
         )  # fmt: skip
-        # Then the files. The summary is what the report reads, so it is removed first and
-        # written last: a kill between two writes leaves a folder with no results (reported as
-        # not evaluated, evaluated again by the next call), never a record beside another
-        # policy's numbers. The record comes next, so a new folder is known as this policy's.
-        run.evaluation_summary.unlink(missing_ok=True)
-        write_json(
-            run.external,
-            {"policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
-             "label": label, "scenario": info.name, TRAIN_SEED: train_seed},
-        )  # fmt: skip
-        evaluation.save(run.grid(0))
-        if result is None:
-            run.search(0).unlink(missing_ok=True)  # an earlier search is not this policy's
-        else:
+        # Then the files. The summary is what the report reads, so it is written last and,
+        # when the record changes, removed first: a kill between two writes leaves a folder
+        # with no results (reported as not evaluated, evaluated again by the next call), never
+        # a record beside another policy's numbers. The record comes next, so a new folder is
+        # known as this policy's. A record that stays as it was (more steps of one policy)
+        # keeps the earlier summary until the new one replaces it, so a kill loses no point.
+        record = {
+            "policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
+            "label": label, "scenario": info.name, TRAIN_SEED: train_seed, STEPPED: stepped,
+        }  # fmt: skip
+        if not run.is_external() or read_json(run.external, "external policy record") != record:
+            run.evaluation_summary.unlink(missing_ok=True)
+            write_json(run.external, record)
+        for point in dropped:  # no grid left behind without its curve point
+            if point.step not in curve:
+                for suffix in (".npz", ".json"):
+                    run.grid(point.step).with_suffix(suffix).unlink(missing_ok=True)
+        for at, evaluation in evaluations.items():
+            evaluation.save(run.grid(at))
+        for step in {*curve, *(p.step for p in dropped)}:
+            if found_search is None or step != found_search["step"]:
+                run.search(step).unlink(missing_ok=True)  # not this curve's search
+        if result is not None:
             atomic_write(
-                run.search(0),
+                run.search(top),
                 lambda f: np.savez(
                     f, omegas=result.evaluated_omegas, values=result.evaluated_values
                 ),

@@ -29,9 +29,11 @@ def rebuild_policy(spec: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
     elif spec.get("kind") == "external":
         from m2td3.evaluation.external import load_external_policy
 
+        step = spec.get("step")  # the checkpoint of a factory with a step parameter
         act, digest = load_external_policy(
-            spec["spec"], spec["scenario"], bool(spec["clip_actions"]), int(spec["train_seed"])
-        )
+            spec["spec"], spec["scenario"], bool(spec["clip_actions"]), int(spec["train_seed"]),
+            None if step is None else int(step),
+        )  # fmt: skip
     else:
         raise M2TD3Error(f"unknown policy kind in a worker spec: {spec.get('kind')!r}")
     if digest != spec["sha256"]:

@@ -130,8 +130,8 @@ def check_cost(
     """The evaluation's size before any work: too large for memory is refused; one estimated
     to take over a day needs ``yes``; one over an hour prints its cost."""
     plans = []  # (scenario, checkpoints)
-    if scenario is not None:
-        plans.append((scenario, 1))
+    if scenario is not None:  # an external policy: once, or at each of its steps
+        plans.append((scenario, len(checkpoints) if isinstance(checkpoints, list) else 1))
     for run_dir in run_dirs:
         run = RunFolder(Path(run_dir))
         if not run.is_run():

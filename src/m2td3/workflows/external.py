@@ -6,13 +6,13 @@ call the policy once on a dummy batch, so a broken policy fails before any work.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.external import checked, evaluate_external
+from m2td3.evaluation.external import checked, evaluate_external, parse_steps
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.run_folder import scenario_spec
 from m2td3.run_folder.grid import GridEvaluation
@@ -41,15 +41,21 @@ def evaluate_spec(
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
     adaptive: float | None = None,
+    step: int | Sequence[int] | str | None = None,
 ) -> tuple[EvaluationSummary, Path]:
     """Evaluate the policy ``spec`` (``MODULE:ATTR`` or ``path/to/file.py:ATTR``: a function
     ``act(obs_batch) -> action_batch`` or a factory returning one) on ``scenario``; the results
-    go to ``out`` (default ``runs/external/S__LABEL__sN``). Returns the summary and the folder."""
+    go to ``out`` (default ``runs/external/S__LABEL__sN``). Returns the summary and the folder.
+    ``step``: a checkpoint step, a list of them, or text like ``"10000,20000"`` (the CLI's
+    ``--step``): a factory with a ``step`` parameter is called with each, one learning-curve
+    point each, added to the folder's earlier points (docs/evaluation.md)."""
     workers = checked_workers(points, episodes, seed, workers, search_budget, oversubscribe, notice)
-    check_cost([], scenario, "last", points, episodes, yes, notice)
+    steps = parse_steps(step)
+    check_cost([], scenario, "last" if steps is None else steps, points, episodes, yes, notice)
     return evaluate_external(
         spec, scenario, None if out is None else Path(out), label, points, episodes, seed,
         workers, search, search_budget, progress, overwrite, clip_actions, train_seed, adaptive,
+        steps, notice,
     )  # fmt: skip
 
 
