@@ -71,7 +71,9 @@ moves most parameters, not a few: so besides max |Δ| ≤ 2·lr·n, the bulk is 
 the median of |Δ| over its parameters ≤ 1e-6 and the 90th percentile ≤ 1e-5 (``BULK``). That
 holds with a margin of 5-100 over the first 40 updates (the test runs fewer), and fails within 40
 updates for lr_actor or lr_critic 3.3e-4 instead of 3e-4 (first update), τ 0.0055 (update 6), the
-target-action clip 0.45 (update 26) and γ 0.991 (update 32) (``--ours-set``); beyond ~70
+target-action clip 0.45 (update 26) and γ 0.991 (update 32) (``--ours-set``; issue 21's
+schedule, judged on the parameters alone: with the critic loss and the schedule of today, every
+such perturbation fails within 0-8 updates, benchmarks/agreement_sensitivity.py); beyond ~70
 updates float32 drift itself reaches it, so use N ≤ 50. ω̂_k and p_k get no Adam amplification
 of their own: |Δω̂_k| ≤ ``OMEGA_ABS`` = 1e-5·len(Ω) and |Δp_k| ≤ ``PROB_ABS`` = 1e-5 (p is float32
 in ours, float64 in theirs; lr_omega off by 10 % fails it within 3 updates). The worst candidate
