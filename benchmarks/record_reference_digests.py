@@ -32,8 +32,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -120,38 +118,12 @@ def stored() -> dict[str, Any]:
     return json.loads(DIGESTS.read_text()) if DIGESTS.exists() else {}
 
 
-def git(*args: str) -> str:
-    out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
-    if out.returncode != 0:
-        raise SystemExit(f"git {' '.join(args)}: {out.stderr.strip()}")
-    return out.stdout.strip()
-
-
 def digests_at(commit: str, names: list[str], threads_env: dict[str, str]) -> dict[str, Any]:
     """Run ``--here`` in a process whose ``m2td3`` is ``commit``'s (a temporary worktree)."""
-    full = git("rev-parse", "--verify", f"{commit}^{{commit}}")
-    with tempfile.TemporaryDirectory(prefix="reference-digests-") as folder:
-        tree = Path(folder) / "tree"
-        git("worktree", "add", "--detach", str(tree), full)
-        try:
-            result = Path(folder) / "digests.json"
-            # PYTHONPATH comes before the editable install's path entry, so that commit's
-            # ``m2td3`` is imported; the packages stay this environment's.
-            env = {**os.environ, **threads_env, "PYTHONPATH": str(tree / "src")}
-            out = subprocess.run(
-                [sys.executable, str(Path(__file__).resolve()), "--here", "--out", str(result),
-                 *names],
-                cwd=folder, env=env, capture_output=True, text=True,
-            )  # fmt: skip
-            if out.returncode != 0:
-                tail = "\n".join(out.stderr.strip().splitlines()[-15:])
-                raise SystemExit(f"{commit}'s code did not run the trainings:\n{tail}")
-            data = json.loads(result.read_text())
-        finally:
-            git("worktree", "remove", "--force", str(tree))
-        if Path(data["m2td3"]) != (tree / "src" / "m2td3").resolve():
-            raise SystemExit(f"the trainings imported m2td3 from {data['m2td3']}, not {commit}")
-    return {"commit": full, **data}
+    import record_updates  # the worktree runner, shared with the update digests
+
+    command = [str(Path(__file__).resolve()), "--here", "--out", record_updates.RESULT, *names]
+    return record_updates.run_at_commit(commit, command, "trainings", threads_env)
 
 
 def main() -> int:

@@ -315,32 +315,44 @@ def git(*args: str) -> str:
     return out.stdout.strip()
 
 
-def digests_at(commit: str, chosen: list[str], cache_dir: Path | None) -> dict[str, Any]:
-    """Run ``--here`` in a process whose ``m2td3`` is ``commit``'s (a temporary worktree)."""
+#: Stands for the result file in :func:`run_at_commit`'s command.
+RESULT = "{result}"
+
+
+def run_at_commit(
+    commit: str, command: list[str], what: str, threads_env: dict[str, str]
+) -> dict[str, Any]:
+    """Run ``command`` (a Python script's path and arguments, :data:`RESULT` standing for the
+    JSON file it writes) in a process whose ``m2td3`` is ``commit``'s (a temporary worktree);
+    returns that file's record with the full commit. ``what`` names the work in errors."""
     full = git("rev-parse", "--verify", f"{commit}^{{commit}}")
-    with tempfile.TemporaryDirectory(prefix="update-digests-") as folder:
+    with tempfile.TemporaryDirectory(prefix="at-commit-") as folder:
         tree = Path(folder) / "tree"
         git("worktree", "add", "--detach", str(tree), full)
         try:
-            result = Path(folder) / "digests.json"
+            result = Path(folder) / "result.json"
             # PYTHONPATH comes before the editable install's path entry, so that commit's
             # ``m2td3`` is imported; the packages stay this environment's.
-            env = {**os.environ, **THREADS_ENV, "PYTHONPATH": str(tree / "src")}
-            command = [sys.executable, str(Path(__file__).resolve()), "--here", str(result)]
-            if cache_dir is not None:
-                command += ["--cache-dir", str(cache_dir)]
-            out = subprocess.run(
-                [*command, *chosen], cwd=folder, env=env, capture_output=True, text=True
-            )
+            env = {**os.environ, **threads_env, "PYTHONPATH": str(tree / "src")}
+            argv = [sys.executable, *(str(result) if a == RESULT else a for a in command)]
+            out = subprocess.run(argv, cwd=folder, env=env, capture_output=True, text=True)
             if out.returncode != 0:
                 tail = "\n".join(out.stderr.strip().splitlines()[-15:])
-                raise SystemExit(f"{commit}'s code did not run the updates:\n{tail}")
+                raise SystemExit(f"{commit}'s code did not run the {what}:\n{tail}")
             data = json.loads(result.read_text())
         finally:
             git("worktree", "remove", "--force", str(tree))
         if Path(data["m2td3"]) != (tree / "src" / "m2td3").resolve():
-            raise SystemExit(f"the updates imported m2td3 from {data['m2td3']}, not {commit}")
+            raise SystemExit(f"the {what} imported m2td3 from {data['m2td3']}, not {commit}")
     return {"commit": full, **data}
+
+
+def digests_at(commit: str, chosen: list[str], cache_dir: Path | None) -> dict[str, Any]:
+    """Run ``--here`` in a process whose ``m2td3`` is ``commit``'s (a temporary worktree)."""
+    command = [str(Path(__file__).resolve()), "--here", RESULT]
+    if cache_dir is not None:
+        command += ["--cache-dir", str(cache_dir)]
+    return run_at_commit(commit, [*command, *chosen], "updates", THREADS_ENV)
 
 
 def differences(expected: dict[str, dict[str, str]], got: dict[str, dict[str, str]]) -> list[str]:
