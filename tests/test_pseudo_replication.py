@@ -11,7 +11,7 @@ from helpers import run_cli
 from m2td3.reporting.report import write_report
 from m2td3.workflows.external import evaluate_spec
 
-POLICIES = '''
+POLICIES = """
 import numpy as np
 
 
@@ -22,7 +22,7 @@ def ignores_seed(train_seed: int = 0):
 def own_model(train_seed: int = 0):
     gain = 0.1 * (train_seed + 1)
     return lambda obs: np.clip(gain * obs[:, 1:2], -3, 3).astype(np.float32)
-'''
+"""
 
 
 def evaluated(tmp_path: Path, attr: str) -> Path:
