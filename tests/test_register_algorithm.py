@@ -218,6 +218,7 @@ def test_a_policy_evaluation_cannot_load_is_refused(tmp_path, monkeypatch):
     m2td3.register_algorithm("wrong-policy", custom_learner.make_wrong_policy)
     with pytest.raises(M2TD3Error, match=r"not those of m2td3\.algorithms\.networks\.Actor"):
         m2td3.train(SCENARIO, "wrong-policy", steps=200, run_dir=tmp_path / "w", **TINY)
+    assert not (tmp_path / "w").exists()  # refused before any folder: nothing left behind
 
 
 def test_train_help_lists_every_algorithm(capsys, monkeypatch):

@@ -472,24 +472,25 @@ def train(
     on the grid in a background process as they are written (:mod:`m2td3.training.background`).
     """
     run = RunFolder(run_dir or default_run_dir(config.scenario, config.algorithm, config.seed))
+    # a learner that cannot be built (a registered builder's bad result) fails before any folder
+    # exists: no run folder holding only a config is left behind
+    algorithm = None if config.algorithm in ON_POLICY else build(config)
     if not resume:
         check_new_run_folder(run)  # before the lock file would be created in it
     with exclusive(run.lock_file, "run folder"):
         finished = open_run(run, config, resume)
-        if finished and config.algorithm in ON_POLICY:
+        if finished and algorithm is None:
             return finished_result(run, None, None)
         if finished:
-            algorithm = build(config)
             saved = load_state(run, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
             return finished_result(run, None if saved is None else saved[0], algorithm)
-        if config.algorithm in ON_POLICY:
+        if algorithm is None:  # the on-policy learner (RARL-TRPO) has a loop of its own
             from m2td3.training.onpolicy import train_rarl_trpo
 
             return train_rarl_trpo(
                 config, run, resume=resume, progress=progress, stop_after=stop_after,
                 callbacks=callbacks, evaluate_every=evaluate_every,
             )  # fmt: skip
-        algorithm = build(config)
         seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
         if evaluate_every is not None:
             seed_run.evaluator = BackgroundEvaluator(run, evaluate_every, config.steps)
