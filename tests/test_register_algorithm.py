@@ -96,6 +96,16 @@ def test_cli_train_resume_in_a_new_process_and_report(stopped, folders, capsys, 
     assert RunFolder(stopped.path).finished()
     assert final_state_bytes(stopped.path) == final_state_bytes(folders / "cli")
 
+    # --resume with --algorithm MODULE:NAME given again is the same algorithm, not a difference
+    from m2td3.workflows.train import resume
+
+    notices: list[str] = []
+    given = {"algorithm": "custom_learner:ddpg-dr", "scenario": SCENARIO}
+    resume(folders / "cli", given=given, notice=notices.append)
+    assert notices == [f"{folders / 'cli'} is finished (400 steps): nothing to resume"]
+    with pytest.raises(M2TD3Error, match="the config differs in algorithm"):
+        resume(folders / "cli", given={"algorithm": "td3"})
+
 
 def forget_the_learner(monkeypatch) -> None:
     """This process as a new one where the learner's module cannot be imported."""

@@ -117,7 +117,12 @@ def resume(
     must agree with the saved config; a difference is refused, naming the fields."""
     folder = Path(run_dir)
     saved = read_config(RunFolder(folder))
-    changed = [k for k, v in (given or {}).items() if v is not None and getattr(saved, k) != v]
+    given = dict(given or {})
+    if given.get("algorithm") is not None:  # MODULE:NAME means the name it registers
+        from m2td3.algorithms.registry import resolve_algorithm
+
+        given["algorithm"] = resolve_algorithm(given["algorithm"])
+    changed = [k for k, v in given.items() if v is not None and getattr(saved, k) != v]
     changed += [
         f"hyperparameters.{k}"
         for k, v in (overrides or {}).items()
