@@ -203,17 +203,10 @@ def check_backend_request(
 def _grid_on_mjx(run: RunFolder, config, step: int, request: Request) -> GridEvaluation:
     """The checkpoint's actor (its Flax module and parameters) evaluated in one compiled loop
     per wave on MJX physics."""
-    import jax
-    import jax.numpy as jnp
-
-    from m2td3.algorithms.networks import Actor
     from m2td3.evaluation.mjx_grid import evaluate_policy_mjx
-    from m2td3.run_folder.policy import load_actor_params, scenario_spec
+    from m2td3.run_folder.policy import checkpoint_actor
 
-    spec = scenario_spec(config.scenario)
-    actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
-    template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim), jnp.float32))
-    params = load_actor_params(run, step, template, "policy checkpoint")
+    actor, params = checkpoint_actor(run, config, step)
     return evaluate_policy_mjx(
         actor, params, config.scenario, request.points_per_dim, request.episodes, request.seed
     )

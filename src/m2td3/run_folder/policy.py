@@ -61,15 +61,29 @@ def read_config(run: RunFolder | str | os.PathLike[str]) -> TrainConfig:
     return TrainConfig.from_json(data, str(run.config))
 
 
+def _verified_params(path: Path, run: RunFolder, template: object, what: str) -> object:
+    """A checkpoint's parameters into ``template``, its file verified against the manifest."""
+    run.verify(path, what)
+    params = load_pytree(path, template, what)
+    if not all_finite(params):
+        raise M2TD3Error(f"{what} {path} holds non-finite parameters; it cannot be used")
+    return params
+
+
 def _frozen_actor(
     path: Path, run: RunFolder, actor: Actor, obs_dim: int, what: str
 ) -> tuple[Callable, object]:
-    run.verify(path, what)
     template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
-    params = load_pytree(path, template, what)
-    if not all_finite(params):
-        raise M2TD3Error(f"{what} {path} holds non-finite parameters; it cannot be evaluated")
-    return jax.jit(actor.apply), params
+    return jax.jit(actor.apply), _verified_params(path, run, template, what)
+
+
+def checkpoint_actor(run: RunFolder, config: TrainConfig, step: int) -> tuple[Actor, object]:
+    """The run's actor module (built from its config) and a checkpoint's verified parameters:
+    what a JAX evaluation (the mjx backend's compiled loop) needs instead of a function."""
+    spec = scenario_spec(config.scenario)
+    actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
+    _, params = _frozen_actor(run.policy(step), run, actor, spec.obs_dim, "policy checkpoint")
+    return actor, params
 
 
 def _as_function(forward: Callable, params: object, obs_dim: int, what: str) -> Policy:
@@ -103,9 +117,9 @@ def load_policy(
             "this run did not write it; remove it"
         )
     spec = scenario_spec(config.scenario)
-    actor = Actor(spec.action_dim, spec.max_action, tuple(config.hyperparameters.hidden))
     path = run.policy(step)
-    forward, params = _frozen_actor(path, run, actor, spec.obs_dim, "policy checkpoint")
+    actor, params = checkpoint_actor(run, config, step)
+    forward = jax.jit(actor.apply)
     act = cast(CheckpointPolicy, _as_function(forward, params, spec.obs_dim, f"policy {path}"))
     act.step = step
     act.sha256 = run.verify(path, "policy checkpoint")
@@ -130,9 +144,4 @@ def load_adversary(
 
 def load_actor_params(run: RunFolder, step: int, template: object, what: str) -> object:
     """A policy checkpoint's parameters into ``template`` (a frozen protagonist)."""
-    path = run.policy(step)
-    run.verify(path, what)
-    params = load_pytree(path, template, what)
-    if not all_finite(params):
-        raise M2TD3Error(f"{what} {path} holds non-finite parameters")
-    return params
+    return _verified_params(run.policy(step), run, template, what)
