@@ -126,13 +126,19 @@ def lockstep(
     backend: str | None,
     block: int,
     rows: np.ndarray,
+    envs: OmegaVectorEnv | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The episodes on one vector env (its sub-envs over ``workers`` processes), the policy
     called here on blocks of ``block`` rows. Episode ``i`` sits at row ``rows[i] % block`` of
     block ``rows[i] // block`` of the whole request (see :func:`run_episodes`), as it would if
-    the whole request ran here, so its bits do not depend on how the request was split."""
+    the whole request ran here, so its bits do not depend on how the request was split.
+
+    ``envs``: a vector env of the caller's to run the waves on (each wave as many episodes per
+    worker as it has sub-envs per worker; it is left open), so that one kept across calls is not
+    rebuilt from the model files each time; by default one is built here and closed."""
     n = len(omegas)
-    per_worker = min(wave_size, -(-n // workers))
+    own = envs is None
+    per_worker = min(wave_size, -(-n // workers)) if own else envs.num_envs // workers
     base = int(rows.min()) - int(rows.min()) % block  # the first block's first row
     padded = -(-(int(rows.max()) + 1 - base) // block) * block
     batch_obs: np.ndarray | None = None
@@ -140,7 +146,8 @@ def lockstep(
     returns, lengths = np.zeros(n), np.zeros(n, np.int64)
     active = np.zeros(n, bool)
     row = np.asarray(rows, np.int64) - base  # episode i is at row row[i] of the padded batch
-    envs = OmegaVectorEnv(per_worker * workers, info, backend=backend, workers=workers)
+    if envs is None:
+        envs = OmegaVectorEnv(per_worker * workers, info, backend=backend, workers=workers)
     d = envs.uncertainty_set.dim
     try:
         for wave_start in range(0, n, per_worker * workers):
@@ -192,5 +199,6 @@ def lockstep(
                 if progress:
                     progress(int(wave_start + len(wave) - active[wave].sum()), n)
     finally:
-        envs.close()
+        if own:
+            envs.close()
     return returns, lengths

@@ -16,7 +16,7 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import lockstep
-from m2td3.scenarios.vector import scenario_from_json, write_array
+from m2td3.scenarios.vector import OmegaVectorEnv, scenario_from_json, write_array
 
 
 def rebuild_policy(spec: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
@@ -66,27 +66,44 @@ def worker_main() -> None:
     source = sys.stdin.buffer
     setup = json.loads(source.readline())
     try:
+        if setup["policy"].get("kind") == "run":  # a JAX actor, called from this thread only
+            import jax
+
+            # Synchronous calls: async dispatch runs each call on a second thread, whose
+            # hand-offs cost ~40 µs of CPU a 64-row call, taken from the other worker's core.
+            jax.config.update("jax_cpu_enable_async_dispatch", False)
         info = scenario_from_json(setup["scenario"])
         act = rebuild_policy(setup["policy"])
     except BaseException as error:  # reported to the parent in one line
         _reply(sink, {"error": _describe(error)})
         return
     _reply(sink, {"ok": True})
+    envs: OmegaVectorEnv | None = None  # kept across waves: built from the model files once
     try:
         while line := source.readline():
             wave = json.loads(line)
             omegas = [None if w is None else np.asarray(w, np.float64) for w in wave["omegas"]]
             try:
+                if envs is None or envs.num_envs < len(omegas):  # the first wave is the largest
+                    if envs is not None:
+                        envs.close()
+                    envs = OmegaVectorEnv(len(omegas), info, backend=setup["backend"])
                 returns, lengths = lockstep(
                     act, info, omegas, wave["seeds"], 1, None, len(omegas), setup["backend"],
-                    setup["block"], np.asarray(wave["rows"], np.int64),
+                    setup["block"], np.asarray(wave["rows"], np.int64), envs,
                 )  # fmt: skip
             except Exception as error:  # reported to the parent in one line
                 _reply(sink, {"error": _describe(error)})
+                if envs is not None:  # episodes stopped midway: the next wave starts afresh
+                    envs.close()
+                    envs = None
                 continue
             _reply(sink, {"ok": True}, returns.astype(np.float64), lengths.astype(np.int64))
     except (EOFError, BrokenPipeError):
         pass  # the parent stopped in the middle (an error or an interrupt)
+    finally:
+        if envs is not None:
+            envs.close()
 
 
 if __name__ == "__main__":

@@ -87,6 +87,10 @@ def checkpoint_actor(run: RunFolder, config: TrainConfig, step: int) -> tuple[Ac
 
 
 def _as_function(forward: Callable, params: object, obs_dim: int, what: str) -> Policy:
+    # On the device once: numpy parameters would be copied there at every call (~40 µs of a
+    # 64-row call's ~200 on CPU); the same values, so the same bits.
+    params = jax.device_put(params)
+
     def act(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
         if obs.shape[-1] != obs_dim:
