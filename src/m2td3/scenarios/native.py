@@ -350,20 +350,30 @@ class NativeDynamics:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One env step of each sub-env in ``indices`` with its row of ``actions``:
         (observations, rewards, terminated)."""
-        datas = [self.datas[i] for i in indices]
-        before = self.family.position_before(datas, [self.qpos[i] for i in indices])
-        post = self.family.reads_forces
-        models, ctrls, step, skip = self.models, self.ctrls, mujoco.mj_step, self.frame_skip
-        for row, i in enumerate(indices):
-            model, data = models[i], datas[row]
-            if before_step is not None:
-                before_step(i)
-            ctrls[i][:] = actions[row]
-            step(model, data, nstep=skip)
-            if post:  # cfrc_ext, cacc, cfrc_int are computed only on request
-                mujoco.mj_rnePostConstraint(model, data)
-            if after_step is not None:
-                after_step(i)
-        state = self._gather(indices)
+        where = indices.tolist() if isinstance(indices, np.ndarray) else list(indices)
+        datas = [self.datas[i] for i in where]
+        qpos = [self.qpos[i] for i in where]
+        before = self.family.position_before(datas, qpos)
+        step, skip = mujoco.mj_step, self.frame_skip
+        models = [self.models[i] for i in where]
+        if before_step is None and after_step is None and not self.family.reads_forces:
+            # The common case without per-env hooks: ~1 µs less Python a sub-env step.
+            for model, data, ctrl, action in zip(
+                models, datas, [self.ctrls[i] for i in where], actions
+            ):
+                ctrl[:] = action
+                step(model, data, nstep=skip)
+        else:
+            for row, i in enumerate(where):
+                model, data = models[row], datas[row]
+                if before_step is not None:
+                    before_step(i)
+                self.ctrls[i][:] = actions[row]
+                step(model, data, nstep=skip)
+                if self.family.reads_forces:  # cfrc_ext, cacc, cfrc_int only on request
+                    mujoco.mj_rnePostConstraint(model, data)
+                if after_step is not None:
+                    after_step(i)
+        state = self.family.gather(datas, qpos, [self.qvel[i] for i in where])
         reward, terminated = self.family.outcome(before, state, actions)
         return self.family.observe(state), reward, terminated
