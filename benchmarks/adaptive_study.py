@@ -12,7 +12,8 @@ result on a policy is what :func:`m2td3.evaluation.adaptive.replay` computes fro
 returns: the study replays it on each saved grid (a real adaptive run of a few of them agrees bit
 for bit, ``tests/test_adaptive.py``). Reported per scenario: policies, how often R_worst agrees
 exactly, the largest |difference|, and the env-steps the adaptive evaluation would have run (the
-grid episodes it skips, at their full lengths, plus the reference episodes it always runs).
+grid episodes it skips, at their full lengths, plus the reference episodes it always runs), for
+each of the bounds (``neighbours``, the default, and ``own``).
 The last line is JSON.
 """
 
@@ -47,7 +48,7 @@ def main() -> None:
 
     import numpy as np
 
-    from m2td3.evaluation.adaptive import replay
+    from m2td3.evaluation.adaptive import BOUNDS, DEFAULT_BOUND, replay
     from m2td3.evaluation.runs import evaluate_run
     from m2td3.run_folder import RunFolder, TrainConfig, run_name
     from m2td3.run_folder.grid import GridEvaluation
@@ -73,38 +74,39 @@ def main() -> None:
                 if not run.grid(step).with_suffix(".npz").exists():
                     continue  # --replay-only: not evaluated (yet)
                 full = GridEvaluation.load(run.grid(step))
-                seen, sizes = replay(full.returns, args.delta)
-                complete = ~np.isnan(seen).any(axis=1)
-                means = full.returns.mean(axis=1)
-                adaptive_worst = float(means[complete].min())
-                run_steps = int(full.lengths[~np.isnan(seen)].sum())
+                shape = (full.points_per_dim,) * full.omegas.shape[1]
                 reference_steps = int(full.reference_lengths.sum())
-                row = {
-                    "run": folder.name,
-                    "step": step,
-                    "full_worst": full.worst,
-                    "adaptive_worst": adaptive_worst,
-                    "agree": adaptive_worst == full.worst,
-                    "full_env_steps": int(full.lengths.sum()) + reference_steps,
-                    "adaptive_env_steps": run_steps + reference_steps,
-                    "points_in_play": sizes,
-                }
-                per_scenario.setdefault(scenario, {"policies": []})["policies"].append(row)
-                print(
-                    f"{scenario} {folder.name} step {step}: R_worst full {full.worst:.2f}, "
-                    f"adaptive {adaptive_worst:.2f}; env-steps {row['full_env_steps']:,} -> "
-                    f"{row['adaptive_env_steps']:,}; points in play {sizes}",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                for bound in BOUNDS:
+                    seen, sizes = replay(full.returns, args.delta, shape, bound)
+                    complete = ~np.isnan(seen).any(axis=1)
+                    adaptive_worst = float(full.returns.mean(axis=1)[complete].min())
+                    row = {
+                        "run": folder.name,
+                        "step": step,
+                        "full_worst": full.worst,
+                        "adaptive_worst": adaptive_worst,
+                        "agree": adaptive_worst == full.worst,
+                        "full_env_steps": int(full.lengths.sum()) + reference_steps,
+                        "adaptive_env_steps": int(full.lengths[~np.isnan(seen)].sum())
+                        + reference_steps,
+                        "points_in_play": sizes,
+                    }
+                    per_scenario.setdefault((scenario, bound), []).append(row)
+                    print(
+                        f"{scenario} {folder.name} step {step}, {bound} bound: R_worst full "
+                        f"{full.worst:.2f}, adaptive {adaptive_worst:.2f}; env-steps "
+                        f"{row['full_env_steps']:,} -> {row['adaptive_env_steps']:,}; points in "
+                        f"play {sizes}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     if not per_scenario:
         raise SystemExit(f"no evaluated policy under {args.root}")
-    summary = {}
-    for scenario, data in per_scenario.items():
-        rows = data["policies"]
+    summary: dict[str, dict] = {}
+    for (scenario, bound), rows in per_scenario.items():
         full_steps = sum(r["full_env_steps"] for r in rows)
         adaptive_steps = sum(r["adaptive_env_steps"] for r in rows)
-        summary[scenario] = {
+        summary.setdefault(bound, {})[scenario] = {
             "policies": len(rows),
             "exact_agreement": sum(r["agree"] for r in rows),
             "largest_difference": max(abs(r["full_worst"] - r["adaptive_worst"]) for r in rows),
@@ -112,7 +114,7 @@ def main() -> None:
             "adaptive_env_steps": adaptive_steps,
             "fewer_env_steps": round(full_steps / adaptive_steps, 2),
         }
-        print(f"{scenario}: {summary[scenario]}", file=sys.stderr)
+        print(f"{scenario}, {bound} bound: {summary[bound][scenario]}", file=sys.stderr)
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
@@ -121,9 +123,13 @@ def main() -> None:
             {
                 "benchmark": "adaptive_study",
                 "delta": args.delta,
-                "scenarios": summary,
-                "policies": sum(s["policies"] for s in summary.values()),
-                "exact_agreement": sum(s["exact_agreement"] for s in summary.values()),
+                "default_bound": DEFAULT_BOUND,
+                "bounds": summary,
+                "policies": sum(s["policies"] for s in summary[DEFAULT_BOUND].values()),
+                "exact_agreement": {
+                    bound: sum(s["exact_agreement"] for s in scenarios.values())
+                    for bound, scenarios in summary.items()
+                },
                 "commit": commit,
                 "load_average": [round(x, 2) for x in os.getloadavg()],
             }

@@ -10,7 +10,16 @@ import pytest
 from helpers import run_cli
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import check_delta, in_play_after, replay, rounds
+from m2td3.evaluation.adaptive import (
+    adaptive_returns,
+    check_bound,
+    check_delta,
+    in_play_after,
+    neighbourhood_spread,
+    neighbourhood_sum,
+    replay,
+    rounds,
+)
 from m2td3.evaluation.external import load_external_policy
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.runs import evaluate_run
@@ -54,6 +63,72 @@ def test_the_bound_by_hand():
     assert in_play_after(returns, playing, 3, 4, 10.0).tolist() == [True, False, True]
 
 
+def test_the_neighbourhood_of_a_grid_point():
+    """Within one grid step along every axis, itself included: 9 points at the centre of a 3×3
+    grid, 4 at a corner, 6 on an edge; in 3-D, 27 inside and 8 at a corner."""
+    sums = neighbourhood_sum(np.ones(9), (3, 3)).reshape(3, 3)
+    assert sums.tolist() == [[4, 6, 4], [6, 9, 6], [4, 6, 4]]
+    cube = neighbourhood_sum(np.ones(64), (4, 4, 4)).reshape(4, 4, 4)
+    assert cube[1, 1, 1] == 27 and cube[0, 0, 0] == 8 and cube[0, 1, 1] == 18
+    ramp = neighbourhood_sum(np.arange(5.0), (5,))  # 1-D: left, itself, right
+    assert ramp.tolist() == [1, 3, 6, 9, 7]
+
+
+def test_the_neighbourhood_spread_by_hand():
+    """Pooled over the neighbourhood, weighted by degrees of freedom; a point whose own spread
+    is larger keeps its own."""
+    returns = np.array([[0.0, 2.0, np.nan],  # n 2, variance 2
+                        [0.0, 0.0, 0.0],  # n 3, variance 0
+                        [0.0, 6.0, 12.0]])  # n 3, variance 36  # fmt: skip
+    sd, dof = neighbourhood_spread(returns, (3,))
+    assert dof.tolist() == [3, 5, 4]  # (1 + 2), (1 + 2 + 2), (2 + 2)
+    pooled = [(1 * 2 + 2 * 0) / 3, (1 * 2 + 2 * 0 + 2 * 36) / 5, (2 * 0 + 2 * 36) / 4]
+    np.testing.assert_allclose(sd**2, [max(2.0, pooled[0]), pooled[1], max(36.0, pooled[2])])
+
+
+def test_a_noisy_point_among_quiet_ones_keeps_its_own_spread():
+    """The neighbours bound takes the larger of a point's own and its neighbourhood's spread, so
+    a point whose first returns vary more than its neighbours' is not excluded on their spread.
+    Here the centre of a 5×5 grid starts high and wide, then falls: its full mean is the minimum.
+    Pooled alone over its 9 neighbours (sd ≈ 21, t ≈ 4.4) its lower bound after 5 episodes would
+    be ≈ 123, above the others' ≈ 100, and it would leave play; with its own sd (≈ 62) it stays."""
+    rng = np.random.default_rng(1)
+    full = 100.0 + rng.normal(0.0, 0.1, size=(25, 30))
+    full[12, :5] = [100.0, 250.0, 130.0, 200.0, 120.0]
+    full[12, 5:] = 70.0 + rng.normal(0.0, 0.1, size=25)
+    assert np.argmin(full.mean(axis=1)) == 12
+    seen, _ = replay(full, 0.01, (5, 5))
+    assert not np.isnan(seen[12]).any()
+    counts = np.full(25, 5)
+    sd, dof = neighbourhood_spread(full[:, :5], (5, 5))
+    pooled_only = np.sqrt(neighbourhood_sum((counts - 1) * full[:, :5].var(axis=1, ddof=1),
+                                            (5, 5)) / dof)  # fmt: skip
+    assert sd[12] > 2.5 * pooled_only[12]
+
+
+def test_the_bound_and_the_grid_shape_are_checked():
+    for bad in ("pooled", None, 1):
+        with pytest.raises(M2TD3Error, match="bound must be one of neighbours, own"):
+            check_bound(bad)
+    with pytest.raises(M2TD3Error, match=r"a grid of shape \(3, 3\) does not have 10 points"):
+        adaptive_returns(lambda *_: None, 10, 30, 0.01, (3, 3))
+
+
+def test_the_neighbours_bound_saves_more_than_the_own_on_a_smooth_landscape():
+    """On a smooth 2-D landscape with a few episodes' noise, pooling the spread over 9 points
+    (more degrees of freedom, a smaller t quantile) leaves fewer points in play after the first
+    round than each point's own 4 degrees of freedom, and both keep the minimum."""
+    rng = np.random.default_rng(2)
+    x, y = np.meshgrid(np.linspace(0, 1, 10), np.linspace(0, 1, 10), indexing="ij")
+    levels = (300.0 + 200.0 * (x**2 + y**2)).ravel()
+    full = levels[:, None] + rng.normal(0.0, 20.0, size=(100, 30))
+    own, own_sizes = replay(full, 0.01, (10, 10), "own")
+    pooled, pooled_sizes = replay(full, 0.01, (10, 10), "neighbours")
+    assert pooled_sizes[1] < own_sizes[1]
+    best = int(np.argmin(full.mean(axis=1)))
+    assert not np.isnan(own[best]).any() and not np.isnan(pooled[best]).any()
+
+
 def test_replay_keeps_the_minimum_and_saves_on_a_clear_landscape():
     rng = np.random.default_rng(0)
     levels = np.linspace(100.0, 1000.0, 100)
@@ -88,6 +163,7 @@ def test_adaptive_keeps_the_full_protocols_bits_in_one_process_and_in_workers(po
     assert adaptive.worst == full.worst and (adaptive.worst_omega == full.worst_omega).all()
     record = adaptive.adaptive
     assert record["delta"] == 0.05 and record["episodes_full"] == 750
+    assert record["bound"] == "neighbours"
     assert record["episodes_run"] == int(run.sum()) and record["points_in_play"][0] == 25
     assert (adaptive.lengths[~run] == -1).all()
     in_workers = evaluate_policy(act, "Hopper-2", 5, 30, seed=2, workers=2, adaptive=0.05)

@@ -33,6 +33,7 @@ episodes.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -47,6 +48,10 @@ ROUND_SHARES = (1 / 6, 1 / 3, 2 / 3, 1.0)
 DEFAULT_DELTA = 0.01
 #: The least standard deviation of a point, relative to its mean (see the module's docstring).
 RELATIVE_FLOOR = 1e-9
+#: How a point's spread is estimated (see the module's docstring): pooled over its grid
+#: neighbourhood (the default), or from its own returns alone.
+BOUNDS = ("neighbours", "own")
+DEFAULT_BOUND = "neighbours"
 
 
 def check_delta(delta: object) -> float:
@@ -61,14 +66,55 @@ def rounds(episodes: int) -> list[int]:
     return sorted(cuts | {episodes})
 
 
+def check_bound(bound: object) -> str:
+    if bound not in BOUNDS:
+        raise M2TD3Error(f"bound must be one of {', '.join(BOUNDS)}, got {bound!r}")
+    return str(bound)
+
+
+def neighbourhood_sum(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Each grid point's sum of ``values`` over its neighbourhood: the points at most one grid
+    step away along every axis, itself included (3**d points inside the grid, fewer at its
+    faces). ``values`` and the result are in the grid's C order."""
+    padded = np.pad(np.asarray(values, np.float64).reshape(shape), 1)
+    total = np.zeros(shape)
+    for offset in itertools.product(range(3), repeat=len(shape)):
+        total += padded[tuple(slice(o, o + size) for o, size in zip(offset, shape))]
+    return total.ravel()
+
+
+def neighbourhood_spread(
+    returns: np.ndarray, shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's standard deviation for the ``neighbours`` bound, the larger of its own and
+    its neighbourhood's pooled one, and the pooled estimate's degrees of freedom; from the
+    returns run so far (NaN: not run)."""
+    counts = np.isfinite(returns).sum(axis=1)
+    dof = np.maximum(counts - 1, 0)
+    own = np.zeros(len(returns))
+    enough = counts >= 2
+    own[enough] = np.nanvar(returns[enough], axis=1, ddof=1)
+    pooled_dof = neighbourhood_sum(dof, shape)
+    pooled = neighbourhood_sum(dof * own, shape) / pooled_dof
+    return np.sqrt(np.maximum(own, pooled)), pooled_dof
+
+
 def in_play_after(
-    returns: np.ndarray, playing: np.ndarray, done: int, episodes: int, t: float
+    returns: np.ndarray,
+    playing: np.ndarray,
+    done: int,
+    episodes: int,
+    t: float | np.ndarray,
+    sd: np.ndarray | None = None,
 ) -> np.ndarray:
     """The points still in play after ``done`` episodes of each: those whose lower bound on the
-    full mean does not exceed the smallest upper bound among the points in play."""
+    full mean does not exceed the smallest upper bound among the points in play. ``t`` and
+    ``sd`` (default: each point's own standard deviation) are per point in play, or one ``t``."""
     observed = returns[playing, :done]
     mean = observed.mean(axis=1)
-    sd = np.maximum(observed.std(axis=1, ddof=1), RELATIVE_FLOOR * np.abs(mean))
+    if sd is None:
+        sd = observed.std(axis=1, ddof=1)
+    sd = np.maximum(sd, RELATIVE_FLOOR * np.abs(mean))
     half = t * sd * math.sqrt((episodes - done) / (done * episodes))
     keep = mean - half <= (mean + half).min()
     after = np.zeros_like(playing)
@@ -82,10 +128,21 @@ Draw = Callable[[np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
 
 
 def adaptive_returns(
-    draw: Draw, points: int, episodes: int, delta: float
+    draw: Draw,
+    points: int,
+    episodes: int,
+    delta: float,
+    shape: tuple[int, ...] | None = None,
+    bound: str = DEFAULT_BOUND,
 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """The rounds: returns and lengths of shape ``(points, episodes)``, NaN and -1 where an
-    episode was not run (its point left play), and the number of points in each round."""
+    episode was not run (its point left play), and the number of points in each round.
+    ``shape``: the grid's, ``(points_per_dim,) * d`` in C order (default: one axis), whose
+    neighbourhoods the ``neighbours`` bound pools."""
+    bound = check_bound(bound)
+    shape = (points,) if shape is None else tuple(shape)
+    if math.prod(shape) != points:
+        raise M2TD3Error(f"a grid of shape {shape} does not have {points} points")
     returns = np.full((points, episodes), np.nan)
     lengths = np.full((points, episodes), -1, np.int64)
     cuts = rounds(episodes)
@@ -99,12 +156,22 @@ def adaptive_returns(
         returns[where, done:cut], lengths[where, done:cut] = r, lengths_run
         done = cut
         if cut < episodes and len(where) > 1:
-            t = float(stats.t.ppf(1 - delta / (2 * points * checks), done - 1))
-            playing = in_play_after(returns, playing, done, episodes, t)
+            level = 1 - delta / (2 * points * checks)
+            if bound == "own":
+                t, sd = stats.t.ppf(level, done - 1), None
+            else:
+                spread, dof = neighbourhood_spread(returns, shape)
+                t, sd = stats.t.ppf(level, dof[playing]), spread[playing]
+            playing = in_play_after(returns, playing, done, episodes, t, sd)
     return returns, lengths, sizes
 
 
-def replay(full_returns: np.ndarray, delta: float) -> tuple[np.ndarray, list[int]]:
+def replay(
+    full_returns: np.ndarray,
+    delta: float,
+    shape: tuple[int, ...] | None = None,
+    bound: str = DEFAULT_BOUND,
+) -> tuple[np.ndarray, list[int]]:
     """What the adaptive evaluation would run, given every return of a full evaluation (the
     same episodes, so the same numbers): the returns it would see, NaN where not run."""
 
@@ -112,5 +179,5 @@ def replay(full_returns: np.ndarray, delta: float) -> tuple[np.ndarray, list[int
         part = full_returns[where, first:last]
         return part, np.ones_like(part, np.int64)
 
-    returns, _, sizes = adaptive_returns(draw, *full_returns.shape, delta)
+    returns, _, sizes = adaptive_returns(draw, *full_returns.shape, delta, shape, bound)
     return returns, sizes

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import adaptive_returns, check_delta
+from m2td3.evaluation.adaptive import DEFAULT_BOUND, adaptive_returns, check_delta
 from m2td3.evaluation.cost import check_grid_size
 from m2td3.evaluation.engine import (
     POLICY_BLOCK,
@@ -57,7 +57,9 @@ def evaluate_policy(
     grid = info.uncertainty_set.grid(points_per_dim)
     if adaptive is not None:
         draw = GridEpisodes(act, info, grid, episodes, seed, workers, wave_size, backend)
-        returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, check_delta(adaptive))
+        shape = (int(points_per_dim),) * info.uncertainty_set.dim
+        delta = check_delta(adaptive)
+        returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, delta, shape)
         run = int(np.isfinite(returns).sum())
         return GridEvaluation(
             scenario=info.name,
@@ -70,6 +72,7 @@ def evaluate_policy(
             seed=int(seed),
             adaptive={
                 "delta": float(adaptive),
+                "bound": DEFAULT_BOUND,
                 "episodes_run": run,
                 "episodes_full": int(returns.size),
                 "saved": round(1 - run / returns.size, 6),

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import check_delta
+from m2td3.evaluation.adaptive import DEFAULT_BOUND, check_delta
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
@@ -297,10 +297,15 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
 
 def answers(cached: GridEvaluation, adaptive: float | None) -> bool:
     """Whether a cached grid answers a request: a full one answers any request, an adaptive one
-    only an adaptive request with its δ."""
+    only an adaptive request with its δ, made with today's bound (one saved before the bound
+    was recorded used each point's own spread)."""
     if cached.adaptive is None:
         return True
-    return adaptive is not None and cached.adaptive.get("delta") == float(adaptive)
+    return (
+        adaptive is not None
+        and cached.adaptive.get("delta") == float(adaptive)
+        and cached.adaptive.get("bound", "own") == DEFAULT_BOUND
+    )
 
 
 def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:
@@ -333,9 +338,9 @@ def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
 
 
 def adaptive_record(adaptive: dict[str, Any]) -> dict[str, Any]:
-    """What a curve point keeps of an adaptive evaluation: δ, episodes run of the full count,
-    the share saved and R_average's standard error."""
-    keys = ("delta", "episodes_run", "episodes_full", "saved", "average_se")
+    """What a curve point keeps of an adaptive evaluation: δ, the bound, episodes run of the
+    full count, the share saved and R_average's standard error."""
+    keys = ("delta", "bound", "episodes_run", "episodes_full", "saved", "average_se")
     return {key: adaptive[key] for key in keys if key in adaptive}
 
 

@@ -81,9 +81,11 @@ def _evaluation_note(evaluation: CurvePoint | None) -> str:
         return ""
     settings = evaluation.settings()
     # an adaptive evaluation is its own row: its R_average is an estimate (docs/evaluation.md)
-    adaptive = (
-        f", adaptive δ={evaluation.adaptive['delta']:g}" if evaluation.adaptive is not None else ""
-    )
+    adaptive = ""
+    if evaluation.adaptive is not None:
+        adaptive = f", adaptive δ={evaluation.adaptive['delta']:g}"
+        if evaluation.adaptive.get("bound", "own") != "neighbours":  # saved by an older version
+            adaptive += f" ({evaluation.adaptive.get('bound', 'own')} bound)"
     if evaluation.backend != "native":  # approximate physics: a row of its own
         adaptive += f", {evaluation.backend} backend"
     if settings == PROTOCOL:
