@@ -8,23 +8,33 @@ the grid's minimum. Every episode is the protocol's own (the same seed from (see
 episode), the same row of its policy block), so every point kept to the end has exactly the full
 protocol's mean, bit for bit, and R_worst is the full protocol's unless a bound failed.
 
-**The bound.** At a point with ``n`` of its ``N`` episodes run, mean ``m`` and standard deviation
-``s``, the full mean lies in ``m ± t·s·sqrt((N − n) / (n·N))``: the mean of the ``N − n``
-episodes not run, predicted from the ``n`` run (a prediction interval with the finite-population
-correction: once all ``N`` have run it is exact). ``t`` is Student's t quantile with ``n − 1``
-degrees of freedom at ``1 − δ / (2·P·R)``, for ``P`` grid points and ``R`` elimination checks
-(a union bound: with probability at least ``1 − δ`` every interval of every check holds, under
-the assumptions). A point leaves play when its lower bound exceeds the smallest upper bound in
-play. If every interval holds, the point with the smallest full mean is never eliminated, so
-R_worst and the worst ω are the full protocol's.
+**The bound.** At a point with ``n`` of its ``N`` episodes run and mean ``m``, the full mean
+lies in ``m ± t·s·sqrt((N − n) / (n·N))``: the mean of the ``N − n`` episodes not run, predicted
+from the ``n`` run (a prediction interval with the finite-population correction: once all ``N``
+have run it is exact). ``t`` is Student's t quantile at ``1 − δ / (2·P·R)``, for ``P`` grid points
+and ``R`` elimination checks (a union bound: with probability at least ``1 − δ`` every interval
+of every check holds, under the assumptions). A point leaves play when its lower bound exceeds the
+smallest upper bound in play. If every interval holds, the point with the smallest full mean is
+never eliminated, so R_worst and the worst ω are the full protocol's. The spread ``s`` and the
+degrees of freedom of ``t`` are the bound's (``bound=``):
+
+- ``"neighbours"`` (the default): ``s`` is the larger of the point's own standard deviation and
+  the one pooled over its grid neighbourhood (the points at most one grid step away along every
+  axis, itself included: 9 in 2-D, 27 in 3-D, fewer at the faces; each weighted by its degrees of
+  freedom, over the returns run so far), and ``t`` has the pooled degrees of freedom (about 36 in
+  2-D and 108 in 3-D after 5 episodes, against 4): at ``P = 1,000``, ``t`` ≈ 4.9 instead of 37.
+- ``"own"``: ``s`` the point's own standard deviation, ``t`` with ``n − 1`` degrees of freedom.
 
 **Assumptions.** A point's episode returns are independent draws from one distribution (its
 episodes differ only in their seeded start states), and the mean of a few of them is close to
-normal (the t interval is exact for normal returns, approximate otherwise). A point whose
-returns run do not vary at all (``s = 0``) is bounded by a relative width of 1e-9 of its mean,
-so it is never taken as exactly known from a few identical returns alone. Returns with heavy
-tails (a rare fall among steady runs) are where the assumption is weakest; docs/evaluation.md
-reports how often the bound failed on saved policies.
+normal (the t interval is exact for normal returns, approximate otherwise). The neighbours bound
+assumes besides that a point's standard deviation is at most its neighbourhood's pooled one (the
+spread of the returns changes little from one grid point to the next), unless its own returns
+show a larger one, which is then used. A point whose returns run do not vary at all (``s = 0``)
+is bounded by a relative width of 1e-9 of its mean, so it is never taken as exactly known from a
+few identical returns alone. Returns with heavy tails (a rare fall among steady runs) are where
+the assumptions are weakest; docs/results.md reports how often each bound failed on saved
+policies.
 
 R_average is the mean over the grid of each point's mean over the episodes it ran, with a
 standard error from those episodes (zero when every point ran all of them); R_ref runs all its
