@@ -16,7 +16,7 @@ from m2td3.scenarios.catalog import MAX_EPISODE_STEPS
 #: Rates measured on the 2-core CPU of docs/results.md (M2TD3, HalfCheetah-1): aggregate
 #: training env-steps/s of one process by seeds per process, and grid-evaluation env-steps/s.
 MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
-MEASURED_EVAL_RATE = 24_100.0
+MEASURED_EVAL_RATE = 37_255.0  # eval_throughput, HalfCheetah-2, policy in the workers, waves of 64
 #: The share of a grid evaluation's env-steps that the adaptive evaluation (δ = 0.01) ran on
 #: saved policies, by dimension of Ω (benchmarks/adaptive_study.py, docs/results.md); 1-D was
 #: not measured and is priced in full.

@@ -8,7 +8,7 @@ observation, calls the policy on fixed-size blocks of rows, and steps the vector
 The episodes are stepped in *waves*: a wave is a slice of ``wave_size`` episodes per worker, run
 to their ends (finished sub-envs are no longer stepped: the vector env's autoreset is disabled)
 before the next wave resets the same sub-envs with the next ω. A small wave keeps each worker's
-models and datas in its cache (issue 13, on an idle 2-core machine: 60-75 µs a step with all
+models and datas in its caches (issue 13, on an idle 2-core machine: 60-75 µs a step with all
 3,030 episodes of a grid resident, 31 µs cache-hot).
 
 Results do not depend on the number of workers, the wave size or the backend: each sub-env is
@@ -41,10 +41,12 @@ MIN_ENVS_PER_WORKER = 32
 #: this project's 2-core CPU, and from 64 rows on, XLA gave the actor's rows the same bits as in a
 #: batch of thousands (smaller shapes use other kernels), so grids keep the all-at-once values.
 POLICY_BLOCK = 64
-#: Episodes per worker in one wave. 32 fills a 64-row policy block with two workers and keeps a
-#: worker's 32 HalfCheetah models and datas within its 2 MiB L2 (bare stepping cost rose from
-#: ~48 envs on); measured with ``benchmarks/eval_throughput.py``.
-DEFAULT_WAVE_SIZE = 32
+#: Episodes per worker in one wave. 64: a wave fills one whole policy block, so a worker that
+#: runs its own policy computes no padding rows (at 32 half of each 64-row call was padding), at
+#: the price of twice the resident models; on the 2-core CPU of docs/results.md (HalfCheetah-2,
+#: two workers) 64 gave 37-39k env-steps/s against 31k at 32 and 37k at 128, measured with
+#: ``benchmarks/eval_throughput.py``.
+DEFAULT_WAVE_SIZE = 64
 
 
 def rollout_seed(seed: int, point: int, episode: int) -> int:
