@@ -132,8 +132,11 @@ def _check_like(saved: Any, expected: Any, where: str) -> str | None:
             if problem:
                 return problem
         return None
-    want, got = np.asarray(expected), np.asarray(saved)
-    if got.shape != want.shape or got.dtype != want.dtype:
+    got = np.asarray(saved)
+    # an array, or a jax.ShapeDtypeStruct (a template from jax.eval_shape: nothing computed)
+    typed = hasattr(expected, "shape") and hasattr(expected, "dtype")
+    want = expected if typed else np.asarray(expected)
+    if got.shape != tuple(want.shape) or got.dtype != np.dtype(want.dtype):
         found, wanted = f"{got.dtype}{list(got.shape)}", f"{want.dtype}{list(want.shape)}"
         return f"{where or 'the value'} is {found}, expected {wanted}"
     return None

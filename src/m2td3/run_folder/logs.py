@@ -16,15 +16,17 @@ import re
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tensorboardX import SummaryWriter
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import read_json, write_bytes
 from m2td3.run_folder.layout import RunFolder
 from m2td3.run_folder.summary import CurvePoint
+
+if TYPE_CHECKING:  # imported where a writer is made: tensorboardX imports torch when installed
+    from tensorboardX import SummaryWriter
 
 
 def _plain(value: Any) -> Any:
@@ -55,6 +57,8 @@ class RunLogger:
         # tensorboardX names the file by the second: a resume within the same second would
         # overwrite the earlier file, so the name ends with the nanosecond (and sorts after it).
         suffix = f".{time.time_ns():020d}"
+        from tensorboardX import SummaryWriter
+
         self.tb = SummaryWriter(str(run.tensorboard), purge_step=purge, filename_suffix=suffix)
         config = _config(run)
         self.omega_names = _omega_names(config)
@@ -163,6 +167,8 @@ def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
     run.tensorboard.mkdir(parents=True, exist_ok=True)
     for old in run.tensorboard.glob(f"events.out.tfevents.*{suffix}"):
         old.unlink(missing_ok=True)  # the summary holds every point: write them all again
+    from tensorboardX import SummaryWriter
+
     tb = SummaryWriter(str(run.tensorboard), filename_suffix=suffix)
     try:
         for point in points:

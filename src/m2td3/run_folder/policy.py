@@ -73,7 +73,10 @@ def _verified_params(path: Path, run: RunFolder, template: object, what: str) ->
 def _frozen_actor(
     path: Path, run: RunFolder, actor: Actor, obs_dim: int, what: str
 ) -> tuple[Callable, object]:
-    template = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
+    # Shapes and dtypes only: initialising the weights would compile ~24 XLA programs (seconds,
+    # in every evaluation worker) for values that the checkpoint replaces.
+    observation = jnp.zeros((1, obs_dim), jnp.float32)
+    template = jax.eval_shape(actor.init, jax.random.PRNGKey(0), observation)
     return jax.jit(actor.apply), _verified_params(path, run, template, what)
 
 
