@@ -124,3 +124,31 @@ def test_a_policy_changed_under_the_evaluation_is_refused(external):
     with pytest.raises(M2TD3Error, match="changed while it was evaluated"):
         grid(external, workers=2, wave_size=4)
     assert _workers_alive() == []
+
+
+def test_a_pool_keeps_its_workers_across_requests_with_the_same_bits(external):
+    """The rounds of an adaptive evaluation share one pool: the workers started for the first
+    request answer the next ones (the same processes), and each request's bits are those of a
+    request on fresh workers."""
+    from m2td3.evaluation.engine import rollout_seed, run_episodes, worker_pool
+    from m2td3.scenarios import get_scenario
+
+    info = get_scenario(SCENARIO)
+    omegas = [info.uncertainty_set.grid(2)[i % 4] for i in range(12)]
+    seeds = [rollout_seed(5, i, 0) for i in range(12)]
+    fresh = run_episodes(external, info, omegas, seeds, 2, wave_size=3, rows=range(12), block=12)
+    with worker_pool(external, info, 2, None, 12) as pool:
+        first = run_episodes(external, info, omegas, seeds, 2, wave_size=3, rows=range(12),
+                             block=12, pool=pool)  # fmt: skip
+        started = sorted(_workers_alive())
+        assert len(started) == 2
+        part = run_episodes(external, info, omegas[4:9], seeds[4:9], 2, wave_size=3,
+                            rows=range(4, 9), block=12, pool=pool)  # fmt: skip
+        assert sorted(_workers_alive()) == started  # the same processes
+    assert _workers_alive() == []
+    for got, want in zip(first, fresh):
+        np.testing.assert_array_equal(got, want)
+    for got, want in zip(part, fresh):
+        np.testing.assert_array_equal(got, want[4:9])
+    assert worker_pool(lambda obs: obs, info, 2, None, 12) is None  # a plain function: no pool
+    assert worker_pool(external, info, 1, None, 12) is None  # one worker: in this process

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numbers
 import os
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from m2td3.errors import M2TD3Error
 from m2td3.scenarios import Scenario
 from m2td3.scenarios.force import ForceScenario
 from m2td3.scenarios.vector import OmegaVectorEnv, scenario_of
+
+if TYPE_CHECKING:
+    from m2td3.evaluation.policy_workers import WorkerPool
 
 Policy = Callable[[np.ndarray], np.ndarray]
 MIN_ENVS_PER_WORKER = 32
@@ -80,6 +83,7 @@ def run_episodes(
     backend: str | None = None,
     rows: Sequence[int] | None = None,
     block: int | None = None,
+    pool: WorkerPool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Undiscounted return and length of one deterministic episode per (ω, seed) pair.
 
@@ -96,7 +100,10 @@ def run_episodes(
     With more than one worker and a policy that says how to rebuild itself in a worker process
     (a run's checkpoint or an external ``MODULE:ATTR``: ``act.worker_spec``), each worker runs
     whole waves with its own copy of the policy (:mod:`m2td3.evaluation.policy_workers`); any
-    other function is called here, the workers stepping their sub-envs in lockstep.
+    other function is called here, the workers stepping their sub-envs in lockstep. ``pool``:
+    such workers already started for this policy, scenario, backend and ``block``
+    (:func:`worker_pool`), used instead of starting new ones (the rounds of an adaptive
+    evaluation); ``workers`` is then the pool's.
     """
     wave_size = check_wave_size(wave_size)
     n = len(omegas)
@@ -109,12 +116,31 @@ def run_episodes(
     block = min(POLICY_BLOCK, n) if block is None else block
     where = np.arange(n) if rows is None else np.asarray(rows, np.int64)
     spec = getattr(act, "worker_spec", None)
-    if workers > 1 and spec is not None:
+    if pool is not None or (workers > 1 and spec is not None):
         from m2td3.evaluation.policy_workers import run_in_workers
 
         return run_in_workers(spec, info, omegas, seeds, workers, progress, wave_size, backend,
-                              block, where)  # fmt: skip
+                              block, where, pool)  # fmt: skip
     return lockstep(act, info, omegas, seeds, workers, progress, wave_size, backend, block, where)
+
+
+def worker_pool(
+    act: Policy,
+    scenario: str | Scenario | ForceScenario,
+    workers: int | None,
+    backend: str | None,
+    block: int,
+) -> WorkerPool | None:
+    """Workers that keep ``act`` for several requests on blocks of ``block`` rows (use it as a
+    context manager), or None where :func:`run_episodes` would not put the policy in workers:
+    one worker, or a function that cannot be rebuilt in another process."""
+    spec = getattr(act, "worker_spec", None)
+    workers = default_workers() if workers is None else int(workers)
+    if spec is None or workers <= 1:
+        return None
+    from m2td3.evaluation.policy_workers import WorkerPool
+
+    return WorkerPool(spec, scenario_of(scenario), workers, backend, block)
 
 
 def lockstep(

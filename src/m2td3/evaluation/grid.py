@@ -18,6 +18,7 @@ from m2td3.evaluation.engine import (
     check_wave_size,
     rollout_seed,
     run_episodes,
+    worker_pool,
 )
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import Scenario, get_scenario
@@ -56,10 +57,10 @@ def evaluate_policy(
     wave_size = check_wave_size(wave_size)  # before a progress bar starts
     grid = info.uncertainty_set.grid(points_per_dim)
     if adaptive is not None:
-        draw = GridEpisodes(act, info, grid, episodes, seed, workers, wave_size, backend)
         shape = (int(points_per_dim),) * info.uncertainty_set.dim
         delta = check_delta(adaptive)
-        returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, delta, shape)
+        with GridEpisodes(act, info, grid, episodes, seed, workers, wave_size, backend) as draw:
+            returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, delta, shape)
         run = int(np.isfinite(returns).sum())
         return GridEvaluation(
             scenario=info.name,
@@ -116,6 +117,15 @@ class GridEpisodes:
         self.block = min(POLICY_BLOCK, (len(grid) + 1) * episodes)  # the full request's
         self.reference_returns = np.zeros(0)
         self.reference_lengths = np.zeros(0, np.int64)
+        # Every round on the same workers: each rebuilds the policy once, not once a round.
+        self.pool = worker_pool(act, info, workers, backend, self.block)
+
+    def __enter__(self) -> GridEpisodes:
+        return self
+
+    def __exit__(self, kind: object, *_: object) -> None:
+        if self.pool is not None:
+            self.pool.close(kill=kind is not None)
 
     def __call__(self, points: np.ndarray, first: int, last: int) -> tuple[np.ndarray, ...]:
         e_range = range(first, last)
@@ -129,7 +139,7 @@ class GridEpisodes:
             rows += [len(self.grid) * self.episodes + e for e in range(self.episodes)]
         returns, lengths = run_episodes(
             self.act, self.info, omegas, seeds, self.workers, None, self.wave_size, self.backend,
-            rows, self.block,
+            rows, self.block, self.pool,
         )  # fmt: skip
         n = len(points) * len(e_range)
         if reference:

@@ -119,6 +119,96 @@ class PolicyWorker:
             self.proc.stdout.close()
 
 
+class WorkerPool:
+    """Worker processes for one policy on one scenario, backend and policy block, started when
+    first needed and kept for several requests (the rounds of an adaptive evaluation), so that
+    each worker rebuilds the policy once. A request that fails, or an interrupt, kills them all;
+    :meth:`close` (or leaving the ``with`` block) ends them."""
+
+    def __init__(
+        self,
+        spec: dict[str, Any],
+        info: Scenario | ForceScenario,
+        workers: int,
+        backend: str | None,
+        block: int,
+    ):
+        self.setup = {
+            "scenario": scenario_to_json(info),
+            "backend": backend,
+            "block": block,
+            "policy": spec,
+        }
+        self.workers = workers
+        self.started: list[PolicyWorker] = []
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, kind: object, *_: object) -> None:
+        self.close(kill=kind is not None)
+
+    def close(self, kill: bool = False) -> None:
+        for worker in self.started:
+            worker.close(kill=kill)
+        self.started = []
+
+    def _ready(self, count: int) -> list[PolicyWorker]:
+        """``count`` workers (all the pool's, if it has fewer), each with its policy rebuilt (or
+        one line saying why not)."""
+        fresh = []
+        while len(self.started) < min(count, self.workers):  # all started, then all answer
+            fresh.append(PolicyWorker(self.setup))
+            self.started.append(fresh[-1])
+        for worker in fresh:
+            worker.answer()
+        return self.started[: max(count, 0)]
+
+    def run(
+        self,
+        omegas: Sequence[np.ndarray | None],
+        seeds: Sequence[int],
+        progress: Callable[[int, int], None] | None,
+        wave_size: int,
+        rows: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The episodes in waves of ``wave_size`` contiguous episodes, each wave run by whichever
+        worker is free; returns and lengths as the lockstep engine gives them."""
+        n = len(omegas)
+        waves = [(start, min(n, start + wave_size)) for start in range(0, n, wave_size)]
+        returns, lengths = np.zeros(n), np.zeros(n, np.int64)
+        selector = selectors.DefaultSelector()
+        finished, pending = 0, list(reversed(waves))
+        clean = False
+        try:
+            for worker in self._ready(len(waves)):
+                start, end = pending.pop()
+                worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
+                selector.register(worker.proc.stdout, selectors.EVENT_READ, worker)
+            while finished < n:
+                for key, _ in selector.select():
+                    worker = key.data
+                    _, (wave_returns, wave_lengths) = worker.answer()
+                    start, size = worker.wave
+                    returns[start : start + size] = wave_returns
+                    lengths[start : start + size] = wave_lengths
+                    finished += size
+                    if progress:
+                        progress(finished, n)
+                    if pending:
+                        start, end = pending.pop()
+                        worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
+                    else:
+                        worker.wave = None
+                        selector.unregister(worker.proc.stdout)
+            clean = True
+        finally:
+            selector.close()
+            if not clean:  # an error or an interrupt: no worker is left behind
+                self.close(kill=True)
+        return returns, lengths
+
+
 def run_in_workers(
     spec: dict[str, Any],
     info: Scenario | ForceScenario,
@@ -130,51 +220,10 @@ def run_in_workers(
     backend: str | None,
     block: int,
     rows: np.ndarray,
+    pool: WorkerPool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The episodes in waves of ``wave_size`` contiguous episodes, each wave run by whichever
-    worker is free; returns and lengths as the lockstep engine gives them."""
-    n = len(omegas)
-    waves = [(start, min(n, start + wave_size)) for start in range(0, n, wave_size)]
-    setup = {
-        "scenario": scenario_to_json(info),
-        "backend": backend,
-        "block": block,
-        "policy": spec,
-    }
-    returns, lengths = np.zeros(n), np.zeros(n, np.int64)
-    started: list[PolicyWorker] = []
-    selector = selectors.DefaultSelector()
-    finished, pending = 0, list(reversed(waves))
-    clean = False
-    try:
-        for _ in range(min(workers, len(waves))):
-            started.append(PolicyWorker(setup))
-        for worker in started:  # every policy rebuilt (or one line saying why not)
-            worker.answer()
-            start, end = pending.pop()
-            worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
-            selector.register(worker.proc.stdout, selectors.EVENT_READ, worker)
-            if not pending:
-                break
-        while finished < n:
-            for key, _ in selector.select():
-                worker = key.data
-                _, (wave_returns, wave_lengths) = worker.answer()
-                start, size = worker.wave
-                returns[start : start + size] = wave_returns
-                lengths[start : start + size] = wave_lengths
-                finished += size
-                if progress:
-                    progress(finished, n)
-                if pending:
-                    start, end = pending.pop()
-                    worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
-                else:
-                    worker.wave = None
-                    selector.unregister(worker.proc.stdout)
-        clean = True
-    finally:
-        selector.close()
-        for worker in started:
-            worker.close(kill=not clean)
-    return returns, lengths
+    """The episodes on ``pool``'s workers, or on a pool of ``workers`` made for this request."""
+    if pool is not None:
+        return pool.run(omegas, seeds, progress, wave_size, rows)
+    with WorkerPool(spec, info, workers, backend, block) as own:
+        return own.run(omegas, seeds, progress, wave_size, rows)
