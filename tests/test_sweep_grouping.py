@@ -28,8 +28,8 @@ def test_the_plan_counts_jobs_and_env_steps(tmp_path):
     # 2 jobs × 20,000 training steps; 10 checkpoints × (10 grid points + reference) × 3 × 1000.
     assert "plan: 2 jobs (0 already done)" in text
     assert "40,000 training env-steps" in text and "up to 660,000 evaluation env-steps" in text
-    # one worker: 40,000 / 304 + 660,000 / 24,100 seconds, in minutes, not "0.0 h"
-    assert "about 3 min with 1 worker(s)" in plan(jobs, tmp_path, workers=1, seeds_per_process=2)
+    # one worker: 40,000 / 304 + 660,000 / 37,255 seconds, in minutes, not "0.0 h"
+    assert "about 2 min with 1 worker(s)" in plan(jobs, tmp_path, workers=1, seeds_per_process=2)
 
 
 def test_durations_read_as_minutes_hours_or_days():

@@ -17,10 +17,11 @@ from m2td3.scenarios.catalog import MAX_EPISODE_STEPS
 #: training env-steps/s of one process by seeds per process, and grid-evaluation env-steps/s.
 MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
 MEASURED_EVAL_RATE = 37_255.0  # eval_throughput, HalfCheetah-2, policy in the workers, waves of 64
-#: The share of a grid evaluation's env-steps that the adaptive evaluation (δ = 0.01) ran on
-#: saved policies, by dimension of Ω (benchmarks/adaptive_study.py, docs/results.md); 1-D was
-#: not measured and is priced in full.
-MEASURED_ADAPTIVE_SHARE = {1: 1.0, 2: 0.383, 3: 0.598}
+#: The share of a grid evaluation's env-steps that the adaptive evaluation (δ = 0.01, the
+#: neighbours bound) ran on saved policies, by dimension of Ω (benchmarks/adaptive_study.py,
+#: docs/results.md: 14 policies of Hopper-2 and HalfCheetah-2, 10 of Hopper-3; the two shares
+#: agree to three digits by chance); 1-D was not measured and is priced in full.
+MEASURED_ADAPTIVE_SHARE = {1: 1.0, 2: 0.352, 3: 0.352}
 #: Bytes held per episode while a grid is evaluated (a reference to its ω, its seed, its return
 #: and length), for the memory estimate made before any work.
 BYTES_PER_EPISODE = 64
