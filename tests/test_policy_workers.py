@@ -137,7 +137,7 @@ def test_a_pool_keeps_its_workers_across_requests_with_the_same_bits(external):
     omegas = [info.uncertainty_set.grid(2)[i % 4] for i in range(12)]
     seeds = [rollout_seed(5, i, 0) for i in range(12)]
     fresh = run_episodes(external, info, omegas, seeds, 2, wave_size=3, rows=range(12), block=12)
-    with worker_pool(external, info, 2, None, 12) as pool:
+    with worker_pool(external, info, 2, None, 12, 12) as pool:
         first = run_episodes(external, info, omegas, seeds, 2, wave_size=3, rows=range(12),
                              block=12, pool=pool)  # fmt: skip
         started = sorted(_workers_alive())
@@ -150,5 +150,6 @@ def test_a_pool_keeps_its_workers_across_requests_with_the_same_bits(external):
         np.testing.assert_array_equal(got, want)
     for got, want in zip(part, fresh):
         np.testing.assert_array_equal(got, want[4:9])
-    assert worker_pool(lambda obs: obs, info, 2, None, 12) is None  # a plain function: no pool
-    assert worker_pool(external, info, 1, None, 12) is None  # one worker: in this process
+    assert worker_pool(lambda obs: obs, info, 2, None, 12, 12) is None  # a plain function
+    assert worker_pool(external, info, 1, None, 12, 12) is None  # one worker: in this process
+    assert worker_pool(external, info, None, None, 12, 12) is None  # by default, too few episodes

@@ -110,9 +110,7 @@ def run_episodes(
     info = scenario_of(scenario)
     if n == 0:
         return np.zeros(0), np.zeros(0, np.int64)
-    if workers is None:  # a process per core, but not for a handful of episodes
-        workers = min(default_workers(), max(1, n // MIN_ENVS_PER_WORKER))
-    workers = max(1, min(int(workers), n))
+    workers = worker_count(workers, n)
     block = min(POLICY_BLOCK, n) if block is None else block
     where = np.arange(n) if rows is None else np.asarray(rows, np.int64)
     spec = getattr(act, "worker_spec", None)
@@ -124,18 +122,28 @@ def run_episodes(
     return lockstep(act, info, omegas, seeds, workers, progress, wave_size, backend, block, where)
 
 
+def worker_count(workers: int | None, episodes: int) -> int:
+    """The worker processes for ``episodes`` episodes: ``workers``, or by default one per core
+    but not for a handful of episodes; never more than the episodes."""
+    if workers is None:
+        workers = min(default_workers(), max(1, episodes // MIN_ENVS_PER_WORKER))
+    return max(1, min(int(workers), episodes))
+
+
 def worker_pool(
     act: Policy,
     scenario: str | Scenario | ForceScenario,
     workers: int | None,
     backend: str | None,
     block: int,
+    episodes: int,
 ) -> WorkerPool | None:
-    """Workers that keep ``act`` for several requests on blocks of ``block`` rows (use it as a
-    context manager), or None where :func:`run_episodes` would not put the policy in workers:
-    one worker, or a function that cannot be rebuilt in another process."""
+    """Workers that keep ``act`` for several requests of at most ``episodes`` episodes on
+    blocks of ``block`` rows (use it as a context manager), or None where :func:`run_episodes`
+    would not put the policy in workers: one worker, or a function that cannot be rebuilt in
+    another process."""
     spec = getattr(act, "worker_spec", None)
-    workers = default_workers() if workers is None else int(workers)
+    workers = worker_count(workers, episodes)
     if spec is None or workers <= 1:
         return None
     from m2td3.evaluation.policy_workers import WorkerPool

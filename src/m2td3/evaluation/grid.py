@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import DEFAULT_BOUND, adaptive_returns, check_delta
+from m2td3.evaluation.adaptive import DEFAULT_BOUND, adaptive_returns, check_delta, rounds
 from m2td3.evaluation.cost import check_grid_size
 from m2td3.evaluation.engine import (
     POLICY_BLOCK,
@@ -118,7 +118,8 @@ class GridEpisodes:
         self.reference_returns = np.zeros(0)
         self.reference_lengths = np.zeros(0, np.int64)
         # Every round on the same workers: each rebuilds the policy once, not once a round.
-        self.pool = worker_pool(act, info, workers, backend, self.block)
+        first_round = len(grid) * rounds(episodes)[0] + episodes  # the largest request
+        self.pool = worker_pool(act, info, workers, backend, self.block, first_round)
 
     def __enter__(self) -> GridEpisodes:
         return self
