@@ -19,9 +19,9 @@ MEASURED_TRAIN_RATE = {1: 274.0, 2: 304.0, 4: 380.0}
 MEASURED_EVAL_RATE = 37_255.0  # eval_throughput, HalfCheetah-2, policy in the workers, waves of 64
 #: The share of a grid evaluation's env-steps that the adaptive evaluation (δ = 0.01, the
 #: neighbours bound) ran on saved policies, by dimension of Ω (benchmarks/adaptive_study.py,
-#: docs/results.md: 14 policies of Hopper-2 and HalfCheetah-2, 10 of Hopper-3; the two shares
-#: agree to three digits by chance); 1-D was not measured and is priced in full.
-MEASURED_ADAPTIVE_SHARE = {1: 1.0, 2: 0.352, 3: 0.352}
+#: docs/results.md: 14 policies of Hopper-2 and HalfCheetah-2, 12 of Hopper-3); 1-D was not
+#: measured and is priced in full.
+MEASURED_ADAPTIVE_SHARE = {1: 1.0, 2: 0.352, 3: 0.310}
 #: Bytes held per episode while a grid is evaluated (a reference to its ω, its seed, its return
 #: and length), for the memory estimate made before any work.
 BYTES_PER_EPISODE = 64
