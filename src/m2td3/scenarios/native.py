@@ -354,26 +354,18 @@ class NativeDynamics:
         datas = [self.datas[i] for i in where]
         qpos = [self.qpos[i] for i in where]
         before = self.family.position_before(datas, qpos)
+        post = self.family.reads_forces
         step, skip = mujoco.mj_step, self.frame_skip
-        models = [self.models[i] for i in where]
-        if before_step is None and after_step is None and not self.family.reads_forces:
-            # The common case without per-env hooks: ~1 µs less Python a sub-env step.
-            for model, data, ctrl, action in zip(
-                models, datas, [self.ctrls[i] for i in where], actions
-            ):
-                ctrl[:] = action
-                step(model, data, nstep=skip)
-        else:
-            for row, i in enumerate(where):
-                model, data = models[row], datas[row]
-                if before_step is not None:
-                    before_step(i)
-                self.ctrls[i][:] = actions[row]
-                step(model, data, nstep=skip)
-                if self.family.reads_forces:  # cfrc_ext, cacc, cfrc_int only on request
-                    mujoco.mj_rnePostConstraint(model, data)
-                if after_step is not None:
-                    after_step(i)
-        state = self.family.gather(datas, qpos, [self.qvel[i] for i in where])
+        for i, data, action in zip(where, datas, actions):
+            model = self.models[i]
+            if before_step is not None:
+                before_step(i)
+            self.ctrls[i][:] = action
+            step(model, data, nstep=skip)
+            if post:  # cfrc_ext, cacc, cfrc_int are computed only on request
+                mujoco.mj_rnePostConstraint(model, data)
+            if after_step is not None:
+                after_step(i)
+        state = self._gather(where)
         reward, terminated = self.family.outcome(before, state, actions)
         return self.family.observe(state), reward, terminated
