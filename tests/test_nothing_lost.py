@@ -29,7 +29,9 @@ def _finished_demo_folder(path: Path) -> RunFolder:
     write_json(run.config, {"version": 1})
     write_json(run.summary, {"steps": 10, "episodes": 1})
     (run.checkpoints).mkdir(parents=True)
-    write_json(run.demo_marker, {"created_by": "m2td3 demo", "run_dir": str(path.resolve())})
+    files = ["config.json", "summary.json"]  # what this demo wrote (a marker lists them)
+    marker = {"created_by": "m2td3 demo", "run_dir": str(path.resolve()), "files": files}
+    write_json(run.demo_marker, marker)
     return run
 
 

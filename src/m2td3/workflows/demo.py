@@ -47,8 +47,9 @@ class DemoResult:
 
 def clear_demo_folder(run_dir: Path) -> None:
     """Make room for a new demo run: nothing to do for a new or empty folder; a finished run
-    of an earlier demo (its ``demo.json`` naming this folder, nothing else in it) is removed;
-    anything else is refused with one line and left untouched."""
+    of an earlier demo (its ``demo.json`` naming this folder and listing every file in it) is
+    removed; anything else (a marker without that list included) is refused with one line and
+    left untouched."""
     if not run_dir.exists():
         return
     if not run_dir.is_dir():
@@ -66,10 +67,16 @@ def clear_demo_folder(run_dir: Path) -> None:
         raise M2TD3Error(refusal + "its demo run was made in another folder" + advice)
     if not run.finished():
         raise M2TD3Error(refusal + "its demo run did not finish" + advice)
-    extra = set(entries - DEMO_ENTRIES)
     recorded = marker.get("files")
-    if isinstance(recorded, list):  # every file the demo wrote, at any depth
-        extra |= set(_files(run_dir)) - set(recorded) - {".lock", "demo.json"}
+    if not isinstance(recorded, list) or not all(isinstance(f, str) for f in recorded):
+        # An earlier version's marker lists no files: nothing tells the demo's files from a
+        # user's (report/notes.md, evaluation/mine/...), so the folder is not the demo's.
+        raise M2TD3Error(
+            refusal + "its demo.json (from an earlier version) does not list the files the demo "
+            "wrote, so the demo's files cannot be told from yours" + advice
+        )
+    extra = set(entries - DEMO_ENTRIES)
+    extra |= set(_files(run_dir)) - set(recorded) - {".lock", "demo.json"}  # at any depth
     extra = sorted(extra)
     if extra:
         shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
