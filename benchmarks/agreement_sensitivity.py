@@ -41,8 +41,10 @@ os.environ.update(
         "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
     }
 )
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # a script: its sibling modules
-import official_updates
+if __package__:  # imported as benchmarks.<name> (the tests)
+    from benchmarks import official_updates
+else:  # run as a script: its folder is first on sys.path
+    import official_updates
 
 
 @dataclasses.dataclass(frozen=True)

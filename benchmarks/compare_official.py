@@ -94,14 +94,15 @@ from m2td3.evaluation.grid import evaluate_policy  # noqa: E402
 from m2td3.run_folder.grid import GridEvaluation  # noqa: E402
 from m2td3.scenarios import get_scenario  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # a script: its sibling modules
-from official_agent import (  # noqa: E402
-    OFFICIAL_ALGORITHMS,
-    import_official,
-    load_official_policy,
-    official_config,
-    save_official_policy,
-)
+if __package__:  # imported as benchmarks.compare_official (the tests)
+    from benchmarks import official_agent
+else:  # run as a script: its folder is first on sys.path
+    import official_agent
+OFFICIAL_ALGORITHMS = official_agent.OFFICIAL_ALGORITHMS
+import_official = official_agent.import_official
+load_official_policy = official_agent.load_official_policy
+official_config = official_agent.official_config
+save_official_policy = official_agent.save_official_policy
 
 
 def train_official(args: argparse.Namespace, seed: int, folder: Path) -> Path:

@@ -87,7 +87,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,8 +94,10 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # a script: its sibling modules
-import official_agent
+if __package__:  # imported as benchmarks.<name> (the tests)
+    from benchmarks import official_agent
+else:  # run as a script: its folder is first on sys.path
+    import official_agent
 
 ADAM_STEP = 2.0  # × lr: the most two Adam steps of one parameter can differ by, per update
 BULK = {50: 1e-6, 90: 1e-5}  # percentile of |Δ| over a network's parameters -> its limit

@@ -142,8 +142,10 @@ def main() -> int:
             print(text)
         return 0
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import record_updates  # the key and thread settings of the update digests, shared
+    if __package__:
+        from benchmarks import record_updates
+    else:  # run as a script: its folder is first on sys.path
+        import record_updates  # the key and thread settings of the update digests, shared
 
     key = record_updates.digest_key()
     made = digests_at(args.commit, names, record_updates.THREADS_ENV)

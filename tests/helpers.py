@@ -4,6 +4,7 @@ critic with a known Q, and a probe fit driven through a learner's pure functions
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -204,3 +205,20 @@ def run_cli(args: list[str], capsys, monkeypatch) -> tuple[int, str, str]:
         main()
     out = capsys.readouterr()
     return int(exited.value.code or 0), out.out, out.err
+
+
+def no_digests_for_this_platform(what: str, key: str) -> None:
+    """A digest test on a platform (JAX build, processor) with no recorded entry: skip with the one
+    line that says how to record one, or fail under CI (``CI=true``), where a missing entry must
+    not silently turn the bit-identity check off (issue 32). Bit-level results belong to one JAX
+    build and processor, so a contributor's laptop or a newer Python (another JAX) has none until
+    it records its own from a known-good commit (issue 42)."""
+    import pytest
+
+    line = (
+        f"no {what} digests recorded for '{key}': record this platform's with `make digests` "
+        "(it checks the known-good commits out into temporary worktrees)"
+    )
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail(line, pytrace=False)
+    pytest.skip(line)

@@ -11,7 +11,6 @@ fail within ``UPDATES`` updates; the unperturbed pair must pass the same schedul
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -24,9 +23,8 @@ if not OFFICIAL or not (Path(OFFICIAL) / "configs").is_dir():
     pytest.skip(
         "set M2TD3_OFFICIAL_DIR to a checkout of the authors' M2TD3 code", allow_module_level=True
     )
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import agreement_sensitivity  # noqa: E402
+from benchmarks import agreement_sensitivity  # noqa: E402
 
 #: Small enough for a few minutes (each run stops at its first red update), long enough that
 #: every perturbation goes red: T_last = 1000 then 3 (episode starts every 4 updates), a

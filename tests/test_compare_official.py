@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,14 +20,13 @@ pytestmark = pytest.mark.skipif(
     not OFFICIAL or not (Path(OFFICIAL) / "configs").is_dir(),
     reason="set M2TD3_OFFICIAL_DIR to a checkout of the authors' M2TD3 code",
 )
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 SCENARIO = "HalfCheetah-1"  # Ω = world friction in [0.1, 4.0], their HalfCheetahv2-1_4.yaml
 
 
 @pytest.mark.parametrize("algorithm", ["m2td3", "soft-m2td3"])
 def test_updates_agree_within_float32_drift(algorithm):
-    import official_updates
+    from benchmarks import official_updates
 
     result = official_updates.check_updates(
         Path(OFFICIAL), SCENARIO, algorithm, updates=12, episode_every=4, ties=(4, 8)
@@ -50,7 +48,7 @@ def test_updates_agree_within_float32_drift(algorithm):
 def test_refresh_cases_pick_what_the_official_rule_picks():
     """Close pairs, p below p_thre, and the edges (distances 0.0999 / 0.1001, p 0.0499 / 0.0501):
     the same candidates refreshed, with the same p, in both."""
-    import official_updates
+    from benchmarks import official_updates
 
     pair = official_updates.build_pair(Path(OFFICIAL), SCENARIO, "m2td3")
     for case in official_updates.run_refresh_cases(pair):
@@ -59,7 +57,7 @@ def test_refresh_cases_pick_what_the_official_rule_picks():
 
 
 def test_the_command_prints_json_last_and_fails_on_a_real_difference(tmp_path, capsys):
-    import compare_official
+    from benchmarks import compare_official
 
     common = ["--official-dir", OFFICIAL, "--scenario", SCENARIO, "--out", str(tmp_path)]
     result = compare_official.main([*common, "--updates", "4"])

@@ -3,13 +3,9 @@ Pearson over paired seeds, and whether a comparison survives other evaluation se
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-compare_official = pytest.importorskip("compare_official")
+compare_official = pytest.importorskip("benchmarks.compare_official")
 
 
 def test_paired_tests_count_wins_and_correlate_common_seeds():

@@ -3,15 +3,13 @@ only at steps every seed has evaluated (values computed by hand)."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-learning_check = pytest.importorskip("learning_check")
+learning_check = pytest.importorskip("benchmarks.learning_check")
 
 
 def _summary(run: Path, seed: int, curve: dict[int, tuple[float, float]]) -> None:

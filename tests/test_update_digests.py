@@ -20,25 +20,20 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
+from helpers import no_digests_for_this_platform
+
+from benchmarks import record_updates
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCHMARKS))
-
-import record_updates  # noqa: E402  (a script beside the benchmarks, not a package)
 
 
 def test_every_learner_reproduces_its_recorded_digests(request, tmp_path_factory):
     key = record_updates.digest_key()
     entry = record_updates.stored().get(key)
     if entry is None:
-        # Fail, not skip (issue 32): a machine or JAX without an entry would otherwise run no
-        # bit-identity check at all. Bit-level results belong to one build and processor.
-        pytest.fail(
-            f"no update digests for {key}: record them with "
-            "`python benchmarks/record_updates.py --write` (see its docstring)",
-            pytrace=False,
-        )
+        # Bit-level results belong to one JAX build and processor: skip with how to record this
+        # platform's entry, or fail under CI, where the check must not silently go (issue 42).
+        no_digests_for_this_platform("update", key)
     assert sorted(entry) == sorted(record_updates.cases()), "a learner without digests"
     cache = getattr(request.config, "cache", None)
     folder = (

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.metadata
 import io
 import sys
 from collections.abc import Callable, Sequence
@@ -95,7 +96,29 @@ def load_mjx() -> tuple[ModuleType, ModuleType, ModuleType]:
         for line in captured.getvalue().splitlines(keepends=True):
             if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
                 sys.stdout.write(line)
+    check_version_pair(mujoco.__version__, installed_version("mujoco-mjx"))
     return jax, jnp, mjx
+
+
+def installed_version(distribution: str) -> str | None:
+    """The installed version of a distribution (None: not installed)."""
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def check_version_pair(mujoco_version: str, mjx_version: str | None) -> None:
+    """One line unless mujoco and mujoco-mjx share a major.minor release: MJX reads the models
+    of its own MuJoCo release, and a mismatched pair can fail on a model or step it otherwise
+    (a resolver once paired mujoco 4.2.0 with mujoco-mjx 4.1.0)."""
+    if mjx_version is None:  # mujoco.mjx imported from elsewhere (a source checkout): trusted
+        return
+    if mujoco_version.split(".")[:2] != mjx_version.split(".")[:2]:
+        raise M2TD3Error(
+            f"backend 'mjx' needs mujoco and mujoco-mjx of one release: mujoco {mujoco_version}, "
+            f"mujoco-mjx {mjx_version} installed: pip install 'mujoco-mjx=={mujoco_version}'"
+        )
 
 
 def mjx_installed() -> bool:
