@@ -3,7 +3,8 @@
 The Python API (docs/api.md): :func:`train`, :func:`load_run`, :func:`evaluate`, :class:`Run`,
 :class:`WorstCase`, :class:`Snapshot`, :func:`register_algorithm` (docs/algorithms.md). They are
 imported on first use, so ``import m2td3`` (which registers the Gymnasium ids
-``m2td3/<scenario>-v0``) stays light.
+``m2td3/<scenario>-v0``) stays light. :func:`register_scenario` makes your own uncertainty set a
+scenario every door takes by name (docs/scenarios.md).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from m2td3 import scenarios  # registers the Gymnasium ids m2td3/<scenario>-v0
 from m2td3.errors import M2TD3Error
+from m2td3.scenarios import register_scenario
 
 if TYPE_CHECKING:
     from m2td3.api import (
@@ -34,6 +36,7 @@ __all__ = [
     "evaluate",
     "load_run",
     "register_algorithm",
+    "register_scenario",
     "scenarios",
     "train",
 ]

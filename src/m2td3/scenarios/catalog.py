@@ -8,6 +8,7 @@ read from the loaded model (``Scenario.uncertainty_set``).
 from __future__ import annotations
 
 import functools
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,11 +24,33 @@ from m2td3.scenarios.uncertainty import ALL_GEOMS, FLOOR, Parameter, Uncertainty
 #: Training budget and policy-checkpoint interval by dimension of Ω (the official code's).
 BUDGET_BY_DIM = {1: 2_000_000, 2: 4_000_000, 3: 5_000_000}
 CHECKPOINT_INTERVAL_BY_DIM = {1: 100_000, 2: 200_000, 3: 250_000}
+#: Beyond 3-D (no scenario of the paper's, docs/scenarios.md): the official code's last step,
+#: 1M more steps for each dimension past the third, and, as at every dimension above,
+#: 20 checkpoints a budget.
+BUDGET_PER_EXTRA_DIM = 1_000_000
+CHECKPOINTS_PER_BUDGET = 20
 MAX_EPISODE_STEPS = 1000
+
+
+def budget_for_dim(dim: int) -> int:
+    """Training steps for a ``dim``-D Ω: 2M, 4M, 5M (the official code's), then 5M plus 1M a
+    dimension past the third (6M for 4-D)."""
+    if dim in BUDGET_BY_DIM:
+        return BUDGET_BY_DIM[dim]
+    return BUDGET_BY_DIM[3] + BUDGET_PER_EXTRA_DIM * (dim - 3)
+
+
+def checkpoint_interval_for(budget: int) -> int:
+    """A twentieth of the budget (1e5 of 2M, 2e5 of 4M, 2.5e5 of 5M: the official code's)."""
+    return max(budget // CHECKPOINTS_PER_BUDGET, 1)
+
 
 #: Gymnasium ships the pre-v5 Walker model (right foot friction 0.9, left foot 1.9, as in the
 #: paper's model); the v5 default file gives both feet 1.9.
 WALKER_V4_MODEL = "walker2d.xml"
+
+#: What a scenario's name may hold: it names run folders and the id ``m2td3/<name>-v0``.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 FRICTION_MAX_NOTE = (
     "MuJoCo combines the sliding friction of two touching geoms with an element-wise max, and only "
@@ -50,10 +73,42 @@ class Scenario:
     parameters: tuple[Parameter, ...]
     base_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     note: str = ""
+    #: Training steps of a run on it; None: the rule by dimension (:func:`budget_for_dim`).
+    budget: int | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not _NAME.fullmatch(self.name):
+            raise M2TD3Error(
+                f"scenario name must be letters, digits, '_', '-' or '.' (it names run folders "
+                f"and the Gymnasium id m2td3/<name>-v0), got {self.name!r}"
+            )
+        if not isinstance(self.base_env_id, str) or not self.base_env_id:
+            raise M2TD3Error(
+                f"scenario {self.name!r}: base_env_id must be a Gymnasium id such as "
+                f"'Hopper-v5', got {self.base_env_id!r}"
+            )
+        if not isinstance(self.parameters, tuple) or not all(
+            isinstance(p, Parameter) for p in self.parameters
+        ):
+            raise M2TD3Error(
+                f"scenario {self.name!r}: parameters must be a tuple of m2td3.scenarios.Parameter"
+            )
         if not self.parameters:
             raise M2TD3Error(f"scenario {self.name!r} needs at least one parameter")
+        labels = [p.label for p in self.parameters]
+        repeated = sorted({label for label in labels if labels.count(label) > 1})
+        if repeated:  # a parameter's label names its axis of Ω (worst_omega, the figures)
+            raise M2TD3Error(
+                f"scenario {self.name!r}: parameter label {repeated[0]!r} is given twice; "
+                "each parameter needs a label of its own"
+            )
+        if self.budget is not None and (
+            isinstance(self.budget, bool) or not isinstance(self.budget, int) or self.budget < 1
+        ):
+            raise M2TD3Error(
+                f"scenario {self.name!r}: budget must be a whole number of steps >= 1 (or None: "
+                f"the rule by dimension), got {self.budget!r}"
+            )
 
     @property
     def dim(self) -> int:
@@ -65,12 +120,16 @@ class Scenario:
 
     @property
     def budget_steps(self) -> int:
-        """Training steps of the official code: 2M for 1-D Ω, 4M for 2-D, 5M for 3-D and more."""
-        return BUDGET_BY_DIM.get(self.dim, BUDGET_BY_DIM[3])
+        """Training steps: the scenario's own ``budget``, else the official code's 2M for 1-D Ω,
+        4M for 2-D, 5M for 3-D, and 1M more for each dimension past the third."""
+        return budget_for_dim(self.dim) if self.budget is None else self.budget
 
     @property
     def checkpoint_interval(self) -> int:
-        return CHECKPOINT_INTERVAL_BY_DIM.get(self.dim, CHECKPOINT_INTERVAL_BY_DIM[3])
+        """A twentieth of the budget (the official code's 1e5 / 2e5 / 2.5e5)."""
+        if self.budget is None and self.dim in CHECKPOINT_INTERVAL_BY_DIM:
+            return CHECKPOINT_INTERVAL_BY_DIM[self.dim]
+        return checkpoint_interval_for(self.budget_steps)
 
     def make_base(self, **kwargs: Any) -> gym.Env:
         """The bare v5 environment class (no TimeLimit), built as ``gymnasium.make`` would."""
@@ -215,15 +274,34 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+#: User scenarios known to this process, by name: registered (``m2td3.register_scenario``) or
+#: rebuilt from a run's config.json, whose recorded definition makes a later process (a resume,
+#: an evaluation worker, the report) know the scenario without importing the user's code.
+USER_SCENARIOS: dict[str, Scenario] = {}
+
+
+def is_built_in(name: str) -> bool:
+    """Whether ``name`` is one of the package's scenarios (the paper's, the Small variants,
+    the force envs)."""
+    return name in SCENARIOS or name in FORCE_SCENARIOS
+
+
 def get_scenario(scenario: str | Scenario | ForceScenario) -> Scenario | ForceScenario:
     """Look a scenario up by name (``"Hopper-2"``, or its Gymnasium id ``"m2td3/Hopper-2-v0"``);
-    the force scenarios of Appendix J (``"HopperAdv"``) are found too."""
+    the force scenarios of Appendix J (``"HopperAdv"``) and the user scenarios this process
+    knows (registered, or recorded in a run's config) are found too."""
     if isinstance(scenario, Scenario | ForceScenario):
         return scenario
     name = str(scenario).removeprefix("m2td3/").removesuffix("-v0")
     if name in FORCE_SCENARIOS:
         return FORCE_SCENARIOS[name]
-    if name not in SCENARIOS:
-        names = ", ".join([*SCENARIOS, *FORCE_SCENARIOS])
-        raise M2TD3Error(f"unknown scenario {scenario!r}; choose one of: {names}")
-    return SCENARIOS[name]
+    if name in SCENARIOS:
+        return SCENARIOS[name]
+    if name in USER_SCENARIOS:
+        return USER_SCENARIOS[name]
+    names = ", ".join([*SCENARIOS, *FORCE_SCENARIOS])
+    mine = f"; registered here: {', '.join(USER_SCENARIOS)}" if USER_SCENARIOS else ""
+    raise M2TD3Error(
+        f"unknown scenario {scenario!r}; choose one of: {names}{mine}; or your own "
+        "(m2td3.register_scenario, a scenario file FILE.json, or MODULE:NAME; docs/scenarios.md)"
+    )
