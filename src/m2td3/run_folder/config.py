@@ -19,7 +19,13 @@ from m2td3.algorithms.registry import (
     unknown_algorithm,
 )
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import ForceScenario, get_scenario
+from m2td3.scenarios import ForceScenario, Scenario, get_scenario
+from m2td3.scenarios.registry import (
+    is_user_scenario,
+    record_scenario,
+    scenario_definition,
+    use_scenario,
+)
 
 CONFIG_VERSION = 1
 #: The largest seed NumPy and JAX seeding both take (a uint32), and the largest integer
@@ -73,11 +79,15 @@ class TrainConfig:
     #: A registered algorithm (``m2td3.register_algorithm``): its builder's ``module:qualname``,
     #: imported by every process that builds the learner; empty for ours (and then not saved).
     algorithm_builder: str = ""
+    #: A user scenario's whole definition (``m2td3.scenarios.scenario_definition``): a later
+    #: process rebuilds the scenario from it, never from the user's code; empty for ours (and
+    #: then not saved).
+    scenario_definition: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @classmethod
     def create(
         cls,
-        scenario: str,
+        scenario: str | Scenario,
         algorithm: str = "m2td3",
         seed: int = 0,
         preset: str = "paper",
@@ -90,8 +100,10 @@ class TrainConfig:
     ) -> TrainConfig:
         """Resolve defaults: the preset's hyperparameters with ``overrides`` on top, and the
         scenario's budget and checkpoint interval. ``algorithm`` is one of ours, a registered
-        one, or ``MODULE:NAME`` (``MODULE`` imported first: it registers ``NAME``)."""
-        info = get_scenario(scenario)
+        one, or ``MODULE:NAME`` (``MODULE`` imported first: it registers ``NAME``).
+        ``scenario`` is a name (ours, or one registered in this process) or a scenario value;
+        a user scenario's definition is recorded in the config."""
+        info = use_scenario(scenario)
         algorithm = resolve_algorithm(algorithm)
         builder = "" if built_in(algorithm) else registered_target(algorithm)
         overrides = dict(overrides or {})
@@ -121,6 +133,7 @@ class TrainConfig:
             hyperparameters=hp,
             protagonist=protagonist,
             algorithm_builder=builder,
+            scenario_definition=scenario_definition(info) if is_user_scenario(info) else {},
         )
         config.validate()
         return config
@@ -150,7 +163,7 @@ class TrainConfig:
                     f"hyperparameter {f.name}={value} is too large: at most {MAX_INT:,} "
                     "(an int32 of the compiled update)"
                 )
-        get_scenario(self.scenario)
+        self.check_scenario()
         self.check_algorithm()
         hp = self.hyperparameters
         if self.algorithm not in ON_POLICY:
@@ -164,6 +177,23 @@ class TrainConfig:
                     f"start_steps={hp.start_steps} leaves none of the {self.steps} steps to "
                     "learn from (this preset learns only after the warm-up); lower start_steps"
                 )
+
+    def check_scenario(self, source: str = "config.json") -> None:
+        """Ours by name; a user scenario by its recorded definition, which this process then
+        knows under the run's name (refused when that name means another scenario here)."""
+        if not self.scenario_definition:
+            if is_user_scenario(get_scenario(self.scenario)):
+                raise M2TD3Error(
+                    f"{source}: scenario {self.scenario!r} is a user scenario, and the config "
+                    "lacks its scenario_definition (TrainConfig.create records it)"
+                )
+            return
+        recorded = record_scenario(self.scenario_definition, source)
+        if recorded.name != self.scenario:
+            raise M2TD3Error(
+                f"run config {source}: scenario {self.scenario!r} but scenario_definition "
+                f"describes {recorded.name!r}"
+            )
 
     def check_algorithm(self) -> None:
         """Ours without a builder; any other with its builder's ``module:qualname``, recorded in
@@ -235,6 +265,8 @@ class TrainConfig:
         data["hyperparameters"]["hidden"] = list(self.hyperparameters.hidden)
         if not self.algorithm_builder:  # ours: config.json as before registered algorithms
             del data["algorithm_builder"]
+        if not self.scenario_definition:  # ours: config.json as before user scenarios
+            del data["scenario_definition"]
         return {"version": CONFIG_VERSION, **data}
 
     @classmethod
@@ -251,6 +283,9 @@ class TrainConfig:
                 f"(expected {CONFIG_VERSION})"
             )
         data.setdefault("algorithm_builder", "")  # saved for registered algorithms only
+        data.setdefault("scenario_definition", {})  # saved for user scenarios only
+        if not isinstance(data["scenario_definition"], dict):
+            raise M2TD3Error(f"corrupt run config {source}: scenario_definition must be an object")
         expected = {f.name: f for f in dataclasses.fields(cls)}
         if set(data) != set(expected):
             missing = sorted(set(expected) - set(data))
@@ -281,6 +316,7 @@ class TrainConfig:
             raise M2TD3Error(f"corrupt run config {source}: {error}") from None
         except M2TD3Error as error:
             raise M2TD3Error(f"run config {source}: {error}") from None
+        config.check_scenario(source)  # its recorded definition, errors naming the file
         config.validate()
         return config
 
@@ -326,11 +362,14 @@ class TrainConfig:
 MAX_SEEDS = 10_000
 
 
-def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats."""
+def parse_seeds(text: str, argument: str = "--seeds") -> list[int]:
+    """``"0-9"``, ``"0,3,5"`` or a mix: ``"0-2,7"``; ranges ascending, seeds >= 0, no repeats.
+    ``argument`` is what the user typed it as (``--seeds`` on the command line, ``seeds`` in
+    Python), so a refusal names the user's own argument."""
     seeds: list[int] = []
+    shown = f"{argument} {text!r}" if argument.startswith("--") else f"{argument}={text!r}"
     usage = (
-        f"--seeds takes the form 0-9, 0,3,5 or 0-2,7 (seeds >= 0, ranges low-high); got {text!r}"
+        f"{argument} takes the form 0-9, 0,3,5 or 0-2,7 (seeds >= 0, ranges low-high); got {text!r}"
     )
     for part in text.split(","):
         match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
@@ -341,12 +380,12 @@ def parse_seeds(text: str) -> list[int]:
             raise M2TD3Error(usage)
         if high > MAX_SEED or high - low >= MAX_SEEDS:
             raise M2TD3Error(
-                f"--seeds {text!r}: seeds must be <= {MAX_SEED} (what NumPy and JAX seeding "
+                f"{shown}: seeds must be <= {MAX_SEED} (what NumPy and JAX seeding "
                 f"take), at most {MAX_SEEDS:,} of them"
             )
         seeds += range(low, high + 1)
     if len(set(seeds)) != len(seeds):
-        raise M2TD3Error(f"--seeds {text!r} names a seed twice")
+        raise M2TD3Error(f"{shown} names a seed twice")
     return seeds
 
 
