@@ -36,3 +36,100 @@ def test_a_demo_marker_without_a_file_list_keeps_the_users_files(tmp_path, capsy
     assert "refusing to replace" in err and "does not list the files" in err
     assert (folder / "report" / "notes.md").read_text() == "mine"
     assert (folder / "evaluation" / "mine" / "analysis.txt").read_text() == "mine too"
+
+
+# -- case 9: names differing from ours only in case; the API's messages name the API's argument --
+def test_a_name_differing_from_ours_only_in_case_is_refused():
+    import custom_learner  # noqa: F401  (registers ddpg-dr)
+
+    import m2td3
+
+    for name in ("TD3", "M2TD3", "Rarl-Trpo"):
+        with pytest.raises(M2TD3Error, match="differs only in case from") as error:
+            m2td3.register_algorithm(name, custom_learner.make_ddpg_dr)
+        assert "\n" not in str(error.value)
+    with pytest.raises(M2TD3Error, match="'td3' is one of ours"):
+        m2td3.register_algorithm("td3", custom_learner.make_ddpg_dr)
+
+
+def test_the_apis_seeds_refusal_names_the_apis_argument(tmp_path):
+    import m2td3
+
+    for seeds, shown in (([0, 0], "seeds=[0, 0] names seed 0 twice"),
+                         ("0,0", "seeds='0,0' names a seed twice")):  # fmt: skip
+        with pytest.raises(M2TD3Error) as error:
+            m2td3.train("InvertedPendulum-1", steps=100, seeds=seeds, run_dir=tmp_path / "r")
+        assert str(error.value) == shown and "--seeds" not in str(error.value)
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_clis_seeds_refusal_names_its_flag(tmp_path, capsys, monkeypatch):
+    code, _, err = run_cli(["train", "--scenario", "InvertedPendulum-1", "--steps", "100",
+                            "--seeds", "0,0", "--run-dir", str(tmp_path)], capsys, monkeypatch)  # fmt: skip
+    assert code == 2 and "--seeds '0,0' names a seed twice" in err
+
+
+# -- case 14: a sweep of MODULE:NAME plans folders named by the registered run name --------------
+def test_a_sweep_of_module_name_plans_folders_by_the_registered_name(tmp_path, capsys, monkeypatch):
+    from m2td3.workflows.sweep import plan_sweep
+
+    plan = plan_sweep(algorithms=["custom_learner:ddpg-dr"], scenarios=["InvertedPendulum-1"],
+                      seeds="0-1", scale=0.001, root=tmp_path / "sweep")  # fmt: skip
+    names = [job.name for job in plan.jobs]
+    assert names == ["InvertedPendulum-1__ddpg-dr__s0", "InvertedPendulum-1__ddpg-dr__s1"]
+    assert not any("custom_learner" in line for line in plan.job_lines)
+    # the job's own command still names the module, so the process it starts imports it
+    train = plan.jobs[0].commands(tmp_path / "sweep")[0]
+    assert train[train.index("--algorithm") + 1] == "custom_learner:ddpg-dr"
+    assert train[train.index("--run-dir") + 1].endswith("InvertedPendulum-1__ddpg-dr__s0")
+    code, out, _ = run_cli(["sweep", "--algorithms", "custom_learner:ddpg-dr", "--scenarios",
+                            "InvertedPendulum-1", "--scale", "0.001", "--root",
+                            str(tmp_path / "cli"), "--dry-run"], capsys, monkeypatch)  # fmt: skip
+    assert code == 0 and "InvertedPendulum-1__ddpg-dr__s0" in out and "custom_learner:" not in out
+
+
+# -- case 15: a damaged replay buffer's message advises an action that works ---------------------
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    """A tiny finished run with a saved state (a replay buffer to damage)."""
+    from m2td3.run_folder import TrainConfig
+    from m2td3.training.loop import train
+
+    run_dir = tmp_path_factory.mktemp("finished") / "run"
+    config = TrainConfig.create(
+        "InvertedPendulum-1", "m2td3", steps=300, checkpoint_interval=150, state_interval=10_000,
+        overrides={"start_steps": 100, "hidden": (8, 8), "batch_size": 16, "buffer_size": 1000},
+    )  # fmt: skip
+    train(config, run_dir)
+    return run_dir
+
+
+def test_a_damaged_replay_buffers_advice_works(finished, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    from m2td3.run_folder.state import BUFFER
+
+    copy = tmp_path / "copy"
+    shutil.copytree(finished, copy)
+    run = RunFolder(copy)
+    run.summary.unlink()  # resumable
+    buffer = run.latest_state_dir() / BUFFER
+    original = buffer.read_bytes()
+    buffer.write_bytes(original[: len(original) // 2])
+    run.manifest_file.unlink()
+    run.rebuild_manifest(10**9)  # the content check, not the checksum, finds the damage
+    resume = ["train", "--resume", str(copy), "--no-progress"]
+    code, _, err = run_cli(resume, capsys, monkeypatch)
+    assert code == 2 and err.count("\n") == 1 and "corrupt replay buffer" in err, err
+    assert "delete it" not in err and "recompute it" not in err.replace("cannot be recomputed", "")
+    assert "restore the run's state folder from a copy" in err
+    # deleting it, as the old message advised, only gives "missing replay buffer"
+    buffer.unlink()
+    code, _, err = run_cli(resume, capsys, monkeypatch)
+    assert code == 2 and "missing replay buffer" in err
+    # what the message advises works: the state restored from a copy resumes
+    buffer.write_bytes(original)
+    run.manifest_file.unlink()
+    run.rebuild_manifest(10**9)
+    code, _, err = run_cli(resume, capsys, monkeypatch)
+    assert code == 0, err

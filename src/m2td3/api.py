@@ -29,10 +29,13 @@ from m2td3.run_folder import (
     read_metrics,
     scenario_spec,
 )
+from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET, EvaluationRequest
+from m2td3.scenarios.protocol import PAPER
 
 if TYPE_CHECKING:
     from m2td3.run_folder.grid import GridEvaluation
     from m2td3.run_folder.policy import CheckpointPolicy
+    from m2td3.scenarios import Scenario
 
 __all__ = [
     "Callback",
@@ -110,26 +113,13 @@ class WorstCase:
         }
 
 
-def _check_settings(
-    points: int, episodes: int, seed: int, workers: int | None, search_budget: int = 1
-) -> None:
-    """The command line's checks, with the API's argument names (``points``, not ``--points``)."""
-    from m2td3.evaluation.runs import check_evaluation_settings
-
-    try:
-        check_evaluation_settings(points, episodes, seed, workers, search_budget)
-    except M2TD3Error as error:
-        message = str(error)
-        raise M2TD3Error(message[2:] if message.startswith("--") else message) from None
-
-
 def evaluate(
     policy_fn: Callable[[np.ndarray], np.ndarray],
-    scenario: str,
+    scenario: str | Scenario,
     *,
-    points: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
+    points: int = PAPER.points_per_dim,
+    episodes: int = PAPER.episodes,
+    seed: int = PAPER.seed,
     workers: int | None = None,
     progress: bool = False,
     yes: bool = False,
@@ -151,21 +141,13 @@ def evaluate(
     """
     from m2td3.workflows.external import evaluate_function
 
-    _check_settings(points, episodes, seed, workers)
+    request = EvaluationRequest.build(
+        points=points, episodes=episodes, seed=seed, workers=workers, adaptive=adaptive
+    )
     grid = evaluate_function(
-        policy_fn, scenario, points=points, episodes=episodes, seed=seed, workers=workers,
-        progress=progress, yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive),
-    )  # fmt: skip
+        policy_fn, scenario, request, progress=progress, yes=yes, oversubscribe=oversubscribe
+    )
     return WorstCase.from_grid(grid)
-
-
-def _delta(adaptive: bool | float) -> float | None:
-    """``adaptive=`` as the evaluation's δ: False → None (the full protocol), True → 0.01."""
-    from m2td3.evaluation.adaptive import DEFAULT_DELTA, check_delta
-
-    if adaptive is False:
-        return None
-    return DEFAULT_DELTA if adaptive is True else check_delta(adaptive)
 
 
 # -- callbacks -----------------------------------------------------------------------------------
@@ -349,13 +331,13 @@ class Run:
     def evaluate(
         self,
         *,
-        points: int = 10,
-        episodes: int = 30,
-        seed: int = 0,
+        points: int = PAPER.points_per_dim,
+        episodes: int = PAPER.episodes,
+        seed: int = PAPER.seed,
         checkpoints: Literal["last", "all"] | int | list[int] = "last",
         workers: int | None = None,
         search: bool = False,
-        search_budget: int = 60,
+        search_budget: int = DEFAULT_SEARCH_BUDGET,
         progress: bool = False,
         yes: bool = False,
         oversubscribe: bool = False,
@@ -372,12 +354,14 @@ class Run:
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.workflows.evaluate import evaluate_runs
 
-        _check_settings(points, episodes, seed, workers, search_budget)
-        [summary] = evaluate_runs(
-            [self.path], checkpoints, points=points, episodes=episodes, seed=seed,
-            workers=workers, search=search, search_budget=search_budget, progress=progress,
-            yes=yes, oversubscribe=oversubscribe, adaptive=_delta(adaptive), backend=backend,
+        request = EvaluationRequest.build(
+            points=points, episodes=episodes, seed=seed, checkpoints=checkpoints,
+            workers=workers, search=search, search_budget=search_budget, adaptive=adaptive,
+            backend=backend,
         )  # fmt: skip
+        [summary] = evaluate_runs(
+            [self.path], request, progress=progress, yes=yes, oversubscribe=oversubscribe
+        )
         step = summary.last.step
         grid = self.folder.on_backend(backend).grid(step)
         return WorstCase.from_grid(GridEvaluation.load(grid), step)
@@ -405,7 +389,7 @@ def load_run(path: str | os.PathLike[str]) -> Run:
 
 @overload
 def train(
-    scenario: str,
+    scenario: str | Scenario,
     algorithm: str = ...,
     *,
     steps: int,
@@ -427,7 +411,7 @@ def train(
 
 @overload
 def train(
-    scenario: str,
+    scenario: str | Scenario,
     algorithm: str = ...,
     *,
     steps: int,
@@ -448,7 +432,7 @@ def train(
 
 
 def train(
-    scenario: str,
+    scenario: str | Scenario,
     algorithm: str = "m2td3",
     *,
     steps: int,
@@ -507,7 +491,8 @@ def train(
                 "seeds trains several seeds in one process, without callbacks or "
                 "evaluate_every; train each seed on its own for those"
             )
-        trained = workflow.train_several(config, seeds, run_dir, progress=progress)
+        chosen = workflow.as_seeds(seeds, argument="seeds")  # refusals name this argument
+        trained = workflow.train_several(config, chosen, run_dir, progress=progress)
         return [Run(result.run_dir) for result in trained]
     result = workflow.train(
         config, run_dir, progress=progress, callbacks=hooks, evaluate_every=evaluate_every,

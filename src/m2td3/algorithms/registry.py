@@ -145,9 +145,12 @@ def check_name(name: object) -> str:
             f"register_algorithm: the name must be letters, digits, '.', '-' or single '_' "
             f"(it names run folders), got {name!r}"
         )
-    if built_in(name):
+    ours = {n.lower(): n for n in [*ALGORITHMS, *ON_POLICY]}
+    if name.lower() in ours:  # "TD3" would pass for ours in a table, a legend, a folder name
+        known = ours[name.lower()]
+        same = "is" if name == known else f"differs only in case from {known!r}, and {known!r} is"
         raise M2TD3Error(
-            f"register_algorithm: {name!r} is one of ours; choose another name (ours: "
+            f"register_algorithm: {name!r} {same} one of ours; choose another name (ours: "
             f"{', '.join([*ALGORITHMS, *ON_POLICY])})"
         )
     return name

@@ -32,6 +32,57 @@ def crash_point(name: str) -> None:
         os._exit(137)
 
 
+def _within(path: str, folder: str) -> bool:
+    return path == folder or os.path.commonpath([path, folder]) == folder
+
+
+def check_inside(root: Path, path: Path, what: str = "run folder") -> Path:
+    """``path`` (below ``root``), refused when it or a folder on the way from ``root`` is a
+    symbolic link that leads out of ``root``: a folder's files are opened, written and deleted
+    only inside it, whatever links a folder someone sent carries. One line names the link.
+    Links that stay inside, and ``root`` itself being a link, are accepted."""
+    real_root = os.path.realpath(root)
+    if _within(os.path.realpath(path), real_root):
+        return Path(path)
+    current = Path(root)
+    for part in Path(path).relative_to(root).parts:
+        current = current / part
+        if os.path.islink(current) and not _within(os.path.realpath(current), real_root):
+            break
+    raise M2TD3Error(links_out_message(current, root, what))
+
+
+def links_out_message(link: Path, root: Path, what: str = "run folder") -> str:
+    return (
+        f"{link} is a symbolic link to {os.path.realpath(link)}, outside the {what} {root}: "
+        f"refused (a {what}'s files are read and written only inside it); replace the link by "
+        "the files themselves, or remove it"
+    )
+
+
+def refuse_links_out(root: Path, what: str = "run folder") -> None:
+    """Every symbolic link anywhere in ``root`` must stay inside it (checked before a process
+    writes the folder: no write, lock or deletion can then reach outside); the first that leads
+    out is one :class:`M2TD3Error` naming it. Links are not followed; entries that vanish while
+    the folder is walked (a training writing beside an evaluation) are skipped."""
+    real_root = os.path.realpath(root)
+    folders = [os.fspath(root)]
+    while folders:
+        try:
+            entries = list(os.scandir(folders.pop()))
+        except OSError:  # vanished or unreadable: what cannot be listed cannot be written either
+            continue
+        for entry in entries:
+            try:
+                if entry.is_symlink():
+                    if not _within(os.path.realpath(entry.path), real_root):
+                        raise M2TD3Error(links_out_message(Path(entry.path), Path(root), what))
+                elif entry.is_dir(follow_symlinks=False):
+                    folders.append(entry.path)
+            except OSError:
+                continue
+
+
 def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
     """Write through ``write(file)`` into a temporary file beside ``path``, then rename it."""
     path = Path(path)
@@ -163,9 +214,16 @@ def load_pytree(path: Path, template: Any, what: str = "checkpoint") -> Any:
     return flax.serialization.from_state_dict(template, saved)
 
 
-def load_npz(path: Path, what: str, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+#: What to do with a damaged ``.npz`` that the library recomputes when it is missing.
+RECOMPUTE = "delete it to recompute it, or restore it from a copy"
+
+
+def load_npz(
+    path: Path, what: str, names: tuple[str, ...], advice: str = RECOMPUTE
+) -> dict[str, np.ndarray]:
     """Arrays of an ``.npz`` written by this library, never with pickle; a damaged file is one
-    line that says what to do (never numpy's advice to load it unsafely)."""
+    line that says what to do, ``advice`` (never numpy's advice to load it unsafely): by
+    default to delete it, for a file that something recomputes."""
     try:
         with np.load(path, allow_pickle=False) as data:
             return {name: np.array(data[name]) for name in names}
@@ -173,9 +231,7 @@ def load_npz(path: Path, what: str, names: tuple[str, ...]) -> dict[str, np.ndar
         raise M2TD3Error(f"missing {what}: {path}") from None
     except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as error:
         kind = type(error).__name__
-        raise M2TD3Error(
-            f"corrupt {what} {path} ({kind}); delete it to recompute it, or restore it from a copy"
-        ) from None
+        raise M2TD3Error(f"corrupt {what} {path} ({kind}); {advice}") from None
 
 
 def finite_number(value: Any) -> bool:

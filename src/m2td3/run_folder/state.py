@@ -32,6 +32,12 @@ from m2td3.run_folder.files import (
 from m2td3.run_folder.layout import RunFolder
 
 LEARNER, BUFFER, LOOP = "learner.msgpack", "buffer.npz", "loop.json"
+#: What can be done with a damaged replay buffer: nothing recomputes one (its transitions were
+#: collected while training), and resuming without it is refused as a missing buffer.
+BUFFER_ADVICE = (
+    "a replay buffer cannot be recomputed: restore the run's state folder from a copy, or "
+    "train the run again into a new --run-dir (its policy checkpoints can still be evaluated)"
+)
 
 
 class Restorable:
@@ -86,11 +92,13 @@ def load_state(
     learner = load_pytree(folder / LEARNER, template, "learner state")
     if buffer is not None:
         run.verify(folder / BUFFER, "replay buffer")
-        arrays = load_npz(folder / BUFFER, "replay buffer", ("rows", "cursor"))
+        arrays = load_npz(folder / BUFFER, "replay buffer", ("rows", "cursor"), BUFFER_ADVICE)
         try:
             buffer.restore(arrays["rows"], arrays["cursor"])
         except ValueError as error:
-            raise M2TD3Error(f"corrupt replay buffer {folder / BUFFER}: {error}") from None
+            raise M2TD3Error(
+                f"corrupt replay buffer {folder / BUFFER}: {error}; {BUFFER_ADVICE}"
+            ) from None
     run.verify(folder / LOOP, "loop state")
     return learner, read_loop(folder / LOOP, loop_type)
 

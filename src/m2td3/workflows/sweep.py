@@ -26,11 +26,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import m2td3.children as children
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.cost import (
-    MEASURED_ADAPTIVE_SHARE,
     MEASURED_EVAL_RATE,
     MEASURED_TRAIN_RATE,
+    adaptive_share,
     describe_duration,
     grid_cost,
 )
@@ -38,8 +39,18 @@ from m2td3.run_folder import RunFolder, read_json, run_name, write_json
 from m2td3.run_folder.config import parse_seeds
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.summary import EvaluationSummary
-from m2td3.scenarios import FORCE_SCENARIOS, SCENARIOS, ForceScenario, get_scenario
-from m2td3.training.children import die_with_parent
+from m2td3.scenarios import (
+    FORCE_SCENARIOS,
+    SCENARIOS,
+    ForceScenario,
+    Scenario,
+    get_scenario,
+    scenario_definition,
+    scenario_from_text,
+    use_scenario,
+)
+from m2td3.scenarios.protocol import PAPER, Protocol
+from m2td3.scenarios.registry import is_user_scenario
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -58,6 +69,18 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def run_algorithm(algorithm: str) -> str:
+    """The algorithm's name in its run's folder and config: ours and registered names as they
+    are; ``MODULE:NAME`` (``--algorithms my_learners:ddpg-dr``) imports MODULE and is the name
+    it registers (``ddpg-dr``): a module and a colon never name a folder. The job's commands
+    still pass ``MODULE:NAME``, so each process it starts imports the module."""
+    if ":" not in algorithm:
+        return algorithm
+    from m2td3.algorithms.registry import resolve_algorithm
+
+    return resolve_algorithm(algorithm)
+
+
 @dataclass(frozen=True)
 class Job:
     algorithm: str
@@ -66,7 +89,7 @@ class Job:
     steps: int
     overrides: tuple[tuple[str, str], ...] = ()
     adversary_steps: int = 0  # force setting: the attack budget (0: grid evaluation)
-    episodes: int = 30
+    episodes: int = PAPER.episodes
     #: Evaluate every N-th checkpoint while the job trains (train --evaluate-every; 0: after).
     evaluate_every: int = 0
     #: Policy checkpoint (and resumable state) every N steps; 0: the scenario's interval.
@@ -74,7 +97,14 @@ class Job:
 
     @property
     def name(self) -> str:
-        return run_name(self.scenario, self.algorithm, self.seed)
+        """The job's run folder: ``<scenario>__<algorithm>__s<seed>``, the algorithm named as
+        its run is (``MODULE:NAME`` is the name ``NAME`` that MODULE registers)."""
+        return run_name(self.scenario, run_algorithm(self.algorithm), self.seed)
+
+    @property
+    def protocol(self) -> Protocol:
+        """The job's grid evaluation: the paper's grid and seed, the job's episodes."""
+        return Protocol(PAPER.points_per_dim, self.episodes, PAPER.seed)
 
     @property
     def interval(self) -> int:
@@ -149,7 +179,7 @@ class Job:
             evaluation = EvaluationSummary.read(summary)
         except M2TD3Error:
             return False
-        wanted = {"points_per_dim": 10, "episodes": self.episodes, "seed": 0}
+        wanted = self.protocol.settings()
         return any(c.step == self.steps and c.settings() == wanted for c in evaluation.checkpoints)
 
     def commands(self, root: Path) -> list[list[str]]:
@@ -161,13 +191,15 @@ class Job:
             train = ["train", "--resume", str(folder)]
         else:
             train = [
-                "train", "--scenario", self.scenario, "--algorithm", self.algorithm,
+                "train", "--scenario", scenario_option(self.scenario, root),
+                "--algorithm", self.algorithm,
                 "--seed", str(self.seed), *self.train_options(), "--run-dir", str(folder),
             ]  # fmt: skip
         if train and self.evaluate_every and not self.adversary_steps:
             # the job's own evaluation settings: its evaluate step then reuses these results
-            train += ["--evaluate-every", str(self.evaluate_every), "--eval-points", "10",
-                      "--eval-episodes", str(self.episodes)]  # fmt: skip
+            train += ["--evaluate-every", str(self.evaluate_every), "--eval-points",
+                      str(self.protocol.points_per_dim), "--eval-episodes",
+                      str(self.protocol.episodes)]  # fmt: skip
         if self.adversary_steps:
             evaluate = [
                 "evaluate",
@@ -181,17 +213,32 @@ class Job:
                 str(self.episodes),
             ]
         else:
+            # the job's protocol in full, so done() and the evaluation agree whatever the
+            # evaluate command's defaults
             evaluate = [
-                "evaluate",
-                str(folder),
-                "--checkpoints",
-                "all",
-                "--episodes",
-                str(self.episodes),
-                "--workers",
-                "1",
-            ]
+                "evaluate", str(folder), "--checkpoints", "all",
+                "--points", str(self.protocol.points_per_dim),
+                "--episodes", str(self.protocol.episodes),
+                "--seed", str(self.protocol.seed),
+                "--workers", "1",
+            ]  # fmt: skip
         return [[*c, "--no-progress"] for c in (train, evaluate) if c]
+
+
+def scenario_option(name: str, root: Path) -> str:
+    """What a job's ``train --scenario`` gets: a built-in scenario's name, or for a user
+    scenario its definition, written once to ``ROOT/scenarios/<name>.json``, so the job's
+    process rebuilds it without importing the user's code (docs/scenarios.md)."""
+    scenario = get_scenario(name)
+    if not is_user_scenario(scenario):
+        return name
+    assert isinstance(scenario, Scenario)
+    path = root / "scenarios" / f"{name}.json"
+    definition = scenario_definition(scenario)
+    if not path.exists() or read_json(path, "scenario file") != definition:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, definition)
+    return str(path)
 
 
 #: Checkpoints of a job of a scaled sweep (``--scale`` < 1): enough points for a learning curve.
@@ -204,7 +251,7 @@ def expand(
     seeds: list[int],
     scale: float = 1.0,
     overrides: dict[str, str] | None = None,
-    episodes: int = 30,
+    episodes: int = PAPER.episodes,
     evaluate_every: int = 0,
 ) -> list[Job]:
     """Jobs of the Cartesian product with the paper's budgets × ``scale`` (a quick look: 0.01).
@@ -214,7 +261,8 @@ def expand(
         raise M2TD3Error(f"scale must lie in (0, 1], got {scale}")
     jobs = []
     for scenario in scenarios:
-        info = get_scenario(scenario)
+        # a name, FILE.json or MODULE:NAME (the CLI's), or a scenario value
+        info = scenario_from_text(scenario) if isinstance(scenario, str) else use_scenario(scenario)
         steps = max(int(info.budget_steps * scale), 1000)
         interval = max(steps // SCALED_CHECKPOINTS, 1) if scale < 1 else 0
         extra = {
@@ -241,7 +289,7 @@ def expand(
 
 
 def preset_jobs(
-    preset: str, scale: float = 1.0, episodes: int = 30, evaluate_every: int = 0
+    preset: str, scale: float = 1.0, episodes: int = PAPER.episodes, evaluate_every: int = 0
 ) -> list[Job]:
     if preset not in PRESETS:
         raise M2TD3Error(f"unknown sweep preset {preset!r}; choose one of: {', '.join(PRESETS)}")
@@ -346,15 +394,6 @@ class CorePool:
                 self.free.put(core)
 
 
-def _child_setup(core: int | None) -> Callable[[], None]:
-    def setup() -> None:
-        die_with_parent()
-        if core is not None:
-            os.sched_setaffinity(0, {core})
-
-    return setup
-
-
 def kill_children() -> None:
     with _children_lock:
         for child in list(_children):
@@ -376,21 +415,19 @@ class SweepResult:
 
 def _command(
     command: list[str],
-    env: dict[str, str],
     *statuses: JobStatus,
     on_start: Callable[[], None] = lambda: None,
 ) -> tuple[int, str]:
-    """One CLI command in its own process group that dies with the sweep."""
-    child = subprocess.Popen(
-        [sys.executable, "-m", "m2td3.cli", *command],
-        env=env,
+    """One CLI command in its own process group that dies with the sweep (m2td3.children: one
+    thread, pinned to the job's core when the pool pins them)."""
+    child = children.start(
+        "m2td3.cli",
+        *command,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        start_new_session=True,
-        preexec_fn=_child_setup(getattr(_job_core, "value", None))
-        if sys.platform == "linux"
-        else None,
+        core=getattr(_job_core, "value", None),
+        new_session=True,
     )
     with _children_lock:
         _children.add(child)
@@ -410,10 +447,6 @@ def _command(
 #: Seeds per training process when --seeds-per-process is not given: on this 2-core CPU one
 #: process of K = 4 seeds measured 380 env-steps/s against 245 for K = 1 (docs/results.md).
 AUTO_SEEDS_PER_PROCESS = 4
-ENV = {
-    "OMP_NUM_THREADS": "1",
-    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-}
 
 
 def group_jobs(jobs: list[Job], seeds_per_process: int) -> list[list[Job]]:
@@ -447,14 +480,14 @@ def _train_together(
         return
     job = fresh[0][0]
     command = [
-        "train", "--scenario", job.scenario, "--algorithm", job.algorithm,
+        "train", "--scenario", scenario_option(job.scenario, root), "--algorithm", job.algorithm,
         "--seeds", ",".join(str(j.seed) for j, _ in fresh), *job.train_options(),
         "--run-dir", str(root), "--no-progress",
     ]  # fmt: skip
     for _, status in fresh:
         status.status = "running"
         status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
-    _command(command, {**os.environ, **ENV}, *(s for _, s in fresh), on_start=on_start)
+    _command(command, *(s for _, s in fresh), on_start=on_start)
     for _, status in fresh:
         status.status = "pending"  # evaluated (or resumed, retried) by _run_job next
 
@@ -489,13 +522,12 @@ def _run_job(
         return status
     status.status = "running"
     status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
-    env = {**os.environ, **ENV}
     started = time.time()
     while status.attempts <= retries:
         status.attempts += 1
         failed = None
         for command in job.commands(root):
-            code, output = _command(command, env, status, on_start=on_start)
+            code, output = _command(command, status, on_start=on_start)
             if code != 0:
                 failed = output.strip().splitlines()[-5:]
                 break
@@ -602,7 +634,9 @@ def _evaluation_steps(job: Job) -> int:
     an episode); the force setting's attacks are counted as training."""
     if job.adversary_steps:
         return 0
-    return grid_cost(job.scenario, 10, job.episodes, job.checkpoints)["env_steps"]
+    protocol = job.protocol
+    return grid_cost(job.scenario, protocol.points_per_dim, protocol.episodes,
+                     job.checkpoints)["env_steps"]  # fmt: skip
 
 
 def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | None) -> str:
@@ -617,10 +651,16 @@ def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | Non
     training = train_steps / (per_process * parallel)
     seconds = training + eval_steps / MEASURED_EVAL_RATE
     adaptive_steps = sum(
-        round(_evaluation_steps(job) * MEASURED_ADAPTIVE_SHARE[get_scenario(job.scenario).dim])
+        round(_evaluation_steps(job) * adaptive_share(get_scenario(job.scenario).dim))
         for job in todo
     )
     adaptive_seconds = training + adaptive_steps / MEASURED_EVAL_RATE
+    beyond = sorted({d for d in (get_scenario(job.scenario).dim for job in todo) if d > 3})
+    extrapolated = (
+        f"; for {', '.join(f'{d}-D' for d in beyond)} Ω, not measured: the 3-D share"
+        if beyond
+        else ""
+    )
     return (
         f"plan: {len(jobs):,} jobs ({len(jobs) - len(todo):,} already done), "
         f"{train_steps:,} training env-steps, up to {eval_steps:,} evaluation env-steps; "
@@ -628,7 +668,7 @@ def plan(jobs: list[Job], root: Path, workers: int, seeds_per_process: int | Non
         "at the rates measured on a 2-core CPU (docs/results.md); evaluated with "
         f"`m2td3 evaluate --adaptive` instead: about {adaptive_steps:,} evaluation env-steps, "
         f"{describe_duration(adaptive_seconds)} (the shares it ran on saved policies, "
-        "docs/results.md)"
+        f"docs/results.md{extrapolated})"
     )
 
 
@@ -697,7 +737,7 @@ def plan_sweep(
     scenarios: Sequence[str] | None = None,
     seeds: str | Sequence[int] = "0",
     scale: float = 1.0,
-    episodes: int = 30,
+    episodes: int = PAPER.episodes,
     root: str | os.PathLike[str] = "runs/sweep",
     workers: int = 1,
     seeds_per_process: int | None = None,

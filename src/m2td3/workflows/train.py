@@ -5,12 +5,16 @@ named with its step and its last finite checkpoint (docs/api.md, docs/run-folder
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from m2td3.errors import M2TD3Error
+from m2td3.algorithms import ON_POLICY
+from m2td3.algorithms.registry import built_in
+from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.run_folder import (
     RunFolder,
     TrainConfig,
@@ -21,6 +25,8 @@ from m2td3.run_folder import (
     scenario_spec,
 )
 from m2td3.run_folder.config import parse_seeds
+from m2td3.run_folder.provenance import check_tags
+from m2td3.run_folder.tracking import check_tracking
 from m2td3.training import loop
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.common import TrainResult, last_finite_checkpoint
@@ -30,14 +36,19 @@ from m2td3.workflows.evaluate import stderr
 Hook = Callable[[Mapping[str, Any]], str | None]
 
 
-def as_seeds(seeds: str | Iterable[int]) -> list[int]:
-    """``"0-9"``, ``"0,3,5"`` or a list of distinct non-negative integer seeds."""
+def as_seeds(seeds: str | Iterable[int], argument: str = "--seeds") -> list[int]:
+    """``"0-9"``, ``"0,3,5"`` or a list of distinct non-negative integer seeds; a refusal
+    names ``argument``, the door's own name for them (``--seeds``, or ``seeds`` in Python)."""
     if isinstance(seeds, str):
-        return parse_seeds(seeds)
+        return parse_seeds(seeds, argument)
     chosen = list(seeds)
     if not chosen or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in chosen):
         raise M2TD3Error(f"seeds takes distinct integers >= 0 (or '0-9', '0,3,5'), got {seeds!r}")
-    return parse_seeds(",".join(str(s) for s in chosen))  # its bounds and repeats checks
+    repeated = sorted({s for s in chosen if chosen.count(s) > 1})
+    if repeated:  # named as the user wrote them, not as the command line's text
+        twice = ", ".join(map(str, repeated))
+        raise M2TD3Error(f"seeds={chosen!r} names seed{'s' * (len(repeated) > 1)} {twice} twice")
+    return parse_seeds(",".join(str(s) for s in chosen), argument)  # its bounds check
 
 
 def background_evaluation(
@@ -59,6 +70,17 @@ def background_evaluation(
     return settings
 
 
+def check_track(config: TrainConfig, track: str | None, tracking_uri: Any = None) -> dict | None:
+    """The tracker's settings, checked before any folder exists (the library installed)."""
+    settings = check_tracking(track, tracking_uri)
+    if settings is not None and config.algorithm in ON_POLICY:
+        raise M2TD3Error(
+            f"--track is not available for {config.algorithm} (its loop logs apart); its "
+            "metrics.jsonl and TensorBoard files hold every record"
+        )
+    return settings
+
+
 def train(
     config: TrainConfig,
     run_dir: str | os.PathLike[str] | None = None,
@@ -68,16 +90,23 @@ def train(
     evaluate_every: int | None = None,
     eval_points: int = 10,
     eval_episodes: int = 10,
+    tags: Sequence[str] = (),
+    track: str | None = None,
+    tracking_uri: str | os.PathLike[str] | None = None,
 ) -> TrainResult:
-    """Train one new run of ``config`` into ``run_dir`` (default ``runs/<name>``)."""
+    """Train one new run of ``config`` into ``run_dir`` (default ``runs/<name>``), with its
+    ``tags``, reporting to the tracker ``track`` (``wandb``, ``mlflow``) when given."""
     config.check_memory(scenario_spec(config.scenario))  # before any folder exists
     background = background_evaluation(config, evaluate_every, eval_points, eval_episodes)
+    tags = check_tags(tags)
+    tracking = check_track(config, track, tracking_uri)
     folder = (
         Path(run_dir)
         if run_dir is not None
         else default_run_dir(config.scenario, config.algorithm, config.seed)
     )
-    return _train_one(config, folder, False, progress, callbacks, background)
+    return _train_one(config, folder, False, progress, callbacks, background,
+                      tags=tags, track=tracking)  # fmt: skip
 
 
 def train_several(
@@ -86,18 +115,39 @@ def train_several(
     run_dir: str | os.PathLike[str] | None = None,
     *,
     progress: bool = False,
+    callbacks: Sequence[Hook] = (),
+    evaluate_every: int | None = None,
+    eval_points: int = 10,
+    eval_episodes: int = 10,
+    tags: Sequence[str] = (),
+    track: str | None = None,
+    tracking_uri: str | os.PathLike[str] | None = None,
+    argument: str = "--seeds",
 ) -> list[TrainResult]:
     """Train ``config`` for each of ``seeds`` in one process, their updates batched by vmap:
-    one folder per seed, inside ``run_dir`` when given (named as ``m2td3 train`` names them)."""
-    chosen = as_seeds(seeds)
+    one folder per seed, inside ``run_dir`` when given (named as ``m2td3 train`` names them).
+    With ``evaluate_every`` each seed's checkpoints are evaluated in the background (one
+    process for all seeds): one learning curve per seed; each seed has its own tracked run."""
+    chosen = as_seeds(seeds, argument)
     config.check_memory(scenario_spec(config.scenario), len(chosen))  # before any folder
+    background = background_evaluation(config, evaluate_every, eval_points, eval_episodes)
+    tags = check_tags(tags)
+    tracks = [check_track(config, track, tracking_uri) for _ in chosen]  # a run id each
     folders = [
         Path(run_dir) / run_name(config.scenario, config.algorithm, s)
         if run_dir is not None
         else default_run_dir(config.scenario, config.algorithm, s)
         for s in chosen
     ]
-    return loop.train_seeds(config, chosen, folders, progress=progress)
+    try:
+        return loop.train_seeds(
+            config, chosen, folders, progress=progress, callbacks=callbacks,
+            evaluate_every=background, tags=tags, tracks=tracks,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        for folder in folders:
+            interrupted(RunFolder(folder))
+        raise
 
 
 def resume(
@@ -111,13 +161,21 @@ def resume(
     eval_points: int = 10,
     eval_episodes: int = 10,
     notice: Callable[[str], None] = stderr,
+    tags: Sequence[str] = (),
+    track: str | None = None,
+    tracking_uri: str | os.PathLike[str] | None = None,
 ) -> TrainResult:
     """Continue the run in ``run_dir`` from its latest full state. Settings given again
     (``given``: scenario, algorithm, seed, steps, preset, intervals; ``overrides``: hyperparameters)
-    must agree with the saved config; a difference is refused, naming the fields."""
+    must agree with the saved config; a difference is refused, naming the fields. ``steps``
+    above the recorded budget extends the run (:func:`extended_config`): it trains on from its
+    last full state to the new budget."""
     folder = Path(run_dir)
     saved = read_config(RunFolder(folder))
     given = dict(given or {})
+    extend_to = None
+    if isinstance(given.get("steps"), int) and given["steps"] > saved.steps:
+        extend_to = given.pop("steps")
     if given.get("algorithm") is not None:  # MODULE:NAME means the name it registers
         from m2td3.algorithms.registry import resolve_algorithm
 
@@ -130,10 +188,47 @@ def resume(
     ]
     if changed:
         raise M2TD3Error(f"refusing to resume {folder}: the config differs in {', '.join(changed)}")
+    tags = check_tags(tags)
+    tracking = check_track(saved, track, tracking_uri)
+    if extend_to is not None:
+        extended = extended_config(saved, extend_to)
+        background = background_evaluation(extended, evaluate_every, eval_points, eval_episodes)
+        notice(f"extending {folder} from {saved.steps:,} to {extend_to:,} steps")
+        return _train_one(extended, folder, True, progress, callbacks, background, tags=tags,
+                          track=tracking, extend_from=saved.steps)  # fmt: skip
     background = background_evaluation(saved, evaluate_every, eval_points, eval_episodes)
     if RunFolder(folder).finished():
         notice(f"{folder} is finished ({saved.steps:,} steps): nothing to resume")
-    return _train_one(saved, folder, True, progress, callbacks, background)
+    return _train_one(saved, folder, True, progress, callbacks, background, tags=tags,
+                      track=tracking)  # fmt: skip
+
+
+def extended_config(saved: TrainConfig, steps: int) -> TrainConfig:
+    """The run's config with the larger budget ``steps``, where nothing the run has learnt
+    depends on the budget; a schedule that does is refused in one line, naming it."""
+    name = saved.algorithm
+    why = None
+    hp = saved.hyperparameters
+    if name in ON_POLICY:
+        why = f"{name}'s loop has no extension"
+    elif not built_in(name):
+        why = f"the registered algorithm {name}'s builder is given the budget (total_steps)"
+    elif hp.omega_std_decay_fraction > 0 and hp.omega_std_start != hp.omega_std_end:
+        why = (
+            f"Σ_ω's decay spans omega_std_decay_fraction={hp.omega_std_decay_fraction:g} of the "
+            f"budget ({saved.steps:,} steps): a larger budget would change the noise of every "
+            "step already trained"
+        )
+    elif saved.protagonist:
+        why = "a td3-attack's budget is the attack's own"
+    if why is not None:
+        raise M2TD3Error(
+            f"cannot extend the run from {saved.steps:,} to {steps:,} steps: {why}; train a new "
+            "run with the larger --steps"
+        )
+    extended = dataclasses.replace(saved, steps=steps)
+    extended.validate()
+    return extended
 
 
 def _train_one(
@@ -143,6 +238,10 @@ def _train_one(
     progress: bool,
     callbacks: Sequence[Hook],
     background: EvaluateEvery | None,
+    *,
+    tags: Sequence[str] = (),
+    track: dict | None = None,
+    extend_from: int | None = None,
 ) -> TrainResult:
     try:
         return loop.train(
@@ -152,17 +251,38 @@ def _train_one(
             progress=progress,
             callbacks=callbacks,
             evaluate_every=background,
+            tags=tags,
+            track=track,
+            extend_from=extend_from,
         )
     except M2TD3Error as error:
         raise diverged(error, RunFolder(folder)) from None
+    except KeyboardInterrupt:
+        interrupted(RunFolder(folder))
+        raise
+
+
+def interrupted(run: RunFolder) -> None:
+    """Ctrl-C: one line saying how to continue (the command line exits with status 130)."""
+    if not run.is_run():
+        return
+    if run.finished():
+        return  # a wait for the background evaluation: its own line names what is left
+    print(
+        f"interrupted: {run.root} is resumable from its latest full state; continue it with "
+        f"`m2td3 train --resume {run.root}`",
+        file=sys.stderr,
+    )
 
 
 def diverged(error: M2TD3Error, run: RunFolder) -> M2TD3Error:
     """A non-finite value met while training (an ω, an action, an observation) is the run
     diverging: say so, after which step, and name the last finite checkpoint. Errors that
-    already say where the run stopped, and every other error, are returned unchanged."""
+    already say where the run stopped (training's own checks of its losses and parameters), and
+    every other error, are returned unchanged: the value is known by its type,
+    :class:`~m2td3.errors.NonFinite`, never by the message's wording."""
     message = str(error)
-    if "finite" not in message or "stopped" in message or not run.is_run():
+    if not isinstance(error, NonFinite) or not run.is_run():
         return error
     try:
         steps = [r["step"] for r in read_metrics(run) if isinstance(r.get("step"), int)]
