@@ -54,6 +54,9 @@ Checkpoint = int | Literal["last"]
 #: What a callback may return: ``"stop"`` ends the run early (resumable), ``None`` goes on.
 STOP = "stop"
 
+#: The kinds of record in a run's ``metrics.jsonl`` (docs/run-folder.md).
+METRIC_KINDS = ("train", "episode", "eval", "eval-mjx")
+
 
 # -- the worst-case record -----------------------------------------------------------------------
 @dataclass(frozen=True)
@@ -110,7 +113,17 @@ class WorstCase:
             "episodes": self.episodes,
             "seed": self.seed,
             "step": self.step,
+            # None: the full protocol (every episode); else how the adaptive evaluation ran
+            # (δ, the bound, episodes run of the full count, R_average's standard error)
+            "adaptive": _adaptive_summary(self.grid.adaptive),
         }
+
+
+def _adaptive_summary(adaptive: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    keys = ("delta", "bound", "episodes_run", "episodes_full", "saved", "average_se")
+    if adaptive is None:
+        return None
+    return {key: _read_only(adaptive[key]) for key in keys if key in adaptive}
 
 
 def evaluate(
@@ -224,6 +237,11 @@ def as_hook(callback: Callback) -> Callable[[Mapping[str, Any]], str | None]:
     return hook
 
 
+def _listed(callbacks: Any) -> Any:
+    """Callbacks as the provenance records them, without consuming an iterator."""
+    return list(callbacks) if isinstance(callbacks, list | tuple) else repr(callbacks)
+
+
 def _hooks(callbacks: Iterable[Callback]) -> list[Callable[[Mapping[str, Any]], str | None]]:
     """The callbacks as the training loop's hooks, checked before any folder is created."""
     if callable(callbacks) or isinstance(callbacks, str | bytes):
@@ -280,7 +298,13 @@ class Run:
         return self.folder.finished()
 
     def metrics(self, kind: str | None = None) -> list[dict[str, Any]]:
-        """The training log's records (``"train"``, ``"episode"``; None: all)."""
+        """The training log's records of one kind (``"train"``, ``"episode"``, ``"eval"``,
+        ``"eval-mjx"``; None: all); another kind is one line naming these."""
+        if kind is not None and kind not in METRIC_KINDS:
+            raise M2TD3Error(
+                f"metrics kind {kind!r} is not one of {', '.join(map(repr, METRIC_KINDS))} "
+                "(or None: every record)"
+            )
         return read_metrics(self.folder, kind)
 
     def policy(self, checkpoint: Checkpoint = "last") -> CheckpointPolicy:
@@ -352,8 +376,12 @@ class Run:
         request and is never replaced by one). ``backend="mjx"`` runs the episodes on MJX
         physics (approximate; results in ``evaluation-mjx/``, docs/scenarios.md)."""
         from m2td3.run_folder.grid import GridEvaluation
+        from m2td3.run_folder.provenance import set_invocation
         from m2td3.workflows.evaluate import evaluate_runs
 
+        set_invocation(api="m2td3.Run.evaluate", arguments={  # the grids' provenance
+            "run": str(self.path), "points": points, "episodes": episodes, "seed": seed,
+            "checkpoints": checkpoints, "adaptive": adaptive, "backend": backend})  # fmt: skip
         request = EvaluationRequest.build(
             points=points, episodes=episodes, seed=seed, checkpoints=checkpoints,
             workers=workers, search=search, search_budget=search_budget, adaptive=adaptive,
@@ -366,13 +394,27 @@ class Run:
         grid = self.folder.on_backend(backend).grid(step)
         return WorstCase.from_grid(GridEvaluation.load(grid), step)
 
-    def resume(self, *, callbacks: Iterable[Callback] = (), progress: bool = False) -> Run:
+    def resume(
+        self,
+        *,
+        callbacks: Iterable[Callback] = (),
+        progress: bool = False,
+        steps: int | None = None,
+        tags: Sequence[str] = (),
+    ) -> Run:
         """Continue the run from its latest full training state up to ``config.steps`` (an
         interrupted run, or one a callback stopped early). A finished run is left unchanged.
-        The result equals the uninterrupted run's."""
+        The result equals the uninterrupted run's. ``steps`` above the recorded budget extends
+        the run to it, where no schedule depends on the budget (else one line says which
+        does; docs/api.md). ``tags`` are added to the run's."""
+        from m2td3.run_folder.provenance import set_invocation
         from m2td3.workflows.train import resume
 
-        resume(self.path, progress=progress, callbacks=_hooks(callbacks))
+        set_invocation(api="m2td3.Run.resume", arguments={"run": str(self.path), "steps": steps,
+                       "tags": tags, "callbacks": _listed(callbacks)})  # fmt: skip
+        resume(self.path, given={"steps": steps}, progress=progress, callbacks=_hooks(callbacks),
+               tags=tags)  # fmt: skip
+        self._config = None  # an extension changed the budget
         return self
 
 
@@ -405,6 +447,9 @@ def train(
     eval_points: int = ...,
     eval_episodes: int = ...,
     progress: bool = ...,
+    tags: Sequence[str] = ...,
+    track: Literal["wandb", "mlflow"] | None = ...,
+    tracking_uri: str | os.PathLike[str] | None = ...,
     **hyperparameters: Any,
 ) -> Run: ...
 
@@ -427,6 +472,9 @@ def train(
     eval_points: int = ...,
     eval_episodes: int = ...,
     progress: bool = ...,
+    tags: Sequence[str] = ...,
+    track: Literal["wandb", "mlflow"] | None = ...,
+    tracking_uri: str | os.PathLike[str] | None = ...,
     **hyperparameters: Any,
 ) -> list[Run]: ...
 
@@ -448,6 +496,9 @@ def train(
     eval_points: int = 10,
     eval_episodes: int = 10,
     progress: bool = False,
+    tags: Sequence[str] = (),
+    track: Literal["wandb", "mlflow"] | None = None,
+    tracking_uri: str | os.PathLike[str] | None = None,
     **hyperparameters: Any,
 ) -> Run | list[Run]:
     """Train ``algorithm`` on ``scenario`` for ``steps`` environment steps and return the run.
@@ -465,11 +516,31 @@ def train(
     dimension, ``eval_episodes`` per point) in a background process while the run trains: the
     learning curve, in ``Run.metrics("eval")``. ``seeds=[0, 1, 2]`` (or ``"0-2"``) trains
     several seeds in one process, their updates batched by vmap, and returns one run each (in
-    ``run_dir`` when given). The checks are the command line's, before any folder exists: a run
-    whose replay buffer cannot fit in memory is refused, and a run that diverges is named with
-    its step and its last finite checkpoint.
+    ``run_dir`` when given); with ``evaluate_every`` each seed gets its learning curve, and
+    ``callbacks`` see every seed's snapshots (``snapshot.run_dir`` names the seed; a ``"stop"``
+    is refused there, as the seeds step together). The checks are the command line's, before
+    any folder exists: a run whose replay buffer cannot fit in memory is refused, and a run
+    that diverges is named with its step and its last finite checkpoint.
+
+    ``tags`` label the run (``m2td3 show``); ``track="wandb"`` or ``"mlflow"`` also sends every
+    metric, evaluation, the config, the tags and the checkpoints' SHA-256 to that tracker
+    (``tracking_uri``: MLflow's tracking URI, default ``mlruns/``, or W&B's folder; docs/api.md).
+    How the run was made (this call, the versions, the git commit, the machine) is recorded in
+    its ``provenance.json``.
     """
+    from m2td3.run_folder.provenance import set_invocation
     from m2td3.workflows import train as workflow
+
+    set_invocation(api="m2td3.train", arguments={
+        "scenario": scenario if isinstance(scenario, str) else getattr(scenario, "name", scenario),
+        "algorithm": algorithm, "steps": steps, "seed": seed, "seeds": seeds, "preset": preset,
+        "run_dir": run_dir, "callbacks": _listed(callbacks),
+        "checkpoint_interval": checkpoint_interval, "state_interval": state_interval,
+        "log_interval": log_interval, "evaluate_every": evaluate_every,
+        "eval_points": eval_points, "eval_episodes": eval_episodes, "tags": tags, "track": track,
+        "tracking_uri": tracking_uri, **hyperparameters,
+    })  # fmt: skip
+    tracked = {"tags": tags, "track": track, "tracking_uri": tracking_uri}
 
     config = TrainConfig.create(
         scenario,
@@ -486,16 +557,15 @@ def train(
     if seeds is not None:
         if seed != 0:
             raise M2TD3Error("give seed or seeds, not both")
-        if hooks or evaluate_every is not None:
-            raise M2TD3Error(
-                "seeds trains several seeds in one process, without callbacks or "
-                "evaluate_every; train each seed on its own for those"
-            )
         chosen = workflow.as_seeds(seeds, argument="seeds")  # refusals name this argument
-        trained = workflow.train_several(config, chosen, run_dir, progress=progress)
+        trained = workflow.train_several(
+            config, chosen, run_dir, progress=progress, callbacks=hooks,
+            evaluate_every=evaluate_every, eval_points=eval_points, eval_episodes=eval_episodes,
+            argument="seeds", **tracked,
+        )  # fmt: skip
         return [Run(result.run_dir) for result in trained]
     result = workflow.train(
         config, run_dir, progress=progress, callbacks=hooks, evaluate_every=evaluate_every,
-        eval_points=eval_points, eval_episodes=eval_episodes,
+        eval_points=eval_points, eval_episodes=eval_episodes, **tracked,
     )  # fmt: skip
     return Run(result.run_dir)

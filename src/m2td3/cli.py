@@ -1,5 +1,5 @@
 """Command-line interface: ``m2td3 scenarios | train | evaluate | report | render | verify |
-sweep | demo``."""
+show | sweep | demo``."""
 
 from __future__ import annotations
 
@@ -9,16 +9,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+import typer.rich_utils
 from rich.console import Console
 from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, describe_os_error
-from m2td3.training.children import watch_parent
+from m2td3.children import as_child
+from m2td3.errors import EXIT_IN_USE, BadSetting, FolderInUse, M2TD3Error, describe_os_error
+from m2td3.run_folder.layout import Checkpoints
+from m2td3.run_folder.provenance import set_invocation
+from m2td3.run_folder.request import DEFAULT_DELTA, DEFAULT_SEARCH_BUDGET, EvaluationRequest
+from m2td3.scenarios.protocol import PAPER
 
 if TYPE_CHECKING:
     from m2td3.workflows.sweep import SweepResult
+
+#: The exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
+EXIT_INTERRUPTED = 130
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__,
@@ -26,6 +34,10 @@ app = typer.Typer(
 )  # fmt: skip
 # Wide enough for the scenario table when the output is not a terminal (files, pipes, CI).
 console = Console(width=None if sys.stdout.isatty() else 160)
+if not sys.stdout.isatty() and typer.rich_utils.MAX_WIDTH is None:  # TERMINAL_WIDTH unset
+    # --help into a file or a pipe: as wide as the output above, not rich's 80 columns, which
+    # cut the options' help texts short ("m2td3.register_algo…")
+    typer.rich_utils.MAX_WIDTH = 160
 
 
 MaybeInt = int | None
@@ -51,19 +63,32 @@ def options(version: Annotated[bool, opt("Print the version and exit.", "--versi
 
 
 @app.command()
-def scenarios() -> None:
-    """Print every scenario: dimension, parameters, bounds, reference values, training budget."""
+def scenarios(
+    yours: Annotated[list[str] | None, typer.Argument(
+        help="Your own scenarios to list too: FILE.json or MODULE:NAME.",
+        show_default=False)] = None,
+) -> None:  # fmt: skip
+    """Print every scenario: dimension, parameters, bounds, reference values, training budget;
+    then the user scenarios registered in this process (those given, and any their modules
+    register), apart from the paper's."""
     from m2td3.reporting.terminal import scenario_table
+    from m2td3.scenarios import registered_scenarios, scenario_from_text
 
+    for text in yours or []:
+        scenario_from_text(text)
     console.print(scenario_table())
+    if registered := registered_scenarios():
+        console.print(scenario_table(registered.values(), "Your scenarios (registered here)"))
 
 
 @app.command()
 def train(
-    scenario: Annotated[MaybeStr, opt("Scenario, e.g. Hopper-2 (required).")] = None,
+    scenario: Annotated[MaybeStr, opt(
+        "Scenario (required): a name (Hopper-2), FILE.json or MODULE:NAME (docs).")] = None,
     algorithm: Annotated[MaybeStr, opt(algorithm_help())] = None,
     seed: Annotated[MaybeInt, opt("Seed of networks, noise and env (default: 0).")] = None,
-    steps: Annotated[MaybeInt, opt("Environment steps (default: the scenario's budget).")] = None,
+    steps: Annotated[MaybeStr, opt("Environment steps, e.g. 20000 or 2e4 (default: the "
+        "scenario's budget; with --resume, more than the run's extends it).")] = None,
     preset: Annotated[MaybeStr, opt("paper (default) or official-code.")] = None,
     set_: Annotated[list[str] | None, opt(
         "Override a hyperparameter: --set lr_actor=1e-3 (repeatable).", "--set")] = None,
@@ -80,20 +105,48 @@ def train(
     evaluate_every: Annotated[MaybeInt, opt(
         "Evaluate every N-th checkpoint step on the grid in a background process (learning "
         "curves while training; N a multiple of the checkpoint interval; default: off).")] = None,
-    eval_points: Annotated[int, opt("With --evaluate-every: points per dim.")] = 10,
-    eval_episodes: Annotated[int, opt("With --evaluate-every: episodes per grid point.")] = 10,
+    eval_points: Annotated[MaybeInt, opt(
+        "With --evaluate-every: points per dim (default: 10).")] = None,
+    eval_episodes: Annotated[MaybeInt, opt(
+        "With --evaluate-every: episodes per grid point (default: 10).")] = None,
+    config_file: Annotated[MaybePath, opt(
+        "Settings from a TOML file; flags given override it (docs/experiments.md).",
+        "--config")] = None,
+    print_config: Annotated[bool, opt(
+        "Print the resolved settings as a --config file and stop (with --resume: the run's).",
+        "--print-config")] = False,
+    tag: Annotated[list[str] | None, opt("A label for the run (repeatable; `m2td3 show`).",
+        "--tag")] = None,
+    track: Annotated[MaybeStr, opt(
+        "Also send the metrics to an experiment tracker: wandb or mlflow (extras; docs).")] = None,
+    tracking_uri: Annotated[MaybeStr, opt(
+        "With --track: MLflow's tracking URI (default mlruns/) or W&B's folder.")] = None,
 ) -> None:  # fmt: skip
     """Train one run and write its run folder (config, metrics, TensorBoard, checkpoints)."""
-    from m2td3.run_folder import RunFolder, TrainConfig, read_config
+    from m2td3.run_folder import RunFolder, read_config
+    from m2td3.scenarios import scenario_from_text
     from m2td3.workflows import train as workflow
+    from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
 
-    given = dict(scenario=scenario, algorithm=algorithm, seed=seed, steps=steps, preset=preset,
+    steps_given = None if steps is None else count_option("--steps", steps)
+    tracked = dict(tags=tag or [], track=track, tracking_uri=tracking_uri)
+    given = dict(scenario=scenario, algorithm=algorithm, seed=seed, steps=steps_given,
+                 preset=preset,
                  checkpoint_interval=checkpoint_interval, state_interval=state_interval,
                  log_interval=log_interval)  # fmt: skip
     overrides = dict(Hyperparameters.parse(item) for item in set_ or [])
-    background = {"evaluate_every": evaluate_every, "eval_points": eval_points,
-                  "eval_episodes": eval_episodes}  # fmt: skip
+    flags = dict(given, seeds=seeds, hyperparameters=overrides, evaluate_every=evaluate_every,
+                 eval_points=eval_points, eval_episodes=eval_episodes)  # fmt: skip
     if resume is not None:
+        if config_file is not None:
+            raise M2TD3Error(f"--config starts a new run; --resume continues {resume} with the "
+                             "settings of its own config.json")  # fmt: skip
+        if print_config:
+            sys.stdout.write(settings_toml(read_config(RunFolder(resume))))
+            return
+        if scenario is not None:  # FILE.json or MODULE:NAME means the scenario it names
+            given["scenario"] = scenario_from_text(scenario).name
+        background = TrainSettings().overridden(**flags).background()
         unused = [name for name, value in (("--run-dir", run_dir), ("--seeds", seeds)) if value]
         if unused:
             raise M2TD3Error(
@@ -101,23 +154,25 @@ def train(
                 "is not used with it (leave it out, or start a new run without --resume)"
             )
         result = workflow.resume(
-            resume, given=given, overrides=overrides, progress=progress, **background
+            resume, given=given, overrides=overrides, progress=progress, **background, **tracked
         )
-    elif scenario is None:
-        raise M2TD3Error("--scenario is required (see `m2td3 scenarios`)")
     else:
-        config = TrainConfig.create(
-            **{k: v for k, v in given.items() if v is not None}, overrides=overrides
+        settings = (read_settings(config_file) if config_file else TrainSettings()).overridden(
+            **flags
         )
-        if seeds is not None:
-            if seed is not None:
-                raise M2TD3Error("give --seed or --seeds, not both")
-            if evaluate_every is not None:
-                raise M2TD3Error("--evaluate-every trains one seed; give --seed, not --seeds")
-            for one in workflow.train_several(config, seeds, run_dir, progress=progress):
+        config = settings.config()
+        if settings.seeds is not None and settings.seed is not None:
+            raise M2TD3Error("give --seed or --seeds, not both")
+        if print_config:
+            sys.stdout.write(settings_toml(config, settings.background(), settings.seeds))
+            return
+        if settings.seeds is not None:
+            for one in workflow.train_several(config, settings.seeds, run_dir, progress=progress,
+                                              **settings.background(), **tracked):  # fmt: skip
                 console.print(f"{one.steps:,} steps, {one.episodes} episodes -> {one.run_dir}")
             return
-        result = workflow.train(config, run_dir, progress=progress, **background)
+        result = workflow.train(config, run_dir, progress=progress, **settings.background(),
+                                **tracked)  # fmt: skip
     config = read_config(RunFolder(result.run_dir))
     console.print(
         f"{config.algorithm} on {config.scenario}: {result.steps:,} steps, "
@@ -125,20 +180,33 @@ def train(
     )
 
 
+def count_option(flag: str, text: str) -> int:
+    """A count such as ``20000``, ``20_000`` or ``2e4`` (a whole number), else one line."""
+    cleaned = text.strip().replace("_", "")
+    try:
+        value = float(cleaned) if any(c in cleaned for c in ".eE") else int(cleaned)
+    except ValueError:
+        value = None
+    if value is None or (isinstance(value, float) and not value.is_integer()):
+        raise M2TD3Error(f"{flag} takes a whole number (20000, 20_000 or 2e4), got {text!r}")
+    return int(value)
+
+
 @app.command()
 def evaluate(
     run_dirs: Annotated[list[Path] | None, typer.Argument(
         help="Run folders (or folders holding them) to evaluate.", show_default=False)] = None,
     checkpoints: Annotated[str, opt("last, all, or steps like 100000,200000.")] = "last",
-    points: Annotated[int, opt("Grid points per dimension of Ω.")] = 10,
-    episodes: Annotated[int, opt("Deterministic episodes per grid point.")] = 30,
-    seed: Annotated[int, opt("Seed of the evaluation episodes.")] = 0,
+    points: Annotated[int, opt("Grid points per dimension of Ω (a 2-D Ω has their square).")
+        ] = PAPER.points_per_dim,
+    episodes: Annotated[int, opt("Deterministic episodes per grid point.")] = PAPER.episodes,
+    seed: Annotated[int, opt("Seed of the evaluation episodes.")] = PAPER.seed,
     train_seed: Annotated[int, opt("With --policy: the seed it was trained with (a factory's "
         "train_seed parameter is given it); one --label's train seeds form one row.")] = 0,
     step: Annotated[MaybeStr, opt("With --policy: checkpoint steps like 10000,20000.")] = None,
     workers: Annotated[MaybeInt, opt("Worker processes (default: cores).")] = None,
     search: Annotated[bool, opt("Search beyond the grid for a worse ω.")] = False,
-    search_budget: Annotated[int, opt("ω evaluations of the search.")] = 60,
+    search_budget: Annotated[int, opt("ω evaluations of the search.")] = DEFAULT_SEARCH_BUDGET,
     adversary: Annotated[bool, opt(
         "Force setting: the worst case against trained TD3 adversaries.")] = False,
     adversary_steps: Annotated[int, opt("Training steps of each attack.")] = 2_000_000,
@@ -157,7 +225,8 @@ def evaluate(
     clip_actions: Annotated[bool, opt(
         "With --policy: clip actions into the action space.")] = False,
     adaptive: Annotated[bool, opt("Spend the episodes where the minimum can be (docs).")] = False,
-    delta: Annotated[float, opt("With --adaptive: the bounds' failure probability.")] = 0.01,
+    delta: Annotated[float | None, opt(
+        f"With --adaptive: the bounds' failure probability (default {DEFAULT_DELTA}).")] = None,
     full_average: Annotated[bool, opt("With --adaptive: every episode (exact R_average).")] = False,
     backend: Annotated[str, opt("Physics: native, or mjx (approximate, apart; docs).")] = "native",
 ) -> None:  # fmt: skip
@@ -174,20 +243,30 @@ def evaluate(
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
     record (default 30; 10 is cheaper)."""
     from m2td3.reporting.terminal import evaluation_lines
-    from m2td3.workflows.evaluate import evaluate_runs, parse_checkpoints
+    from m2td3.workflows.evaluate import evaluate_runs
 
-    delta_or_full = delta if adaptive and not full_average else None  # full: every episode
+    if not adaptive and (unused := [name for name, given in (
+            ("--delta", delta is not None), ("--full-average", full_average)) if given]):
+        raise M2TD3Error(f"{', '.join(unused)}: with --adaptive only (without it every episode "
+                         "runs); give --adaptive too, or leave it out")  # fmt: skip
+    # --full-average: every episode, the full protocol's request
+    chosen_adaptive = (True if delta is None else delta) if adaptive and not full_average else False
+    settings = dict(points=points, episodes=episodes, seed=seed, workers=workers, search=search,
+                    search_budget=search_budget, adaptive=chosen_adaptive)  # fmt: skip
     if policy is not None:
+        from m2td3.evaluation.external import parse_steps
         from m2td3.workflows.external import evaluate_spec
 
         if run_dirs or scenario is None or backend != "native":
             raise M2TD3Error("--policy evaluates one policy on native: give --scenario and no run "
                              "folder or --backend")  # fmt: skip
+        steps = parse_steps(step)
+        request = EvaluationRequest.build(
+            **settings, checkpoints="last" if steps is None else steps
+        )
         summary, folder = evaluate_spec(
-            policy, scenario, out, label, points=points, episodes=episodes, seed=seed,
-            train_seed=train_seed, workers=workers, search=search, search_budget=search_budget,
-            progress=progress, overwrite=overwrite, clip_actions=clip_actions, yes=yes,
-            oversubscribe=oversubscribe, adaptive=delta_or_full, step=step,
+            policy, scenario, request, out, label, train_seed=train_seed, progress=progress,
+            overwrite=overwrite, clip_actions=clip_actions, yes=yes, oversubscribe=oversubscribe,
         )  # fmt: skip
         console.print("\n".join([*evaluation_lines(summary, search), f"results: {folder}"]))
         return
@@ -208,11 +287,10 @@ def evaluate(
                               episodes, seed, progress=progress)  # fmt: skip
         console.print("\n".join(map(attack_line, results)))
         return
+    request = EvaluationRequest.build(**settings, checkpoints=chosen, backend=backend)
     for summary in evaluate_runs(
-        run_dirs, chosen, points=points, episodes=episodes, seed=seed, workers=workers,
-        search=search, search_budget=search_budget, progress=progress, yes=yes,
-        oversubscribe=oversubscribe, adaptive=delta_or_full, backend=backend,
-    ):  # fmt: skip
+        run_dirs, request, progress=progress, yes=yes, oversubscribe=oversubscribe
+    ):
         console.print("\n".join(evaluation_lines(summary, search)))
 
 
@@ -290,6 +368,18 @@ def verify(
         return
     count = workflow.verify(run_dir)
     console.print(f"{run_dir}: all {count} recorded files match their SHA-256")
+    for note in workflow.provenance_notes(run_dir):  # the versions that decide the bits
+        console.print(escape(note), soft_wrap=True)
+
+
+@app.command()
+def show(run_dir: Annotated[Path, typer.Argument(help="Run folder.")]) -> None:
+    """A run's settings, status (steps done, checkpoints, evaluations, the process holding it),
+    tags, tracked run and provenance: how each training session and each evaluation was made
+    (command or API call, versions, git commit, processor, time)."""
+    from m2td3.workflows.show import show_lines
+
+    console.print(escape("\n".join(show_lines(run_dir))), soft_wrap=True, highlight=False)
 
 
 @app.command()
@@ -301,7 +391,7 @@ def sweep(
     scale: Annotated[float, opt(
         "Budget scale for quick looks (e.g. 0.01); warm-up and checkpoint interval scale too "
         "(10 checkpoints a job).")] = 1.0,
-    episodes: Annotated[int, opt("Evaluation episodes per grid point.")] = 30,
+    episodes: Annotated[int, opt("Evaluation episodes per grid point.")] = PAPER.episodes,
     root: Annotated[Path, opt("Folder of the sweep's runs.")] = Path("runs/sweep"),
     workers: Annotated[int, opt("Jobs at a time (one thread each).")] = 1,
     retries: Annotated[int, opt("Retries of a failing job.")] = 1,
@@ -372,7 +462,10 @@ def demo(
             made.trained.steps, made.parameter_names, made.candidates, made.probabilities
         )
     )
-    title = f"Worst-case evaluation: {made.points}-point grid of Ω × {episodes} episodes"
+    title = (
+        f"Worst-case evaluation: {made.n_points}-point grid of Ω ({made.points_per_dim} per "
+        f"dimension) × {episodes} episodes"
+    )
     console.print(results_table(title, made.report["rows"]))
     console.print(f"figures: {', '.join(str(p) for p in made.report['figures'])}")
     console.print(
@@ -380,18 +473,41 @@ def demo(
     )
 
 
+def parse_checkpoints(text: str) -> Checkpoints:
+    """``--checkpoints``: ``last``, ``all`` or comma-separated steps such as ``100000,200000``."""
+    if text in ("last", "all"):
+        return text  # type: ignore[return-value]
+    parts = [part.strip() for part in text.split(",")]
+    if not parts or not all(part.isdigit() for part in parts):
+        raise M2TD3Error(f"--checkpoints takes last, all or comma-separated steps, got {text!r}")
+    return [int(part) for part in parts]
+
+
+def flag_message(error: BadSetting) -> str:
+    """A setting's message as the command line names it: by its flag (``points`` is
+    ``--points``, ``search_budget`` ``--search-budget``)."""
+    return f"--{error.name.replace('_', '-')} {error.rule}"
+
+
 def main() -> None:
     """Console entry point: a bad input prints one line and exits with status 2; so does a folder
     that cannot be written (the file named, never a traceback); a folder in use by another: 75."""
     from m2td3.reporting.terminal import degrade_unencodable
 
-    watch_parent()  # a background evaluation dies with the training that started it
+    as_child()  # a child of ours (a background evaluation, a sweep's job) dies with its parent
+    set_invocation(argv=["m2td3", *sys.argv[1:]])  # the run folders' provenance
     for stream in (sys.stdout, sys.stderr):
         degrade_unencodable(stream)
     try:
         app()
+    except KeyboardInterrupt:  # the workflow said how to resume, where there is something to
+        sys.exit(EXIT_INTERRUPTED)
     except (M2TD3Error, OSError) as error:
-        message = describe_os_error(error) if isinstance(error, OSError) else str(error)
+        message = (
+            describe_os_error(error) if isinstance(error, OSError)
+            else flag_message(error) if isinstance(error, BadSetting)
+            else str(error)
+        )  # fmt: skip
         print(f"error: {message}", file=sys.stderr)
         sys.exit(EXIT_IN_USE if isinstance(error, FolderInUse) else 2)
 

@@ -11,22 +11,22 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import DEFAULT_BOUND, check_delta
-from m2td3.evaluation.grid import evaluate_policy
+from m2td3.evaluation.grid import evaluate_request
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import RunFolder, atomic_write, exclusive, load_policy, read_config
-from m2td3.run_folder.config import MAX_INT, MAX_SEED
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.logs import append_evaluation_records, log_evaluation
+from m2td3.run_folder.provenance import describe_process
+from m2td3.run_folder.request import Adaptive, EvaluationRequest, answered_by
 from m2td3.run_folder.summary import SETTINGS, CurvePoint, EvaluationSummary, readable_points
+from m2td3.scenarios.protocol import Protocol
 
 
 def _stderr(message: str) -> None:
@@ -64,64 +64,37 @@ def _load_cached(
 def check_evaluation_settings(
     points_per_dim: int, episodes: int, seed: int, workers: int | None, search_budget: int = 1
 ) -> None:
-    """One line for any evaluation setting out of range, before any work."""
-    for name, value, low in (
-        ("--points", points_per_dim, 2),  # a grid has both ends of every interval
-        ("--episodes", episodes, 1),
-        ("--seed", seed, 0),
-        ("--search-budget", search_budget, 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise M2TD3Error(f"{name} must be an integer >= {low}, got {value!r}")
-        high = MAX_SEED if name == "--seed" else MAX_INT
-        if value > high:
-            raise M2TD3Error(f"{name} must be <= {high:,}, got {value:,}")
-    if workers is not None and (
-        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
-    ):
-        raise M2TD3Error(
-            f"--workers must be an integer >= 1 (or left out: one per core), got {workers!r}"
-        )
+    """One line for any evaluation setting out of range, before any work, for the jobs that
+    evaluate without an :class:`EvaluationRequest` of their own (training's background
+    evaluation, the demo, the attacks): the request's own checks."""
+    EvaluationRequest(Protocol(points_per_dim, episodes, seed), workers=workers,
+                      search_budget=search_budget)  # fmt: skip
 
 
 def evaluate_run(
     run_dir: Path,
-    checkpoints: Checkpoints = "last",
-    points_per_dim: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
-    workers: int | None = None,
-    search: bool = False,
-    search_budget: int = 60,
+    request: EvaluationRequest,
     progress: bool = False,
     notice: Callable[[str], None] = _stderr,
-    adaptive: float | None = None,
-    backend: str = "native",
 ) -> EvaluationSummary:
-    """Evaluate the chosen checkpoints of a run; returns (and writes) the summary.
+    """Evaluate the checkpoints a request chooses of a run; returns (and writes) the summary.
 
-    ``backend="mjx"``: the episodes on MJX physics (:mod:`m2td3.evaluation.mjx_grid`), results
-    in the run's ``evaluation-mjx/`` folder, apart from the native ones.
+    ``request.backend == "mjx"``: the episodes on MJX physics (:mod:`m2td3.evaluation.mjx_grid`),
+    results in the run's ``evaluation-mjx/`` folder, apart from the native ones.
 
-    ``adaptive=δ``: the adaptive worst-case evaluation (:mod:`m2td3.evaluation.adaptive`). A
-    cached full evaluation answers an adaptive request (it is exact) and is never replaced by
-    an adaptive one; a cached adaptive one answers only an adaptive request with the same δ."""
-    check_evaluation_settings(points_per_dim, episodes, seed, workers, search_budget)
-    if adaptive is not None:
-        check_delta(adaptive)
-    run = RunFolder(run_dir).on_backend(backend)
+    ``request.adaptive``: the adaptive worst-case evaluation (:mod:`m2td3.evaluation.adaptive`).
+    A cached full evaluation answers an adaptive request (it is exact) and is never replaced by
+    an adaptive one; a cached adaptive one answers only an adaptive request with the same δ and
+    bound. The request was checked when it was made; only what needs the run is checked here."""
+    run = RunFolder(run_dir).on_backend(request.backend)
     config = read_config(run)
-    check_backend_request(backend, config.scenario, search, adaptive)
-    request = Request(
-        points_per_dim, episodes, seed, workers, search, search_budget, progress, notice,
-        adaptive, backend,
-    )  # fmt: skip
+    check_backend_request(request.backend, config.scenario)
     # evaluation/ has a lock of its own: a run may be evaluated while it trains (two
     # evaluators of one run still exclude each other).
     with exclusive(run.evaluation_lock, "evaluation folder"):
-        steps = _finished_checkpoints(run, checkpoints, notice)
+        steps = _finished_checkpoints(run, request.checkpoints, notice)
         _clean_evaluation_tmp(run)
-        return _evaluate(run, config, steps, request)
+        return _evaluate(run, config, steps, request, progress, notice)
 
 
 def _finished_checkpoints(
@@ -162,37 +135,12 @@ def _clean_evaluation_tmp(run: RunFolder) -> None:
             tmp.unlink(missing_ok=True)
 
 
-@dataclass(frozen=True)
-class Request:
-    """The settings of one :func:`evaluate_run` call."""
-
-    points_per_dim: int
-    episodes: int
-    seed: int
-    workers: int | None
-    search: bool
-    search_budget: int
-    progress: bool
-    notice: Callable[[str], None]
-    adaptive: float | None = None
-    backend: str = "native"
-
-
-def check_backend_request(
-    backend: str, scenario: str, search: bool = False, adaptive: float | None = None
-) -> None:
-    """One line for a backend the evaluation of a run cannot use, before any work: ``native``
-    runs everything; ``mjx`` (approximate physics) runs the grid of a supported scenario, with
-    mujoco-mjx installed, and neither the search nor the adaptive evaluation."""
+def check_backend_request(backend: str, scenario: str) -> None:
+    """One line for a backend a run's scenario cannot use, before any work: ``native`` runs
+    every scenario; ``mjx`` (approximate physics) a supported one, with mujoco-mjx installed
+    (the request itself refuses the search and the adaptive evaluation on it)."""
     if backend == "native":
         return
-    if backend != "mjx":
-        raise M2TD3Error(f"--backend takes native or mjx, got {backend!r}")
-    if search or adaptive is not None:
-        raise M2TD3Error(
-            "--backend mjx runs the full grid only: leave out --search and --adaptive (they run "
-            "on the native backend)"
-        )
     from m2td3.scenarios import get_scenario
     from m2td3.scenarios.mjx_backend import check_supported, load_mjx
 
@@ -200,7 +148,9 @@ def check_backend_request(
     load_mjx()
 
 
-def _grid_on_mjx(run: RunFolder, config, step: int, request: Request) -> GridEvaluation:
+def _grid_on_mjx(
+    run: RunFolder, config, step: int, request: EvaluationRequest
+) -> GridEvaluation:
     """The checkpoint's actor (its Flax module and parameters) evaluated in one compiled loop
     per wave on MJX physics."""
     from m2td3.evaluation.mjx_grid import evaluate_policy_mjx
@@ -208,16 +158,21 @@ def _grid_on_mjx(run: RunFolder, config, step: int, request: Request) -> GridEva
 
     actor, params = checkpoint_actor(run, config, step)
     return evaluate_policy_mjx(
-        actor, params, config.scenario, request.points_per_dim, request.episodes, request.seed
-    )
+        actor, params, config.scenario, request.points_per_dim, request.episodes, request.seed,
+        request.wave_size,
+    )  # fmt: skip
 
 
-def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> EvaluationSummary:
+def _evaluate(
+    run: RunFolder,
+    config,
+    steps: list[int],
+    request: EvaluationRequest,
+    progress: bool,
+    notice: Callable[[str], None],
+) -> EvaluationSummary:
     """The work of :func:`evaluate_run`, under the folder's lock."""
-    points_per_dim, episodes, seed = request.points_per_dim, request.episodes, request.seed
-    workers, progress, notice = request.workers, request.progress, request.notice
-    search, search_budget = request.search, request.search_budget
-    settings = {"points_per_dim": int(points_per_dim), "episodes": int(episodes), "seed": int(seed)}
+    settings = request.settings()
     run.evaluation.mkdir(parents=True, exist_ok=True)
     _check_writable(run.evaluation)
     results: dict[int, GridEvaluation] = {}
@@ -234,16 +189,14 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
         if request.backend == "mjx":
             evaluation = _grid_on_mjx(run, config, step, request)
         else:
-            evaluation = evaluate_policy(
-                policy, config.scenario, points_per_dim, episodes, seed, workers, progress,
-                adaptive=request.adaptive,
-            )  # fmt: skip
+            evaluation = evaluate_request(policy, config.scenario, request, progress)
         evaluation.meta = {
             **evaluation.meta,
             "step": step,
             "policy_sha256": policy.sha256,
             "algorithm": config.algorithm,
             "train_seed": config.seed,
+            "provenance": describe_process(),  # who made this grid (docs/run-folder.md)
         }
         evaluation.save(run.grid(step))
         results[step] = evaluation
@@ -258,22 +211,37 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
         and c.policy_sha256 == current.get(c.step)
         and c.backend == request.backend
     }
+    # A full request's curve holds full points only; an adaptive one's also the points of its
+    # own δ and bound. The grids left out stay cached: an adaptive request reuses them.
+    mixed = sorted(
+        step
+        for step, point in curve.items()
+        if step not in results and not answered_by(point.adaptive, request.adaptive)
+    )
+    for step in mixed:
+        del curve[step]
+    if mixed:
+        notice(
+            f"{run.root}: step {', '.join(f'{s:,}' for s in mixed)} left out of the curve: "
+            f"evaluated {'adaptively' if request.adaptive is None else 'with another δ or bound'}"
+            ", not as this request asks (its grid is kept; evaluate the step again to add it)"
+        )
     for step, evaluation in results.items():
         curve[step] = curve_point(evaluation, keys[step])
     last_step = steps[-1]
     keep_search = isinstance(old_search, dict) and old_search.get("key") == keys[last_step]
     found = None
-    if search:
+    if request.search:
         last = results[last_step]
         result = search_worst_case(
             load_policy(run, last_step),
             config.scenario,
             last.worst_omega,
             last.worst,
-            episodes,
-            search_budget,
-            seed,
-            workers,
+            request.episodes,
+            request.search_budget,
+            request.seed,
+            request.workers,
         )
         found = {"step": last_step, "key": keys[last_step], **result.summary()}
         atomic_write(
@@ -287,7 +255,7 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
         preset=config.preset,
         checkpoints=tuple(curve[s] for s in sorted(curve)),
         last=curve[last_step],
-        search=found if search else (old_search if keep_search else None),
+        search=found if request.search else (old_search if keep_search else None),
     )
     summary.write(run.evaluation_summary)
     log_evaluation(run, summary.checkpoints)  # eval/R_worst, … per checkpoint in TensorBoard
@@ -295,17 +263,9 @@ def _evaluate(run: RunFolder, config, steps: list[int], request: Request) -> Eva
     return summary
 
 
-def answers(cached: GridEvaluation, adaptive: float | None) -> bool:
-    """Whether a cached grid answers a request: a full one answers any request, an adaptive one
-    only an adaptive request with its δ, made with today's bound (one saved before the bound
-    was recorded used each point's own spread)."""
-    if cached.adaptive is None:
-        return True
-    return (
-        adaptive is not None
-        and cached.adaptive.get("delta") == float(adaptive)
-        and cached.adaptive.get("bound", "own") == DEFAULT_BOUND
-    )
+def answers(cached: GridEvaluation, adaptive: Adaptive | None) -> bool:
+    """Whether a cached grid answers a request (:func:`answered_by`)."""
+    return answered_by(cached.adaptive, adaptive)
 
 
 def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:

@@ -41,8 +41,10 @@ class RunLogger:
     are dropped from the JSONL file and purged from TensorBoard, so every step appears once.
     """
 
-    def __init__(self, run: RunFolder, resume_step: int | None = None):
+    def __init__(self, run: RunFolder, resume_step: int | None = None, tracker: Any = None):
         self.path = run.metrics
+        #: An experiment tracker fed the same scalars (``run_folder.tracking.SafeTracker``).
+        self.tracker = tracker
         if resume_step is not None and self.path.exists():
             kept = [line for line in _lines(self.path) if _step_of(line) is not None]
             kept = [line for line in kept if _step_of(line) <= resume_step]
@@ -50,7 +52,7 @@ class RunLogger:
         try:
             # line-buffered: each record reaches the file in one append (write(2) with
             # O_APPEND), so an evaluation's records appended beside it never cut a line
-            self.file = self.path.open("a", buffering=1)
+            self.file = os.fdopen(open_for_append(self.path, create=True), "a", buffering=1)
         except OSError as error:
             raise M2TD3Error(f"cannot write {self.path}: {error.strerror or error}") from None
         purge = None if resume_step is None else resume_step + 1
@@ -70,14 +72,27 @@ class RunLogger:
         owns those tags) its scalars in TensorBoard."""
         record = {"kind": kind, "step": int(step), **{k: _plain(v) for k, v in values.items()}}
         self.file.write(json.dumps(record) + "\n")
-        for name, value in values.items() if tensorboard else ():
+        if not tensorboard:
+            return
+        scalars = self.scalars(kind, values)
+        for tag, value in scalars.items():
+            self.tb.add_scalar(tag, value, step)
+        if self.tracker is not None:  # the same scalars, under the same names
+            self.tracker.log(step, scalars)
+
+    def scalars(self, kind: str, values: dict[str, Any]) -> dict[str, float]:
+        """A record's values as TensorBoard's (and a tracker's) scalars: an array is one scalar
+        per entry (``train/candidate_omega/2/torso_mass`` is ω̂_2's)."""
+        scalars = {}
+        for name, value in values.items():
             array = np.asarray(value, dtype=np.float64)
             if array.ndim == 0:
-                self.tb.add_scalar(f"{kind}/{name}", float(array), step)
-            else:  # arrays: one scalar per entry (candidate_omega/2/torso_mass is ω̂_2's)
+                scalars[f"{kind}/{name}"] = float(array)
+            else:
                 for index in np.ndindex(array.shape):
                     tag = entry_tag(name, index, array.shape, self.omega_names)
-                    self.tb.add_scalar(f"{kind}/{name}/{tag}", float(array[index]), step)
+                    scalars[f"{kind}/{name}/{tag}"] = float(array[index])
+        return scalars
 
     def flush(self) -> None:
         """Everything logged so far is on disk when this returns (called before a state save
@@ -211,11 +226,31 @@ def append_evaluation_records(run: RunFolder, points: Iterable[CurvePoint]) -> N
     if not new:
         return
     data = "".join(json.dumps(record) + "\n" for record in new).encode()
-    fd = os.open(run.metrics, os.O_WRONLY | os.O_APPEND)
+    try:
+        fd = open_for_append(run.metrics)
+    except OSError as error:
+        raise M2TD3Error(f"cannot write {run.metrics}: {error.strerror or error}") from None
     try:
         os.write(fd, data)
     finally:
         os.close(fd)
+    from m2td3.run_folder.tracking import track_evaluation
+
+    track_evaluation(run.root, new, _omega_names(_config(run)))  # a tracked run gets them too
+
+
+def open_for_append(path: Path, create: bool = False) -> int:
+    """A descriptor appending to the log ``path`` itself: never through a symbolic link (the run
+    folder's accessors name one first), never into a file hard-linked elsewhere."""
+    flags = os.O_WRONLY | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0) | (os.O_CREAT if create else 0)
+    fd = os.open(path, flags, 0o666)
+    if os.fstat(fd).st_nlink > 1:
+        os.close(fd)
+        raise M2TD3Error(
+            f"{path} is a hard link to another file: refused (a run's log is written only "
+            "inside its folder); replace it by a copy"
+        )
+    return fd
 
 
 def _parsed(line: str) -> Any:

@@ -15,25 +15,28 @@ before ``train`` returns, waiting up to :data:`BUSY_LIMIT_SECONDS` for a busy fo
 checkpoint still not evaluated then is named with the command that evaluates it). An
 interrupted training stops
 the evaluation in progress, and so does a training killed outright (``kill -9``: the child
-dies with it, :mod:`m2td3.training.children`); its cache is written atomically, so nothing
-half-written remains.
+dies with it, at once: :mod:`m2td3.children`, which starts it without ``preexec_fn``, so no
+``os.fork`` warning from JAX); its cache is written atomically, so nothing half-written remains.
 """
 
 from __future__ import annotations
 
+import numbers
 import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import m2td3.children as children
 from m2td3.errors import EXIT_IN_USE, M2TD3Error
 from m2td3.run_folder import RunFolder
-from m2td3.training.children import child_environment, die_with_parent
+from m2td3.scenarios.protocol import LEARNING_CURVE
 
-#: Cheap defaults (the learning-curve protocol of issue 21: 10 points × 10 episodes).
-DEFAULT_EVAL_POINTS = 10
-DEFAULT_EVAL_EPISODES = 10
+#: Cheap defaults: the learning curve's protocol (m2td3.scenarios.protocol).
+DEFAULT_EVAL_POINTS = LEARNING_CURVE.points_per_dim
+DEFAULT_EVAL_EPISODES = LEARNING_CURVE.episodes
 #: How long a checkpoint waits before its evaluation is tried again in a busy evaluation folder.
 RETRY_SECONDS = 5.0
 #: How long the end of training waits, in all, for an evaluation folder that stays busy.
@@ -47,13 +50,15 @@ class EvaluateEvery:
     every: int
     points: int = DEFAULT_EVAL_POINTS
     episodes: int = DEFAULT_EVAL_EPISODES
-    seed: int = 0
+    seed: int = LEARNING_CURVE.seed
 
     def __post_init__(self) -> None:
         for name in ("every", "points", "episodes"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            # NumPy integers are integers (taken as the Python ints they equal)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
                 raise M2TD3Error(f"evaluate-every {name} must be an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, int(value))
 
 
 class BackgroundEvaluator:
@@ -65,6 +70,9 @@ class BackgroundEvaluator:
         self.current: tuple[int, subprocess.Popen] | None = None
         self.retry_at = 0.0  # a busy evaluation folder: no new start before this time
         self.busy_noted = False
+        #: Whether a new evaluation may start now (several seeds' evaluators share one process
+        #: slot: ``training.loop.train_seeds``); None: always.
+        self.may_start: Callable[[], bool] | None = None
 
     def checkpoint_written(self, step: int, due: bool | None = None) -> None:
         """Called after a checkpoint file and its manifest entry are written. It is evaluated
@@ -94,12 +102,11 @@ class BackgroundEvaluator:
     def _start_next(self) -> None:
         if self.current is not None or not self.queue or time.monotonic() < self.retry_at:
             return
+        if self.may_start is not None and not self.may_start():
+            return
         step = self.queue.popleft()
         s = self.settings
         command = [
-            sys.executable,
-            "-m",
-            "m2td3.cli",
             "evaluate",
             str(self.run.root),
             "--checkpoints",
@@ -114,16 +121,11 @@ class BackgroundEvaluator:
             "1",
             "--no-progress",
         ]
-        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         self.current = (
             step,
-            subprocess.Popen(
-                command,
-                env={**child_environment(), **threads},  # dies with this training
-                preexec_fn=die_with_parent,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-                text=True,
+            # one thread, and it dies with this training (kill -9 included): m2td3.children
+            children.start(
+                "m2td3.cli", *command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
             ),
         )
 
@@ -189,6 +191,5 @@ class BackgroundEvaluator:
         """Interrupted: stop the evaluation in progress, forget the queue."""
         self.queue.clear()
         if self.current is not None:
-            self.current[1].terminate()
-            self.current[1].wait()
+            children.end(self.current[1], "terminate")
             self.current = None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from m2td3.run_folder import (
     save_state,
 )
 from m2td3.run_folder.files import all_finite
+from m2td3.run_folder.tracking import SafeTracker
 from m2td3.scenarios.spec import scenario_spec
 from m2td3.scenarios.vector import OmegaVectorEnv
 from m2td3.training.background import BackgroundEvaluator, EvaluateEvery
@@ -51,6 +53,7 @@ from m2td3.training.common import (
     write_summary,
 )
 from m2td3.training.progress import Progress
+from m2td3.training.session import open_session
 
 #: A callback at a checkpoint or log point: a read-only record of it -> "stop" or None.
 Callback = Callable[[dict[str, Any]], str | None]
@@ -157,8 +160,10 @@ class SeedRun:
         resume: bool,
         stop_after: int | None,
         progress: bool,
+        tracker: SafeTracker | None = None,
     ):
         self.config, self.run, self.algorithm = config, run, algorithm
+        self.tracker = tracker  # an experiment tracker fed the log's scalars (--track)
         self.hp = hp = config.hyperparameters
         self.buffer = ReplayBuffer(min(hp.buffer_size, config.steps), algorithm.spec)
         state = algorithm.init(jax.random.PRNGKey(config.seed))
@@ -171,8 +176,14 @@ class SeedRun:
             if saved is not None:  # else: killed before the first state save
                 state, self.loop = saved
                 self.rng.bit_generator.state = self.loop.rng_state
+            if 0 < self.buffer.size < self.buffer.capacity and self.buffer.cursor == 0:
+                # an extended run's buffer grew (min(buffer_size, steps)): the old one held
+                # every step without wrapping, so the next row goes after them
+                self.buffer.cursor = self.buffer.size
         self.initial_state = state
-        self.logger = RunLogger(run, resume_step=self.loop.step if resume else None)
+        self.logger = RunLogger(
+            run, resume_step=self.loop.step if resume else None, tracker=tracker
+        )
         self.end = config.steps if stop_after is None else min(stop_after, config.steps)
         self.bar = Progress(config, self.loop.step) if progress else None
         max_action = np.full(algorithm.spec.action_dim, algorithm.spec.max_action, np.float32)
@@ -260,6 +271,11 @@ class SeedRun:
         if self.algorithm.adversary_params is not None:
             params = self.algorithm.adversary_params(state)
             save_checkpoint(self.run, self.run.adversary(t), params, t, "adversary")
+        if self.tracker is not None:  # the checkpoints' SHA-256, as the manifest records them
+            manifest = self.run.manifest()
+            for path in (self.run.policy(t), self.run.adversary(t)):
+                if (key := self.run.key(path)) in manifest:
+                    self.tracker.checkpoint(key, manifest[key])
 
     def log_due(self, t: int) -> bool:
         return t % self.config.log_interval == 0
@@ -328,6 +344,8 @@ class SeedRun:
 
     def close(self) -> None:
         self.logger.close()
+        if self.tracker is not None:
+            self.tracker.close(finished=self.loop.step >= self.config.steps)
         if self.bar:
             self.bar.close()
 
@@ -463,6 +481,10 @@ def train(
     stop_after: int | None = None,
     callbacks: Sequence[Callback] = (),
     evaluate_every: EvaluateEvery | None = None,
+    tags: Sequence[str] = (),
+    track: dict[str, Any] | None = None,
+    event: str | None = None,
+    extend_from: int | None = None,
 ) -> TrainResult:
     """Train (or resume) one run; returns the final learner state. A finished run's resume
     changes nothing.
@@ -470,6 +492,10 @@ def train(
     ``stop_after`` ends the loop early at that step without finishing the run (used to
     simulate interruptions); the run stays resumable. ``evaluate_every`` evaluates checkpoints
     on the grid in a background process as they are written (:mod:`m2td3.training.background`).
+    ``tags`` and ``track`` (``run_folder.tracking.check_tracking``'s settings) go to the run's
+    provenance record, with this process's provenance as a session named ``event`` (default
+    ``train`` or ``resume``). ``extend_from``: ``config`` is the run's own with a larger budget
+    (``workflows.train.extended_config``), recorded in its folder before training on.
     """
     run = RunFolder(run_dir or default_run_dir(config.scenario, config.algorithm, config.seed))
     # a learner that cannot be built (a registered builder's bad result) fails before any folder
@@ -478,20 +504,27 @@ def train(
     if not resume:
         check_new_run_folder(run)  # before the lock file would be created in it
     with exclusive(run.lock_file, "run folder"):
+        if extend_from is not None:
+            extend_run(run, config, extend_from)
+            event = event or "extend"
         finished = open_run(run, config, resume)
         if finished and algorithm is None:
             return finished_result(run, None, None)
         if finished:
             saved = load_state(run, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
             return finished_result(run, None if saved is None else saved[0], algorithm)
+        event = event or ("resume" if resume else "train")
         if algorithm is None:  # the on-policy learner (RARL-TRPO) has a loop of its own
             from m2td3.training.onpolicy import train_rarl_trpo
 
+            open_session(run, config, event, tags=tags)  # untracked: its loop logs apart
             return train_rarl_trpo(
                 config, run, resume=resume, progress=progress, stop_after=stop_after,
                 callbacks=callbacks, evaluate_every=evaluate_every,
             )  # fmt: skip
-        seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress)
+        details = {} if extend_from is None else {"extended_from": extend_from}
+        tracker = open_session(run, config, event, tags=tags, track=track, **details)
+        seed_run = SeedRun(config, run, algorithm, resume, stop_after, progress, tracker)
         if evaluate_every is not None:
             seed_run.evaluator = BackgroundEvaluator(run, evaluate_every, config.steps)
             if resume:  # a checkpoint whose evaluation was interrupted is evaluated now
@@ -500,27 +533,125 @@ def train(
                 # later checkpoints are written (and queued) again as the run goes on
                 seed_run.evaluator.catch_up([s for s in due if s <= resumed_at])
         learners = OneSeed(algorithm, seed_run.initial_state)
-        try:
-            _drive([seed_run], learners, callbacks)
-            seed_run.ended = time.perf_counter()
-            if seed_run.evaluator is not None:  # the queue is finished before train returns
-                seed_run.evaluator.poll(wait=True)
-        except BaseException:
-            if seed_run.evaluator is not None:
-                seed_run.evaluator.stop()
-            raise
-        finally:
-            seed_run.close()
+        _train_together([seed_run], learners, callbacks)
         return seed_run.result(learners.state(0))
 
 
+def extend_run(run: RunFolder, config: TrainConfig, old_steps: int) -> None:
+    """Give the run in ``run`` the larger budget of ``config`` (its own config otherwise, which
+    must be unedited): the new ``config.json`` and its hash in the manifest, and the run no
+    longer finished. Its last full state (at the old budget's end) is where training goes on;
+    the episode running at that step was cut there, so the extended run is not bit for bit a run
+    trained to the new budget from the start."""
+    from m2td3.run_folder import read_config, sha256_of, write_json
+    from m2td3.run_folder.layout import CONFIG_KEY
+
+    saved = read_config(run)  # refuses an edited config (its hash)
+    if saved.steps != old_steps or saved.differences(config) != ["steps"]:
+        raise M2TD3Error(f"cannot extend {run.root}: its config changed while it was checked")
+    if not run.manifest_file.exists():
+        raise M2TD3Error(
+            f"cannot extend {run.root}: it has no checksum manifest; run `m2td3 verify "
+            f"{run.root} --rebuild-manifest` first"
+        )
+    write_json(run.config, config.to_json())
+    manifest = run.manifest()
+    manifest[CONFIG_KEY] = sha256_of(run.config)  # the one sanctioned change of the config
+    write_json(run.manifest_file, dict(sorted(manifest.items())))
+    run.summary.unlink(missing_ok=True)  # rewritten when the new budget is reached
+
+
+def _train_together(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback]) -> None:
+    """Drive the seeds to their end, then finish each one's background evaluation queue. The
+    summaries are written before that wait, so a Ctrl-C during it leaves finished runs, and the
+    steps it leaves unevaluated are named with the command that evaluates them."""
+    try:
+        _drive(runs, learners, callbacks)
+        for run in runs:
+            run.ended = time.perf_counter()
+    except BaseException:
+        for run in runs:
+            if run.evaluator is not None:
+                run.evaluator.stop()
+        raise
+    finally:
+        for run in runs:
+            run.close()
+    for k, run in enumerate(runs):  # finished runs get their summary now, not after the wait
+        run.result(learners.state(k))
+    waiting = [run for run in runs if run.evaluator is not None]
+    try:
+        if len(waiting) == 1:  # the queue is finished before train returns
+            waiting[0].evaluator.poll(wait=True)
+        elif waiting:
+            _finish_shared_queues([run.evaluator for run in waiting])
+    except BaseException:
+        for run in waiting:
+            _name_unevaluated(run)
+            run.evaluator.stop()
+        raise
+
+
+#: How often the end of a several-seed training looks at its seeds' evaluation processes.
+SHARED_POLL_SECONDS = 0.2
+
+
+def _finish_shared_queues(evaluators: list[BackgroundEvaluator]) -> None:
+    """Every seed's queue, one evaluation process at a time (they share one slot): each
+    evaluator is polled in turn, so the one that finishes frees the slot for the next."""
+    from m2td3.training.background import BUSY_LIMIT_SECONDS
+
+    deadline = time.monotonic() + BUSY_LIMIT_SECONDS
+    while any(e.current is not None or e.queue for e in evaluators):
+        for evaluator in evaluators:
+            evaluator.poll()
+        if time.monotonic() > deadline and all(e.current is None for e in evaluators):
+            for evaluator in evaluators:
+                if evaluator.queue:
+                    evaluator._give_up()
+            return
+        time.sleep(SHARED_POLL_SECONDS)
+
+
+def _name_unevaluated(run: SeedRun) -> None:
+    """The steps an interrupted wait leaves without their background evaluation, named with the
+    command that evaluates them (it writes the same records)."""
+    evaluator = run.evaluator
+    running = [evaluator.current[0]] if evaluator.current is not None else []
+    steps = running + list(evaluator.queue)
+    if not steps:
+        return
+    s = evaluator.settings
+    listed = ",".join(map(str, sorted(set(steps))))
+    print(
+        f"background evaluation of step {listed.replace(',', ', ')} of {run.run.root} not done "
+        f"(interrupted); evaluate it with `m2td3 evaluate {run.run.root} --checkpoints {listed} "
+        f"--points {s.points} --episodes {s.episodes} --seed {s.seed}`",
+        file=sys.stderr,
+    )
+
+
 def train_seeds(
-    config: TrainConfig, seeds: list[int], run_dirs: list[Path], *, progress: bool = False
+    config: TrainConfig,
+    seeds: list[int],
+    run_dirs: list[Path],
+    *,
+    progress: bool = False,
+    callbacks: Sequence[Callback] = (),
+    evaluate_every: EvaluateEvery | None = None,
+    tags: Sequence[str] = (),
+    tracks: Sequence[dict[str, Any] | None] | None = None,
 ) -> list[TrainResult]:
     """Train K independent seeds in one process: their K environments step together and
     their learner updates run as one ``vmap``-ped call (on a GPU, K seeds cost little more than
     one). Each seed's run folder is the one it would get if trained alone; resume a seed with
-    ``train(..., resume=True)`` on its folder. Every folder is checked before any is created."""
+    ``train(..., resume=True)`` on its folder. Every folder is checked before any is created.
+
+    ``callbacks`` see each seed's snapshots (their ``run_dir`` names the seed); a ``"stop"`` is
+    refused in one line (the seeds step together and each can stop only at its own episode end).
+    ``evaluate_every`` evaluates each seed's checkpoints in the background, one evaluation
+    process at a time for all seeds: one learning curve per seed. ``tracks``: each seed's
+    tracking settings (its own tracked run)."""
     if len(seeds) != len(run_dirs) or len(set(seeds)) != len(seeds):
         raise M2TD3Error("give one run folder per seed, and distinct seeds")
     if config.algorithm in ON_POLICY:
@@ -528,19 +659,42 @@ def train_seeds(
     folders = [RunFolder(d) for d in run_dirs]
     for folder in folders:
         check_new_run_folder(folder)
+    tracks = list(tracks) if tracks is not None else [None] * len(seeds)
     with contextlib.ExitStack() as locks:
         for folder in folders:
             locks.enter_context(exclusive(folder.lock_file, "run folder"))
         runs, algorithm = [], None
-        for seed, folder in zip(seeds, folders):
+        for seed, folder, track in zip(seeds, folders, tracks):
             seed_config = dataclasses.replace(config, seed=int(seed))
             open_run(folder, seed_config, resume=False)
             algorithm = build(seed_config)
-            runs.append(SeedRun(seed_config, folder, algorithm, False, None, progress=False))
-        learners = SeedBatch(algorithm, [run.initial_state for run in runs])
-        try:
-            _drive(runs, learners)
-        finally:
+            tracker = open_session(folder, seed_config, "train", tags=tags, track=track)
+            runs.append(SeedRun(seed_config, folder, algorithm, False, None, False, tracker))
+        if evaluate_every is not None:
+            evaluators = []
             for run in runs:
-                run.close()
+                run.evaluator = BackgroundEvaluator(run.run, evaluate_every, config.steps)
+                evaluators.append(run.evaluator)
+            for evaluator in evaluators:  # one evaluation process at a time, for all seeds
+                evaluator.may_start = lambda: all(e.current is None for e in evaluators)
+        learners = SeedBatch(algorithm, [run.initial_state for run in runs])
+        hooks = [_refusing_stop(callback) for callback in callbacks]
+        _train_together(runs, learners, hooks)
         return [run.result(learners.state(k)) for k, run in enumerate(runs)]
+
+
+def _refusing_stop(callback: Callback) -> Callback:
+    """A callback of a several-seed run: ``"stop"`` is one line of error (the seeds step
+    together, and a seed can stop only at its own episode end, where its state is saved)."""
+
+    def hook(info: dict[str, Any]) -> str | None:
+        answer = callback(info)
+        if answer == "stop":
+            raise M2TD3Error(
+                f"a callback returned 'stop' at step {info['step']:,} of {info['run_dir']}: "
+                "seeds trained together cannot stop early; each seed resumes from its latest "
+                "full state (`m2td3 train --resume RUN`), or train the seeds one at a time"
+            )
+        return answer
+
+    return hook

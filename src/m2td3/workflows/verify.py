@@ -46,3 +46,30 @@ def manifest_lines(run_dir: str | os.PathLike[str]) -> list[str]:
         "from here on any change is detected",
         *(f"not recorded: {key} (beyond the run's {steps:,} steps)" for key in skipped),
     ]
+
+
+def provenance_notes(run_dir: str | os.PathLike[str]) -> list[str]:
+    """What ``m2td3 verify`` says of the run's provenance: each library version, Python or
+    processor recorded by its latest training session that differs here (a resume or an
+    evaluation here may not reproduce its bits), and a session that ran under other versions
+    than the run's first."""
+    from m2td3.run_folder.provenance import LIBRARIES, read_provenance, version_differences
+
+    sessions = read_provenance(_run(run_dir).root)["sessions"]
+    if not sessions:
+        return [f"{run_dir}: no provenance recorded (a run made before m2td3 recorded it)"]
+    notes = [
+        f"{run_dir}: recorded {line}: a resume or evaluation here may give other bits"
+        for line in version_differences(sessions[-1])
+    ]
+    first = sessions[0].get("versions") or {}
+    for number, session in enumerate(sessions[1:], 2):
+        versions = session.get("versions") or {}
+        changed = [f"{n} {first.get(n)} → {versions.get(n)}" for n in LIBRARIES
+                   if n in first and n in versions and first[n] != versions[n]]  # fmt: skip
+        if changed:
+            notes.append(
+                f"{run_dir}: session {number} ({session.get('event')}) ran under other versions "
+                f"than the first: {', '.join(changed)}"
+            )
+    return notes
