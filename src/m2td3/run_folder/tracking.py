@@ -12,9 +12,9 @@ later runs all report to the same tracked run; the config, the tags and each che
 SHA-256 go to it too.
 
 - W&B: online when this machine is logged in (``WANDB_API_KEY`` or ``wandb login``) and
-  ``WANDB_MODE`` does not say otherwise, else offline (files under ``RUN/wandb/`` by default, or
-  the folder given as the tracking URI; ``wandb sync`` uploads them later). Nothing is sent from
-  an offline run.
+  ``WANDB_MODE`` does not say otherwise, else offline (W&B's files in ``wandb/`` under the
+  working folder the run started in, or under the folder given as the tracking URI; ``wandb
+  sync`` uploads them later). Nothing is sent from an offline run.
 - MLflow: the tracking URI given, else ``MLFLOW_TRACKING_URI``, else a file store ``mlruns/`` in
   the working folder (made absolute when the run starts, so every later process finds it).
 
@@ -57,7 +57,9 @@ def check_tracking(kind: str | None, uri: str | os.PathLike[str] | None = None) 
                 "project": os.environ.get("MLFLOW_EXPERIMENT_NAME") or DEFAULT_PROJECT}  # fmt: skip
     return {
         "kind": kind,
-        "uri": None if uri is None else str(Path(uri).resolve()),
+        # W&B's own folder, wandb/, under the working folder (W&B's default) or the one given:
+        # not inside the run folder, whose files never link outside it (W&B's logs are links)
+        "uri": str((Path.cwd() if uri is None else Path(uri)).resolve()),
         "run_id": secrets.token_hex(4),  # W&B run ids are ours to choose: known before it starts
         "project": os.environ.get("WANDB_PROJECT") or DEFAULT_PROJECT,
     }
@@ -124,7 +126,7 @@ class WandbTracker(Tracker):
     def __init__(self, root: Path, settings: Mapping[str, Any], config: Mapping[str, Any] | None,
                  tags: Sequence[str]) -> None:  # fmt: skip
         wandb = _import("wandb")
-        folder = Path(settings.get("uri") or root)
+        folder = Path(settings.get("uri") or Path.cwd())
         folder.mkdir(parents=True, exist_ok=True)
         self.run = wandb.init(
             project=settings.get("project") or DEFAULT_PROJECT,
