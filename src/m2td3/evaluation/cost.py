@@ -22,6 +22,13 @@ MEASURED_EVAL_RATE = 37_255.0  # eval_throughput, HalfCheetah-2, policy in the w
 #: docs/results.md: 14 policies of Hopper-2 and HalfCheetah-2, 12 of Hopper-3); 1-D was not
 #: measured and is priced in full.
 MEASURED_ADAPTIVE_SHARE = {1: 1.0, 2: 0.352, 3: 0.310}
+
+
+def adaptive_share(dim: int) -> float:
+    """The adaptive evaluation's share of a full grid's env-steps on a ``dim``-D Ω: measured up
+    to 3-D; beyond, not measured, the 3-D share (a stated extrapolation, docs/scenarios.md: the
+    share fell from 2-D to 3-D, so the 3-D one prices a larger grid high rather than low)."""
+    return MEASURED_ADAPTIVE_SHARE.get(dim, MEASURED_ADAPTIVE_SHARE[max(MEASURED_ADAPTIVE_SHARE)])
 #: Bytes held per episode while a grid is evaluated (a reference to its ω, its seed, its return
 #: and length), for the memory estimate made before any work.
 BYTES_PER_EPISODE = 64
@@ -41,19 +48,20 @@ def _size(count: float) -> str:
 
 def grid_cost(scenario: str | Scenario, points_per_dim: int, episodes: int,
               checkpoints: int = 1) -> dict[str, Any]:  # fmt: skip
-    """What evaluating ``checkpoints`` policies on the grid costs at most: episodes, env-steps
-    (every episode at its time limit), seconds at the measured rate, and the memory of one."""
+    """What evaluating ``checkpoints`` policies on the grid (``points_per_dim`` along each axis
+    of Ω) costs at most: episodes, env-steps (every episode at its time limit), seconds at the
+    measured rate, and the memory of one; ``n_points`` is the grid's number of points."""
     info = get_scenario(scenario)
-    points = int(points_per_dim) ** info.dim
-    per_checkpoint = (points + 1) * int(episodes)
+    n_points = int(points_per_dim) ** info.dim
+    per_checkpoint = (n_points + 1) * int(episodes)
     env_steps = per_checkpoint * checkpoints * MAX_EPISODE_STEPS
     return {
-        "points": points,
+        "n_points": n_points,
         "episodes": per_checkpoint * checkpoints,
         "env_steps": env_steps,
         "seconds": env_steps / MEASURED_EVAL_RATE,
         "rate": MEASURED_EVAL_RATE,
-        "memory": per_checkpoint * BYTES_PER_EPISODE + points * info.dim * 8,
+        "memory": per_checkpoint * BYTES_PER_EPISODE + n_points * info.dim * 8,
     }
 
 
@@ -66,10 +74,10 @@ def check_grid_size(scenario: str | Scenario, points_per_dim: int, episodes: int
     have = machine_memory()
     if have and cost["memory"] > have:
         raise M2TD3Error(
-            f"--points {points_per_dim} on the {info.dim}-D scenario {info.name} is "
-            f"{cost['points']:.3g} grid points × {episodes} episodes: about "
-            f"{_size(cost['memory'])} of memory, and this machine has {_size(have)}; lower "
-            "--points or --episodes"
+            f"{points_per_dim} points per dimension on the {info.dim}-D scenario "
+            f"{info.name} is {cost['n_points']:.3g} grid points × {episodes} episodes: "
+            f"about {_size(cost['memory'])} of memory, and this machine has {_size(have)}; lower "
+            "the points or the episodes"
         )
 
 

@@ -19,6 +19,7 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
+import numbers
 import re
 import sys
 from collections.abc import Callable, Iterable
@@ -27,8 +28,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from m2td3.errors import M2TD3Error, describe_os_error
-from m2td3.evaluation.grid import evaluate_policy
+from m2td3.errors import BadSetting, M2TD3Error, NonFinite, describe_os_error
+from m2td3.evaluation.grid import evaluate_request
 from m2td3.evaluation.runs import cache_key, curve_point
 from m2td3.evaluation.search import search_worst_case
 from m2td3.run_folder import (
@@ -43,8 +44,10 @@ from m2td3.run_folder import (
 )
 from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.policy import WorkerPolicy
+from m2td3.run_folder.request import EvaluationRequest, answered_by
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary, readable_points
-from m2td3.scenarios import get_scenario
+from m2td3.scenarios import get_scenario, scenario_definition
+from m2td3.scenarios.registry import is_user_scenario
 
 #: What user code may raise besides Exception: ``sys.exit()`` in a module, a factory or ``act``
 #: must not end ``m2td3 evaluate`` with no result and no message.
@@ -141,27 +144,29 @@ def _factory_call(target: Callable) -> Callable[[int, int | None], Any] | None:
 
 
 def parse_steps(steps: int | str | Iterable[int] | None) -> list[int] | None:
-    """``--step``'s checkpoint steps in increasing order, once each: an integer, a list of
-    them, or text like ``10000,20000``; None: no step. Anything else is one line."""
+    """The policy's checkpoint steps in increasing order, once each: an integer (a NumPy one
+    too), a list of them, or text like ``10000,20000``; None: no step. Anything else is one
+    line (named ``step``, as the API and the command line call it)."""
     if steps is None:
         return None
     if isinstance(steps, str):
         parts = [p.strip() for p in steps.split(",")]
         found: list[Any] = [int(p) if re.fullmatch(r"\d+", p) else p for p in parts]
-    elif isinstance(steps, int):
+    elif isinstance(steps, numbers.Integral):
         found = [steps]
     else:
         try:
             found = list(steps)
         except TypeError:
             found = [steps]
-    bad = [s for s in found if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    bad = [s for s in found
+           if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0]  # fmt: skip
     if bad or not found:
-        raise M2TD3Error(
-            f"--step takes checkpoint steps like 10000 or 10000,20000,30000 (integers >= 0), "
-            f"got {steps!r}"
-        )
-    return sorted(set(found))
+        raise BadSetting(
+            "step", "takes checkpoint steps like 10000 or 10000,20000,30000 (integers >= 0), "
+            f"got {steps!r}",
+        )  # fmt: skip
+    return sorted({int(s) for s in found})
 
 
 def split_spec(spec: str) -> tuple[str, str]:
@@ -268,7 +273,7 @@ def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> P
                 f"(one {env.action_dim}-vector per observation)"
             )
         if not np.all(np.isfinite(out)):
-            raise M2TD3Error(f"the policy {name} returned a non-finite action")
+            raise NonFinite(f"the policy {name} returned a non-finite action")
         bound = env.max_action
         if clip_actions:
             out = np.clip(out, -bound, bound)
@@ -383,15 +388,19 @@ def _kept_points(
     train_seed: int,
     stepped: bool,
     digest: str,
-    settings: dict[str, int],
+    request: EvaluationRequest,
     evaluated: Iterable[int],
+    overwrite: bool,
     notice: Callable[[str], None],
 ) -> tuple[list[CurvePoint], list[CurvePoint], Any]:
-    """(the earlier curve points this evaluation keeps, those it drops, the earlier search
+    """(the earlier curve points this evaluation keeps, those it replaces, the earlier search
     entry): the points of this policy (the same identity, train seed and source), scenario and
-    settings, evaluated with ``--step`` as this call is or without it as this call is. A dropped
-    point at a step this call does not evaluate is named in one line, unless the folder held
-    another policy, train seed or kind (a curve, a level), replaced under ``--overwrite``."""
+    request (its protocol; a full request's curve holds only full points, an adaptive one's
+    full points and those of its δ and bound), evaluated with ``--step`` as this call is or
+    without it as this call is. An earlier point this call would drop at a step it does not
+    evaluate (its grid removed with it) is refused in one line, naming the steps and why, unless
+    ``overwrite`` (then it is named in one notice line); a folder of another policy, train seed
+    or kind (a curve, a level), which only ``overwrite`` gets this far, is replaced whole."""
     if not run.is_external():
         return [], [], None
     record = read_json(run.external, "external policy record")
@@ -406,21 +415,30 @@ def _kept_points(
     for point in previous:
         reason = (
             "another scenario" if point.scenario != scenario
-            else "other --points/--episodes/--seed" if point.settings() != settings
+            else "other points, episodes or seed" if point.settings() != request.settings()
             else "the policy's source file changed" if point.policy_sha256 != digest
             else "another backend" if point.backend != "native"
+            else "adaptive, and this evaluation is full" if point.adaptive is not None
+            and request.adaptive is None
+            else "another adaptive δ or bound"
+            if not answered_by(point.adaptive, request.adaptive)
             else None
         )  # fmt: skip
         if reason is None:
             kept.append(point)
         elif point.step not in evaluated:
             reasons.setdefault(reason, []).append(point.step)
-    for reason, steps in reasons.items():
-        which = f"step{'s' if len(steps) > 1 else ''} {', '.join(map(str, steps))}"
-        notice(
-            f"{run.root}: earlier curve points dropped ({reason}): {which}; evaluate them "
-            "again to have them back"
+    why = "; ".join(
+        f"step{'s' if len(steps) > 1 else ''} {', '.join(map(str, steps))}: {reason}"
+        for reason, steps in reasons.items()
+    )
+    if reasons and not overwrite:
+        raise M2TD3Error(
+            f"{run.root} holds curve points this evaluation would drop ({why}); evaluate those "
+            "steps too with the same settings, give another folder, or overwrite to drop them"
         )
+    if reasons:
+        notice(f"{run.root}: earlier curve points dropped ({why})")
     dropped = [p for p in previous if p not in kept]
     return kept, dropped, old_search
 
@@ -428,40 +446,35 @@ def _kept_points(
 def evaluate_external(
     spec: str,
     scenario: str,
+    request: EvaluationRequest,
     out: Path | None = None,
     label: str | None = None,
-    points_per_dim: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
-    workers: int | None = None,
-    search: bool = False,
-    search_budget: int = 60,
+    *,
+    train_seed: int = 0,
     progress: bool = False,
     overwrite: bool = False,
     clip_actions: bool = False,
-    train_seed: int = 0,
-    adaptive: float | None = None,
-    steps: int | str | Iterable[int] | None = None,
     notice: Callable[[str], None] = _stderr,
 ) -> tuple[EvaluationSummary, Path]:
-    """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`); returns the
-    summary and the folder it was written to. ``train_seed`` is
-    the seed the policy was trained with (reports average the train seeds of one label);
-    ``seed`` is the evaluation's; ``adaptive=δ`` the adaptive worst-case evaluation.
-    ``steps`` (see :func:`parse_steps`): the checkpoint steps a factory with a ``step``
-    parameter is called with, one curve point each, added to the folder's earlier points of the
-    same policy and settings (a step evaluated again replaces its point); the summary's ``last``
-    is the highest step. None: the policy once, a level recorded at step 0. ``--search`` runs at
-    the highest step of this call."""
+    """Evaluate ``MODULE:ATTR`` into ``out`` (default: :func:`default_output`) as ``request``
+    asks; returns the summary and the folder it was written to. ``train_seed`` is the seed the
+    policy was trained with (reports average the train seeds of one label); the request's seed
+    is the evaluation's. ``request.checkpoints``: ``"last"``, the policy once (a level recorded
+    at step 0), or the steps (see :func:`parse_steps`) a factory with a ``step`` parameter is
+    called with, one curve point each, added to the folder's earlier points of the same policy
+    and settings (a step evaluated again replaces its point); the summary's ``last`` is the
+    highest step. The search runs at the highest step of this call."""
     if (
         isinstance(train_seed, bool)
-        or not isinstance(train_seed, int)
+        or not isinstance(train_seed, numbers.Integral)
         or not (0 <= train_seed <= MAX_SEED)
     ):
-        raise M2TD3Error(
-            f"--train-seed must be an integer in [0, {MAX_SEED:,}], got {train_seed!r}"
+        raise BadSetting(
+            "train_seed", f"must be an integer in [0, {MAX_SEED:,}], got {train_seed!r}"
         )
-    chosen_steps = parse_steps(steps)
+    train_seed = int(train_seed)
+    checkpoints = request.checkpoints
+    chosen_steps = None if checkpoints == "last" else parse_steps(checkpoints)
     stepped = chosen_steps is not None
     info = get_scenario(scenario)
     dummy = np.zeros((2, scenario_spec(info.name).obs_dim), np.float32)
@@ -484,10 +497,15 @@ def evaluate_external(
     label = label or split_spec(spec)[1]  # the attribute's name, as in the report
     checked_label = label if chosen else None
     _check_output(run, spec, overwrite, train_seed, checked_label, stepped)
-    settings = {"points_per_dim": points_per_dim, "episodes": episodes, "seed": seed}
+    settings = request.settings()
+    evaluated = [0 if step is None else step for step in order]
     with exclusive(run.lock_file, "evaluation folder"):
         # under the lock: no evaluator between
         _check_output(run, spec, overwrite, train_seed, checked_label, stepped)
+        kept, dropped, old_search = _kept_points(
+            run, spec, info.name, train_seed, stepped, digest, request, evaluated, overwrite,
+            notice,
+        )  # before any work: what would be dropped is refused now, not after the episodes
         # Everything is computed before anything is written: a re-evaluation that fails (a
         # policy that raises, Ctrl-C) leaves the folder's record and results as they were,
         # never a new label and hash over the old numbers.
@@ -502,30 +520,24 @@ def evaluate_external(
                         f"the policy {spec} changed while it was evaluated; evaluate it again"
                     )
             at = 0 if step is None else step
-            evaluation = evaluate_policy(
-                act, info.name, points_per_dim, episodes, seed, workers, progress,
-                adaptive=adaptive,
-            )  # fmt: skip
+            evaluation = evaluate_request(act, info.name, request, progress)
             evaluation.meta = {
                 "step": at, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
             }  # fmt: skip
             evaluations[at], keys[at] = evaluation, cache_key(info.name, at, digest, settings)
         top = max(evaluations)
         result = found_search = None
-        if search:  # steps run in increasing order: ``act`` is the highest step's
+        if request.search:  # steps run in increasing order: ``act`` is the highest step's
             result = search_worst_case(
-                act, info.name, evaluations[top].worst_omega, evaluations[top].worst, episodes,
-                search_budget, seed, workers,
+                act, info.name, evaluations[top].worst_omega, evaluations[top].worst,
+                request.episodes, request.search_budget, request.seed, request.workers,
             )  # fmt: skip
             found_search = {"step": top, **result.summary()}
-        kept, dropped, old_search = _kept_points(
-            run, spec, info.name, train_seed, stepped, digest, settings, evaluations, notice
-        )
         curve = {p.step: p for p in kept}
         for at, evaluation in evaluations.items():
             curve[at] = curve_point(evaluation, keys[at])
         if (
-            not search
+            not request.search
             and isinstance(old_search, dict)
             and old_search.get("step") in (set(curve) - set(evaluations))
         ):
@@ -545,6 +557,8 @@ def evaluate_external(
             "policy": spec, "identity": policy_identity(spec), "policy_sha256": digest,
             "label": label, "scenario": info.name, TRAIN_SEED: train_seed, STEPPED: stepped,
         }  # fmt: skip
+        if is_user_scenario(info):  # the report rebuilds it from here, never from user code
+            record["scenario_definition"] = scenario_definition(info)
         if not run.is_external() or read_json(run.external, "external policy record") != record:
             run.evaluation_summary.unlink(missing_ok=True)
             write_json(run.external, record)

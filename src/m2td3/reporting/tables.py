@@ -18,6 +18,7 @@ from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
+from m2td3.scenarios.registry import record_scenario
 
 #: Evaluation settings a table row states when they are not the protocol's (docs/evaluation.md).
 PROTOCOL = {"points_per_dim": 10, "episodes": 30, "seed": 0}
@@ -140,9 +141,12 @@ def collect(
                 external = read_json_object(
                     run.external, "external policy record", {"label": str, "scenario": str}
                 )
+                if "scenario_definition" in external:  # a user scenario, rebuilt from it
+                    record_scenario(external["scenario_definition"], str(run.external))
                 train_seed = external.get("train_seed", 0)  # records before --train-seed: 0
                 if isinstance(train_seed, bool) or not isinstance(train_seed, int):
                     raise M2TD3Error(f"corrupt external policy record {run.external}: train_seed")
+                _check_external_scenario(external["scenario"], summary, run.external)
                 label = external["label"] + _evaluation_note(evaluation)
                 record = RunRecord(
                     run, external["scenario"], external["label"], train_seed, summary, label
@@ -196,6 +200,22 @@ def collect(
         seen[key] = record.run_dir
         kept.append(record)
     return kept, left_out
+
+
+def _check_external_scenario(scenario: str, summary: Any, record: Path) -> None:
+    """An external record's scenario, checked before it names anything (a figure's file, a
+    table row): one we know, and the one its evaluation summary holds. A crafted record
+    (``"../../../x"``) is then one line naming its file, and the run is left out."""
+    try:
+        get_scenario(scenario)
+    except M2TD3Error as error:
+        raise M2TD3Error(f"corrupt external policy record {record}: {error}") from None
+    evaluated = getattr(summary, "scenario", scenario)
+    if evaluated != scenario:
+        raise M2TD3Error(
+            f"corrupt external policy record {record}: scenario {scenario!r}, but its "
+            f"evaluation summary is of {evaluated!r}"
+        )
 
 
 def _backend_views(runs: list[RunFolder], kind: str) -> list[RunFolder]:
@@ -342,34 +362,115 @@ def cell(value: float, se: float) -> str:
     return f"{value:.1f}" if math.isnan(se) else f"{value:.1f} ± {se:.1f}"
 
 
-def identical_seeds(records: list[RunRecord]) -> list[str]:
-    """A line for each pair of train seeds in one row whose grids hold the same per-episode
-    returns, bit for bit: the same policy evaluated under two seeds (pseudo-replication, e.g. a
-    factory that ignores its ``train_seed``), which a mean ± s.e. over seeds would hide."""
+#: A recorded policy hash that names no policy (hand-made summaries, records before hashes).
+_NO_HASH = {"", "0" * 64}
+
+
+@dataclass(frozen=True)
+class Replication:
+    """Train seeds of one table row that are not independent runs: ``same_policy`` when their
+    recorded checkpoint SHA-256 hashes are equal (one model counted as several seeds), else
+    runs with identical per-episode returns and no hash to tell whether they are one policy
+    (a factory that ignores its ``train_seed``, or policies whose every episode reaches the
+    step limit)."""
+
+    scenario: str
+    label: str
+    seeds: tuple[int, ...]
+    same_policy: bool
+    sha256: str = ""  # the shared checkpoint hash, when same_policy
+
+    @property
+    def seeds_text(self) -> str:
+        return f"{', '.join(map(str, self.seeds[:-1]))} and {self.seeds[-1]}"
+
+    @property
+    def short(self) -> str:
+        """A few words for a legend or a CSV cell."""
+        seeds = ", ".join(map(str, self.seeds))
+        return f"seeds {seeds}: " + ("one policy" if self.same_policy else "identical returns")
+
+    def line(self) -> str:
+        where = f"warning: {self.label} on {self.scenario}: train seeds {self.seeds_text}"
+        if self.same_policy:
+            return (
+                f"{where} were evaluated from the same checkpoint (SHA-256 {self.sha256[:12]}…): "
+                f"one model counted as {len(self.seeds)} seeds, so the mean ± s.e. over seeds is "
+                "not over independent runs. Each seed must be its own trained model "
+                "(docs/evaluation.md)"
+            )
+        return (
+            f"{where} have identical per-episode returns, and no checkpoint hash tells whether "
+            "they are one policy (an external policy's hash is its source file's); identical "
+            "returns also arise from different policies whose every episode ends alike. If one "
+            "policy was evaluated under several seeds, the mean ± s.e. over seeds is not over "
+            "independent runs: each seed must be its own trained model (docs/evaluation.md)"
+        )
+
+
+def _policy_hash(record: RunRecord) -> str | None:
+    """The checkpoint SHA-256 a trained run's evaluation recorded; None for an external policy
+    (its recorded hash is its source file's, the same for every train seed) or none recorded."""
+    if record.config is None or isinstance(record.summary, dict):
+        return None
+    digest = record.summary.last.policy_sha256
+    return None if digest in _NO_HASH else digest
+
+
+def pseudo_replications(records: list[RunRecord]) -> list[Replication]:
+    """Train seeds of one row that are not independent runs, one :class:`Replication` each.
+    Where the evaluations recorded the checkpoints' SHA-256, the hashes decide: equal hashes
+    are one policy, different hashes are different policies whatever their returns (two seeds
+    trained apart whose actors saturate return alike). Where a hash is missing, identical
+    per-episode returns on the grid, bit for bit, are named as what they are: identical
+    returns, not proof of one policy."""
     from m2td3.run_folder.grid import GridEvaluation
 
-    groups: dict[tuple[str, str], list[tuple[int, np.ndarray]]] = {}
-    for r in records:
-        try:
-            grid = GridEvaluation.load(r.run.grid(r.summary.last.step))
-        except M2TD3Error:
-            continue  # no grid file to compare (the summary alone): nothing to say
-        returns = np.concatenate([grid.returns.ravel(), grid.reference_returns.ravel()])
-        groups.setdefault((r.scenario, r.label), []).append((r.seed, returns))
-    lines = []
+    groups: dict[tuple[str, str], list[tuple[int, str | None, np.ndarray | None]]] = {}
+    for r in sorted(records, key=lambda r: r.seed):
+        digest = _policy_hash(r)
+        returns = None
+        if digest is None:
+            try:
+                grid = GridEvaluation.load(r.run.grid(r.summary.last.step))
+                returns = np.concatenate([grid.returns.ravel(), grid.reference_returns.ravel()])
+            except M2TD3Error:
+                pass  # no grid file to compare (the summary alone): nothing to say
+        groups.setdefault((r.scenario, r.label), []).append((r.seed, digest, returns))
+    found = []
     for (scenario, label), seeds in sorted(groups.items(), key=lambda item: item[0]):
         matched: set[int] = set()
-        for i, (seed, returns) in enumerate(seeds):
-            same = [other for other, values in seeds[i + 1 :] if np.array_equal(values, returns)]
-            if same and seed not in matched:
-                matched.update(same)
-                lines.append(
-                    f"warning: {label} on {scenario}: train seeds {seed} and "
-                    f"{', '.join(map(str, same))} have identical per-episode returns, the same "
-                    "policy evaluated twice? Each seed must be its own trained model "
-                    "(docs/evaluation.md)"
+        for i, (seed, digest, returns) in enumerate(seeds):
+            if seed in matched:
+                continue
+            same_policy = [
+                other
+                for other, theirs, _ in seeds[i + 1 :]
+                if digest is not None and theirs == digest
+            ]
+            identical = [
+                other
+                for other, theirs, values in seeds[i + 1 :]
+                if (digest is None or theirs is None)
+                and returns is not None
+                and values is not None
+                and np.array_equal(values, returns)
+            ]
+            if same_policy:
+                matched.update(same_policy)
+                found.append(
+                    Replication(scenario, label, (seed, *same_policy), True, digest or "")
                 )
-    return lines
+            elif identical:
+                matched.update(identical)
+                found.append(Replication(scenario, label, (seed, *identical), False))
+    return found
+
+
+def identical_seeds(records: list[RunRecord]) -> list[str]:
+    """The warning line of each :class:`Replication` among ``records`` (table.md's, the
+    command line's)."""
+    return [replication.line() for replication in pseudo_replications(records)]
 
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:

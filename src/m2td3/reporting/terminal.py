@@ -5,6 +5,7 @@ command line; labels are escaped, so ``m2td3 [start_steps=200]`` is text, not ri
 from __future__ import annotations
 
 import codecs
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -13,15 +14,19 @@ from rich.table import Table
 
 from m2td3.reporting.tables import cell
 from m2td3.run_folder.summary import EvaluationSummary
-from m2td3.scenarios import SCENARIOS
+from m2td3.scenarios import SCENARIOS, Scenario
 
 
-def scenario_table() -> Table:
-    """Every scenario: dimension, parameters, bounds, reference values, training budget."""
-    table = Table(title="Uncertainty scenarios (seed Table 4, Gymnasium MuJoCo v5)")
+def scenario_table(
+    scenarios: Iterable[Scenario] | None = None,
+    title: str = "Uncertainty scenarios (seed Table 4, Gymnasium MuJoCo v5)",
+) -> Table:
+    """Every scenario (the package's, or those given): dimension, parameters, bounds,
+    reference values, training budget."""
+    table = Table(title=title)
     for column in ("scenario", "base env", "dim", "parameters", "bounds", "reference", "budget"):
         table.add_column(column)
-    for scenario in SCENARIOS.values():
+    for scenario in SCENARIOS.values() if scenarios is None else scenarios:
         omega = scenario.uncertainty_set
         table.add_row(
             scenario.name,

@@ -77,7 +77,8 @@ class TrainConfig:
     #: td3-attack: the attacked policy checkpoint, ``RUN_DIR@STEP`` (its parameters are frozen).
     protagonist: str = ""
     #: A registered algorithm (``m2td3.register_algorithm``): its builder's ``module:qualname``,
-    #: imported by every process that builds the learner; empty for ours (and then not saved).
+    #: which a process that builds the learner must have registered (never imported from the
+    #: config); empty for ours (and then not saved).
     algorithm_builder: str = ""
     #: A user scenario's whole definition (``m2td3.scenarios.scenario_definition``): a later
     #: process rebuilds the scenario from it, never from the user's code; empty for ours (and
@@ -188,7 +189,7 @@ class TrainConfig:
                     "lacks its scenario_definition (TrainConfig.create records it)"
                 )
             return
-        recorded = record_scenario(self.scenario_definition, source)
+        recorded = record_scenario(self.scenario_definition, f"run config {source}")
         if recorded.name != self.scenario:
             raise M2TD3Error(
                 f"run config {source}: scenario {self.scenario!r} but scenario_definition "
@@ -197,7 +198,8 @@ class TrainConfig:
 
     def check_algorithm(self) -> None:
         """Ours without a builder; any other with its builder's ``module:qualname``, recorded in
-        this process under the run's name (imported only when the learner is built)."""
+        this process under the run's name and never imported from here: the config never
+        decides what code runs (the learner is built only from a builder the user registered)."""
         if built_in(self.algorithm):
             if self.algorithm_builder:
                 raise M2TD3Error(

@@ -72,7 +72,7 @@ def register_scenario(scenario: Scenario) -> str:
     registered = gym.registry.get(scenario.gym_id)
     if registered is not None and registered.kwargs.get("scenario") == scenario:
         if not is_built_in(scenario.name):
-            USER_SCENARIOS[scenario.name] = scenario
+            USER_SCENARIOS.setdefault(scenario.name, scenario)
         return scenario.gym_id
     builtin = scenario.name in (*SCENARIOS, *FORCE_SCENARIOS, GENERIC_NAME)
     if builtin and SCENARIOS.get(scenario.name) != scenario:
@@ -98,6 +98,12 @@ def use_scenario(scenario: str | Scenario | ForceScenario) -> Scenario | ForceSc
     if isinstance(scenario, Scenario) and not is_built_in(scenario.name):
         register_scenario(scenario)
         return scenario
+    if isinstance(scenario, ForceScenario) and FORCE_SCENARIOS.get(scenario.name) != scenario:
+        raise M2TD3Error(
+            f"force scenario {scenario.name!r}: your own force settings are not accepted; "
+            f"the force scenarios are {', '.join(FORCE_SCENARIOS)}, and your own uncertainty "
+            "set is an m2td3.scenarios.Scenario of model parameters (docs/scenarios.md)"
+        )
     if isinstance(scenario, Scenario | ForceScenario):
         known = get_scenario(scenario.name)
         if known != scenario:  # a built-in name with other parameters: not that scenario
@@ -230,24 +236,25 @@ def scenario_from_definition(data: Any, source: str = "scenario definition") -> 
 
 
 def record_scenario(data: Any, source: str) -> Scenario:
-    """The user scenario a run's config.json (``source``) recorded, known to this process from
-    now on; refused in one line when its name already means another scenario here."""
-    scenario = scenario_from_definition(data, f"run config {source}: scenario_definition")
+    """The user scenario a file recorded (``source``: ``run config RUN/config.json``, an
+    external policy's record), known to this process from now on; refused in one line when its
+    name already means another scenario here."""
+    scenario = scenario_from_definition(data, f"{source}: scenario_definition")
     if is_built_in(scenario.name):
         raise M2TD3Error(
-            f"run config {source}: its scenario {scenario.name!r} is recorded as a user "
+            f"{source}: its scenario {scenario.name!r} is recorded as a user "
             "scenario, but that name is a built-in scenario's in this version of m2td3"
         )
     known = USER_SCENARIOS.get(scenario.name)
     if known is not None and known != scenario:
         raise M2TD3Error(
-            f"run config {source}: its scenario {scenario.name!r} differs from the scenario "
+            f"{source}: its scenario {scenario.name!r} differs from the scenario "
             "registered under that name in this process; register yours under another name"
         )
     try:
         register_scenario(scenario)
     except M2TD3Error as error:
-        raise M2TD3Error(f"run config {source}: {error}") from None
+        raise M2TD3Error(f"{source}: {error}") from None
     return scenario
 
 

@@ -40,19 +40,19 @@ Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)`
   float32, so close to native but not bit-identical (docs/scenarios.md states the tolerances).
 
 ``workers=W`` splits the sub-envs into ``W`` contiguous slices, each stepped by a worker process
-of its own (``python -m m2td3.scenarios.worker``, one thread, ``.npy`` records over pipes: nothing
-is pickled, a user scenario travels as JSON, and a user's script needs no ``__main__`` guard).
+of its own (``m2td3.scenarios.worker``, started by :func:`m2td3.children.start`: one thread, no
+working folder on its ``sys.path``, dead as soon as its parent is; ``.npy`` records over pipes:
+nothing is pickled, a user scenario travels as JSON, and a user's script needs no ``__main__``
+guard).
 Results never depend on the number of workers, nor on the backend among the exact ones
 (native, gymnasium).
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -65,6 +65,7 @@ from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+import m2td3.children as children
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import native
 from m2td3.scenarios.catalog import MAX_EPISODE_STEPS, Scenario, get_scenario
@@ -316,6 +317,7 @@ def scenario_to_json(scenario: Scenario | ForceScenario) -> dict[str, Any]:
         "parameters": [dataclasses.asdict(p) for p in scenario.parameters],
         "base_kwargs": scenario.base_kwargs,
         "note": scenario.note,
+        "budget": scenario.budget,
     }
 
 
@@ -337,7 +339,7 @@ def _omega_from_json(omega: Any) -> np.ndarray | str | None:
 
 
 def worker_main() -> None:
-    """A worker process: ``python -m m2td3.scenarios.worker``.
+    """A worker process: ``m2td3.scenarios.worker`` (started by :func:`m2td3.children.start`).
 
     Protocol on stdin/stdout (no pickle): one JSON line with the scenario and the slice's size
     and backend; then JSON lines ``{"op": "reset" | "set_omega", ...}`` (a reset is answered by
@@ -345,9 +347,13 @@ def worker_main() -> None:
     indices and the actions as ``.npy`` records, answered by one record of observations,
     rewards, flags and ω. EOF on stdin ends it; Ctrl-C is the parent's to handle.
     """
+    children.as_child()  # ends with the parent, at once, even mid-step
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
     source, sink = sys.stdin.buffer, sys.stdout.buffer
-    setup = json.loads(source.readline())
+    line = source.readline()
+    if not line:
+        return  # the parent stopped before it sent the setup
+    setup = json.loads(line)
     envs = LocalEnvs(
         scenario_from_json(setup["scenario"]),
         setup["num_envs"],
@@ -374,8 +380,10 @@ def worker_main() -> None:
                 sink.flush()
             else:
                 envs.set_omega(indices, np.asarray(omegas, np.float64))
-    except (EOFError, BrokenPipeError):
+    except EOFError:
         pass  # the parent stopped in the middle (an error or an interrupt)
+    except BrokenPipeError:
+        children.parent_gone()
     finally:
         envs.close()
 
@@ -391,12 +399,8 @@ class RemoteEnvs:
         max_episode_steps: int | None,
         dims: tuple[int, int],
     ):
-        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "m2td3.scenarios.worker"],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            env={**os.environ, **threads},
+        self.proc = children.start(
+            "m2td3.scenarios.worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
         self.obs_dim, self.omega_dim = dims
         self._send_line(
@@ -477,12 +481,7 @@ class RemoteEnvs:
         )
 
     def close(self) -> None:
-        with contextlib.suppress(OSError):
-            self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+        children.end(self.proc)  # EOF on its stdin ends it
 
 
 # -- the vector env -------------------------------------------------------------------------------

@@ -14,11 +14,13 @@ from typing import Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.runs import check_evaluation_settings, evaluate_run
+from m2td3.evaluation.runs import evaluate_run
 from m2td3.reporting.report import write_report
 from m2td3.run_folder import RunFolder, TrainConfig, read_json, scenario_spec, write_json
 from m2td3.run_folder.lock import holder_pid, is_locked
-from m2td3.scenarios import get_scenario
+from m2td3.run_folder.request import EvaluationRequest
+from m2td3.scenarios import get_scenario, scenario_from_text
+from m2td3.scenarios.protocol import PAPER, Protocol
 from m2td3.training.common import TrainResult
 from m2td3.training.loop import train
 
@@ -27,8 +29,8 @@ DEMO_ENTRIES = frozenset(
     {".lock", "config.json", "metrics.jsonl", "tensorboard", "checkpoints", "summary.json",
      "evaluation", "report", "demo.json"}
 )  # fmt: skip
-#: The demo's grid: 10 points per dimension of Ω.
-DEMO_POINTS = 10
+#: The demo's grid: the paper's, points per dimension of Ω.
+DEMO_POINTS_PER_DIM = PAPER.points_per_dim
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,9 @@ class DemoResult:
     probabilities: np.ndarray
     report: dict[str, Any]
     episodes: int
-    points: int = DEMO_POINTS
+    #: The grid: its points in all (``points_per_dim ** dim``), and per dimension of Ω.
+    n_points: int
+    points_per_dim: int = DEMO_POINTS_PER_DIM
 
 
 def clear_demo_folder(run_dir: Path) -> None:
@@ -110,9 +114,12 @@ def demo(
     progress: bool = True,
 ) -> DemoResult:
     """Train M2TD3 on ``scenario`` for ``steps`` steps, evaluate every checkpoint on the
-    10-point grid of Ω (``episodes`` per point) and write the report into the run's folder."""
+    paper's grid of Ω (``episodes`` per point) and write the report into the run's folder."""
     run_dir = Path(run_dir)
-    check_evaluation_settings(DEMO_POINTS, episodes, 0, None)  # before any training
+    # a name, FILE.json or MODULE:NAME (the CLI's --scenario): a user scenario too
+    scenario = scenario_from_text(scenario).name
+    # checked before any training
+    request = EvaluationRequest(Protocol(DEMO_POINTS_PER_DIM, episodes, 0), checkpoints="all")
     config = TrainConfig.create(
         scenario,
         "m2td3",
@@ -126,7 +133,7 @@ def demo(
     clear_demo_folder(run_dir)
     result = train(config, run_dir, progress=progress)
     _write_marker(run_dir)
-    evaluate_run(run_dir, "all", DEMO_POINTS, episodes, seed=0, progress=progress)
+    evaluate_run(run_dir, request, progress)
     reported = write_report([run_dir], RunFolder(run_dir).report)
     _write_marker(run_dir)  # with the evaluation's and the report's files
     return DemoResult(
@@ -136,4 +143,5 @@ def demo(
         probabilities=np.asarray(result.state.candidates.probs),
         report=reported,
         episodes=episodes,
+        n_points=request.protocol.n_points(get_scenario(scenario).uncertainty_set.dim),
     )
