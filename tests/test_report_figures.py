@@ -123,7 +123,7 @@ def _figure_text(fig) -> str:
     return "\n".join(t.get_text() for t in fig.findobj(Text))
 
 
-def test_learning_curves_have_markers_units_and_short_labels(tmp_path):
+def test_learning_curves_have_markers_units_and_the_key_in_the_legend(tmp_path):
     configurations = _two_algorithms(tmp_path)
     drawn = learning_curve_figure("Hopper-2", configurations)
     assert isinstance(drawn, Drawn)
@@ -132,11 +132,15 @@ def test_learning_curves_have_markers_units_and_short_labels(tmp_path):
     assert left.get_ylabel() == "R_worst (return)" and right.get_ylabel() == "R_average (return)"
     assert left.get_xlabel() == "environment steps"
     curves = [line for line in left.lines if len(line.get_xdata()) == 3]
-    assert len(curves) == 3 and all(line.get_marker() == "o" for line in curves)
-    assert sorted(_legend_texts(fig)) == ["m2td3 #1 (n=2)", "m2td3 #2 (n=2)", "td3 (n=2)"]
+    assert len(curves) == 3 and all(line.get_marker() not in ("None", "", None) for line in curves)
+    # two configurations of m2td3 share its colour, told apart by their markers
+    styles = {(line.get_color(), line.get_marker()) for line in curves}
+    assert len(styles) == 3 and len({colour for colour, _ in styles}) == 2
+    # issue 41: the legend carries the key, each configuration's full label (not m2td3 #1)
+    legend = [text.replace("\n", " ") for text in _legend_texts(fig)]
+    assert sorted(legend) == sorted(f"{full} (n=2)" for full in configurations)
+    assert not any("#" in text for text in legend)
     assert ONE_CHECKPOINT not in _figure_text(fig)
-    # the key from short labels to configurations is captions.md's, not drawn into the image
-    assert not any(f"= {full}" in _figure_text(fig) for full in configurations)
     width, _ = fig.get_size_inches()
     assert width <= 7.2
 
@@ -148,7 +152,7 @@ def test_one_checkpoint_is_a_marker_and_the_figure_says_so(tmp_path):
     [point] = [line for line in left.lines if line.get_label().startswith("m2td3")]
     assert list(point.get_xdata()) == [600] and point.get_marker() == "o"
     assert left.get_xlim()[0] == 0  # the point at its step on an axis from 0, not alone
-    assert f"m2td3 (n=1, {ONE_CHECKPOINT})" in _legend_texts(drawn.figure)
+    assert f"{record.label} (n=1, {ONE_CHECKPOINT})" in _legend_texts(drawn.figure)
     assert "one evaluated checkpoint" in drawn.caption
     paths = report_figures([record], tmp_path / "report").paths
     [path] = [p for p in paths if p.name.startswith("learning_curves")]
@@ -169,7 +173,7 @@ def test_an_external_policy_is_a_level_not_training_step_0(tmp_path):
     [level] = [line for line in left.lines if line.get_linestyle() == "--"]
     assert set(level.get_ydata()) == {theirs.summary.last.worst}
     assert list(level.get_xdata()) == [0, 1]  # axhline: axes coordinates, the whole width
-    assert "sb3-td3 (n=1, external)" in _legend_texts(drawn.figure)
+    assert f"{theirs.label} (n=1, external)" in _legend_texts(drawn.figure)
     assert "not trained here" in drawn.caption
 
 
@@ -195,6 +199,11 @@ def test_heat_maps_share_one_colour_scale_with_a_labelled_bar(tmp_path):
     assert SHARED_SCALE in drawn.caption
     titles = sorted(ax.get_title().split(":")[0] for ax, _ in _maps(fig))
     assert titles == ["m2td3 #1", "m2td3 #2", "td3"]
+    # each panel's short title is keyed to its configuration in the figure's own legend
+    legend = [text.replace("\n", " ") for text in _legend_texts(fig)]
+    for title in titles:
+        [entry] = [t for t in legend if t.startswith(f"{title}: ")]
+        assert entry.removeprefix(f"{title}: ").rsplit(" (n=", 1)[0] in configurations
 
 
 def test_the_worst_point_marker_is_visible_on_any_colour(tmp_path):

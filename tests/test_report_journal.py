@@ -198,10 +198,14 @@ def test_every_r_worst_is_the_tables_mean_of_per_seed_minima(report, records):
     fig = omega_landscape_figure("Hopper-2", _group(records, "Hopper-2")).figure
     short = styles_of(records)[label].short
     [title] = [ax.get_title() for ax in fig.axes if ax.get_title().startswith(f"{short}:")]
-    assert title == f"{short}: R_worst 15.0"
+    assert title.splitlines()[0] == f"{short}: R_worst 15.0"  # then R_ref (issue 41)
     # both seeds' worst points are starred, not the mean map's lowest cell alone
     [panel] = [ax for ax in fig.axes if ax.get_title() == title]
-    stars = {(line.get_xdata()[0], line.get_ydata()[0]) for line in panel.lines}
+    stars = {
+        (line.get_xdata()[0], line.get_ydata()[0])
+        for line in panel.lines
+        if line.get_marker() == "*"
+    }
     assert stars == {(0.1, 0.1), (0.1, 3.0)}
     # the learning curve's last R_worst is the table's too
     curves = learning_curve_figure("Hopper-2", _group(records, "Hopper-2")).figure
@@ -294,8 +298,11 @@ def test_captions_md_describes_every_figure_and_no_figure_carries_a_footnote(rep
     for drawn in _drawn(records):
         texts = [t.get_text() for t in drawn.figure.findobj(Text) if t.get_text()]
         assert not any("`" in t for t in texts), drawn.stem  # no Markdown in an image
-        assert not any(" = " in t for t in texts), drawn.stem  # no label key under the axes
-        assert all(t.count("\n") == 0 for t in texts), drawn.stem  # no footnote, no wrap
+        legend = {t.get_text() for lg in drawn.figure.legends for t in lg.get_texts()}
+        legend |= {lg.get_title().get_text() for lg in drawn.figure.legends}
+        # no footnote: beyond the legend (whose entries are the labels, wrapped when long),
+        # a text is a line, or a panel's title and its R_ref
+        assert all(t.count("\n") <= 1 for t in texts if t not in legend), drawn.stem
         title = drawn.figure.get_suptitle()
         assert title and len(title) <= 72, drawn.stem  # one short line, never broken
 
@@ -323,9 +330,16 @@ def test_one_checkpoint_runs_have_no_omega_curves_and_one_note_per_scenario(tmp_
 
 # -- one colour per configuration, everywhere ------------------------------------------------------
 def _line_colours(fig) -> dict[str, tuple]:
-    legend_texts = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
-    handles = [h for legend in fig.legends for h in legend.legend_handles]
-    return {text.split(" (")[0]: to_rgb(h.get_color()) for text, h in zip(legend_texts, handles)}
+    """Legend entry (the configuration's full label) -> its line's colour; entries without a
+    drawn handle (a heat map's key) left out."""
+    found = {}
+    for legend in fig.legends:
+        for text, handle in zip(legend.get_texts(), legend.legend_handles):
+            if handle.get_linestyle() in ("None", "none") and handle.get_marker() in ("None", ""):
+                continue
+            label = text.get_text().replace("\n", " ").rsplit(" (n=", 1)[0]
+            found[label] = to_rgb(handle.get_color())
+    return found
 
 
 def test_a_configuration_has_one_colour_in_every_figure(records):
@@ -339,10 +353,10 @@ def test_a_configuration_has_one_colour_in_every_figure(records):
                     omega_landscape_figure(scenario, groups, styles).figure):  # fmt: skip
             for short, colour in _line_colours(fig).items():
                 seen.setdefault(short, set()).add(colour)
-    by_short = {s.short: to_rgb(s.colour) for s in styles.values()}
-    seen = {short: colours for short, colours in seen.items() if short in by_short}  # not ☆
-    assert len(seen) == 3  # m2td3 (in both scenarios), td3, sb3-td3
-    assert all(colours == {by_short[short]} for short, colours in seen.items())
+    by_label = {label: to_rgb(s.colour) for label, s in styles.items()}
+    seen = {label: colours for label, colours in seen.items() if label in by_label}  # not ☆
+    assert len(seen) >= 3  # m2td3 (in both scenarios), td3, sb3-td3
+    assert all(colours == {by_label[label]} for label, colours in seen.items())
     # our algorithms take the first colours whatever else a report holds: m2td3 the first
     assert label_styles(["td3", "m2td3", "sb3-td3"])["m2td3"].colour == PALETTE[0]
 
@@ -432,10 +446,11 @@ def test_no_lock_is_left_in_the_report_folder(report, runs, tmp_path, monkeypatc
     def broken(*args, **kwargs):
         raise M2TD3Error("a figure failed")
 
-    monkeypatch.setattr("m2td3.reporting.report.report_figures", broken)
+    monkeypatch.setattr("m2td3.reporting.report.draw_figures", broken)
     with pytest.raises(M2TD3Error, match="a figure failed"):
         write_report([runs], tmp_path / "failed")
-    assert (tmp_path / "failed" / "table.md").is_file()
+    # every table and figure is made before any is written: no half-written report (issue 43)
+    assert not (tmp_path / "failed" / "table.md").exists()
     assert not (tmp_path / "failed" / ".lock").exists()
 
 

@@ -127,7 +127,7 @@ def test_statistics_of_runs_with_one_seed_each_are_skipped_not_the_report(
     assert not rep.stats_md.exists() and not rep.stats_csv.exists()  # no stale statistics
 
 
-def test_the_interval_figure_uses_short_labels_and_the_reports_colours():
+def test_the_interval_figure_names_configurations_in_full_with_the_reports_colours():
     import numpy as np
     from matplotlib.colors import to_rgb
 
@@ -142,10 +142,9 @@ def test_the_interval_figure_uses_short_labels_and_the_reports_colours():
     styles = label_styles([*labels, "dr, 900 steps"])
     figure = rs.interval_plot(stats, styles)
     axes = figure.axes[0]
-    assert [t.get_text() for t in axes.get_yticklabels()] == ["m2td3 #1", "m2td3 #2", "td3"]
+    # issue 41: the rows carry the full labels (the key itself), not m2td3 #1 / #2
+    assert [t.get_text().replace("\n", " ") for t in axes.get_yticklabels()] == labels
     colours = [to_rgb(patch.get_facecolor()) for patch in axes.patches]
     assert colours == [to_rgb(styles[label].colour) for label in labels]
-    # no key baked into the image: it is captions.md's (written by the report)
-    assert not any("=" in t.get_text() for t in figure.texts)
     assert figure.get_size_inches()[0] <= 7.2 and axes.get_xlabel() == "R_worst (return)"
     assert "R_worst of a run: the lowest R(μ, ω)" in rs.interval_caption(stats)

@@ -37,8 +37,9 @@ from m2td3.reporting.style import (
     file_slug,
     label_styles,
     save_figure,
+    wrapped,
 )
-from m2td3.reporting.tables import RunRecord
+from m2td3.reporting.tables import Replication, RunRecord, pseudo_replications
 from m2td3.run_folder import ReportFolder, read_metrics
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import get_scenario
@@ -53,6 +54,16 @@ WORST_MARKER = {"marker": "*", "ms": 10, "mfc": "white", "mec": "black", "mew": 
 R_WORST_LINE = {"ls": ":", "lw": 1.0}
 SEED_WORST = "a seed's worst ω"
 R_WORST_MEAN = "R_worst"
+#: The model's reference ω (a grey dash-dot line, a plus on a heat map) and R_ref there.
+REFERENCE_OMEGA = "reference ω"
+REFERENCE_LINE = {"color": "0.45", "ls": "-", "lw": 0.8}
+REFERENCE_MARKER = {"marker": "P", "ms": 8, "mfc": "black", "mec": "white", "mew": 1, "ls": "none"}
+R_REF_LINE = {"ls": "-.", "lw": 1.0}
+R_REF_MEAN = "R_ref"
+#: What a parameter's value is measured in (MuJoCo's units: SI), by the parameter's kind.
+UNITS = {"mass": "kg", "friction": "dimensionless"}
+#: The legend's words for a configuration whose train seeds are not independent runs.
+NOT_INDEPENDENT = "not independent"
 
 
 @dataclass
@@ -112,6 +123,46 @@ def _styles(
     return styles or styles_of([r for group in configurations.values() for r in group])
 
 
+Replicated = dict[tuple[str, str], Replication]
+
+
+def replicated_of(records: list[RunRecord]) -> Replicated:
+    """(scenario, label) -> the row's :class:`Replication`: train seeds that are not
+    independent runs (one per row: the first the table names)."""
+    found: Replicated = {}
+    for replication in pseudo_replications(records):
+        found.setdefault((replication.scenario, replication.label), replication)
+    return found
+
+
+def _replicated(
+    configurations: dict[str, list[RunRecord]], replicated: Replicated | None
+) -> Replicated:
+    if replicated is not None:
+        return replicated
+    return replicated_of([r for group in configurations.values() for r in group])
+
+
+def _count(
+    group: list[RunRecord], scenario: str, label: str, replicated: Replicated, extra: str = ""
+) -> str:
+    """``(n=2)``, or for seeds that are not independent runs ``(n=2, not independent: seeds
+    0, 1: identical returns)``: never drawn as if they were."""
+    note = replicated.get((scenario, label))
+    shown = f", {NOT_INDEPENDENT}: {note.short}" if note else ""
+    return f"(n={len(group)}{extra}{shown})"
+
+
+def parameter_label(scenario: str, j: int) -> str:
+    """An ω axis's label: the parameter's name and its unit (``torso mass (kg)``, ``world
+    friction (dimensionless)``, a force's ``N``)."""
+    info = get_scenario(scenario)
+    name = info.uncertainty_set.names[j]
+    parameters = getattr(info, "parameters", None)
+    unit = UNITS.get(parameters[j].kind, "") if parameters else "N"  # a force scenario's ω
+    return f"{name} ({unit})" if unit else name
+
+
 def _ordered(labels: Any, styles: dict[str, LabelStyle]) -> list[str]:
     """Labels in the style table's order, so legends list configurations alike everywhere."""
     order = list(styles)
@@ -149,6 +200,20 @@ def omega_ticks(values: np.ndarray, low: float, high: float) -> tuple[list[float
     return ticks, [f"{t:.3g}" for t in ticks]
 
 
+def grid_value_ticks(values: np.ndarray) -> tuple[list[float], list[str]]:
+    """A colour bar's ticks: one at every grid value, the centre of its colour cell, so no tick
+    falls between two colours; labels on every other one when there are more than
+    :data:`GRID_TICKS` (the ends always labelled)."""
+    ticks = [float(v) for v in values]
+    step = 1 if len(ticks) <= GRID_TICKS else 2
+    labels = [
+        f"{t:.3g}" if i % step == 0 or i == len(ticks) - 1 else "" for i, t in enumerate(ticks)
+    ]
+    if step > 1 and len(ticks) % 2 == 0:  # the last labelled and its neighbour: one label
+        labels[-2] = ""
+    return ticks, labels
+
+
 def omega_axis(axis: Axis, values: np.ndarray, low: float, high: float) -> None:
     """An ω axis: limits at Ω's bounds, ticks by :func:`omega_ticks`."""
     if axis.axis_name == "x":
@@ -165,9 +230,14 @@ def _grid_shape(grid: GridEvaluation, scenario: str) -> tuple[list[np.ndarray], 
 
 
 # -- learning curves -----------------------------------------------------------------------------
-def _band(ax: Any, x: Any, values: np.ndarray, style: LabelStyle, label: str) -> Line2D:
+def _band(
+    ax: Any, x: Any, values: np.ndarray, style: LabelStyle, label: str, independent: bool = True
+) -> Line2D:
     """Mean ± s.e. over seeds (rows of ``values``), markers at the checkpoints; one checkpoint is
-    a marker with an error bar (a band of one point would be invisible)."""
+    a marker with an error bar (a band of one point would be invisible). Seeds that are not
+    independent runs (``independent=False``: one policy, or identical returns) get the mean
+    alone: a standard error over copies would claim a precision that is not there. Markers
+    are never clipped, so a point at an axis's end (Ω's bound) is drawn whole."""
     mean = values.mean(axis=0)
     se = values.std(axis=0, ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0 * mean
     (line,) = ax.plot(
@@ -179,7 +249,10 @@ def _band(ax: Any, x: Any, values: np.ndarray, style: LabelStyle, label: str) ->
         ls=style.linestyle,
         lw=1.3,
         label=label,
+        clip_on=False,
     )
+    if not independent:
+        return line
     if len(x) == 1:
         ax.errorbar(x, mean, yerr=se, color=style.colour, capsize=3, ls="none")
     else:
@@ -218,12 +291,15 @@ def learning_curve_figure(
     scenario: str,
     configurations: dict[str, list[RunRecord]],
     styles: dict[str, LabelStyle] | None = None,
+    replicated: Replicated | None = None,
 ) -> Drawn | Skip:
     """R_worst and R_average against training steps, mean ± s.e. over seeds, one line per
-    configuration. A policy evaluated from elsewhere at no step is a dashed horizontal line at
-    its value, not a point at step 0; a scenario with only such policies has no step axis to
-    draw: a :class:`Skip`."""
+    configuration, its legend entry the full configuration label. A policy evaluated from
+    elsewhere at no step is a dashed horizontal line at its value, not a point at step 0; a
+    scenario with only such policies has no step axis to draw: a :class:`Skip`. Seeds that are
+    not independent runs (``replicated``) are drawn without a band and said so in the legend."""
     styles = _styles(configurations, styles)
+    replicated = _replicated(configurations, replicated)
     stem = f"learning_curves_{scenario}"
     levels = [a for a, group in configurations.items() if _is_level(group)]
     curves = {a: _common_steps(g) for a, g in configurations.items() if a not in levels}
@@ -241,18 +317,21 @@ def learning_curve_figure(
     for label in _ordered([*curves, *levels], styles):
         style, group = styles[label], configurations[label]
         for ax, metric in zip(axes, ("worst", "average")):
+            independent = (scenario, label) not in replicated
             if label in curves:
                 steps = curves[label]
-                line = _band(ax, steps, _metric_values(group, steps, metric), style, style.short)
+                values = _metric_values(group, steps, metric)
+                line = _band(ax, steps, values, style, style.short, independent)
             else:
                 value = float(np.mean([getattr(r.summary.last, metric) for r in group]))
                 line = ax.axhline(value, color=style.colour, ls=style.linestyle, lw=1.3)
         if label in curves:
             one = f", {ONE_CHECKPOINT}" if len(curves[label]) == 1 else ""
-            names.append(f"{style.short} (n={len(group)}{one})")
+            names.append(f"{style.legend} {_count(group, scenario, label, replicated, one)}")
             single += [style.short] if one else []
         else:
-            names.append(f"{style.short} (n={len(group)}, external)")
+            count = _count(group, scenario, label, replicated, ", external")
+            names.append(f"{style.legend} {count}")
         handles.append(line)
     last = max(max(steps) for steps in curves.values())
     for ax, metric in zip(axes, ("R_worst", "R_average")):
@@ -268,6 +347,12 @@ def learning_curve_figure(
         "evaluated checkpoint against environment steps. Lines: mean over training seeds (n in "
         f"the legend); bands: ± standard error. {R_WORST_SHORT}."
     ]
+    shown = [a for a in configurations if (scenario, a) in replicated]
+    if shown:
+        caption.append(
+            f"No band for {', '.join(styles[a].short for a in shown)}: its train seeds are "
+            f"{NOT_INDEPENDENT} runs (the legend says which; table.md's warning says why)."
+        )
     if levels:
         caption.append(
             "Dashed horizontal lines: policies evaluated with `m2td3 evaluate --policy` (not "
@@ -305,6 +390,7 @@ class _Landscape:
     worst: np.ndarray  # (seeds,): each seed's R_worst, the grid's own (as the summary's)
     worst_index: list[int]  # each seed's worst grid point
     seeds: int  # runs in the row (some may have lost their grid)
+    reference: np.ndarray  # (seeds,): each seed's R_ref, the return at the reference ω
 
     @property
     def mean(self) -> np.ndarray:
@@ -315,6 +401,11 @@ class _Landscape:
         """The table's R_worst: the mean over seeds of each seed's minimum over the grid."""
         return float(self.worst.mean())
 
+    @property
+    def r_ref(self) -> float:
+        """The table's R_ref: the mean over seeds of each seed's return at the reference ω."""
+        return float(self.reference.mean())
+
     def seed_worst(self) -> list[tuple[int, ...]]:
         """Each seed's worst grid point (index per dimension), in seed order."""
         return [tuple(int(i) for i in np.unravel_index(p, self.shape)) for p in self.worst_index]
@@ -322,7 +413,7 @@ class _Landscape:
     def title(self, short: str) -> str:
         runs = len(self.returns)
         missing = f", {runs} of {self.seeds} seeds" if runs < self.seeds else ""
-        return f"{short}: R_worst {self.r_worst:.1f}{missing}"
+        return f"{short}: R_worst {self.r_worst:.1f}{missing}\nR_ref {self.r_ref:.1f}"
 
 
 def _landscapes(scenario: str, configurations: dict[str, list[RunRecord]]) -> dict[str, _Landscape]:
@@ -334,13 +425,37 @@ def _landscapes(scenario: str, configurations: dict[str, list[RunRecord]]) -> di
             returns = np.array([g.point_means for g in grids])
             worst = np.array([g.worst for g in grids])
             index = [g.worst_index for g in grids]
-            found[label] = _Landscape(axes, shape, returns, worst, index, len(group))
+            reference = np.array([g.reference for g in grids])
+            found[label] = _Landscape(axes, shape, returns, worst, index, len(group), reference)
     return found
 
 
-def _seed_worst_legend() -> tuple[list[Any], list[str]]:
+def _marks_legend(reference_inside: bool) -> tuple[list[Any], list[str]]:
+    """The legend's entries for the marks every landscape carries: a seed's worst ω, R_worst,
+    R_ref and (where it lies in Ω) the reference ω."""
     star = Line2D([], [], **{**WORST_MARKER, "mec": "0.2"})
-    return [star, Line2D([], [], color="0.2", **R_WORST_LINE)], [SEED_WORST, R_WORST_MEAN]
+    handles = [star, Line2D([], [], color="0.2", **R_WORST_LINE)]
+    handles.append(Line2D([], [], color="0.2", **R_REF_LINE))
+    names = [SEED_WORST, R_WORST_MEAN, R_REF_MEAN]
+    if reference_inside:
+        handles.append(Line2D([], [], **REFERENCE_LINE))
+        names.append(REFERENCE_OMEGA)
+    return handles, names
+
+
+def _reference_on_axis(ax: Any, value: float, low: float, high: float, axis: str = "x") -> str:
+    """The reference ω's value on one parameter's axis: a grey line where it lies in Ω; else
+    nothing is drawn and the returned words go into the axis's label (the seed's Hopper-2
+    reference torso mass is above Ω), "" when the line was drawn."""
+    if low <= value <= high:
+        (ax.axvline if axis == "x" else ax.axhline)(value, **REFERENCE_LINE, zorder=1)
+        return ""
+    return f"; ref. {value:.3g} {'above' if value > high else 'below'} Ω"
+
+
+def _tick_room(ax: Any) -> None:
+    """Tick labels moved off Ω's corners, where a star or the reference mark sits whole."""
+    ax.tick_params(pad=5)
 
 
 @_print_style
@@ -348,11 +463,15 @@ def omega_landscape_figure(
     scenario: str,
     configurations: dict[str, list[RunRecord]],
     styles: dict[str, LabelStyle] | None = None,
+    replicated: Replicated | None = None,
 ) -> Drawn | Skip:
-    """R(μ, ω) over Ω per configuration (mean over seeds), each seed's worst grid point marked:
-    curves for 1-D Ω, heat maps on one shared colour scale for 2-D (cells bounded by Ω), slices
-    for 3-D. Every "R_worst" is the table's: the mean over seeds of each seed's minimum."""
+    """R(μ, ω) over Ω per configuration (mean over seeds), each seed's worst grid point marked,
+    the reference ω and R_ref marked: curves for 1-D Ω, heat maps on one shared colour scale for
+    2-D (cells bounded by Ω), slices for 3-D. Every "R_worst" is the table's: the mean over
+    seeds of each seed's minimum. Parameter axes carry their units; markers at Ω's bounds are
+    drawn whole (never clipped)."""
     styles = _styles(configurations, styles)
+    replicated = _replicated(configurations, replicated)
     stem = f"omega_landscape_{scenario}"
     omega_set = get_scenario(scenario).uncertainty_set
     maps = _landscapes(scenario, configurations)
@@ -362,11 +481,23 @@ def omega_landscape_figure(
             (stem,),
         )
     names = _ordered(maps, styles)
-    low, high = omega_set.low, omega_set.high
+    low, high, reference = omega_set.low, omega_set.high, omega_set.reference
+    inside = [bool(low[j] <= reference[j] <= high[j]) for j in range(omega_set.dim)]
     definition = (
         f"{R_WORST_SHORT}; it is at most the lowest value of the mean over seeds, "
-        "since each seed's minimum may lie at another ω."
+        "since each seed's minimum may lie at another ω. R_ref: the return at the model's "
+        "reference ω (" + ", ".join(f"{n} {r:.4g}" for n, r in zip(omega_set.names, reference))
+        + "), the mean over seeds."
     )
+    outside = [omega_set.names[j] for j in range(omega_set.dim) if not inside[j]]
+    if outside:
+        definition += (
+            f" The reference {', '.join(outside)} lies outside Ω: its axis's label says so."
+        )
+
+    def legend_name(a: str) -> str:
+        return f"{styles[a].legend} {_count(configurations[a], scenario, a, replicated)}"
+
     if omega_set.dim == 1:
         fig = Figure(figsize=(MAX_WIDTH * 0.75, 3.2), layout="constrained")
         ax = fig.subplots()
@@ -374,8 +505,10 @@ def omega_landscape_figure(
         for a in names:
             land, style = maps[a], styles[a]
             x = land.axes[0]
-            handles.append(_band(ax, x, land.returns, style, style.short))
+            independent = (scenario, a) not in replicated
+            handles.append(_band(ax, x, land.returns, style, style.short, independent))
             ax.axhline(land.r_worst, color=style.colour, **R_WORST_LINE)
+            ax.axhline(land.r_ref, color=style.colour, **R_REF_LINE)
             for seed_worst, (i,) in zip(land.worst, land.seed_worst()):
                 ax.plot(
                     x[i],
@@ -385,24 +518,30 @@ def omega_landscape_figure(
                     zorder=5,
                 )
         omega_axis(ax.xaxis, x, low[0], high[0])
-        ax.set_xlabel(omega_set.names[0])
+        note = _reference_on_axis(ax, reference[0], low[0], high[0])
+        _tick_room(ax)
+        ax.set_xlabel(parameter_label(scenario, 0) + note)
         ax.set_ylabel(f"R(μ, ω) {RETURN}")
         ax.grid(alpha=0.3)
-        extra, extra_names = _seed_worst_legend()
-        _legend_below(fig, [*handles, *extra], [styles[a].short for a in names] + extra_names)
+        extra, extra_names = _marks_legend(inside[0])
+        _legend_below(fig, [*handles, *extra], [legend_name(a) for a in names] + extra_names)
         caption = (
             f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint: lines, the mean over "
             "seeds at each grid value of "
             f"{omega_set.names[0]}; bands, ± standard error; stars, each seed's worst grid point "
-            "(its own minimum); dotted lines, R_worst. " + definition
+            "(its own minimum); dotted lines, R_worst; dash-dotted lines, R_ref; the grey line, "
+            "the reference ω. " + definition
         )
     elif omega_set.dim == 2:
         low_value = min(float(maps[a].mean.min()) for a in names)
         high_value = max(float(maps[a].mean.max()) for a in names)
         cols = min(len(names), 3)
         rows = math.ceil(len(names) / cols)
+        entries = [f"{styles[a].short}: {legend_name(a)}" for a in names]
+        key_lines = sum(e.count("\n") + 1 for e in entries) + 3  # and the marks' entries
         fig = Figure(
-            figsize=(min(MAX_WIDTH, 2.3 * cols + 0.9), 2.1 * rows + 0.5), layout="constrained"
+            figsize=(min(MAX_WIDTH, 2.3 * cols + 0.9), 2.3 * rows + 0.5 + 0.15 * key_lines),
+            layout="constrained",
         )
         axs = fig.subplots(rows, cols, squeeze=False)
         mesh = None
@@ -419,20 +558,44 @@ def omega_landscape_figure(
             )
             for i, j in sorted(set(land.seed_worst())):
                 ax.plot(x[i], y[j], **WORST_MARKER, clip_on=False, zorder=5)
+            notes = ["", ""]
+            if all(inside):
+                ax.plot(*reference, **REFERENCE_MARKER, clip_on=False, zorder=6)
+            else:
+                notes[0] = _reference_on_axis(ax, reference[0], low[0], high[0], "x")
+                notes[1] = _reference_on_axis(ax, reference[1], low[1], high[1], "y")
             omega_axis(ax.xaxis, x, low[0], high[0])
             omega_axis(ax.yaxis, y, low[1], high[1])
+            _tick_room(ax)
             ax.set_title(land.title(styles[a].short))
-            ax.set_xlabel(omega_set.names[0])
-            ax.set_ylabel(omega_set.names[1])
+            ax.set_xlabel(parameter_label(scenario, 0))
+            ax.set_ylabel(parameter_label(scenario, 1))
         for ax in list(axs.flat)[len(names) :]:
             ax.set_visible(False)
         bar = fig.colorbar(mesh, ax=axs, shrink=0.9, aspect=25)
         bar.set_label(f"R(μ, ω), mean over seeds {RETURN}")
+        # The key from each panel's short title to its configuration, in the figure itself.
+        star = Line2D([], [], **WORST_MARKER)
+        keys = [Line2D([], [], ls="none") for _ in names]
+        marks = [star, *([Line2D([], [], **REFERENCE_MARKER)] if all(inside) else [])]
+        mark_names = [SEED_WORST, *([REFERENCE_OMEGA] if all(inside) else [])]
+        if any(inside) and not all(inside):  # a grey line: the parameter inside Ω
+            marks.append(Line2D([], [], **REFERENCE_LINE))
+            mark_names.append(REFERENCE_OMEGA)
+        for j, note in enumerate(notes):  # a reference value outside Ω: said, not drawn
+            if note:
+                marks.append(Line2D([], [], ls="none"))
+                mark_names.append(f"{omega_set.names[j]}{note}".replace("; ", ": "))
+        fig.legend(
+            [*keys, *marks], [*entries, *mark_names], loc="outside lower center",
+            ncol=1, frameon=False, handlelength=0.8,
+        )  # fmt: skip
         caption = (
             f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint, the mean over seeds, "
             f"{SHARED_SCALE}. Each cell is a grid point, bounded halfway to its neighbours and "
             "by Ω's bounds; ticks at the grid values (round numbers for larger grids). Stars: "
-            "each seed's worst grid point. Panel titles: R_worst. " + definition
+            "each seed's worst grid point; plus: the reference ω. Panel titles: R_worst and "
+            "R_ref; the legend gives each panel's configuration. " + definition
         )
     else:
         fig = Figure(figsize=(MAX_WIDTH, 2.9), layout="constrained")
@@ -455,22 +618,27 @@ def omega_landscape_figure(
                     ms=3,
                     color=style.colour,
                     ls=style.linestyle,
+                    clip_on=False,
                 )
                 star = {**WORST_MARKER, "mec": style.colour}
                 ax.plot(land.axes[j][point[j]], cube[point], **star, clip_on=False, zorder=5)
                 ax.axhline(land.r_worst, color=style.colour, **R_WORST_LINE)
+                ax.axhline(land.r_ref, color=style.colour, **R_REF_LINE)
             handles.append(line)
         for j, ax in enumerate(axs):
             omega_axis(ax.xaxis, maps[names[0]].axes[j], low[j], high[j])
-            ax.set_xlabel(omega_set.names[j])
+            note = _reference_on_axis(ax, reference[j], low[j], high[j])
+            _tick_room(ax)
+            ax.set_xlabel(parameter_label(scenario, j) + note)
             ax.grid(alpha=0.3)
         axs[0].set_ylabel(f"R(μ, ω), mean over seeds {RETURN}")
-        extra, extra_names = _seed_worst_legend()
-        _legend_below(fig, [*handles, *extra], [styles[a].short for a in names] + extra_names)
+        extra, extra_names = _marks_legend(any(inside))
+        _legend_below(fig, [*handles, *extra], [legend_name(a) for a in names] + extra_names)
         caption = (
             f"R(μ, ω) over Ω on {scenario} at each run's last checkpoint, the mean over seeds, "
             "along each parameter through one grid point per configuration (star): the point "
-            "that is the worst of most of its seeds. Dotted lines: R_worst. " + definition
+            "that is the worst of most of its seeds. Dotted lines: R_worst; dash-dotted lines: "
+            "R_ref; grey lines: the reference ω. " + definition
         )
     fig.suptitle(f"{scenario}: R(μ, ω) at the last checkpoint")
     return Drawn(stem, fig, caption)
@@ -482,13 +650,17 @@ def candidate_figure(
     record: RunRecord, styles: dict[str, LabelStyle] | None = None
 ) -> Drawn | None:
     """ω̂_k, the chosen k' and p_k over training of one run (seed Fig. 7); None when its
-    algorithm logs no candidates (or its training log was deleted)."""
+    algorithm logs no candidates (or its training log was deleted). Each logged value is a
+    point, never joined to the next: a candidate re-drawn between two log records (Alg. 4
+    lines 7-10) jumps, and a line would draw the jump as a fast trajectory. A run with a single
+    log record shows it as points too."""
     if record.config is None or not record.run.metrics.is_file():
         return None
     logs = [r for r in read_metrics(record.run, "train") if "candidate_omega" in r]
     if not logs:
         return None
-    short = (styles or styles_of([record]))[record.label].short
+    style = (styles or styles_of([record]))[record.label]
+    short = style.short
     steps = np.array([r["step"] for r in logs])
     omega = np.array([r["candidate_omega"] for r in logs])  # (T, N, d)
     prob = np.array([r["candidate_prob"] for r in logs])  # (T, N)
@@ -499,15 +671,16 @@ def candidate_figure(
     axs = fig.subplots(d + 1, 1, sharex=True)
     colours = matplotlib.colormaps["tab10"].colors
     handles = []
+    points = {"ls": "none", "marker": "o", "ms": 1.6 if len(steps) > 1 else 3.0, "mew": 0}
     for j in range(d):
         for k in range(n):
-            (line,) = axs[j].plot(steps, omega[:, k, j], lw=0.8, color=colours[k % 10])
+            (line,) = axs[j].plot(steps, omega[:, k, j], color=colours[k % 10], **points)
             handles += [line] if j == 0 else []
         axs[j].plot(steps, omega[np.arange(len(steps)), chosen, j], "k.", ms=2)
         axs[j].set_ylim(omega_set.low[j], omega_set.high[j])  # the candidates stay in Ω
-        axs[j].set_ylabel(omega_set.names[j])
+        axs[j].set_ylabel(parameter_label(record.scenario, j))
     for k in range(n):
-        axs[d].plot(steps, prob[:, k], lw=0.8, color=colours[k % 10])
+        axs[d].plot(steps, prob[:, k], color=colours[k % 10], **points)
     axs[d].set_ylim(bottom=0)
     axs[d].set_ylabel("p_k")
     axs[d].set_xlabel("environment steps")
@@ -515,13 +688,18 @@ def candidate_figure(
         ax.grid(alpha=0.3)
     handles.append(Line2D([], [], color="k", marker=".", ls="none", ms=4))
     names = [f"ω̂_{k}" for k in range(n)] + ["k′ (chosen)"]
-    fig.legend(handles, names, loc="outside right upper", frameon=False)
+    if len(steps) == 1:  # one point per candidate: an axis around it, not a degenerate one
+        axs[d].set_xlim(0, max(int(steps[0]), 1) * 1.1)
+    # the configuration in the figure itself: the legend's title is its full label
+    fig.legend(handles, names, loc="outside right upper", frameon=False,
+               title=wrapped(style.legend, 24), title_fontsize=7)  # fmt: skip
     fig.suptitle(f"{record.scenario}, {short}, training seed {record.seed}: candidates")
     caption = (
         f"M2TD3's candidates on {record.scenario}, {short} (training seed {record.seed}, run "
         f"`{record.run_dir.name}`): each candidate ω̂_k by parameter (upper panels, limits at "
         "Ω's bounds), its frequency p_k (lowest panel), and dots at k′, the candidate with the "
-        "lowest critic value that the actor is trained against at that step."
+        "lowest critic value that the actor is trained against at that step. One point per "
+        "logged step, not joined: a candidate re-drawn between two records jumps."
     )
     return Drawn(f"candidates_{record.run_dir.name}", fig, caption)
 
@@ -556,12 +734,20 @@ def _grid_steps(record: RunRecord) -> set[int]:
 
 @_print_style
 def omega_curve_figure(
-    scenario: str, label: str, group: list[RunRecord], styles: dict[str, LabelStyle] | None = None
+    scenario: str,
+    label: str,
+    group: list[RunRecord],
+    styles: dict[str, LabelStyle] | None = None,
+    replicated: Replicated | None = None,
 ) -> Drawn | None:
     """Seed Fig. 7 (upper panels) for one configuration: R(μ, ω) at each grid value of each
     parameter against training steps, the mean over seeds (± s.e.), one line per value, from
-    the grids of the checkpoints its seeds share. None with fewer than two such checkpoints."""
+    the grids of the checkpoints its seeds share. None with fewer than two such checkpoints.
+    The colour bar under each panel has a cell and a tick per grid value; seeds that are not
+    independent runs get no band."""
     style = (styles or styles_of(group))[label]
+    replicated = _replicated({label: group}, replicated)
+    independent = (scenario, label) not in replicated
     steps = sorted(set.intersection(*(_grid_steps(r) for r in group)))
     if len(steps) < 2:
         return None
@@ -582,21 +768,25 @@ def omega_curve_figure(
             mean = curve.mean(axis=0)
             colour = cmap(norm(value))
             ax.plot(steps, mean, color=colour, lw=1, marker="o", ms=2)
-            if len(group) > 1:
+            if len(group) > 1 and independent:
                 se = curve.std(axis=0, ddof=1) / np.sqrt(len(group))
                 ax.fill_between(steps, mean - se, mean + se, color=colour, alpha=0.15, lw=0)
         # The colour scale under its panel, labelled with its parameter: beside the panel it
         # would read as the next panel's y label.
         mappable = ScalarMappable(norm=norm, cmap=cmap)
         bar = fig.colorbar(mappable, ax=ax, location="bottom", aspect=30, pad=0.01)
-        bar.set_label(names[j])
-        ticks, labels = omega_ticks(values, omega_set.low[j], omega_set.high[j])
+        bar.set_label(parameter_label(scenario, j))
+        ticks, labels = grid_value_ticks(values)
         bar.set_ticks(ticks, labels=labels)
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     axs[0].set_ylabel(f"R(μ, ω), mean over seeds {RETURN}")
     fig.suptitle(f"{scenario}, {style.short}: R(μ, ω) by parameter value (n={len(group)})")
+    # the configuration in the figure itself, not only in captions.md
+    key = f"{style.short}: {style.legend} {_count(group, scenario, label, replicated)}"
+    fig.legend([Line2D([], [], ls="none")], [key], loc="outside lower center", frameon=False,
+               handlelength=0)  # fmt: skip
     caption = (
         f"R(μ, ω) by parameter value over training on {scenario}, {style.short} (n = "
         f"{len(group)} seed{'s' * (len(group) > 1)}): for each value of a parameter (colour, "
@@ -609,50 +799,38 @@ def omega_curve_figure(
 
 
 # -- the whole set -------------------------------------------------------------------------------
-def report_figures(
+def draw_figures(
     records: list[RunRecord],
-    out_dir: Path,
-    formats: tuple[str, ...] = ("png",),
     styles: dict[str, LabelStyle] | None = None,
-) -> FigureSet:
-    """Every figure of a report, saved in each of ``formats``: the learning curves and R(μ, ω)
-    over Ω per scenario, the candidates per run, R(μ, ω) per ω value per configuration. A
-    figure with nothing to show is a note of one line (and an earlier report's file of it is
-    removed)."""
+    replicated: Replicated | None = None,
+) -> list[Drawn | Skip]:
+    """Every figure of a report, drawn in memory (nothing written): the learning curves and
+    R(μ, ω) over Ω per scenario, the candidates per run, R(μ, ω) per ω value per
+    configuration; a :class:`Skip` for each figure with nothing to show. A failure here
+    leaves no file half-written: :func:`save_figures` writes only what this returned."""
     styles = styles or styles_of(records)
-    report = ReportFolder(out_dir)
-    result = FigureSet()
-    stems: list[str] = []
-
-    def keep(item: Drawn | Skip | None) -> None:
-        if isinstance(item, Drawn):
-            paths = save_figure(item.figure, report.root / item.stem, formats)
-            result.paths += paths
-            result.captions.append((paths, item.caption))
-            stems.append(item.stem)
-        elif isinstance(item, Skip):
-            result.notes.append(item.note)
-            for stem in item.stems:
-                _remove(report, stem, FORMATS)
-
+    replicated = replicated_of(records) if replicated is None else replicated
+    items: list[Drawn | Skip] = []
     groups = _by_scenario(records)
     for scenario, configurations in groups.items():
-        keep(learning_curve_figure(scenario, configurations, styles))
+        items.append(learning_curve_figure(scenario, configurations, styles, replicated))
     for scenario, configurations in groups.items():
-        keep(omega_landscape_figure(scenario, configurations, styles))
+        items.append(omega_landscape_figure(scenario, configurations, styles, replicated))
     for record in records:
-        keep(candidate_figure(record, styles))
+        drawn = candidate_figure(record, styles)
+        items += [drawn] if drawn is not None else []
     for scenario, configurations in groups.items():
         flat = []
         for label in _ordered(configurations, styles):
             if _is_level(configurations[label]):
                 continue  # one evaluation at no training step: nothing over training to draw
-            drawn = omega_curve_figure(scenario, label, configurations[label], styles)
-            keep(drawn)
-            if drawn is None:
+            curve = omega_curve_figure(scenario, label, configurations[label], styles, replicated)
+            if curve is None:
                 flat.append(label)
+            else:
+                items.append(curve)
         if flat:
-            keep(
+            items.append(
                 Skip(
                     f"omega_curves ({scenario}): not drawn for "
                     f"{', '.join(styles[a].short for a in flat)}: fewer than 2 checkpoints "
@@ -661,9 +839,42 @@ def report_figures(
                     tuple(f"omega_curves_{scenario}__{file_slug(styles[a].short)}" for a in flat),
                 )
             )
+    return items
+
+
+def save_figures(
+    items: list[Drawn | Skip], out_dir: Path, formats: tuple[str, ...] = ("png",)
+) -> FigureSet:
+    """The figures :func:`draw_figures` drew, saved in each of ``formats`` (each file atomic);
+    a skipped figure is a note of one line, and an earlier report's file of it is removed."""
+    report = ReportFolder(out_dir)
+    result = FigureSet()
+    stems: list[str] = []
+    for item in items:
+        if isinstance(item, Drawn):
+            paths = save_figure(item.figure, report.root / item.stem, formats)
+            result.paths += paths
+            result.captions.append((paths, item.caption))
+            stems.append(item.stem)
+        else:
+            result.notes.append(item.note)
+            for stem in item.stems:
+                _remove(report, stem, FORMATS)
     for stem in stems:  # formats not asked for this time are an earlier report's: not these
         _remove(report, stem, [f for f in FORMATS if f not in formats])
     return result
+
+
+def report_figures(
+    records: list[RunRecord],
+    out_dir: Path,
+    formats: tuple[str, ...] = ("png",),
+    styles: dict[str, LabelStyle] | None = None,
+    replicated: Replicated | None = None,
+) -> FigureSet:
+    """Every figure of a report (:func:`draw_figures`), saved in each of ``formats``
+    (:func:`save_figures`)."""
+    return save_figures(draw_figures(records, styles, replicated), out_dir, formats)
 
 
 def _remove(report: ReportFolder, stem: str, formats: Any) -> None:

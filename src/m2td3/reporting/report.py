@@ -14,7 +14,14 @@ from typing import Any, NotRequired, TypedDict, cast
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.reporting.figures import FigureSet, report_figures, styles_of
+from m2td3.reporting.figures import (
+    FigureSet,
+    Replicated,
+    draw_figures,
+    replicated_of,
+    save_figures,
+    styles_of,
+)
 from m2td3.reporting.style import R_AVERAGE, R_REF, R_WORST, LabelStyle, parse_formats
 from m2td3.reporting.tables import (
     LeftOut,
@@ -25,7 +32,6 @@ from m2td3.reporting.tables import (
     csv_table,
     find_adversarial_runs,
     find_runs,
-    identical_seeds,
     markdown_cell,
     markdown_table,
 )
@@ -109,11 +115,12 @@ def write_report(
             raise M2TD3Error(f"report folder {out_dir} is in use by another process; try again")
         try:
             styles = styles_of(records)
-            result = _write(paths, out_dir, records, left_out, chosen, styles)
+            replicated = replicated_of(records)
+            result = _write(paths, out_dir, records, left_out, chosen, styles, replicated)
             captions = result.pop("captions")
             if stats == "rliable" and records:
                 result["stats"] = write_robust_statistics(
-                    records, folder, bounds, reps, chosen, styles
+                    records, folder, bounds, reps, chosen, styles, replicated
                 )
                 captions.captions += result["stats"].pop("captions", [])
             if records:
@@ -143,12 +150,15 @@ def write_robust_statistics(
     reps: int,
     formats: Sequence[str] = ("png",),
     styles: dict[str, LabelStyle] | None = None,
+    replicated: Replicated | None = None,
 ) -> dict[str, Any]:
     """IQM, mean and probability of improvement across seeds (and scenarios) for R_worst and
     R_average (docs/statistics.md): stats.md, stats.csv and one interval figure per metric (in
     each of ``formats``, drawn with the report's ``styles``; ``"captions"`` for captions.md).
     Several scenarios are normalised by ``bounds``, by default (0, the scenario's mean R_ref over
-    the reported runs).
+    the reported runs). Train seeds that are not independent runs (``replicated``) are said so
+    at the top of stats.md and in stats.csv's ``warning`` column of their configuration: the
+    bootstrap would treat them as independent.
 
     A configuration with one seed has no interval: it is left out of the statistics and
     ``"skipped"`` says so in one line (also at the top of stats.md). With none left, or runs
@@ -184,6 +194,12 @@ def write_robust_statistics(
         }
         bounds = robust_stats.reference_bounds(reference)
     markdown = [f"Left out: {', '.join(few)}; {why}.\n"] if few else []
+    replicated = replicated_of(records) if replicated is None else replicated
+    kept_labels = {r.label for r in kept}
+    notes = [n for n in replicated.values() if n.label in kept_labels]
+    markdown += [
+        f"- {n.line()}; the bootstrap below resamples them as independent runs\n" for n in notes
+    ]
     rows, figures, captions = [], [], []
     for metric, (scenarios, scores) in matrices.items():
         result = robust_stats.robust_statistics(
@@ -200,13 +216,33 @@ def write_robust_statistics(
     write_bytes(report.stats_md, "\n".join(markdown).encode())
     header, *body = rows[0].splitlines(keepends=True)
     csv_text = header + "".join(body) + "".join(r.split("\n", 1)[1] for r in rows[1:])
-    write_bytes(report.stats_csv, csv_text.encode())
+    write_bytes(report.stats_csv, _with_warnings(csv_text, notes).encode())
     return {
         "markdown": "\n".join(markdown),
         "figures": figures,
         "skipped": skipped,
         "captions": captions,
     }
+
+
+def _with_warnings(csv_text: str, notes: list[Any], key: str = "algorithm") -> str:
+    """``csv_text`` with a ``warning`` column: on each row of a configuration whose train seeds
+    are not independent runs, which seeds and why (table.md's warning, in a cell)."""
+    by_label: dict[str, list[str]] = {}
+    for note in notes:
+        by_label.setdefault(note.label, []).append(f"{note.scenario}: {note.short}")
+    rows = list(csv.DictReader(io.StringIO(csv_text)))
+    if not rows:
+        return csv_text
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=[*rows[0], "warning"], lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        warning = by_label.get(row[key], [])
+        if "scenario" in row:  # a table row: its own scenario's warning only
+            warning = [w for w in warning if w.startswith(f"{row['scenario']}: ")]
+        writer.writerow({**row, "warning": "; ".join(warning)})
+    return buffer.getvalue()
 
 
 def per_seed_csv(records: list[RunRecord]) -> str:
@@ -275,27 +311,34 @@ def _write(
     left_out: list[Any],
     formats: tuple[str, ...],
     styles: dict[str, LabelStyle],
+    replicated: Replicated | None = None,
 ) -> dict[str, Any]:
+    """Every table and figure made first, in memory, then written: a run or figure that fails
+    leaves no half-written report (each file is atomic as well)."""
     report = ReportFolder(out_dir)
     rows = aggregate(records)
+    replicated = replicated_of(records) if replicated is None else replicated
     markdown = markdown_table(rows) + f"\n{DEFINITIONS}\n" if rows else ""
-    warnings = identical_seeds(records)
+    warnings = [note.line() for note in replicated.values()]
     if warnings:
         markdown += "\n" + "".join(f"- {line}\n" for line in warnings)
     if left_out:
         markdown += "\nLeft out:\n\n" + "".join(
             f"- {item.run_dir}: {item.reason}\n" for item in left_out
         )
-    figures = FigureSet()
-    if rows:
-        write_bytes(report.table_md, markdown.encode())
-        write_bytes(report.table_csv, csv_table(rows).encode())
-        write_bytes(out_dir / PER_SEED_CSV, per_seed_csv(records).encode())
-        figures = report_figures(records, out_dir, formats, styles)
+    drawn = draw_figures(records, styles, replicated) if rows else []
     adversarial = adversarial_rows(find_adversarial_runs(paths)[0])
+    files: list[tuple[Path, str]] = []
+    if rows:
+        table_csv = _with_warnings(csv_table(rows), list(replicated.values()))
+        files += [(report.table_md, markdown), (report.table_csv, table_csv),
+                  (out_dir / PER_SEED_CSV, per_seed_csv(records))]  # fmt: skip
     if adversarial:
-        write_bytes(report.table9_md, adversarial_markdown(adversarial).encode())
-        write_bytes(report.table9_csv, csv_table(adversarial, ("reference", "worst")).encode())
+        files += [(report.table9_md, adversarial_markdown(adversarial)),
+                  (report.table9_csv, csv_table(adversarial, ("reference", "worst")))]  # fmt: skip
+    for path, text in files:
+        write_bytes(path, text.encode())
+    figures = save_figures(drawn, out_dir, formats) if rows else FigureSet()
     return {
         "rows": rows,
         "markdown": markdown,

@@ -495,19 +495,23 @@ def csv_table(stats: RobustStatistics) -> str:
 
 def interval_plot(stats: RobustStatistics, styles: dict[str, LabelStyle] | None = None) -> Figure:
     """IQM and mean per algorithm, bars spanning the confidence interval, a tick at the point
-    estimate (the layout of rliable's plot_interval_estimates). Rows carry the short labels and
-    colours of ``styles``, the report's style table (by default one built from these labels), so
-    a configuration looks as in the report's other figures; the key to the full labels is
-    :func:`interval_caption`'s, not drawn into the image. Sized and styled for print."""
+    estimate (the layout of rliable's plot_interval_estimates). Rows carry the full
+    configuration labels (wrapped) and the colours of ``styles``, the report's style table (by
+    default one built from these labels), so a configuration looks as in the report's other
+    figures and the figure needs no key from elsewhere. Every point estimate is a diamond in
+    its configuration's colour, so a zero-width interval (every run alike) keeps its colour.
+    Sized and styled for print."""
     import matplotlib
     from matplotlib.figure import Figure  # Agg canvas, no pyplot state
 
-    from m2td3.reporting.style import MAX_WIDTH, PRINT_STYLE, label_styles
+    from m2td3.reporting.style import MAX_WIDTH, PRINT_STYLE, label_styles, wrapped
 
     full = [a.algorithm for a in stats.aggregates]
     styles = styles if styles and all(label in styles for label in full) else label_styles(full)
     with matplotlib.rc_context(PRINT_STYLE):
-        figure = Figure(figsize=(MAX_WIDTH, 1.0 + 0.3 * len(full)), layout="constrained")
+        lines = sum(wrapped(label, 36).count("\n") + 1 for label in full)
+        height = 1.0 + 0.1 * len(full) + 0.2 * lines  # wrapped labels keep their rows apart
+        figure = Figure(figsize=(MAX_WIDTH, height), layout="constrained")
         axes = figure.subplots(1, 2, sharey=True)
         for ax, statistic in zip(axes, ("iqm", "mean")):
             estimates = [getattr(a, statistic) for a in stats.aggregates]
@@ -521,6 +525,9 @@ def interval_plot(stats: RobustStatistics, styles: dict[str, LabelStyle] | None 
             )
             for row, estimate in enumerate(estimates):
                 ax.vlines(estimate.value, row - 0.3, row + 0.3, color="k")
+                # in its colour, visible when the bar has no width (low == high)
+                ax.plot(estimate.value, row, marker="D", ms=4.5, ls="none", mec="k", mew=0.6,
+                        color=styles[full[row]].colour, zorder=3)  # fmt: skip
             ax.set_title("IQM" if statistic == "iqm" else "mean")
             ax.set_xlabel(_score_name(stats))
             ax.grid(alpha=0.3, axis="x")
@@ -528,7 +535,7 @@ def interval_plot(stats: RobustStatistics, styles: dict[str, LabelStyle] | None 
             lowest, highest = min(e.low for e in estimates), max(e.high for e in estimates)
             pad = 0.08 * (highest - lowest) if highest > lowest else 0.05 * max(abs(highest), 1.0)
             ax.set_xlim(lowest - pad, highest + pad)
-        axes[0].set_yticks(range(len(full)), [styles[label].short for label in full])
+        axes[0].set_yticks(range(len(full)), [wrapped(label, 36) for label in full])
         axes[0].invert_yaxis()  # first algorithm on top, as in the table
         figure.suptitle(
             f"{_score_name(stats)}: {stats.confidence:.0%} stratified bootstrap CIs "

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+import textwrap
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -93,6 +94,16 @@ def label_key(short: dict[str, str]) -> list[str]:
     return [f"{s} = {full}" for full, s in sorted(short.items(), key=lambda i: i[1]) if s != full]
 
 
+#: Characters of a legend entry or panel title per line before it wraps (7 pt: ~0.06 in each).
+LEGEND_WRAP = 70
+
+
+def wrapped(text: str, width: int = LEGEND_WRAP) -> str:
+    """``text`` broken at spaces into lines of at most ``width`` characters (a long
+    configuration label stays whole, never cut at the figure's edge)."""
+    return textwrap.fill(text, width, break_long_words=False, break_on_hyphens=False)
+
+
 @dataclass(frozen=True)
 class LabelStyle:
     """How one configuration is drawn in every figure of a report."""
@@ -101,17 +112,41 @@ class LabelStyle:
     colour: str
     marker: str
     external: bool  # a policy evaluated with `evaluate --policy`: dashed lines
+    label: str = ""  # the full configuration label (table.md's row), what legends show
 
     @property
     def linestyle(self) -> str:
         return "--" if self.external else "-"
 
+    @property
+    def legend(self) -> str:
+        """The legend's text for this configuration: the full label (the key itself, not a
+        short name to look up elsewhere), wrapped when long."""
+        return wrapped(self.label or self.short)
+
+
+def _hashed_slot(name: str, slots: int) -> int:
+    return int(hashlib.sha256(name.encode()).hexdigest(), 16) % slots
+
+
+def colour_of(label: str) -> str:
+    """A configuration's colour, a function of its label alone, so it is the same in every
+    report whatever else the report holds: each of our algorithms has its own (in
+    :data:`ORDER`, m2td3 the first), any other algorithm or external policy the palette colour
+    its name's SHA-256 picks. Configurations of one algorithm share its colour; their markers
+    tell them apart (:func:`label_styles`)."""
+    base = base_label(label)
+    if base in ORDER:
+        return PALETTE[ORDER.index(base)]
+    return PALETTE[_hashed_slot(base, len(PALETTE))]
+
 
 def label_styles(labels: Iterable[str], external: Iterable[str] = ()) -> dict[str, LabelStyle]:
-    """One style per configuration label, the table every figure of a report draws with: built
-    once from all the report's labels, so a label's colour never depends on which other
-    configurations a figure shows. Our algorithms come first (in :data:`ORDER`), then the
-    others (external policies included) by name."""
+    """One style per configuration label, the table every figure of a report draws with. A
+    label's colour is :func:`colour_of` it, never its rank among the report's labels; the
+    configurations sharing a colour (variants of one algorithm, or two names whose hashes
+    meet) get distinct markers, in order of name. Ordered as legends list them: our algorithms
+    first (in :data:`ORDER`), then the others (external policies included) by name."""
     labels = sorted(set(labels))
     external = set(external)
     short = short_labels(labels)
@@ -120,11 +155,13 @@ def label_styles(labels: Iterable[str], external: Iterable[str] = ()) -> dict[st
         base = base_label(label)
         return (ORDER.index(base) if base in ORDER else len(ORDER), short[label])
 
+    sharing: dict[str, int] = defaultdict(int)
     styles = {}
-    for i, label in enumerate(sorted(labels, key=rank)):
-        colour = PALETTE[i % len(PALETTE)]
-        marker = MARKERS[(i // len(PALETTE)) % len(MARKERS)]
-        styles[label] = LabelStyle(short[label], colour, marker, label in external)
+    for label in sorted(labels, key=rank):
+        colour = colour_of(label)
+        marker = MARKERS[sharing[colour] % len(MARKERS)]
+        sharing[colour] += 1
+        styles[label] = LabelStyle(short[label], colour, marker, label in external, label)
     return styles
 
 
