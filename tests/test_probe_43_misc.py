@@ -40,7 +40,7 @@ def test_a_demo_marker_without_a_file_list_keeps_the_users_files(tmp_path, capsy
 
 # -- case 9: names differing from ours only in case; the API's messages name the API's argument --
 def test_a_name_differing_from_ours_only_in_case_is_refused():
-    import custom_learner  # noqa: F401  (registers ddpg-dr)
+    import custom_learner  # registers ddpg-dr
 
     import m2td3
 
@@ -64,8 +64,9 @@ def test_the_apis_seeds_refusal_names_the_apis_argument(tmp_path):
 
 
 def test_the_clis_seeds_refusal_names_its_flag(tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["train", "--scenario", "InvertedPendulum-1", "--steps", "100",
-                            "--seeds", "0,0", "--run-dir", str(tmp_path)], capsys, monkeypatch)  # fmt: skip
+    args = ["train", "--scenario", "InvertedPendulum-1", "--steps", "100", "--seeds", "0,0",
+            "--run-dir", str(tmp_path)]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
     assert code == 2 and "--seeds '0,0' names a seed twice" in err
 
 
@@ -133,3 +134,77 @@ def test_a_damaged_replay_buffers_advice_works(finished, tmp_path, capsys, monke
     run.rebuild_manifest(10**9)
     code, _, err = run_cli(resume, capsys, monkeypatch)
     assert code == 0, err
+
+
+# -- case 16: a crafted external.json: the run left out naming its file, nothing half-written ----
+def _external_folder(folder: Path, label: str = "zero", scenario: str = "InvertedPendulum-1"):
+    """What `m2td3 evaluate --policy` leaves: a grid, the evaluation summary, external.json."""
+    from m2td3.run_folder.grid import GridEvaluation
+    from m2td3.scenarios import get_scenario
+
+    run = RunFolder(folder)
+    omegas = get_scenario(scenario).uncertainty_set.grid(2)
+    returns = np.array([[3.0], [5.0]])
+    grid = GridEvaluation(scenario, omegas, returns, np.ones_like(returns), np.array([4.0]),
+                          np.ones(1), 2, 0)  # fmt: skip
+    grid.save(run.grid(0))
+    point = {"step": 0, "worst": grid.worst, "average": grid.average,
+             "reference": grid.reference, "worst_omega": grid.worst_omega.tolist(),
+             "scenario": scenario, "policy_sha256": "1" * 64, "points_per_dim": 2,
+             "episodes": 1, "seed": 0}  # fmt: skip
+    write_json(run.evaluation_summary, {"scenario": scenario, "algorithm": label, "seed": 0,
+                                        "preset": "external", "checkpoints": [point],
+                                        "last": point, "search": None})  # fmt: skip
+    write_json(run.external, {"policy": "p.py:act", "identity": "p", "label": label,
+                              "policy_sha256": "1" * 64, "scenario": scenario,
+                              "train_seed": 0})  # fmt: skip
+    return run
+
+
+def test_a_crafted_external_scenario_is_left_out_naming_its_file(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    runs = tmp_path / "runs"
+    _external_folder(runs / "good")
+    shutil.copytree(runs / "good", runs / "crafted")
+    record = json.loads((runs / "crafted" / "external.json").read_text())
+    record["scenario"] = "../../../x"
+    (runs / "crafted" / "external.json").write_text(json.dumps(record))
+    out = tmp_path / "report"
+    code, _, err = run_cli(["report", str(runs), "--out", str(out)], capsys, monkeypatch)
+    assert code == 0, err
+    left_out = (out / "table.md").read_text().split("Left out:", 1)[1]
+    assert str(runs / "crafted") in left_out and "external.json" in left_out
+    assert "unknown scenario '../../../x'" in left_out
+    assert not [p for p in tmp_path.parent.rglob("x.*") if "report" not in p.parts]
+    # the crafted run alone: one line naming its file, and no report written at all
+    alone = tmp_path / "alone"
+    shutil.copytree(runs / "crafted", alone / "crafted")
+    code, _, err = run_cli(["report", str(alone), "--out", str(tmp_path / "r2")], capsys,
+                           monkeypatch)  # fmt: skip
+    assert code == 2 and err.count("\n") == 1 and str(alone / "crafted") in err, err
+    assert not (tmp_path / "r2" / "table.md").exists()
+    # an external.json whose scenario is not its summary's: left out as well
+    record["scenario"] = "Hopper-1"
+    (runs / "crafted" / "external.json").write_text(json.dumps(record))
+    result = m2td3_report([runs], tmp_path / "r3")
+    [item] = result["left_out"]
+    assert "its evaluation summary is of 'InvertedPendulum-1'" in item.reason
+
+
+def m2td3_report(paths, out):
+    from m2td3.reporting.report import write_report
+
+    return write_report(paths, out)
+
+
+def test_a_failing_figure_leaves_no_half_written_report(tmp_path, monkeypatch):
+    _external_folder(tmp_path / "run")
+
+    def broken(*args, **kwargs):
+        raise M2TD3Error("a figure failed")
+
+    monkeypatch.setattr("m2td3.reporting.figures.omega_landscape_figure", broken)
+    with pytest.raises(M2TD3Error, match="a figure failed"):
+        m2td3_report([tmp_path / "run"], tmp_path / "report")
+    assert not [p.name for p in (tmp_path / "report").glob("*") if not p.name.startswith(".")]
