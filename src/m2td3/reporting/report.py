@@ -286,8 +286,10 @@ def captions_markdown(figures: FigureSet, styles: dict[str, LabelStyle]) -> str:
         "",
         "## Labels",
         "",
-        "Each configuration has one short label, colour and line in every figure (dashed: a "
-        "policy evaluated with `m2td3 evaluate --policy`).",
+        "Each configuration has one colour and line in every figure, whatever else the report "
+        "holds (dashed: a policy evaluated with `m2td3 evaluate --policy`); configurations of "
+        "one algorithm share its colour and differ in marker. Legends give the full labels; "
+        "the short label names a heat map's panel and a figure's file.",
         "",
         "| label | colour | configuration |",
         "|---|---|---|",
