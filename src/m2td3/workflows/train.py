@@ -203,6 +203,11 @@ def resume(
                       track=tracking)  # fmt: skip
 
 
+#: The algorithms whose learning uses Σ_ω (the M2TD3 family: the episode's ω drawn around ω̂_k
+#: and the target's smoothing, algorithms/m2td3.py), whose decay is a share of the budget.
+OMEGA_NOISE_ALGORITHMS = ("m2td3", "soft-m2td3", "m2ddpg")
+
+
 def extended_config(saved: TrainConfig, steps: int) -> TrainConfig:
     """The run's config with the larger budget ``steps``, where nothing the run has learnt
     depends on the budget; a schedule that does is refused in one line, naming it."""
@@ -213,7 +218,11 @@ def extended_config(saved: TrainConfig, steps: int) -> TrainConfig:
         why = f"{name}'s loop has no extension"
     elif not built_in(name):
         why = f"the registered algorithm {name}'s builder is given the budget (total_steps)"
-    elif hp.omega_std_decay_fraction > 0 and hp.omega_std_start != hp.omega_std_end:
+    elif (
+        name in OMEGA_NOISE_ALGORITHMS
+        and hp.omega_std_decay_fraction > 0
+        and hp.omega_std_start != hp.omega_std_end
+    ):
         why = (
             f"Σ_ω's decay spans omega_std_decay_fraction={hp.omega_std_decay_fraction:g} of the "
             f"budget ({saved.steps:,} steps): a larger budget would change the noise of every "
