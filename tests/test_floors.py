@@ -15,7 +15,8 @@ SOURCE = Path(__file__).resolve().parent.parent / "src"
 PACKAGE = SOURCE / "m2td3"
 
 #: Top to bottom: the doors, the workflows, the three jobs' machinery, the run folder, the
-#: algorithms' maths, the scenarios, the errors. The package root (``import m2td3``) is a door.
+#: algorithms' maths, the scenarios, the errors and the start of child processes (every floor
+#: from the scenarios up starts children). The package root (``import m2td3``) is a door.
 FLOORS = {
     "cli": 6, "api": 6, "": 6,
     "workflows": 5,
@@ -23,7 +24,7 @@ FLOORS = {
     "run_folder": 3,
     "algorithms": 2,
     "scenarios": 1,
-    "errors": 0,
+    "errors": 0, "children": 0,
 }  # fmt: skip
 
 
@@ -155,3 +156,5 @@ def test_the_checks_catch_what_they_look_for():
     assert _cycles({"a": {"b"}, "b": set()}) == []
     assert floor_of("m2td3.training.loop") > floor_of("m2td3.run_folder.grid")
     assert floor_of("m2td3.cli") > floor_of("m2td3.workflows.train")
+    # every floor that starts a child process can import the one module that starts them
+    assert floor_of("m2td3.children") < floor_of("m2td3.scenarios.vector")

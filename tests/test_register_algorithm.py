@@ -1,9 +1,9 @@
 """A user's own off-policy learner in our loop (docs/algorithms.md, "Your own algorithm"):
 ``m2td3.register_algorithm`` with tests/custom_learner.py's DDPG-DR, trained from Python and
 from the command line (``--algorithm MODULE:NAME``), stopped and resumed in a new process (the
-registration found through the run's config, bit for bit the uninterrupted run), evaluated and
-reported where the learner's module cannot be imported; the doc's snippets as written; and every
-refusal in one line."""
+learner named again with ``--algorithm``: the config's builder is never imported; bit for bit
+the uninterrupted run), evaluated and reported where the learner's module cannot be imported;
+the doc's snippets as written; and every refusal in one line."""
 
 from __future__ import annotations
 
@@ -88,9 +88,16 @@ def test_cli_train_resume_in_a_new_process_and_report(stopped, folders, capsys, 
     assert "ddpg-dr on InvertedPendulum-1: 400 steps" in out
     assert read_config(folders / "cli") == read_config(stopped.path)
 
-    # Resumed where nothing is registered: the config's builder is imported.
-    resumed = new_process(
+    # Resumed where nothing is registered: the config's builder is never imported from there
+    # (a folder's config never decides what code runs), so the user names it again.
+    refused = new_process(
         "train", "--resume", str(stopped.path), "--no-progress", cwd=folders, pythonpath=True
+    )  # fmt: skip
+    assert refused.returncode == 2 and "--algorithm custom_learner:ddpg-dr" in refused.stderr
+    assert not RunFolder(stopped.path).finished()
+    resumed = new_process(
+        "train", "--resume", str(stopped.path), "--algorithm", "custom_learner:ddpg-dr",
+        "--no-progress", cwd=folders, pythonpath=True,
     )  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
     assert RunFolder(stopped.path).finished()
@@ -130,15 +137,15 @@ def test_evaluating_and_reporting_need_the_policy_only(stopped, folders, capsys,
     assert registry.REGISTERED["ddpg-dr"].builder is None  # recorded from the config, not imported
 
 
-def test_building_the_learner_needs_its_module(stopped, monkeypatch):
+def test_building_the_learner_needs_its_registration(stopped, monkeypatch):
     algorithm, state = m2td3.load_run(stopped.path).learner_state()
     assert algorithm.name == "ddpg-dr" and state.nets.critic.shape[0] == 2
     forget_the_learner(monkeypatch)
     with pytest.raises(M2TD3Error) as error:
         m2td3.load_run(stopped.path).learner_state()
     message = str(error.value)
-    assert "\n" not in message and "cannot import custom_learner:make_ddpg_dr" in message
-    assert "PYTHONPATH" in message
+    assert "\n" not in message and "custom_learner:make_ddpg_dr" in message
+    assert "not registered in this process" in message and "import custom_learner" in message
 
 
 # -- the doc ------------------------------------------------------------------------------------

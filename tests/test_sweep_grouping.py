@@ -4,8 +4,11 @@ the plan printed before any work."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -81,7 +84,8 @@ def test_a_grouped_sweep_gives_each_seed_its_own_resumable_folder(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="CPU affinity is Linux-only")
 def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
-    from m2td3.workflows.sweep import CorePool, _child_setup
+    from m2td3 import children
+    from m2td3.workflows.sweep import CorePool
 
     cores = sorted(os.sched_getaffinity(0))
     pool = CorePool(workers=len(cores))
@@ -89,14 +93,21 @@ def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
         if len(cores) > 1:
             with pool.core() as second:
                 assert second != first
-        child = subprocess.run(
-            [sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
-            preexec_fn=_child_setup(first),
-            capture_output=True,
-            text=True,
-            check=True,
+        # a child pins itself as it starts (m2td3.children.as_child: the CLI's first step, and
+        # an environment worker's, which then waits for its setup line on stdin)
+        child = children.start(
+            "m2td3.scenarios.worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE, core=first
         )
-        assert child.stdout.strip() == f"[{first}]"
+        status = Path(f"/proc/{child.pid}/status")
+        try:
+            for _ in range(600):
+                allowed = re.search(r"Cpus_allowed_list:\s*(\S+)", status.read_text()).group(1)
+                if allowed == str(first):
+                    break
+                time.sleep(0.1)
+            assert allowed == str(first)
+        finally:
+            children.end(child)
     with pool.core() as again:  # returned to the pool
         assert again in cores
     assert CorePool(workers=len(cores) + 1).free is None  # more workers than cores: no pinning

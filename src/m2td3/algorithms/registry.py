@@ -2,14 +2,13 @@
 registered with :func:`register_algorithm` (docs/algorithms.md, "Your own algorithm").
 
 A user's off-policy learner is a *builder* ``builder(spec, hp, total_steps) -> Algorithm``, as
-ours are. Training may go on in other processes (``m2td3 train --resume``, ``m2td3 evaluate``,
-the background evaluator of ``--evaluate-every``), so an in-process dictionary is not enough:
-:func:`register_algorithm` keeps the builder's import path ``module:qualname``, the run's config
-saves it, and a process that loads the config records it under the run's algorithm name
-(:func:`record_algorithm`, no import), importing it only when it builds the learner
-(:func:`make_algorithm`): evaluating or reporting a run needs the policy only, never the user's
-code. On the command line ``--algorithm MODULE:NAME`` imports ``MODULE`` first
-(:func:`resolve_algorithm`), so a module that registers its learner is reachable without Python.
+ours are. :func:`register_algorithm` keeps the builder's import path ``module:qualname`` and the
+run's config saves it, so that a process that loads the config records it under the run's
+algorithm name (:func:`record_algorithm`, no import): evaluating or reporting a run needs the
+policy only, never the user's code. A config never decides what code runs (a run folder may come
+from anyone): the learner is built (:func:`make_algorithm`) only from a builder registered in
+this process, by the user's own import or on the command line by ``--algorithm MODULE:NAME``,
+which imports ``MODULE`` first (:func:`resolve_algorithm`); the config's path must then agree.
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ import inspect
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -172,8 +170,9 @@ def register_algorithm(name: str, builder: Builder) -> None:
 
 
 def record_algorithm(name: str, target: str) -> None:
-    """A run's config names ``name`` built by ``target``: known in this process from now on,
-    imported when first built. A different builder already under ``name`` is refused."""
+    """A run's config names ``name`` built by ``target``: known in this process from now on
+    (never imported from here: only a registration builds it). A different builder already
+    under ``name`` is refused."""
     check_name(name)
     known = REGISTERED.get(name)
     if known is None:
@@ -223,18 +222,32 @@ def resolve_algorithm(text: str) -> str:
 
 
 def make_algorithm(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:
-    """The learner ``name`` for one run; a registered builder is imported on first use and its
-    record checked (an ``Algorithm`` whose policy the evaluation can load)."""
+    """The learner ``name`` for one run: ours, or one registered in this process, its record
+    checked (an ``Algorithm`` whose policy the evaluation can load). A name only recorded from
+    a run's config is refused in one line (:func:`unregistered_builder`), never imported."""
     if name in ALGORITHMS:
         return ALGORITHMS[name](spec, hp, total_steps)
     if name not in REGISTERED:
         raise unknown_algorithm(name)
     entry = REGISTERED[name]
-    if entry.builder is None:  # recorded from a run's config: imported now
-        entry.builder = cast(Builder, import_target(entry.target))
+    if entry.builder is None:  # only recorded from a run's config: never imported from there
+        raise unregistered_builder(name, entry.target)
     algorithm = entry.builder(spec, hp, total_steps)
     check_record(name, entry.target, algorithm, spec, hp)
     return algorithm
+
+
+def unregistered_builder(name: str, target: str) -> M2TD3Error:
+    """A run's config names ``target`` as the builder of ``name``, and nothing in this process
+    registered it. A folder's config never decides what code runs (it may come from anyone):
+    the builder is imported only where the user names it."""
+    module = target.partition(":")[0]
+    return M2TD3Error(
+        f"algorithm {name!r} is not registered in this process (the run's config.json names "
+        f"its builder {target}, but a run folder's config never decides what code runs); name "
+        f"it: --algorithm {module}:{name} on the command line, or import {module} (which "
+        "registers it) before resuming in Python"
+    )
 
 
 def check_record(

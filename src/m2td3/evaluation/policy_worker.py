@@ -1,4 +1,4 @@
-"""One evaluation worker process, ``python -m m2td3.evaluation.policy_worker``: it rebuilds the
+"""One evaluation worker process, ``m2td3.evaluation.policy_worker``: it rebuilds the
 policy from its ``worker_spec`` and runs the waves of episodes it is sent (the protocol is
 described in :mod:`m2td3.evaluation.policy_workers`, the parent's side). Its own module, so that
 the parent's side imports nothing of the policies it ships."""
@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+import m2td3.children as children
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import lockstep
 from m2td3.scenarios.vector import OmegaVectorEnv, scenario_from_json, write_array
@@ -45,10 +46,15 @@ def rebuild_policy(spec: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def _reply(sink: Any, message: dict[str, Any], *arrays: np.ndarray) -> None:
-    sink.write((json.dumps(message) + "\n").encode())
-    for array in arrays:
-        write_array(sink, array)
-    sink.flush()
+    """One answer to the parent; a parent that is gone (killed while this worker loaded or ran a
+    wave: its end of the pipe is closed) ends this worker quietly, without a traceback."""
+    try:
+        sink.write((json.dumps(message) + "\n").encode())
+        for array in arrays:
+            write_array(sink, array)
+        sink.flush()
+    except BrokenPipeError:
+        children.parent_gone()
 
 
 def _describe(error: BaseException) -> str:
@@ -59,12 +65,16 @@ def _describe(error: BaseException) -> str:
 
 def worker_main() -> None:
     """One worker: rebuild the policy, then run the waves it is sent (see the module doc)."""
+    children.as_child()  # ends with the parent, at once, even mid-wave
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
     sink = os.fdopen(os.dup(1), "wb")  # the protocol's own copy of stdout
     os.dup2(2, 1)  # anything the policy prints goes to stderr, never into the protocol
     sys.stdout = sys.stderr
     source = sys.stdin.buffer
-    setup = json.loads(source.readline())
+    line = source.readline()
+    if not line:
+        return  # the parent stopped before it sent the setup
+    setup = json.loads(line)
     try:
         if setup["policy"].get("kind") == "run":  # a JAX actor, called from this thread only
             import jax
@@ -99,7 +109,7 @@ def worker_main() -> None:
                     envs = None
                 continue
             _reply(sink, {"ok": True}, returns.astype(np.float64), lengths.astype(np.int64))
-    except (EOFError, BrokenPipeError):
+    except EOFError:
         pass  # the parent stopped in the middle (an error or an interrupt)
     finally:
         if envs is not None:

@@ -16,23 +16,22 @@ Protocol on the worker's stdin/stdout (no pickle; the worker's own prints go to 
 line with the scenario, backend, block size and policy spec, answered by ``{"ok": true}`` or
 ``{"error": …}``; then one JSON line per wave (its episodes' rows in the request, seeds and
 ω), answered by a JSON line and, on success, the returns and lengths as ``.npy`` records. EOF
-on stdin ends a worker, so one whose parent died ends too; Ctrl-C is the parent's to handle (it
-kills its workers).
+on stdin ends a worker; Ctrl-C is the parent's to handle (it kills its workers). The workers are
+started by :func:`m2td3.children.start`: one thread each, no working folder on their
+``sys.path``, and each dies as soon as its parent does, in the middle of a wave too.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import selectors
 import subprocess
-import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
+import m2td3.children as children
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios import Scenario
 from m2td3.scenarios.force import ForceScenario
@@ -47,14 +46,8 @@ class PolicyWorker:
     """The parent's handle on one worker process."""
 
     def __init__(self, setup: dict[str, Any]):
-        threads = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        xla = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-        env = {**os.environ, **threads, "XLA_FLAGS": os.environ.get("XLA_FLAGS", xla)}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "m2td3.evaluation.policy_worker"],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            env=env,
+        self.proc = children.start(
+            "m2td3.evaluation.policy_worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
         self.wave: tuple[int, int] | None = None  # (offset, size) of the wave it is running
         self._send(setup)
@@ -105,18 +98,7 @@ class PolicyWorker:
         )
 
     def close(self, kill: bool = False) -> None:
-        if kill:
-            with contextlib.suppress(OSError):
-                self.proc.kill()
-        with contextlib.suppress(OSError):
-            self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        with contextlib.suppress(OSError):
-            self.proc.stdout.close()
+        children.end(self.proc, "kill" if kill else "eof")  # EOF on its stdin ends it
 
 
 class WorkerPool:

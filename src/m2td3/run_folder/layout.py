@@ -26,7 +26,14 @@ from pathlib import Path
 from typing import Literal
 
 from m2td3.errors import M2TD3Error, describe_os_error
-from m2td3.run_folder.files import read_json, read_json_object, sha256_of, write_json
+from m2td3.run_folder.files import (
+    check_inside,
+    read_json,
+    read_json_object,
+    refuse_links_out,
+    sha256_of,
+    write_json,
+)
 
 STEP_DIGITS = 9
 _CHECKPOINT = re.compile(r"^(policy|adversary)_(\d{9})\.msgpack$")
@@ -62,31 +69,99 @@ def default_run_dir(scenario: str, algorithm: str, seed: int, root: Path = Path(
 
 
 class RunFolder:
-    """The layout of one run folder. Paths only; no file is read or written on construction."""
+    """The layout of one run folder. Paths only; no file is read or written on construction.
+
+    Every path is handed out checked (:func:`~m2td3.run_folder.files.check_inside`): one that is,
+    or passes through, a symbolic link leading out of the folder is refused in one line naming
+    the link, so nothing reads, writes or deletes through it. The locks' paths check the whole
+    folder first (:func:`~m2td3.run_folder.files.refuse_links_out`): every process that writes
+    a run folder takes one of them before its first write."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
-        self.config = self.root / "config.json"
-        self.metrics = self.root / "metrics.jsonl"
-        self.tensorboard = self.root / "tensorboard"
-        self.summary = self.root / "summary.json"
-        self.lock_file = self.root / ".lock"
-        self.checkpoints = self.root / "checkpoints"
-        self.state_pointer = self.checkpoints / "state_latest.json"
-        self.manifest_file = self.checkpoints / "manifest.json"
-        self.evaluation = self.root / "evaluation"
-        self.evaluation_summary = self.evaluation / "summary.json"
-        #: Held by the one process writing evaluation/ (an evaluation may run beside training).
-        self.evaluation_lock = self.evaluation / ".lock"
-        self.adversarial = self.root / "adversarial"
-        self.adversarial_summary = self.adversarial / "summary.json"
-        self.external = self.root / "external.json"  # an evaluated policy from elsewhere
-        self.videos = self.root / "videos"
-        self.report = self.root / "report"
-        self.demo_marker = self.root / "demo.json"  # written by `m2td3 demo` into its own run
+        self._evaluation_name = "evaluation"
 
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"
+
+    def inside(self, *parts: str) -> Path:
+        """``root/parts…``, refused when a symbolic link on the way leads out of the folder."""
+        return check_inside(self.root, self.root.joinpath(*parts))
+
+    @property
+    def config(self) -> Path:
+        return self.inside("config.json")
+
+    @property
+    def metrics(self) -> Path:
+        return self.inside("metrics.jsonl")
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.inside("tensorboard")
+
+    @property
+    def summary(self) -> Path:
+        return self.inside("summary.json")
+
+    @property
+    def lock_file(self) -> Path:
+        """Held by the one process writing the folder; no link in the folder may lead out."""
+        refuse_links_out(self.root)
+        return self.inside(".lock")
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.inside("checkpoints")
+
+    @property
+    def state_pointer(self) -> Path:
+        return self.inside("checkpoints", "state_latest.json")
+
+    @property
+    def manifest_file(self) -> Path:
+        return self.inside("checkpoints", "manifest.json")
+
+    @property
+    def evaluation(self) -> Path:
+        return self.inside(self._evaluation_name)
+
+    @property
+    def evaluation_summary(self) -> Path:
+        return self.inside(self._evaluation_name, "summary.json")
+
+    @property
+    def evaluation_lock(self) -> Path:
+        """Held by the one process writing evaluation/ (an evaluation may run beside training);
+        no link in the folder may lead out (an evaluation also writes the run's logs)."""
+        refuse_links_out(self.root)
+        return self.inside(self._evaluation_name, ".lock")
+
+    @property
+    def adversarial(self) -> Path:
+        return self.inside("adversarial")
+
+    @property
+    def adversarial_summary(self) -> Path:
+        return self.inside("adversarial", "summary.json")
+
+    @property
+    def external(self) -> Path:
+        """Written by ``m2td3 evaluate --policy``: an evaluated policy from elsewhere."""
+        return self.inside("external.json")
+
+    @property
+    def videos(self) -> Path:
+        return self.inside("videos")
+
+    @property
+    def report(self) -> Path:
+        return self.inside("report")
+
+    @property
+    def demo_marker(self) -> Path:
+        """Written by ``m2td3 demo`` into its own run."""
+        return self.inside("demo.json")
 
     def on_backend(self, backend: str) -> RunFolder:
         """The same run with the evaluation folder of a physics backend: ``evaluation/`` for
@@ -95,27 +170,25 @@ class RunFolder:
         the native ones a paper table is made of (docs/scenarios.md)."""
         view = RunFolder(self.root)
         if backend != "native":
-            view.evaluation = self.root / f"evaluation-{backend}"
-            view.evaluation_summary = view.evaluation / "summary.json"
-            view.evaluation_lock = view.evaluation / ".lock"
+            view._evaluation_name = f"evaluation-{backend}"
         return view
 
-    # -- what kind of folder -------------------------------------------------------------------
+    # -- what kind of folder (asking never reads through a link: the files are refused when used)
     def is_run(self) -> bool:
-        return self.config.is_file()
+        return (self.root / "config.json").is_file()
 
     def is_external(self) -> bool:
         """A folder of `m2td3 evaluate --policy MODULE:ATTR` (no training run behind it)."""
-        return self.external.is_file()
+        return (self.root / "external.json").is_file()
 
     def finished(self) -> bool:
-        return self.summary.is_file()
+        return (self.root / "summary.json").is_file()
 
     def in_use(self) -> bool:
         """Whether a live process holds the run folder (a training, most likely)."""
         from m2td3.run_folder.lock import is_locked
 
-        return self.lock_file.exists() and is_locked(self.lock_file)
+        return is_locked(self.root / ".lock")  # a link there is refused when a writer locks
 
     def recorded_policy_steps(self) -> list[int]:
         """Policy steps whose file the manifest lists: the checkpoints a training has finished
@@ -126,14 +199,14 @@ class RunFolder:
         return [s for s in self.policy_steps() if self._key(self.policy(s)) in manifest]
 
     def evaluated(self) -> bool:
-        return self.evaluation_summary.is_file()
+        return (self.root / self._evaluation_name / "summary.json").is_file()
 
     # -- checkpoints ---------------------------------------------------------------------------
     def policy(self, step: int) -> Path:
-        return self.checkpoints / f"policy_{step:0{STEP_DIGITS}d}.msgpack"
+        return self.inside("checkpoints", f"policy_{step:0{STEP_DIGITS}d}.msgpack")
 
     def adversary(self, step: int) -> Path:
-        return self.checkpoints / f"adversary_{step:0{STEP_DIGITS}d}.msgpack"
+        return self.inside("checkpoints", f"adversary_{step:0{STEP_DIGITS}d}.msgpack")
 
     def _steps(self, kind: str) -> list[int]:
         if not self.checkpoints.is_dir():
@@ -173,7 +246,7 @@ class RunFolder:
 
     # -- full training states ------------------------------------------------------------------
     def state_dir(self, step: int) -> Path:
-        return self.checkpoints / f"state_{step:0{STEP_DIGITS}d}"
+        return self.inside("checkpoints", f"state_{step:0{STEP_DIGITS}d}")
 
     def state_dirs(self) -> list[Path]:
         if not self.checkpoints.is_dir():
@@ -194,27 +267,30 @@ class RunFolder:
                 f"corrupt training state pointer {self.state_pointer}: {name!r} is not a state "
                 f"folder inside {self.checkpoints}"
             )
-        return self.checkpoints / name
+        return self.inside("checkpoints", name)
 
     def point_at_state(self, step: int) -> None:
         write_json(self.state_pointer, {"step": step, "folder": self.state_dir(step).name})
 
     # -- evaluations ---------------------------------------------------------------------------
     def grid(self, step: int) -> Path:
-        """Stem of ``grid_<step>.npz`` and ``grid_<step>.json``."""
-        return self.evaluation / f"grid_{step:0{STEP_DIGITS}d}"
+        """Stem of ``grid_<step>.npz`` and ``grid_<step>.json`` (both checked)."""
+        stem = f"grid_{step:0{STEP_DIGITS}d}"
+        for suffix in (".npz", ".json"):
+            self.inside(self._evaluation_name, stem + suffix)
+        return self.inside(self._evaluation_name, stem)
 
     def search(self, step: int) -> Path:
-        return self.evaluation / f"search_{step:0{STEP_DIGITS}d}.npz"
+        return self.inside(self._evaluation_name, f"search_{step:0{STEP_DIGITS}d}.npz")
 
     def attack(self, index: int) -> RunFolder:
-        return RunFolder(self.adversarial / f"attack_{index}")
+        return RunFolder(self.inside("adversarial", f"attack_{index}"))
 
     def attack_records(self, index: int) -> Path:
-        return self.adversarial / f"attack_{index}" / "records.json"
+        return self.inside("adversarial", f"attack_{index}", "records.json")
 
     def video(self, label: str) -> Path:
-        return self.videos / f"omega_{label}.mp4"
+        return self.inside("videos", f"omega_{label}.mp4")
 
     # -- checksums -----------------------------------------------------------------------------
     def manifest(self) -> dict[str, str]:
@@ -304,7 +380,7 @@ class RunFolder:
         manifest = self._require_manifest()
         problems = []
         for key, digest in manifest.items():
-            path = self.root / key
+            path = self.inside(*Path(key).parts)
             if not path.is_file():
                 problems.append(f"{key} is missing")
             elif sha256_of(path) != digest:

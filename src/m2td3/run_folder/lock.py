@@ -26,12 +26,21 @@ def holder_pid(lock_file: Path) -> int | None:
     return int(text) if text.isdigit() else None
 
 
+#: Never through a symbolic link: a lock file that is one is refused (its folder's accessors
+#: name the link first, see RunFolder), so a lock never truncates or writes a file elsewhere.
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
 def is_locked(lock_file: Path) -> bool:
-    """Whether another live process holds the lock (never blocks)."""
+    """Whether another live process holds the lock (never blocks). A lock file that is a
+    symbolic link is nobody's lock (no process of ours takes one)."""
     path = Path(lock_file).resolve()
-    if path in _held or not path.exists():
+    if path in _held or not os.path.lexists(lock_file):
         return False
-    fd = os.open(path, os.O_RDONLY)
+    try:
+        fd = os.open(lock_file, os.O_RDONLY | _NOFOLLOW)
+    except OSError:
+        return False
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -56,9 +65,20 @@ def exclusive(lock_file: Path, what: str) -> Iterator[None]:
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(lock_file, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o644)
     except OSError as error:
+        if os.path.islink(lock_file):
+            raise M2TD3Error(
+                f"{lock_file} is a symbolic link: refused (a lock file is written only where it "
+                "lies); remove it"
+            ) from None
         raise M2TD3Error(f"cannot write {what} {path.parent}: {error.strerror or error}") from None
+    if os.fstat(fd).st_nlink > 1:  # a hard link: the pid would be written into another file too
+        os.close(fd)
+        raise M2TD3Error(
+            f"{lock_file} is a hard link to another file: refused (a lock file is written only "
+            "where it lies); remove it"
+        )
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
