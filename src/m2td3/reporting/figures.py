@@ -575,9 +575,9 @@ def omega_landscape_figure(
         bar = fig.colorbar(mesh, ax=axs, shrink=0.9, aspect=25)
         bar.set_label(f"R(μ, ω), mean over seeds {RETURN}")
         # The key from each panel's short title to its configuration, in the figure itself.
-        star = Line2D([], [], **WORST_MARKER)
+        star_handle = Line2D([], [], **WORST_MARKER)
         keys = [Line2D([], [], ls="none") for _ in names]
-        marks = [star, *([Line2D([], [], **REFERENCE_MARKER)] if all(inside) else [])]
+        marks = [star_handle, *([Line2D([], [], **REFERENCE_MARKER)] if all(inside) else [])]
         mark_names = [SEED_WORST, *([REFERENCE_OMEGA] if all(inside) else [])]
         if any(inside) and not all(inside):  # a grey line: the parameter inside Ω
             marks.append(Line2D([], [], **REFERENCE_LINE))
