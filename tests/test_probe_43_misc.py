@@ -83,6 +83,11 @@ def test_a_sweep_of_module_name_plans_folders_by_the_registered_name(tmp_path, c
     train = plan.jobs[0].commands(tmp_path / "sweep")[0]
     assert train[train.index("--algorithm") + 1] == "custom_learner:ddpg-dr"
     assert train[train.index("--run-dir") + 1].endswith("InvertedPendulum-1__ddpg-dr__s0")
+    # an interrupted job resumes naming its module (a config.json never names code to import)
+    (tmp_path / "sweep" / names[1]).mkdir(parents=True)
+    (tmp_path / "sweep" / names[1] / "config.json").write_text("{}")
+    resume = plan.jobs[1].commands(tmp_path / "sweep")[0]
+    assert resume[:2] == ["train", "--resume"] and "custom_learner:ddpg-dr" in resume
     code, out, _ = run_cli(["sweep", "--algorithms", "custom_learner:ddpg-dr", "--scenarios",
                             "InvertedPendulum-1", "--scale", "0.001", "--root",
                             str(tmp_path / "cli"), "--dry-run"], capsys, monkeypatch)  # fmt: skip

@@ -51,6 +51,7 @@ from m2td3.scenarios import (
 )
 from m2td3.scenarios.protocol import PAPER, Protocol
 from m2td3.scenarios.registry import is_user_scenario
+from m2td3.workflows.settings import JobHyperparameters, override_text
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -189,6 +190,8 @@ class Job:
             train: list[str] = []
         elif run.is_run():
             train = ["train", "--resume", str(folder)]
+            if ":" in self.algorithm:  # a config never imports code: the job names its module
+                train += ["--algorithm", self.algorithm]
         else:
             train = [
                 "train", "--scenario", scenario_option(self.scenario, root),
@@ -742,12 +745,37 @@ def plan_sweep(
     workers: int = 1,
     seeds_per_process: int | None = None,
     evaluate_every: int = 0,
+    hyperparameters: JobHyperparameters | None = None,
+    source: str = "--config",
 ) -> SweepPlan:
     """The sweep's jobs (a preset's, or ``algorithms`` × ``scenarios`` × ``seeds``), every one
-    checked, every job folder checked, and the plan with its cost: all before any job starts."""
+    checked, every job folder checked, and the plan with its cost: all before any job starts.
+    ``hyperparameters``: for every job, an algorithm's or an (algorithm, scenario)'s (``m2td3
+    sweep --config``'s tables, named in errors by ``source``)."""
     root = Path(root)
     if preset:
+        if hyperparameters is not None:
+            raise M2TD3Error("--preset runs the paper's settings; hyperparameters are for "
+                             "--algorithms and --scenarios")  # fmt: skip
         jobs = preset_jobs(preset, scale, episodes, evaluate_every)
+    elif algorithms and scenarios and hyperparameters is not None:
+        chosen = parse_seeds(seeds) if isinstance(seeds, str) else list(seeds)
+        names = [  # a name, FILE.json or MODULE:NAME: the tables name the scenario
+            scenario_from_text(s).name if isinstance(s, str) else use_scenario(s).name
+            for s in scenarios
+        ]
+        hyperparameters.check_names(list(algorithms), names, source)
+        jobs = [
+            job
+            for name in names
+            for algorithm in algorithms
+            for job in expand(
+                [algorithm], [name], chosen, scale, episodes=episodes,
+                evaluate_every=evaluate_every,
+                overrides={k: override_text(v)
+                           for k, v in hyperparameters.for_job(algorithm, name).items()},
+            )
+        ]  # fmt: skip
     elif algorithms and scenarios:
         chosen = parse_seeds(seeds) if isinstance(seeds, str) else list(seeds)
         jobs = expand(
