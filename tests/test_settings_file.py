@@ -174,3 +174,64 @@ def test_the_docs_config_file_example_runs_as_written(tmp_path, capsys, monkeypa
         lambda: parse_settings(bad, "hopper.toml"),
         "hopper.toml, line 12: 'hyperparameters.hiden' is not a hyperparameter",
     )
+
+
+# -- a sweep's plan from a file -------------------------------------------------------------------
+SWEEP = """\
+algorithms = ["m2td3", "dr"]
+scenarios = ["Hopper-2", "user_scenarios:HOPPER_LEG_FOOT"]
+seeds = [0, 1]
+scale = 0.001
+episodes = 2
+
+[hyperparameters]  # every job
+hidden = [16, 16]
+
+[hyperparameters.dr]  # dr's jobs
+lr_actor = 0.001
+
+[hyperparameters.m2td3."UserHopperLegFoot"]  # one (algorithm, scenario)
+n_candidates = 3
+"""
+
+
+def test_a_sweeps_plan_takes_hyperparameters_per_algorithm_and_scenario(tmp_path):
+    from m2td3.workflows.settings import parse_sweep_settings
+    from m2td3.workflows.sweep import plan_sweep
+
+    file = parse_sweep_settings(SWEEP, "sweep.toml")
+    planned = plan_sweep(
+        algorithms=file.algorithms, scenarios=file.scenarios, seeds=file.seeds, scale=file.scale,
+        episodes=file.episodes, root=tmp_path, hyperparameters=file.hyperparameters,
+    )  # fmt: skip
+    overrides = {(j.algorithm, j.scenario, j.seed): dict(j.overrides) for j in planned.jobs}
+    assert len(overrides) == 8
+    assert overrides[("m2td3", "Hopper-2", 0)] == {"hidden": "16,16", "start_steps": "100"}
+    assert overrides[("dr", "Hopper-2", 1)]["lr_actor"] == "0.001"
+    assert overrides[("m2td3", "UserHopperLegFoot", 1)]["n_candidates"] == "3"
+    assert "n_candidates" not in overrides[("dr", "UserHopperLegFoot", 0)]
+    config = next(j for j in planned.jobs if j.algorithm == "m2td3" and j.seed == 1).config()
+    assert config.hyperparameters.hidden == (16, 16)
+    typo = SWEEP.replace('m2td3."UserHopperLegFoot"', 'm2td3."UserHoperLegFoot"')
+    one_line(
+        lambda: plan_sweep(algorithms=file.algorithms, scenarios=file.scenarios, root=tmp_path,
+                           hyperparameters=parse_sweep_settings(typo).hyperparameters),
+        "[hyperparameters.m2td3.\"UserHoperLegFoot\"] names no (algorithm, scenario)",
+    )  # fmt: skip
+    one_line(
+        lambda: parse_sweep_settings(SWEEP.replace("lr_actor", "lr_actr"), "sweep.toml"),
+        "sweep.toml, line 11: 'hyperparameters.dr.lr_actr' is not a hyperparameter",
+    )
+    one_line(lambda: parse_sweep_settings("algorithms = 'td3'\n", "s.toml"), "line 1", "list")
+    assert list(tmp_path.iterdir()) == []  # planning writes nothing
+
+
+def test_sweep_config_from_the_command_line_flags_override_it(tmp_path, capsys, monkeypatch):
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    monkeypatch.chdir(tmp_path)
+    args = ["sweep", "--config", "sweep.toml", "--seeds", "5", "--root", "runs", "--dry-run"]
+    code, out, err = run_cli(args, capsys, monkeypatch)
+    assert code == 0, err
+    assert "plan: 4 jobs" in out  # 2 algorithms × 2 scenarios × the flag's one seed
+    assert "UserHopperLegFoot__m2td3__s5" in out and "__s0" not in out
+    assert "n_candidates=3" in out

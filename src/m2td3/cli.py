@@ -384,6 +384,7 @@ def show(run_dir: Annotated[Path, typer.Argument(help="Run folder.")]) -> None:
 
 @app.command()
 def sweep(
+    ctx: typer.Context,
     preset: Annotated[MaybeStr, opt("table1, table7, table8 or table9.")] = None,
     algorithms: Annotated[MaybeStr, opt("Comma-separated algorithms.")] = None,
     scenarios: Annotated[MaybeStr, opt("Comma-separated scenarios.")] = None,
@@ -408,16 +409,32 @@ def sweep(
     gpus_per_job: Annotated[float, opt("Ray: GPUs per job.")] = 0.0,
     pin_cores: Annotated[bool, opt(
         "Local: each running job on a CPU core of its own (Linux; opt-in).")] = False,
+    config_file: Annotated[MaybePath, opt(
+        "The plan from a TOML file (algorithms, scenarios, seeds, scale, episodes, "
+        "hyperparameters per algorithm and scenario); flags given override it (docs).",
+        "--config")] = None,
 ) -> None:  # fmt: skip
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.reporting.terminal import failure_lines
+    from m2td3.workflows.settings import read_sweep_settings
     from m2td3.workflows.sweep import plan_sweep, run_sweep
 
-    planned = plan_sweep(
-        preset=preset, algorithms=algorithms.split(",") if algorithms else None,
+    plan_options: dict[str, Any] = dict(
+        algorithms=algorithms.split(",") if algorithms else None,
         scenarios=scenarios.split(",") if scenarios else None, seeds=seeds, scale=scale,
-        episodes=episodes, root=root, workers=workers, seeds_per_process=seeds_per_process,
-        evaluate_every=evaluate_every,
+        episodes=episodes, evaluate_every=evaluate_every,
+    )  # fmt: skip
+    if config_file is not None:  # the file's plan, under the flags given on the command line
+        file = read_sweep_settings(config_file)
+        for name in plan_options:
+            source = ctx.get_parameter_source(name)  # typer's own click: compared by name
+            flagged = source is not None and source.name == "COMMANDLINE"
+            if not flagged and getattr(file, name) is not None:
+                plan_options[name] = getattr(file, name)
+        plan_options.update(hyperparameters=file.hyperparameters, source=str(config_file))
+    planned = plan_sweep(
+        preset=preset, root=root, workers=workers, seeds_per_process=seeds_per_process,
+        **plan_options,
     )  # fmt: skip
     console.print(planned.text, soft_wrap=True)
     if dry_run:

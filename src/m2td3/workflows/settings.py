@@ -132,13 +132,17 @@ def _is_integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _hyperparameters(raw: Any, source: str, text: str) -> dict[str, Any]:
+def _hyperparameters(
+    raw: Any, source: str, text: str, table: str = "hyperparameters"
+) -> dict[str, Any]:
+    """The hyperparameters of the table ``table``, each key's type checked (errors name the
+    key and its line), then their values by ``Hyperparameters``' own checks."""
     if not isinstance(raw, dict):
         raise M2TD3Error(f"{_where(source, text, '', 'hyperparameters')} must be a table")
     defaults = {f.name: f.default for f in dataclasses.fields(Hyperparameters)}
     values: dict[str, Any] = {}
     for key, value in raw.items():
-        where = _where(source, text, "hyperparameters", key)
+        where = _where(source, text, table, key)
         if key not in defaults:
             raise M2TD3Error(f"{where} is not a hyperparameter; allowed: {', '.join(defaults)}")
         default = defaults[key]
@@ -301,3 +305,135 @@ def settings_toml(
             lines += ["", "[[scenario.parameters]]"]
             lines += [f"{k} = {_toml_value(v)}" for k, v in parameter.items()]
     return "\n".join(lines) + "\n"
+
+
+# -- a sweep's plan -----------------------------------------------------------------------------
+#: ``m2td3 sweep --config``'s keys: the plan, and hyperparameters for every job, one algorithm's
+#: jobs (``[hyperparameters.m2td3]``) or one (algorithm, scenario)'s
+#: (``[hyperparameters.m2td3."Hopper-2"]``), as rl-zoo's per-(algorithm, env) files do.
+SWEEP_KEYS = ("algorithms", "scenarios", "seeds", "scale", "episodes", "evaluate_every",
+              "hyperparameters")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class JobHyperparameters:
+    """A sweep's hyperparameters: for every job, then an algorithm's, then an (algorithm,
+    scenario)'s, each on top of the one before."""
+
+    every: dict[str, Any] = field(default_factory=dict)
+    by_algorithm: dict[str, dict[str, Any]] = field(default_factory=dict)
+    by_pair: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
+
+    def for_job(self, algorithm: str, scenario: str) -> dict[str, Any]:
+        return {
+            **self.every,
+            **self.by_algorithm.get(algorithm, {}),
+            **self.by_pair.get((algorithm, scenario), {}),
+        }
+
+    def check_names(self, algorithms: list[str], scenarios: list[str], source: str) -> None:
+        """A table naming no algorithm or (algorithm, scenario) of the sweep is a typo."""
+        for algorithm in self.by_algorithm:
+            if algorithm not in algorithms:
+                raise M2TD3Error(
+                    f"{source}: [hyperparameters.{algorithm}] names no algorithm of the sweep "
+                    f"({', '.join(algorithms)})"
+                )
+        for algorithm, scenario in self.by_pair:
+            if algorithm not in algorithms or scenario not in scenarios:
+                raise M2TD3Error(
+                    f'{source}: [hyperparameters.{algorithm}."{scenario}"] names no (algorithm, '
+                    f"scenario) of the sweep ({', '.join(algorithms)} × {', '.join(scenarios)})"
+                )
+
+
+def override_text(value: Any) -> str:
+    """A hyperparameter as a job's ``--set name=TEXT`` (``Hyperparameters.parse`` reads it)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple | list):
+        return ",".join(str(v) for v in value)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+@dataclass(frozen=True)
+class SweepSettings:
+    """What ``m2td3 sweep --config FILE`` reads (None: not in the file)."""
+
+    algorithms: list[str] | None = None
+    scenarios: list[str] | None = None
+    seeds: str | None = None
+    scale: float | None = None
+    episodes: int | None = None
+    evaluate_every: int | None = None
+    hyperparameters: JobHyperparameters = field(default_factory=JobHyperparameters)
+
+
+def _names(value: Any, where: str) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise M2TD3Error(f"{where} must be a non-empty list of strings, got {value!r}")
+    return list(value)
+
+
+def parse_sweep_settings(text: str, source: str = "settings") -> SweepSettings:
+    """The sweep plan of a TOML text; every key and type checked, one line each."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise M2TD3Error(f"{source}: not TOML ({error})") from None
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        where = _where(source, text, "", key)
+        if key not in SWEEP_KEYS:
+            raise M2TD3Error(f"{where} is not a sweep setting; allowed: {', '.join(SWEEP_KEYS)}")
+        if key in ("algorithms", "scenarios"):
+            value = _names(value, where)
+        elif key == "seeds":
+            if isinstance(value, list) and value and all(_is_integer(s) for s in value):
+                value = ",".join(str(s) for s in value)
+            elif not isinstance(value, str):
+                raise M2TD3Error(f'{where} must be a list of integers or text such as "0-9"')
+        elif key == "scale":
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise M2TD3Error(f"{where} must be a number, got {value!r}")
+            value = float(value)
+        elif key in ("episodes", "evaluate_every"):
+            if not _is_integer(value):
+                raise M2TD3Error(f"{where} must be an integer, got {value!r}")
+        elif key == "hyperparameters":
+            value = _job_hyperparameters(value, source, text)
+        values[key] = value
+    return SweepSettings(**values)
+
+
+def _job_hyperparameters(raw: Any, source: str, text: str) -> JobHyperparameters:
+    if not isinstance(raw, dict):
+        raise M2TD3Error(f"{_where(source, text, '', 'hyperparameters')} must be a table")
+    every = {k: v for k, v in raw.items() if not isinstance(v, dict)}
+    by_algorithm, by_pair = {}, {}
+    for algorithm, table in raw.items():
+        if not isinstance(table, dict):
+            continue
+        own = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        by_algorithm[algorithm] = _hyperparameters(
+            own, source, text, f"hyperparameters.{algorithm}"
+        )
+        for scenario, inner in table.items():
+            if isinstance(inner, dict):
+                header = f'hyperparameters.{algorithm}."{scenario}"'
+                by_pair[(algorithm, scenario)] = _hyperparameters(inner, source, text, header)
+    return JobHyperparameters(_hyperparameters(every, source, text), by_algorithm, by_pair)
+
+
+def read_sweep_settings(path: str | Path) -> SweepSettings:
+    """The sweep plan of the TOML file ``path`` (``m2td3 sweep --config``)."""
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as error:
+        raise M2TD3Error(f"--config {file}: cannot be read ({error.strerror or error})") from None
+    except UnicodeDecodeError:
+        raise M2TD3Error(f"--config {file}: not a UTF-8 text file") from None
+    return parse_sweep_settings(text, str(file))
