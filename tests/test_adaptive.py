@@ -26,6 +26,7 @@ from m2td3.evaluation.runs import evaluate_run
 from m2td3.reporting.report import write_report
 from m2td3.run_folder import RunFolder, TrainConfig
 from m2td3.run_folder.grid import GridEvaluation
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training.loop import train
 
 POLICY = """
@@ -202,20 +203,30 @@ def test_a_cached_full_evaluation_answers_an_adaptive_one_and_is_never_replaced(
     small_run, tmp_path
 ):
     run = _copy(small_run, tmp_path / "run")
-    full = evaluate_run(run, "last", 3, 6, workers=1).last
+    full = evaluate_run(
+        run, EvaluationRequest.build(checkpoints="last", points=3, episodes=6, workers=1)
+    ).last
     assert full.adaptive is None
-    again = evaluate_run(run, "last", 3, 6, workers=1, adaptive=0.05).last
+    again = evaluate_run(
+        run,
+        EvaluationRequest.build(checkpoints="last", points=3, episodes=6, workers=1, adaptive=0.05),
+    ).last
     assert again == full  # the exact, cached grid
     assert GridEvaluation.load(RunFolder(run).grid(300)).adaptive is None
 
 
 def test_an_adaptive_evaluation_is_marked_and_a_full_request_replaces_it(small_run, tmp_path):
     run = _copy(small_run, tmp_path / "run")
-    adaptive = evaluate_run(run, "last", 3, 6, workers=1, adaptive=0.05).last
+    adaptive = evaluate_run(
+        run,
+        EvaluationRequest.build(checkpoints="last", points=3, episodes=6, workers=1, adaptive=0.05),
+    ).last
     assert adaptive.adaptive["delta"] == 0.05
     report = write_report([run], tmp_path / "report")
     assert "adaptive δ=0.05" in report["rows"][0]["algorithm"]
-    full = evaluate_run(run, "last", 3, 6, workers=1).last
+    full = evaluate_run(
+        run, EvaluationRequest.build(checkpoints="last", points=3, episodes=6, workers=1)
+    ).last
     assert full.adaptive is None and full.worst == adaptive.worst
     assert GridEvaluation.load(RunFolder(run).grid(300)).adaptive is None
 

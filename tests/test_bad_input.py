@@ -22,6 +22,7 @@ import m2td3  # noqa: F401  (registers the environments)
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.run_folder import RunFolder, TrainConfig, load_policy, run_name, write_json
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.state import BUFFER, LOOP
 from m2td3.training.loop import train
 
@@ -55,7 +56,9 @@ def finished(tmp_path_factory) -> Path:
         overrides={"start_steps": 100, "hidden": (8, 8), "batch_size": 16, "buffer_size": 1000},
     )  # fmt: skip
     train(config, run_dir)
-    evaluate_run(run_dir, "last", 2, 1, workers=1)
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    )
     return run_dir
 
 
@@ -152,7 +155,12 @@ def test_a_stray_file_named_like_a_checkpoint_is_ignored(copy):
     (run.checkpoints / "policy_12.msgpack").write_bytes(b"stray")
     assert run.policy_steps() == [150, 300]
     assert load_policy(copy).step == 300  # type: ignore[attr-defined]
-    assert evaluate_run(copy, "all", 2, 1, workers=1).last.step == 300
+    assert (
+        evaluate_run(
+            copy, EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1)
+        ).last.step
+        == 300
+    )
 
 
 def _corrupt(path: Path, how: str) -> None:

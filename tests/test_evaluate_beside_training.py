@@ -15,6 +15,7 @@ from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.reporting.report import write_report
 from m2td3.run_folder import RunFolder, TrainConfig, clean_interrupted_writes
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training.loop import train
 
 TINY = {"start_steps": 100, "hidden": (16, 16), "buffer_size": 2000, "batch_size": 32}
@@ -46,21 +47,34 @@ def test_a_run_in_training_is_evaluated_at_its_finished_checkpoints_only(half_ru
     run.policy(300).write_bytes(b"half-written")  # a checkpoint the training is writing
     notices: list[str] = []
     with lock_held_by_another_process(run.lock_file):
-        during = evaluate_run(run_dir, "all", 2, 1, workers=1, notice=notices.append)
+        during = evaluate_run(
+            run_dir,
+            EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1),
+            notice=notices.append,
+        )
         assert [c.step for c in during.checkpoints] == [200]
         assert notices == [
             f"skipped step 300 of {run_dir}: not yet written by the training in progress"
         ]
         with pytest.raises(M2TD3Error, match="is training and step 300 is not written yet"):
-            evaluate_run(run_dir, [300], 2, 1, workers=1)
+            evaluate_run(
+                run_dir, EvaluationRequest.build(checkpoints=[300], points=2, episodes=1, workers=1)
+            )
     run.policy(300).unlink()
     train(tiny(), run_dir, resume=True)  # the training finishes
-    after = evaluate_run(_copy(run_dir, tmp_path / "after"), "all", 2, 1, workers=1)
+    after = evaluate_run(
+        _copy(run_dir, tmp_path / "after"),
+        EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1),
+    )
     by_step = {c.step: c for c in after.checkpoints}
     for name in ("worst", "average", "reference", "worst_omega", "policy_sha256"):
         assert getattr(by_step[200], name) == getattr(during.last, name)
     notices.clear()
-    cached = evaluate_run(run_dir, "all", 2, 1, workers=1, notice=notices.append)
+    cached = evaluate_run(
+        run_dir,
+        EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1),
+        notice=notices.append,
+    )
     assert cached.checkpoints == after.checkpoints and notices == []
 
 
@@ -71,7 +85,9 @@ def test_two_evaluators_of_one_run_exclude_each_other(half_run, tmp_path):
         lock_held_by_another_process(lock) as holder,
         pytest.raises(M2TD3Error, match=f"in use by process {holder.pid}"),
     ):
-        evaluate_run(run_dir, "last", 2, 1, workers=1)
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
 
 
 def test_a_resume_never_removes_the_files_of_an_evaluation_beside_it(half_run, tmp_path):
@@ -88,7 +104,9 @@ def test_a_resume_never_removes_the_files_of_an_evaluation_beside_it(half_run, t
 
 def test_a_report_shows_a_run_in_training_as_running_never_as_finished(half_run, tmp_path):
     run_dir = _copy(half_run, tmp_path / "run")
-    evaluate_run(run_dir, "last", 2, 1, workers=1)
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    )
     with lock_held_by_another_process(RunFolder(run_dir).lock_file):
         with pytest.raises(M2TD3Error, match="running: training at step 200 of 400, evaluated"):
             write_report([run_dir], tmp_path / "report")

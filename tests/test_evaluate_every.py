@@ -11,6 +11,7 @@ from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
 from m2td3.run_folder.grid import GridEvaluation
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.loop import train
 
@@ -35,7 +36,11 @@ def test_background_evaluations_equal_a_later_evaluate(tmp_path):
     assert not run.grid(100).with_suffix(".npz").exists()
     before = {s: GridEvaluation.load(run.grid(s)).returns for s in (200, 300)}
     notices: list[str] = []
-    summary = evaluate_run(run_dir, "all", 2, 2, workers=1, notice=notices.append)
+    summary = evaluate_run(
+        run_dir,
+        EvaluationRequest.build(checkpoints="all", points=2, episodes=2, workers=1),
+        notice=notices.append,
+    )
     by_step = {c.step: c for c in summary.checkpoints}
     for step in (200, 300):
         assert by_step[step].worst == records[step]["R_worst"]

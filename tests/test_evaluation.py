@@ -26,6 +26,7 @@ from m2td3.run_folder import (
     write_json,
 )
 from m2td3.run_folder.grid import GridEvaluation
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.scenarios import SCENARIOS
 from m2td3.training.loop import train
 
@@ -149,33 +150,37 @@ def trained_run(tmp_path_factory) -> Path:
 
 def test_evaluate_run_writes_curves_and_skips_finished_work(trained_run):
     run = RunFolder(trained_run)
-    summary = evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
+    summary = evaluate_run(
+        trained_run, EvaluationRequest.build(checkpoints="all", points=3, episodes=2, workers=1)
+    )
     assert [c.step for c in summary.checkpoints] == [200, 400]
     stored = GridEvaluation.load(run.grid(400))
     assert summary.last.worst == stored.worst
     assert stored.meta["algorithm"] == "m2td3"
     stamp = run.grid(200).with_suffix(".npz").stat().st_mtime_ns
-    evaluate_run(trained_run, "all", points_per_dim=3, episodes=2, workers=1)
+    evaluate_run(
+        trained_run, EvaluationRequest.build(checkpoints="all", points=3, episodes=2, workers=1)
+    )
     assert run.grid(200).with_suffix(".npz").stat().st_mtime_ns == stamp
     assert read_json(run.evaluation_summary)["last"]["step"] == 400
 
 
 def test_evaluate_run_bad_input(trained_run, tmp_path):
     with pytest.raises(M2TD3Error, match="no run folder"):
-        evaluate_run(tmp_path / "missing")
+        evaluate_run(tmp_path / "missing", EvaluationRequest.build())
     with pytest.raises(
         M2TD3Error, match="has no checkpoint at step 7; choose last, all or steps among 200, 400"
     ):
-        evaluate_run(trained_run, [7])
+        evaluate_run(trained_run, EvaluationRequest.build(checkpoints=[7]))
     broken = RunFolder(tmp_path / "broken")  # a config and one unreadable policy checkpoint
     write_json(broken.config, read_json(RunFolder(trained_run).config))
     broken.checkpoints.mkdir()
     broken.policy(100).write_bytes(b"not msgpack")
     with pytest.raises(M2TD3Error, match="has no checksum manifest"):
-        evaluate_run(broken.root, points_per_dim=2, episodes=1)
+        evaluate_run(broken.root, EvaluationRequest.build(points=2, episodes=1))
     broken.rebuild_manifest(400)  # recorded as it is: the bytes are still checked
     with pytest.raises(M2TD3Error, match="corrupt policy checkpoint"):
-        evaluate_run(broken.root, points_per_dim=2, episodes=1)
+        evaluate_run(broken.root, EvaluationRequest.build(points=2, episodes=1))
 
 
 def test_render_writes_a_video(trained_run, tmp_path):

@@ -19,6 +19,7 @@ from helpers import lock_held_by_another_process
 from m2td3.errors import EXIT_IN_USE
 from m2td3.evaluation.runs import evaluate_run
 from m2td3.run_folder import RunFolder, TrainConfig, read_metrics
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training import background
 from m2td3.training.background import BackgroundEvaluator, EvaluateEvery
 from m2td3.training.loop import train
@@ -49,7 +50,9 @@ def eval_steps(run_dir: Path) -> list[int]:
 def test_a_manual_evaluation_writes_the_eval_records_once(trained, tmp_path):
     run_dir = copy(trained, tmp_path / "run")
     assert eval_steps(run_dir) == []
-    summary = evaluate_run(run_dir, "all", 2, 1, workers=1)
+    summary = evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1)
+    )
     records = read_metrics(run_dir, "eval")
     assert [r["step"] for r in records] == [200, 400]
     for record, point in zip(records, summary.checkpoints, strict=True):
@@ -58,9 +61,13 @@ def test_a_manual_evaluation_writes_the_eval_records_once(trained, tmp_path):
         )  # fmt: skip
         assert record["worst_omega"] == list(point.worst_omega)
         assert (record["points_per_dim"], record["episodes"], record["seed"]) == (2, 1, 0)
-    evaluate_run(run_dir, "all", 2, 1, workers=1)  # cached: the same records, not repeated
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1)
+    )  # cached: the same records, not repeated
     assert eval_steps(run_dir) == [200, 400]
-    evaluate_run(run_dir, "last", 2, 2, workers=1)  # other settings: a record of their own
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=2, workers=1)
+    )  # other settings: a record of their own
     assert eval_steps(run_dir) == [200, 400, 400]
     assert read_metrics(run_dir, "eval")[-1]["episodes"] == 2
 
@@ -113,5 +120,7 @@ def test_a_checkpoint_the_end_of_training_could_not_wait_for_is_named_with_its_c
     command = f"m2td3 evaluate {run_dir} --checkpoints 400 --points 2 --episodes 1 --seed 0"
     assert "background evaluation of step 400 not done" in err and command in err, err
     assert eval_steps(run_dir) == []
-    evaluate_run(run_dir, [400], 2, 1, workers=1)  # the command's work: the record is written
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints=[400], points=2, episodes=1, workers=1)
+    )  # the command's work: the record is written
     assert eval_steps(run_dir) == [400]

@@ -175,11 +175,18 @@ def test_a_level_and_a_curve_do_not_mix_and_other_settings_are_named(
     assert not RunFolder(folder).grid(0).with_suffix(".npz").exists()  # no grid without a point
     code, _, err = _evaluate(policy, "make_act", capsys, monkeypatch, "--label", "lin")
     assert code == 2 and "holds the learning curve of this policy" in err
-    # other settings start another experiment: the points they drop are named
+    # other settings would drop the other steps' points: refused, every grid kept (issue 43,
+    # case 6); with --overwrite they are dropped, and named
     code, _, err = _evaluate(policy, "make_act", capsys, monkeypatch, "--label", "lin",
                              "--step", "30", "--seed", "1")  # fmt: skip
+    assert code == 2 and err.count("\n") == 1, err
+    assert "would drop (step 10: other points, episodes or seed)" in err
+    assert [c.step for c in _summary(folder).checkpoints] == [10, 30]
+    assert RunFolder(folder).grid(10).with_suffix(".npz").exists()
+    code, _, err = _evaluate(policy, "make_act", capsys, monkeypatch, "--label", "lin",
+                             "--step", "30", "--seed", "1", "--overwrite")  # fmt: skip
     assert code == 0
-    assert "earlier curve points dropped (other --points/--episodes/--seed): step 10;" in err
+    assert "earlier curve points dropped (step 10: other points, episodes or seed)" in err
     assert [c.step for c in _summary(folder).checkpoints] == [30]
     # another policy in the folder of the label still needs --overwrite
     code, _, err = _evaluate(policy, "needs_a_step", capsys, monkeypatch, "--label", "lin",
@@ -191,14 +198,17 @@ def test_the_python_door_takes_steps_and_a_failed_call_leaves_the_curve_as_it_wa
     policy, tmp_path, monkeypatch
 ):
     import m2td3.evaluation.external as external
+    from m2td3.evaluation.external import parse_steps
+    from m2td3.run_folder.request import EvaluationRequest
     from m2td3.workflows.external import evaluate_spec
 
     out = tmp_path / "curve"
-    settings = dict(points=2, episodes=1, workers=1, notice=print)
-    summary, folder = evaluate_spec(f"{policy}:make_act", IP, out, "lin", step=[20, 10], **settings)
+    settings = dict(points=2, episodes=1, workers=1)
+    request = EvaluationRequest.build(**settings, checkpoints=[20, 10])
+    summary, folder = evaluate_spec(f"{policy}:make_act", IP, request, out, "lin", notice=print)
     assert folder == out and [c.step for c in summary.checkpoints] == [10, 20]
     before = RunFolder(out).evaluation_summary.read_bytes()
-    real, calls = external.evaluate_policy, []
+    real, calls = external.evaluate_request, []
 
     def interrupted(*args, **kwargs):
         calls.append(args)
@@ -206,9 +216,10 @@ def test_the_python_door_takes_steps_and_a_failed_call_leaves_the_curve_as_it_wa
             raise KeyboardInterrupt  # Ctrl-C while the second new step runs
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(external, "evaluate_policy", interrupted)
+    monkeypatch.setattr(external, "evaluate_request", interrupted)
+    request = EvaluationRequest.build(**settings, checkpoints=parse_steps("30,40"))
     with pytest.raises(KeyboardInterrupt):
-        evaluate_spec(f"{policy}:make_act", IP, out, "lin", step="30,40", **settings)
+        evaluate_spec(f"{policy}:make_act", IP, request, out, "lin", notice=print)
     assert RunFolder(out).evaluation_summary.read_bytes() == before  # both points kept
     assert not RunFolder(out).grid(30).with_suffix(".npz").exists()  # nothing half-written
 

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from helpers import run_cli
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.run_folder import RunFolder, write_json
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.workflows.demo import clear_demo_folder
 
 POLICY = """
@@ -202,14 +203,21 @@ def test_the_report_shows_the_runs_last_checkpoint_whatever_was_evaluated_last(
     from m2td3.reporting.report import write_report
 
     run_dir = _copy(finished_run, tmp_path / "run")
-    full = evaluate_run(run_dir, "all", 2, 1, workers=1)
+    full = evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="all", points=2, episodes=1, workers=1)
+    )
     by_step = {c.step: c for c in full.checkpoints}
     assert by_step[200].worst != by_step[400].worst  # otherwise the test shows nothing
-    latest = evaluate_run(run_dir, [200], 2, 1, workers=1)
+    latest = evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints=[200], points=2, episodes=1, workers=1)
+    )
     assert latest.last.step == 200  # the latest call's last step, not the run's
     [row] = write_report([run_dir], tmp_path / "report")["rows"]
     assert row["worst"] == by_step[400].worst
-    evaluate_run(_copy(finished_run, tmp_path / "only200"), [200], 2, 1, workers=1)
+    evaluate_run(
+        _copy(finished_run, tmp_path / "only200"),
+        EvaluationRequest.build(checkpoints=[200], points=2, episodes=1, workers=1),
+    )
     with pytest.raises(M2TD3Error, match=r"its last checkpoint \(step 400\) is not evaluated"):
         write_report([tmp_path / "only200"], tmp_path / "r2")
 
@@ -220,10 +228,12 @@ def test_an_unfinished_run_is_left_out_or_labelled_with_the_step_it_reached(fini
     from m2td3.training.loop import train
 
     done = _copy(finished_run, tmp_path / "done")
-    evaluate_run(done, "last", 2, 1, workers=1)
+    evaluate_run(done, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1))
     killed = tmp_path / "killed"
     train(tiny(seed=2), killed, stop_after=200)
-    evaluate_run(killed, "last", 2, 1, workers=1)
+    evaluate_run(
+        killed, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    )
     result = write_report([tmp_path], tmp_path / "report")
     assert [row["seeds"] for row in result["rows"]] == [1]  # never averaged with the finished
     [item] = result["left_out"]
@@ -241,8 +251,13 @@ def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
     from m2td3.evaluation.runs import evaluate_run
 
     run_dir = _copy(finished_run, tmp_path / "run")
-    five = evaluate_run(run_dir, "last", 5, 1, workers=1).last
-    three = evaluate_run(_copy(finished_run, tmp_path / "ref3"), "last", 3, 1, workers=1).last
+    five = evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=5, episodes=1, workers=1)
+    ).last
+    three = evaluate_run(
+        _copy(finished_run, tmp_path / "ref3"),
+        EvaluationRequest.build(checkpoints="last", points=3, episodes=1, workers=1),
+    ).last
     assert five.worst_omega != three.worst_omega  # otherwise the test shows nothing
     real_write_json = grid_module.write_json
 
@@ -253,12 +268,20 @@ def test_a_failed_key_write_never_pairs_new_arrays_with_an_old_key(
 
     monkeypatch.setattr(grid_module, "write_json", fail_on_grid_json)
     with pytest.raises(M2TD3Error, match="No space left"):
-        evaluate_run(run_dir, "last", 3, 1, workers=1)  # new arrays written, the .json not
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=3, episodes=1, workers=1)
+        )  # new arrays written, the .json not
     monkeypatch.setattr(grid_module, "write_json", real_write_json)
     notices: list[str] = []
-    again = evaluate_run(run_dir, "last", 5, 1, workers=1, notice=notices.append).last
+    again = evaluate_run(
+        run_dir,
+        EvaluationRequest.build(checkpoints="last", points=5, episodes=1, workers=1),
+        notice=notices.append,
+    ).last
     assert again.worst_omega == five.worst_omega and again.worst == five.worst
-    three_again = evaluate_run(run_dir, "last", 3, 1, workers=1).last
+    three_again = evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=3, episodes=1, workers=1)
+    ).last
     assert three_again.worst_omega == three.worst_omega
 
 
@@ -276,13 +299,20 @@ def test_a_checkpoint_the_manifest_does_not_list_or_beyond_the_steps_is_refused(
         load_policy(run_dir, 300)
     run.policy(5000).write_bytes(run.policy(200).read_bytes())
     with pytest.raises(M2TD3Error, match=r"policy_000005000.msgpack is beyond the run's 400 steps"):
-        evaluate_run(run_dir, "last", 2, 1, workers=1)
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
     manifest = run.manifest()  # even listed, a step beyond the run's steps is not accepted
     digest = manifest[run.key(run.policy(200))]
     write_json(run.manifest_file, {**manifest, run.key(run.policy(5000)): digest})
     with pytest.raises(M2TD3Error, match=r"beyond the run's 400 steps"):
         load_policy(run_dir, 5000)
-    assert evaluate_run(run_dir, [400], 2, 1, workers=1).last.step == 400
+    assert (
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints=[400], points=2, episodes=1, workers=1)
+        ).last.step
+        == 400
+    )
 
 
 @pytest.mark.parametrize(
@@ -296,13 +326,17 @@ def test_an_edited_config_is_refused_with_how_to_start_a_new_run(
     from m2td3.reporting.report import write_report
 
     run_dir = _copy(finished_run, tmp_path / "run")
-    evaluate_run(run_dir, "last", 2, 1, workers=1)
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    )
     run = RunFolder(run_dir)
     data = json.loads(run.config.read_text())
     data[field] = value
     run.config.write_text(json.dumps(data))
     with pytest.raises(M2TD3Error, match=r"was changed after the run started.*m2td3 train"):
-        evaluate_run(run_dir, "last", 2, 1, workers=1)
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
     with pytest.raises(M2TD3Error, match=r"was changed after the run started"):
         write_report([run_dir], tmp_path / "report")
 
@@ -338,15 +372,24 @@ def test_a_folder_without_its_manifest_is_refused_until_rebuilt(
     with pytest.raises(
         M2TD3Error, match=r"no checksum manifest.*m2td3 verify .* --rebuild-manifest"
     ):
-        evaluate_run(run_dir, "last", 2, 1, workers=1)
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
     run.policy(9000).write_bytes(run.policy(400).read_bytes())
     code, out, err = run_cli(["verify", str(run_dir), "--rebuild-manifest"], capsys, monkeypatch)
     assert code == 0 and "not checked" in out and "policy_000009000.msgpack (beyond" in out, err
     assert "config.json" in run.manifest() and run.key(run.policy(9000)) not in run.manifest()
     with pytest.raises(M2TD3Error, match="beyond the run's 400 steps"):
-        evaluate_run(run_dir, "last", 2, 1, workers=1)  # "last" is the stray file: refused
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )  # "last" is the stray file: refused
     run.policy(9000).unlink()
-    assert evaluate_run(run_dir, "last", 2, 1, workers=1).last.step == 400
+    assert (
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        ).last.step
+        == 400
+    )
     code, _, err = run_cli(["verify", str(run_dir), "--rebuild-manifest"], capsys, monkeypatch)
     assert code == 2 and "already has a checksum manifest" in err
     data = bytearray(run.policy(200).read_bytes())
@@ -385,11 +428,14 @@ def test_the_divergence_message_names_the_last_finite_checkpoint(finished_run, t
     from m2td3.workflows.train import diverged
 
     run = RunFolder(_copy(finished_run, tmp_path / "run"))
-    message = str(diverged(M2TD3Error("omega must be finite, got [nan]"), run))
+    message = str(diverged(NonFinite("omega must be finite, got [nan]"), run))
     assert message.startswith("the run diverged after step 400 (the last one logged)")
     assert f"the last finite checkpoint is {run.policy(400)}" in message
     other = M2TD3Error("critic_loss is nan at step 7; stopped (no checkpoint was written)")
     assert diverged(other, run) is other  # already says where it stopped
+    # known by its type, not its wording: a bad setting that says "finite" is no divergence
+    setting = M2TD3Error("hyperparameter lr_actor must be finite, got nan")
+    assert diverged(setting, run) is setting
 
 
 # -- one line for what cannot be held, read, written or run -----------------------------------
@@ -429,10 +475,10 @@ def test_the_cost_of_a_huge_evaluation_is_printed_and_it_needs_yes(capsys, monke
 
     monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
     with pytest.raises(M2TD3Error, match=r"up to 270,000,030 episodes .*days .*give --yes"):
-        check_cost([], "Hopper-2", "last", 3000, 30, yes=False)
-    check_cost([], "Hopper-2", "last", 3000, 30, yes=True)
+        check_cost([], "Hopper-2", EvaluationRequest.build(points=3000, episodes=30), yes=False)
+    check_cost([], "Hopper-2", EvaluationRequest.build(points=3000, episodes=30), yes=True)
     assert "note: this evaluation runs up to 270,000,030 episodes" in capsys.readouterr().err
-    check_cost([], "Hopper-2", "last", 10, 30, yes=False)  # the protocol's size: no word
+    check_cost([], "Hopper-2", EvaluationRequest.build(), yes=False)  # the paper's: no word
     assert capsys.readouterr().err == ""
 
 

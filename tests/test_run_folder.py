@@ -32,6 +32,7 @@ from m2td3.run_folder import (
     write_json,
 )
 from m2td3.run_folder.files import CRASH_ENV, load_pytree
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.state import LOOP, read_loop
 from m2td3.training.loop import LoopState, build, train
 
@@ -159,16 +160,26 @@ def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(config(seed=1), a)
     train(config(seed=2), b)
-    first = evaluate_run(a, "last", 2, 1, workers=1).last
+    first = evaluate_run(
+        a, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    ).last
     run_a, run_b = RunFolder(a), RunFolder(b)
     run_a.policy(400).write_bytes(run_b.policy(400).read_bytes())
     with pytest.raises(M2TD3Error, match="is corrupt: its SHA-256 differs"):
-        evaluate_run(a, "last", 2, 1, workers=1)
+        evaluate_run(
+            a, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
     run_a.manifest_file.unlink()  # rebuilt: it records the swap; the cache key still decides
     run_a.rebuild_manifest(400)
     notices: list[str] = []
-    second = evaluate_run(a, "last", 2, 1, workers=1, notice=notices.append).last
-    expected = evaluate_run(b, "last", 2, 1, workers=1).last
+    second = evaluate_run(
+        a,
+        EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1),
+        notice=notices.append,
+    ).last
+    expected = evaluate_run(
+        b, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    ).last
     assert second.policy_sha256 == expected.policy_sha256 != first.policy_sha256
     assert second.worst == expected.worst and second.average == expected.average
     assert notices and "differs in policy_sha256" in notices[0]
@@ -177,7 +188,9 @@ def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
 def test_a_cached_grid_of_another_scenario_is_never_reused(finished, tmp_path):
     run_dir = tmp_path / "copy"
     subprocess.run(["cp", "-r", str(finished), str(run_dir)], check=True)
-    evaluate_run(run_dir, "last", 2, 1, workers=1)
+    evaluate_run(
+        run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+    )
     grid = RunFolder(run_dir).grid(400)
     cached = json.loads(grid.with_suffix(".json").read_text())
     with np.load(grid.with_suffix(".npz")) as data:  # the key lives inside the array file
@@ -185,7 +198,11 @@ def test_a_cached_grid_of_another_scenario_is_never_reused(finished, tmp_path):
     other = {**cached, "scenario": "InvertedPendulum-2", "worst": -1.0}
     np.savez(grid.with_suffix(".npz"), **{**arrays, "summary_json": np.array(json.dumps(other))})
     notices: list[str] = []
-    summary = evaluate_run(run_dir, "last", 2, 1, workers=1, notice=notices.append)
+    summary = evaluate_run(
+        run_dir,
+        EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1),
+        notice=notices.append,
+    )
     assert summary.last.worst == cached["worst"] and "differs in scenario" in notices[0]
 
 
@@ -209,7 +226,9 @@ def test_non_finite_parameters_are_never_saved_and_never_evaluated(tmp_path):
     save_pytree(run.policy(200), nan_params)
     run.record([run.policy(200)])
     with pytest.raises(M2TD3Error, match="holds non-finite parameters"):
-        evaluate_run(good, "last", 2, 1, workers=1)
+        evaluate_run(
+            good, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
 
 
 def test_the_stop_message_says_when_there_is_no_finite_checkpoint(tmp_path):
@@ -273,7 +292,9 @@ def test_a_second_writer_is_refused_naming_the_pid_and_a_dead_holder_is_taken_ov
         assert not RunFolder(run_dir).is_run()  # nothing was written
     train(config(steps=200), run_dir)  # the dead holder's lock is taken over
     with exclusive(RunFolder(run_dir).lock_file, "run folder"):  # re-entrant within a process
-        evaluate_run(run_dir, "last", 2, 1, workers=1)
+        evaluate_run(
+            run_dir, EvaluationRequest.build(checkpoints="last", points=2, episodes=1, workers=1)
+        )
 
 
 def test_paths_in_the_folder_must_stay_inside_it(finished, tmp_path):

@@ -9,6 +9,7 @@ import pytest
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import ReportFolder, RunFolder, TrainConfig, read_json, run_name
 from m2td3.run_folder.config import parse_seeds
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training.loop import train
 from m2td3.workflows.sweep import expand, preset_jobs, run_sweep
 
@@ -134,7 +135,10 @@ def test_a_job_is_done_only_with_its_own_configuration_and_evaluation_settings(t
     short = job(0.0005, 1)
     assert short.steps == 1000
     train(short.config(), tmp_path / short.name)
-    evaluate_run(tmp_path / short.name, "all", 10, 1, workers=1)
+    evaluate_run(
+        tmp_path / short.name,
+        EvaluationRequest.build(checkpoints="all", points=10, episodes=1, workers=1),
+    )
     assert short.done(tmp_path)
     longer = job(0.001, 3)  # 2,000 steps asked: the 1,000-step result is not this job's
     assert longer.steps == 2000 and not longer.done(tmp_path)

@@ -3,6 +3,7 @@ made for Python callers too, because both call the same workflow (``m2td3.workfl
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -88,13 +89,13 @@ def test_api_evaluate_caps_workers_at_the_cores_like_the_cli(monkeypatch, capsys
 
     monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
     used: list[int | None] = []
-    real = external.evaluate_policy
+    real = external.evaluate_request
 
-    def recording(act, scenario, points, episodes, seed, workers, progress, **_):
-        used.append(workers)
-        return real(act, scenario, points, episodes, seed, 1, progress)
+    def recording(act, scenario, request, progress):
+        used.append(request.workers)
+        return real(act, scenario, dataclasses.replace(request, workers=1), progress)
 
-    monkeypatch.setattr(external, "evaluate_policy", recording)
+    monkeypatch.setattr(external, "evaluate_request", recording)
     m2td3.evaluate(zero_policy, IP, points=2, episodes=1, workers=40)
     assert used == [2]
     assert "--workers 40 is more than the 2 cores available: using 2" in capsys.readouterr().err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import traceback
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -96,3 +97,37 @@ def _may(path: Path, mode: int) -> bool:
     if os.access in os.supports_effective_ids:
         return os.access(path, mode, effective_ids=True)
     return os.access(path, mode)
+
+
+class BadSetting(M2TD3Error):
+    """A setting out of range, named by the Python API's word for it (``points``, ``episodes``,
+    ``search_budget``): the command line's door names its flag instead (``--points``), so no
+    message raised below the doors names a flag."""
+
+    def __init__(self, name: str, rule: str):
+        super().__init__(f"{name} {rule}")
+        self.name, self.rule = name, rule
+
+
+class NonFinite(M2TD3Error):
+    """A value that must be finite is NaN or infinite (an ω, an action, an observation). While
+    a run trains it means the run diverged: training's workflow says so with the step, by this
+    type, never by the message's wording."""
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """``"; did you mean 'Hopper-2'? (names are case-sensitive)"``, the end of the refusal of a
+    mistyped name: the choice that differs only in case, else the closest few (difflib)."""
+    import difflib
+
+    choices = list(choices)
+    text = str(name)
+    same = [c for c in choices if c.lower() == text.lower()]
+    if same:
+        return f"; did you mean {same[0]!r}? (names are case-sensitive)"
+    lowered = {c.lower(): c for c in choices}
+    close = difflib.get_close_matches(text.lower(), list(lowered), n=3, cutoff=0.6)
+    if not close:
+        return " (names are case-sensitive)"
+    listed = " or ".join(repr(lowered[c]) for c in close)
+    return f"; did you mean {listed}? (names are case-sensitive)"

@@ -51,35 +51,27 @@ import numpy as np
 from scipy import stats
 
 from m2td3.errors import M2TD3Error
+from m2td3.run_folder.request import (  # the request's checks, so every door shares them
+    BOUNDS,
+    DEFAULT_BOUND,
+    DEFAULT_DELTA,
+    check_bound,
+    check_delta,
+)
+
+__all__ = ["BOUNDS", "DEFAULT_BOUND", "DEFAULT_DELTA", "adaptive_returns", "check_bound",
+           "check_delta", "replay", "rounds"]  # fmt: skip
 
 #: After these shares of the episodes, the points in play are checked (the last: all of them).
 ROUND_SHARES = (1 / 6, 1 / 3, 2 / 3, 1.0)
-#: The default δ: the chance, under the assumptions, that any bound fails.
-DEFAULT_DELTA = 0.01
 #: The least standard deviation of a point, relative to its mean (see the module's docstring).
 RELATIVE_FLOOR = 1e-9
-#: How a point's spread is estimated (see the module's docstring): pooled over its grid
-#: neighbourhood (the default), or from its own returns alone.
-BOUNDS = ("neighbours", "own")
-DEFAULT_BOUND = "neighbours"
-
-
-def check_delta(delta: object) -> float:
-    if isinstance(delta, bool) or not isinstance(delta, int | float) or not 0 < delta < 1:
-        raise M2TD3Error(f"delta must be a number in (0, 1), got {delta!r}")
-    return float(delta)
 
 
 def rounds(episodes: int) -> list[int]:
     """How many episodes each point in play has run after each round (cumulative)."""
     cuts = {min(episodes, max(2, math.ceil(episodes * share))) for share in ROUND_SHARES}
     return sorted(cuts | {episodes})
-
-
-def check_bound(bound: object) -> str:
-    if bound not in BOUNDS:
-        raise M2TD3Error(f"bound must be one of {', '.join(BOUNDS)}, got {bound!r}")
-    return str(bound)
 
 
 def neighbourhood_sum(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -139,25 +131,25 @@ Draw = Callable[[np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
 
 def adaptive_returns(
     draw: Draw,
-    points: int,
+    n_points: int,
     episodes: int,
     delta: float,
     shape: tuple[int, ...] | None = None,
     bound: str = DEFAULT_BOUND,
 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The rounds: returns and lengths of shape ``(points, episodes)``, NaN and -1 where an
+    """The rounds: returns and lengths of shape ``(n_points, episodes)``, NaN and -1 where an
     episode was not run (its point left play), and the number of points in each round.
     ``shape``: the grid's, ``(points_per_dim,) * d`` in C order (default: one axis), whose
     neighbourhoods the ``neighbours`` bound pools."""
     bound = check_bound(bound)
-    shape = (points,) if shape is None else tuple(shape)
-    if math.prod(shape) != points:
-        raise M2TD3Error(f"a grid of shape {shape} does not have {points} points")
-    returns = np.full((points, episodes), np.nan)
-    lengths = np.full((points, episodes), -1, np.int64)
+    shape = (n_points,) if shape is None else tuple(shape)
+    if math.prod(shape) != n_points:
+        raise M2TD3Error(f"a grid of shape {shape} does not have {n_points} points")
+    returns = np.full((n_points, episodes), np.nan)
+    lengths = np.full((n_points, episodes), -1, np.int64)
     cuts = rounds(episodes)
     checks = max(1, len(cuts) - 1)
-    playing = np.ones(points, bool)
+    playing = np.ones(n_points, bool)
     done, sizes = 0, []
     for cut in cuts:
         where = np.flatnonzero(playing)
@@ -166,7 +158,7 @@ def adaptive_returns(
         returns[where, done:cut], lengths[where, done:cut] = r, lengths_run
         done = cut
         if cut < episodes and len(where) > 1:
-            level = 1 - delta / (2 * points * checks)
+            level = 1 - delta / (2 * n_points * checks)
             if bound == "own":
                 t, sd = stats.t.ppf(level, done - 1), None
             else:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from m2td3.errors import M2TD3Error
-from m2td3.evaluation.adaptive import DEFAULT_BOUND, adaptive_returns, check_delta, rounds
+from m2td3.evaluation.adaptive import adaptive_returns, rounds
 from m2td3.evaluation.cost import check_grid_size
 from m2td3.evaluation.engine import (
     POLICY_BLOCK,
@@ -21,27 +21,41 @@ from m2td3.evaluation.engine import (
     worker_pool,
 )
 from m2td3.run_folder.grid import GridEvaluation
+from m2td3.run_folder.request import Adaptive, EvaluationRequest, as_adaptive
 from m2td3.scenarios import Scenario, get_scenario
+from m2td3.scenarios.protocol import PAPER
 
 #: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
 REFERENCE_POINT = 1_000_000
 
 
+def evaluate_request(
+    act: Policy, scenario: str | Scenario, request: EvaluationRequest, progress: bool = False
+) -> GridEvaluation:
+    """The grid evaluation a request asks for, on the native backend (the request's protocol,
+    adaptive settings, workers and waves)."""
+    return evaluate_policy(
+        act, scenario, request.points_per_dim, request.episodes, request.seed, request.workers,
+        progress, request.wave_size, adaptive=request.adaptive,
+    )  # fmt: skip
+
+
 def evaluate_policy(
     act: Policy,
     scenario: str | Scenario,
-    points_per_dim: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
+    points_per_dim: int = PAPER.points_per_dim,
+    episodes: int = PAPER.episodes,
+    seed: int = PAPER.seed,
     workers: int | None = None,
     progress: bool = False,
     wave_size: int | None = None,
     backend: str | None = None,
-    adaptive: float | None = None,
+    adaptive: Adaptive | float | None = None,
 ) -> GridEvaluation:
     """Evaluate ``act(obs_batch) -> action_batch`` on the scenario's grid (docs/evaluation.md).
 
-    ``adaptive=δ`` runs the protocol's episodes in rounds over the points still in play
+    ``adaptive`` (an :class:`~m2td3.run_folder.request.Adaptive`, or a δ with the default bound)
+    runs the protocol's episodes in rounds over the points still in play
     (:mod:`m2td3.evaluation.adaptive`); ``None``, the default, runs every episode.
 
     Every (grid point × episode) episode and the reference-parameter episodes run in lockstep,
@@ -56,11 +70,13 @@ def evaluate_policy(
     check_grid_size(info, points_per_dim, episodes)
     wave_size = check_wave_size(wave_size)  # before a progress bar starts
     grid = info.uncertainty_set.grid(points_per_dim)
-    if adaptive is not None:
+    settings = as_adaptive(adaptive)
+    if settings is not None:
         shape = (int(points_per_dim),) * info.uncertainty_set.dim
-        delta = check_delta(adaptive)
         with GridEpisodes(act, info, grid, episodes, seed, workers, wave_size, backend) as draw:
-            returns, lengths, sizes = adaptive_returns(draw, len(grid), episodes, delta, shape)
+            returns, lengths, sizes = adaptive_returns(
+                draw, len(grid), episodes, settings.delta, shape, settings.bound
+            )
         run = int(np.isfinite(returns).sum())
         return GridEvaluation(
             scenario=info.name,
@@ -72,8 +88,8 @@ def evaluate_policy(
             points_per_dim=int(points_per_dim),
             seed=int(seed),
             adaptive={
-                "delta": float(adaptive),
-                "bound": DEFAULT_BOUND,
+                "delta": settings.delta,
+                "bound": settings.bound,
                 "episodes_run": run,
                 "episodes_full": int(returns.size),
                 "saved": round(1 - run / returns.size, 6),

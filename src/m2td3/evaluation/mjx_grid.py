@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.evaluation.cost import check_grid_size
 from m2td3.evaluation.engine import rollout_seed
 from m2td3.evaluation.grid import REFERENCE_POINT
@@ -39,6 +39,7 @@ from m2td3.scenarios.mjx_backend import (
     load_mjx,
     make_physics,
 )
+from m2td3.scenarios.protocol import PAPER
 
 #: Episodes per compiled call when none is given: large enough to fill an accelerator (a GPU
 #: runs thousands of MJX envs at about the cost of one), small enough for its memory.
@@ -163,7 +164,7 @@ def run_episodes_mjx(
         wave_fields = physics.device_fields({k: v[padded] for k, v in fields.items()})
         total, length, finite = program(params, wave_fields, qpos[padded], qvel[padded], live)
         if not bool(finite):
-            raise M2TD3Error("the policy produced a non-finite action")
+            raise NonFinite("the policy produced a non-finite action")
         returns[rows] = np.asarray(total, np.float64)[: len(rows)]
         lengths[rows] = np.asarray(length)[: len(rows)]
     return returns, lengths
@@ -173,9 +174,9 @@ def evaluate_policy_mjx(
     actor: Any,
     params: Any,
     scenario: str | Scenario,
-    points_per_dim: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
+    points_per_dim: int = PAPER.points_per_dim,
+    episodes: int = PAPER.episodes,
+    seed: int = PAPER.seed,
     wave_size: int | None = None,
 ) -> GridEvaluation:
     """:func:`m2td3.evaluation.grid.evaluate_policy` on the ``mjx`` backend, for a JAX policy:

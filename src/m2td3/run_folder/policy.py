@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2td3.algorithms.networks import Actor
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.run_folder.config import TrainConfig
 from m2td3.run_folder.files import all_finite, load_pytree, read_json
 from m2td3.run_folder.layout import RunFolder
@@ -101,7 +101,7 @@ def _as_function(forward: Callable, params: object, obs_dim: int, what: str) -> 
         single = obs.ndim == 1
         out = np.asarray(forward(params, obs[None] if single else obs))
         if not np.all(np.isfinite(out)):
-            raise M2TD3Error(f"the {what} produced a non-finite action")
+            raise NonFinite(f"the {what} produced a non-finite action")
         return out[0] if single else out
 
     return act

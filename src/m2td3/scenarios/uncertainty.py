@@ -12,7 +12,8 @@ from typing import Literal
 
 import numpy as np
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NonFinite
+from m2td3.scenarios.protocol import PAPER
 
 ParameterKind = Literal["mass", "friction"]
 FLOOR = "floor"
@@ -168,7 +169,7 @@ class UncertaintySet:
     def _inside(self, value: np.ndarray) -> np.ndarray:
         """``value`` (shape (d,)) if it is finite and inside Ω, else a one-line error."""
         if not np.all(np.isfinite(value)):
-            raise M2TD3Error(f"omega must be finite, got {value.tolist()}")
+            raise NonFinite(f"omega must be finite, got {value.tolist()}")
         outside = (value < self.low) | (value > self.high)
         if np.any(outside):
             j = int(np.argmax(outside))
@@ -191,12 +192,12 @@ class UncertaintySet:
         shape = (self.dim,) if n is None else (n, self.dim)
         return rng.uniform(self.low, self.high, size=shape)
 
-    def grid_axes(self, points_per_dim: int = 10) -> list[np.ndarray]:
+    def grid_axes(self, points_per_dim: int = PAPER.points_per_dim) -> list[np.ndarray]:
         if int(points_per_dim) != points_per_dim or points_per_dim < 2:
             raise M2TD3Error(f"points_per_dim must be an integer >= 2, got {points_per_dim}")
         return [np.linspace(lo, hi, int(points_per_dim)) for lo, hi in zip(self.low, self.high)]
 
-    def grid(self, points_per_dim: int = 10) -> np.ndarray:
+    def grid(self, points_per_dim: int = PAPER.points_per_dim) -> np.ndarray:
         """The evaluation grid (docs/evaluation.md): ``linspace(l_j, u_j, n)`` per dimension,
         both ends.
 

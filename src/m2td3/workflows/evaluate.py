@@ -1,13 +1,15 @@
 """Worst-case evaluation of run folders, as ``m2td3 evaluate RUN…`` and ``Run.evaluate`` run it,
-and the checks every evaluation makes before any work, from either door: the settings, worker
-processes capped at the cores (unless asked otherwise), the cost gate (a day or more needs
-``yes``) and one rule for finding runs (at any depth, as the report finds them)."""
+and the checks every evaluation makes before any work, from either door, on the request the door
+built and checked (``m2td3.run_folder.request``): worker processes capped at the cores (unless
+asked otherwise), the cost gate (a day or more needs ``yes``) and one rule for finding runs (at
+any depth, as the report finds them)."""
 
 from __future__ import annotations
 
 import os
 import sys
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 
 from m2td3.errors import M2TD3Error
@@ -18,41 +20,15 @@ from m2td3.evaluation.cost import (
     cost_line,
     grid_cost,
 )
-from m2td3.evaluation.runs import check_backend_request, check_evaluation_settings, evaluate_run
+from m2td3.evaluation.runs import check_backend_request, evaluate_run
 from m2td3.run_folder import RunFolder, read_config, run_folders
-from m2td3.run_folder.layout import Checkpoints
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
 
 
 def stderr(message: str) -> None:
     """Where a workflow's notes go unless the caller says otherwise."""
     print(message, file=sys.stderr)
-
-
-def parse_checkpoints(text: str) -> Checkpoints:
-    """``last``, ``all`` or comma-separated steps such as ``100000,200000``."""
-    if text in ("last", "all"):
-        return text
-    parts = [part.strip() for part in text.split(",")]
-    if not parts or not all(part.isdigit() for part in parts):
-        raise M2TD3Error(f"--checkpoints takes last, all or comma-separated steps, got {text!r}")
-    return [int(part) for part in parts]
-
-
-def check_checkpoints(checkpoints: object) -> Checkpoints:
-    """``"last"``, ``"all"``, a step or a non-empty list of steps (integers >= 0)."""
-
-    def is_step(value: object) -> bool:
-        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-    if checkpoints in ("last", "all") or is_step(checkpoints):
-        return checkpoints  # type: ignore[return-value]
-    if isinstance(checkpoints, list) and checkpoints and all(map(is_step, checkpoints)):
-        return checkpoints
-    raise M2TD3Error(
-        "checkpoints takes last, all, a step or a non-empty list of steps (integers >= 0), "
-        f"got {checkpoints!r}"
-    )
 
 
 def not_a_run(path: Path) -> str | None:
@@ -118,19 +94,27 @@ def cap_workers(
     return workers
 
 
+def capped(
+    request: EvaluationRequest, oversubscribe: bool, notice: Callable[[str], None] = stderr
+) -> EvaluationRequest:
+    """The request with its workers capped at the cores (unless ``oversubscribe``)."""
+    workers = cap_workers(request.workers, oversubscribe, notice)
+    return request if workers == request.workers else replace(request, workers=workers)
+
+
 def check_cost(
     run_dirs: Iterable[str | os.PathLike[str]],
     scenario: str | None,
-    checkpoints: Checkpoints,
-    points: int,
-    episodes: int,
+    request: EvaluationRequest,
     yes: bool,
     notice: Callable[[str], None] = stderr,
 ) -> None:
     """The evaluation's size before any work: too large for memory is refused; one estimated
-    to take over a day needs ``yes``; one over an hour prints its cost."""
+    to take over a day needs ``yes``; one over an hour prints its cost. ``scenario``: an
+    external policy's, evaluated once or at each of the request's checkpoint steps."""
+    checkpoints = request.checkpoints
     plans = []  # (scenario, checkpoints)
-    if scenario is not None:  # an external policy: once, or at each of its steps
+    if scenario is not None:
         plans.append((scenario, len(checkpoints) if isinstance(checkpoints, list) else 1))
     for run_dir in run_dirs:
         run = RunFolder(Path(run_dir))
@@ -146,6 +130,7 @@ def check_cost(
         plans.append((read_config(run).scenario, max(count, 1)))
     if not plans:
         return
+    points, episodes = request.points_per_dim, request.episodes
     total = {"episodes": 0, "env_steps": 0, "seconds": 0.0}
     for name, count in plans:
         check_grid_size(name, points, episodes)
@@ -162,46 +147,22 @@ def check_cost(
         notice(f"note: this evaluation runs {cost_line(total)}")
 
 
-def checked_workers(
-    points: int,
-    episodes: int,
-    seed: int,
-    workers: int | None,
-    search_budget: int,
-    oversubscribe: bool,
-    notice: Callable[[str], None] = stderr,
-) -> int | None:
-    """Every evaluation's settings checked, and the worker count it will use."""
-    check_evaluation_settings(points, episodes, seed, workers, search_budget)
-    return cap_workers(workers, oversubscribe, notice)
-
-
 def evaluate_runs(
     run_dirs: Iterable[str | os.PathLike[str]],
-    checkpoints: Checkpoints = "last",
+    request: EvaluationRequest,
     *,
-    points: int = 10,
-    episodes: int = 30,
-    seed: int = 0,
-    workers: int | None = None,
-    search: bool = False,
-    search_budget: int = 60,
     progress: bool = False,
     yes: bool = False,
     oversubscribe: bool = False,
     notice: Callable[[str], None] = stderr,
-    adaptive: float | None = None,
-    backend: str = "native",
 ) -> list[EvaluationSummary]:
-    """Evaluate the chosen checkpoints of every run among and under ``run_dirs`` on the grid of
-    Ω (results cached in each run's ``evaluation/`` folder); returns each run's summary.
-    ``adaptive=δ``: the adaptive worst-case evaluation (docs/evaluation.md). ``backend="mjx"``:
-    on MJX physics, results in each run's ``evaluation-mjx/`` (docs/scenarios.md)."""
-    checkpoints = check_checkpoints(checkpoints)
-    workers = checked_workers(points, episodes, seed, workers, search_budget, oversubscribe, notice)
+    """Evaluate the checkpoints the request chooses of every run among and under ``run_dirs`` on
+    the grid of Ω (results cached in each run's ``evaluation/`` folder, or ``evaluation-mjx/``
+    for ``backend="mjx"``, docs/scenarios.md); returns each run's summary. The request was
+    checked when it was made (docs/evaluation.md)."""
+    request = capped(request, oversubscribe, notice)
     runs = runs_among(run_dirs, notice)
     for run in runs:  # every run's scenario on the backend, before the first one's work
-        check_backend_request(backend, read_config(run).scenario, search, adaptive)
-    check_cost(runs, None, checkpoints, points, episodes, yes, notice)
-    request = (points, episodes, seed, workers, search, search_budget, progress, notice, adaptive)
-    return [evaluate_run(run, checkpoints, *request, backend=backend) for run in runs]
+        check_backend_request(request.backend, read_config(run).scenario)
+    check_cost(runs, None, request, yes, notice)
+    return [evaluate_run(run, request, progress, notice) for run in runs]
