@@ -444,3 +444,83 @@ def test_m2td3_scenarios_lists_registered_ones_apart(capsys, monkeypatch):
     paper, _, yours = out.partition("Your scenarios (registered here)")
     assert "Hopper-2" in paper and "UserHopper4" not in paper
     assert "UserHopper4" in yours and NAME in yours and "6,000,000" in yours
+
+
+# -- a sweep of it, and any policy's evaluation of it ---------------------------------------------
+SWEEP = """\
+algorithms = ["m2td3"]
+scenarios = ["user_scenarios:HOPPER_LEG_SMALL"]
+seeds = [0]
+episodes = 1
+
+[hyperparameters]
+start_steps = 100
+hidden = [16, 16]
+batch_size = 32
+"""
+
+
+@pytest.mark.long  # a sweep's job: a training and its evaluation in processes of their own
+def test_a_sweep_of_a_user_scenario_runs_its_jobs_from_the_recorded_definition(
+    tmp_path, capsys, monkeypatch
+):
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("PYTHONPATH", raising=False)  # the jobs' processes cannot import it
+    code, out, err = run_cli(
+        ["sweep", "--config", "sweep.toml", "--root", "sw"], capsys, monkeypatch
+    )
+    assert code == 0, err + out
+    job = tmp_path / "sw" / "UserHopperLeg__m2td3__s0"
+    config = read_config(RunFolder(job))
+    assert config.steps == 1_000 and config.checkpoint_interval == 50  # its own budget
+    assert (tmp_path / "sw" / "scenarios" / "UserHopperLeg.json").exists()
+    assert "UserHopperLeg" in ReportFolder(tmp_path / "sw" / "report").table_md.read_text()
+    here = m2td3.train(
+        get_scenario("UserHopperLeg"),
+        run_dir=tmp_path / "here",
+        steps=1_000,
+        checkpoint_interval=50,
+        state_interval=50,
+        start_steps=100,
+        hidden=(16, 16),
+        batch_size=32,
+    )
+    assert here.config == config
+    assert policy_bytes(here.path) == policy_bytes(job)  # the numbers of the in-process run
+
+
+@pytest.mark.long  # two new processes: an external policy evaluated, then reported
+def test_any_policy_evaluated_on_a_scenario_file_and_reported_in_a_new_process(tmp_path):
+    (tmp_path / "zero_policy.py").write_text(
+        "import numpy as np\n\n\ndef act(obs):\n    return np.zeros((len(obs), 3))\n"
+    )
+    spec = tmp_path / "legfoot.json"
+    spec.write_text(json.dumps(scenario_definition(HOPPER_LEG_FOOT)))
+    out = ok(
+        new_process(
+            "evaluate",
+            "--policy",
+            "zero_policy.py:act",
+            "--scenario",
+            str(spec),
+            "--points",
+            "2",
+            "--episodes",
+            "1",
+            "--label",
+            "zero",
+            "--out",
+            "ext",
+            "--no-progress",
+            cwd=tmp_path,
+        )
+    )
+    assert "results: ext" in out
+    reported = ok(new_process("report", "ext", "--out", "rep", cwd=tmp_path))
+    assert NAME in reported and "zero" in reported
+    here = m2td3.evaluate(
+        lambda obs: np.zeros((len(obs), 3)), HOPPER_LEG_FOOT, points=2, episodes=1
+    )
+    there = GridEvaluation.load(next((tmp_path / "ext").rglob("*.npz")))
+    np.testing.assert_array_equal(there.returns, here.grid.returns)

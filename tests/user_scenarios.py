@@ -30,3 +30,11 @@ HOPPER_FOUR = Scenario(
         Parameter("foot mass", "mass", "foot", 1.0, 5.0),
     ),
 )
+
+#: 1-D with a budget of its own: a sweep's job at full budget stays tiny (1,000 steps).
+HOPPER_LEG_SMALL = Scenario(
+    "UserHopperLeg",
+    "Hopper-v5",
+    (Parameter("leg mass", "mass", "leg", 1.0, 5.0),),
+    budget=1_000,
+)
