@@ -118,3 +118,19 @@ def test_the_command_line_records_its_argv(tmp_path, capsys, monkeypatch):
 def test_bad_tags_are_one_line(bad):
     with pytest.raises(M2TD3Error, match="tags are non-empty words"):
         check_tags([bad])
+
+
+def test_tensorboard_is_installed_with_the_package_and_reads_the_run(trained):
+    """Issue 41, item 3: `tensorboard --logdir runs` works after installing m2td3."""
+    requirements = metadata.requires("m2td3") or []
+    assert any(r.split(";")[0].strip().startswith("tensorboard>") for r in requirements)
+    import sys
+
+    from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
+
+    assert (Path(sys.executable).parent / "tensorboard").exists()  # the console script
+    events = EventMultiplexer().AddRunsFromDirectory(str(trained.path)).Reload()
+    tags = set()
+    for run_name in events.Runs():
+        tags |= set(events.Runs()[run_name].get("scalars", []))
+    assert {"train/critic_loss", "episode/return", "eval/R_worst"} <= tags

@@ -170,3 +170,17 @@ def test_ctrl_c_in_the_wait_for_a_busy_evaluation_folder_names_what_is_left(tmp_
             in err)  # fmt: skip
     assert "--resume" not in err  # the run is finished: nothing to resume
     assert RunFolder(run_dir).finished()
+
+
+@pytest.mark.parametrize(
+    ("args", "hint"),
+    [
+        (["--scenario", "hopper-2"], "did you mean 'Hopper-2'? (names are case-sensitive)"),
+        (["--scenario", "Hoper-2"], "did you mean 'Hopper-2'"),
+        (["--scenario", "Hopper-2", "--algorithm", "M2TD3"], "did you mean 'm2td3'?"),
+        (["--scenario", "Hopper-2", "--algorithm", "m2tdd3"], "did you mean 'm2td3'"),
+    ],
+)
+def test_a_mistyped_name_gets_a_did_you_mean(args, hint, capsys, monkeypatch):
+    status, _, err = run_cli(["train", *args, "--steps", "100"], capsys, monkeypatch)
+    assert status == 2 and hint in err and len(err.strip().splitlines()) == 1

@@ -30,7 +30,7 @@ from m2td3.algorithms.m3ddpg import make_m3ddpg
 from m2td3.algorithms.networks import Actor
 from m2td3.algorithms.rarl import make_rarl_ddpg, make_rarl_td3, make_td3_attack
 from m2td3.algorithms.td3 import make_dr, make_td3
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, did_you_mean
 
 #: What builds an off-policy learner: ``builder(spec, hyperparameters, total_steps)``.
 Builder = Callable[[EnvSpec, Hyperparameters, int], Algorithm]
@@ -80,10 +80,11 @@ def algorithm_names() -> list[str]:
 
 def unknown_algorithm(name: str) -> M2TD3Error:
     registered = f"; registered: {', '.join(REGISTERED)}" if REGISTERED else ""
+    hint = did_you_mean(name, [*ALGORITHMS, *ON_POLICY, *REGISTERED])
     return M2TD3Error(
         f"unknown algorithm {name!r}; choose one of: {', '.join([*ALGORITHMS, *ON_POLICY])}"
         f"{registered}; or MODULE:NAME for one that MODULE registers with "
-        "m2td3.register_algorithm (docs/algorithms.md)"
+        f"m2td3.register_algorithm (docs/algorithms.md){hint}"
     )
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, did_you_mean
 from m2td3.scenarios.force import FORCE_SCENARIOS, ForceScenario
 from m2td3.scenarios.model_fields import resolve_parameters
 from m2td3.scenarios.models import make_base_env
@@ -301,7 +301,9 @@ def get_scenario(scenario: str | Scenario | ForceScenario) -> Scenario | ForceSc
         return USER_SCENARIOS[name]
     names = ", ".join([*SCENARIOS, *FORCE_SCENARIOS])
     mine = f"; registered here: {', '.join(USER_SCENARIOS)}" if USER_SCENARIOS else ""
+    hint = did_you_mean(name, [*SCENARIOS, *FORCE_SCENARIOS, *USER_SCENARIOS])
     raise M2TD3Error(
         f"unknown scenario {scenario!r}; choose one of: {names}{mine}; or your own "
         "(m2td3.register_scenario, a scenario file FILE.json, or MODULE:NAME; docs/scenarios.md)"
+        f"{hint}"
     )
