@@ -17,9 +17,13 @@ import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
 from m2td3.children import as_child
 from m2td3.errors import EXIT_IN_USE, BadSetting, FolderInUse, M2TD3Error, describe_os_error
-from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.provenance import set_invocation
-from m2td3.run_folder.request import DEFAULT_DELTA, DEFAULT_SEARCH_BUDGET, EvaluationRequest
+from m2td3.run_folder.request import (
+    DEFAULT_DELTA,
+    DEFAULT_SEARCH_BUDGET,
+    EvaluationRequest,
+    parse_checkpoints,
+)
 from m2td3.scenarios.protocol import PAPER
 
 if TYPE_CHECKING:
@@ -288,10 +292,15 @@ def evaluate(
         console.print("\n".join(map(attack_line, results)))
         return
     request = EvaluationRequest.build(**settings, checkpoints=chosen, backend=backend)
-    for summary in evaluate_runs(
+    summaries = evaluate_runs(
         run_dirs, request, progress=progress, yes=yes, oversubscribe=oversubscribe
-    ):
-        console.print("\n".join(evaluation_lines(summary, search)))
+    )
+    from m2td3.workflows.evaluate import runs_among
+
+    found = runs_among(run_dirs, notice=lambda _: None)  # the same folders, in the same order
+    for folder, summary in zip(found, summaries, strict=True):  # each result names its run
+        lines = [*evaluation_lines(summary, search), f"  run folder: {escape(str(folder))}"]
+        console.print("\n".join(lines))
 
 
 @app.command()
@@ -488,16 +497,6 @@ def demo(
     console.print(
         f"run folder: {made.trained.run_dir} ({made.trained.steps_per_second:.0f} env-steps/s)"
     )
-
-
-def parse_checkpoints(text: str) -> Checkpoints:
-    """``--checkpoints``: ``last``, ``all`` or comma-separated steps such as ``100000,200000``."""
-    if text in ("last", "all"):
-        return text  # type: ignore[return-value]
-    parts = [part.strip() for part in text.split(",")]
-    if not parts or not all(part.isdigit() for part in parts):
-        raise M2TD3Error(f"--checkpoints takes last, all or comma-separated steps, got {text!r}")
-    return [int(part) for part in parts]
 
 
 def flag_message(error: BadSetting) -> str:

@@ -67,6 +67,17 @@ def check_checkpoints(checkpoints: object) -> Checkpoints:
     )
 
 
+def parse_checkpoints(text: str) -> Checkpoints:
+    """Checkpoints as text (the command line's): ``last``, ``all`` or comma-separated steps such
+    as ``100000,200000``."""
+    if text in ("last", "all"):
+        return text  # type: ignore[return-value]
+    parts = [part.strip() for part in text.split(",")]
+    if not parts or not all(part.isdigit() for part in parts):
+        raise BadSetting("checkpoints", f"takes last, all or comma-separated steps, got {text!r}")
+    return [int(part) for part in parts]
+
+
 @dataclass(frozen=True)
 class Adaptive:
     """The adaptive worst-case evaluation's settings (docs/evaluation.md)."""
