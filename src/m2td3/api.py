@@ -30,7 +30,7 @@ from m2td3.run_folder import (
     scenario_spec,
 )
 from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET, EvaluationRequest
-from m2td3.scenarios.protocol import PAPER
+from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
 if TYPE_CHECKING:
     from m2td3.run_folder.grid import GridEvaluation
@@ -493,8 +493,8 @@ def train(
     state_interval: int | None = None,
     log_interval: int = 1000,
     evaluate_every: int | None = None,
-    eval_points: int = 10,
-    eval_episodes: int = 10,
+    eval_points: int = LEARNING_CURVE.points_per_dim,
+    eval_episodes: int = LEARNING_CURVE.episodes,
     progress: bool = False,
     tags: Sequence[str] = (),
     track: Literal["wandb", "mlflow"] | None = None,

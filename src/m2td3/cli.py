@@ -24,7 +24,7 @@ from m2td3.run_folder.request import (
     EvaluationRequest,
     parse_checkpoints,
 )
-from m2td3.scenarios.protocol import PAPER
+from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
 if TYPE_CHECKING:
     from m2td3.workflows.sweep import SweepResult
@@ -472,7 +472,8 @@ def demo(
     scenario: Annotated[str, opt("A small scenario.")] = "InvertedPendulum-1",
     steps: Annotated[int, opt("Training steps.")] = 20_000,
     seed: Annotated[int, opt("Seed.")] = 0,
-    episodes: Annotated[int, opt("Evaluation episodes per grid point.")] = 10,
+    episodes: Annotated[int, opt("Evaluation episodes per grid point.")
+        ] = LEARNING_CURVE.episodes,
     run_dir: Annotated[Path, opt("Where the run folder goes.")] = Path("runs/demo"),
 ) -> None:
     """Train M2TD3 on a small scenario, evaluate its worst case on the grid, print the table.

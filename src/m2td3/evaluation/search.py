@@ -15,7 +15,9 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import Policy, rollout_seed, run_episodes
+from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET
 from m2td3.scenarios import Scenario, get_scenario
+from m2td3.scenarios.protocol import PAPER
 
 SEARCH_POINT = 2_000_000  # seeds: the same episodes for every searched ω
 
@@ -53,9 +55,9 @@ def search_worst_case(
     scenario: str | Scenario,
     start_omega: np.ndarray,
     start_value: float,
-    episodes: int = 30,
-    budget: int = 60,
-    seed: int = 0,
+    episodes: int = PAPER.episodes,
+    budget: int = DEFAULT_SEARCH_BUDGET,
+    seed: int = PAPER.seed,
     workers: int | None = None,
 ) -> SearchResult:
     """Minimise the mean return over Ω from ``start_omega`` in at most ``budget`` evaluations."""

@@ -18,10 +18,11 @@ from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
+from m2td3.scenarios.protocol import PAPER
 from m2td3.scenarios.registry import record_scenario
 
 #: Evaluation settings a table row states when they are not the protocol's (docs/evaluation.md).
-PROTOCOL = {"points_per_dim": 10, "episodes": 30, "seed": 0}
+PROTOCOL = PAPER.settings()
 
 
 @dataclass

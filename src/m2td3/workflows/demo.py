@@ -20,7 +20,7 @@ from m2td3.run_folder import RunFolder, TrainConfig, read_json, scenario_spec, w
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.scenarios import get_scenario, scenario_from_text
-from m2td3.scenarios.protocol import PAPER, Protocol
+from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER, Protocol
 from m2td3.training.common import TrainResult
 from m2td3.training.loop import train
 
@@ -29,7 +29,7 @@ DEMO_ENTRIES = frozenset(
     {".lock", "config.json", "metrics.jsonl", "tensorboard", "checkpoints", "summary.json",
      "evaluation", "report", "demo.json"}
 )  # fmt: skip
-#: The demo's grid: the paper's, points per dimension of Ω.
+#: The demo's grid: the paper's, points per dimension of Ω (its episodes: the learning curve's).
 DEMO_POINTS_PER_DIM = PAPER.points_per_dim
 
 
@@ -109,7 +109,7 @@ def demo(
     scenario: str = "InvertedPendulum-1",
     steps: int = 20_000,
     seed: int = 0,
-    episodes: int = 10,
+    episodes: int = LEARNING_CURVE.episodes,
     run_dir: str | os.PathLike[str] = "runs/demo",
     progress: bool = True,
 ) -> DemoResult:

@@ -38,6 +38,7 @@ from m2td3.algorithms import Hyperparameters
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import TrainConfig
 from m2td3.scenarios import Scenario, scenario_from_definition, scenario_from_text
+from m2td3.scenarios.protocol import LEARNING_CURVE
 from m2td3.scenarios.registry import register_scenario
 
 #: Top-level keys and what each holds (what a refusal names).
@@ -102,8 +103,10 @@ class TrainSettings:
         """The background evaluation's keyword arguments (``evaluate_every`` and its grid)."""
         return {
             "evaluate_every": self.evaluate_every,
-            "eval_points": 10 if self.eval_points is None else self.eval_points,
-            "eval_episodes": 10 if self.eval_episodes is None else self.eval_episodes,
+            "eval_points": LEARNING_CURVE.points_per_dim if self.eval_points is None
+            else self.eval_points,
+            "eval_episodes": LEARNING_CURVE.episodes if self.eval_episodes is None
+            else self.eval_episodes,
         }
 
 

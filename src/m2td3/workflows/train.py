@@ -27,6 +27,7 @@ from m2td3.run_folder import (
 from m2td3.run_folder.config import parse_seeds
 from m2td3.run_folder.provenance import check_tags
 from m2td3.run_folder.tracking import check_tracking
+from m2td3.scenarios.protocol import LEARNING_CURVE
 from m2td3.training import loop
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.common import TrainResult, last_finite_checkpoint
@@ -88,8 +89,8 @@ def train(
     progress: bool = False,
     callbacks: Sequence[Hook] = (),
     evaluate_every: int | None = None,
-    eval_points: int = 10,
-    eval_episodes: int = 10,
+    eval_points: int = LEARNING_CURVE.points_per_dim,
+    eval_episodes: int = LEARNING_CURVE.episodes,
     tags: Sequence[str] = (),
     track: str | None = None,
     tracking_uri: str | os.PathLike[str] | None = None,
@@ -117,8 +118,8 @@ def train_several(
     progress: bool = False,
     callbacks: Sequence[Hook] = (),
     evaluate_every: int | None = None,
-    eval_points: int = 10,
-    eval_episodes: int = 10,
+    eval_points: int = LEARNING_CURVE.points_per_dim,
+    eval_episodes: int = LEARNING_CURVE.episodes,
     tags: Sequence[str] = (),
     track: str | None = None,
     tracking_uri: str | os.PathLike[str] | None = None,
@@ -158,8 +159,8 @@ def resume(
     progress: bool = False,
     callbacks: Sequence[Hook] = (),
     evaluate_every: int | None = None,
-    eval_points: int = 10,
-    eval_episodes: int = 10,
+    eval_points: int = LEARNING_CURVE.points_per_dim,
+    eval_episodes: int = LEARNING_CURVE.episodes,
     notice: Callable[[str], None] = stderr,
     tags: Sequence[str] = (),
     track: str | None = None,
