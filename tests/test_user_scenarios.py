@@ -524,3 +524,38 @@ def test_any_policy_evaluated_on_a_scenario_file_and_reported_in_a_new_process(t
     )
     there = GridEvaluation.load(next((tmp_path / "ext").rglob("*.npz")))
     np.testing.assert_array_equal(there.returns, here.grid.returns)
+
+
+# -- the mjx backend, where its family is covered -------------------------------------------------
+def test_mjx_refuses_a_user_scenario_of_a_family_it_does_not_cover_in_one_line():
+    pytest.importorskip("mujoco.mjx")
+    from m2td3.scenarios import OmegaVectorEnv
+
+    ant = Scenario("UserAntTorso", "Ant-v5", (Parameter("torso mass", "mass", "torso", 0.1, 1.0),))
+    one_line(lambda: OmegaVectorEnv(2, ant, backend="mjx"), "Ant")
+
+
+@pytest.mark.long  # compiles the jitted grid on CPU
+def test_a_user_scenario_run_is_evaluated_on_mjx_in_a_new_process(tmp_path):
+    pytest.importorskip("mujoco.mjx")
+    pole = Scenario(
+        "UserPendulumPole", "InvertedPendulum-v5", (Parameter("pole", "mass", "pole", 2.0, 9.0),)
+    )
+    run = m2td3.train(pole, run_dir=tmp_path / "pole", steps=200, log_interval=100, **TINY)
+    out = ok(
+        new_process(
+            "evaluate",
+            str(run.path),
+            "--backend",
+            "mjx",
+            "--points",
+            "2",
+            "--episodes",
+            "1",
+            "--no-progress",
+            cwd=tmp_path,
+        )
+    )
+    assert "on UserPendulumPole" in out and "mjx backend" in out
+    grid = GridEvaluation.load(RunFolder(run.path).on_backend("mjx").grid(200))
+    assert grid.meta["backend"] == "mjx" and grid.returns.shape[0] == 2
