@@ -93,8 +93,8 @@ def test_running_jobs_get_distinct_cores_and_their_processes_are_pinned():
         if len(cores) > 1:
             with pool.core() as second:
                 assert second != first
-        # a child pins itself as it starts (m2td3.children.as_child: the CLI's first step, and
-        # an environment worker's, which then waits for its setup line on stdin)
+        # a child pins itself as it starts (m2td3.children.as_child, before its module is
+        # imported); an environment worker then waits for its setup line on stdin
         child = children.start(
             "m2td3.scenarios.worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE, core=first
         )

@@ -3,14 +3,15 @@
 The children are Python processes of the package's own modules: the vector env's workers
 (``m2td3.scenarios.worker``), the evaluation's policy workers (``m2td3.evaluation.policy_worker``),
 the background evaluator of ``train --evaluate-every`` and the sweep's jobs (``m2td3.cli``).
-:func:`start` starts each of them the same way, and each calls :func:`as_child` first:
+:func:`start` starts each of them the same way, and :func:`as_child` runs first in each, before
+the module is imported:
 
 - **One thread of work** (:func:`environment`): OpenMP, MKL and OpenBLAS at one thread, XLA's
   CPU client single-threaded unless the user set ``XLA_FLAGS``: the parent sizes the number of
   children to the cores.
-- **No working folder on ``sys.path``**: ``python -P -m MODULE``. ``-m`` alone puts the working
-  folder first on the path, so a ``json.py`` in a run folder a user ``cd``'d into would run in
-  every child. The user's ``PYTHONPATH`` is kept.
+- **No working folder on ``sys.path``**: ``python -P``, then the module run as ``__main__``.
+  ``python -m MODULE`` alone puts the working folder first on the path, so a ``json.py`` in a
+  run folder a user ``cd``'d into would run in every child. The user's ``PYTHONPATH`` is kept.
 - **It dies with its parent**, however the parent ends (Ctrl-C, ``kill -TERM``, ``kill -9``), at
   once, in the middle of a computation too: every child holds the read end of a pipe (the
   *lifeline*) whose only write end is the parent's. The kernel closes that end when the parent
@@ -100,17 +101,18 @@ def start(
     core: int | None = None,
     new_session: bool = False,
 ) -> subprocess.Popen:
-    """``python -P -m module args…``: a child that dies with this process, with one thread of
-    work and without the working folder on its ``sys.path`` (the module doc). ``core``: pinned
-    to that CPU core (Linux); ``new_session``: in a process group of its own (so that its own
-    children can be killed with it)."""
+    """``module`` run as ``__main__`` with ``args``, as ``python -m module args…`` would, in a
+    child that dies with this process, with one thread of work and without the working folder
+    on its ``sys.path`` (the module doc). ``core``: pinned to that CPU core (Linux);
+    ``new_session``: in a process group of its own (so that its own children can be killed
+    with it)."""
     lifeline = _lifeline_read_end()
     env = environment()
     env[LIFELINE] = str(lifeline)
     if core is not None:
         env[CORE] = str(int(core))
     return subprocess.Popen(
-        [sys.executable, "-P", "-m", module, *args],
+        [sys.executable, "-P", "-c", _BOOTSTRAP.format(this=__file__), module, *args],
         stdin=stdin,
         stdout=stdout,
         stderr=stderr,
@@ -121,9 +123,24 @@ def start(
     )
 
 
+#: What a child runs first (``python -P -c``): this file's :func:`as_child`, loaded by its path
+#: so that the parent's death is watched (and the core pinned) before the package and its
+#: dependencies are imported, which takes seconds; then the module as ``__main__``.
+_BOOTSTRAP = """\
+import importlib.util, runpy, sys
+spec = importlib.util.spec_from_file_location("_m2td3_child_start", {this!r})
+start = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(start)
+start.as_child()
+sys.argv = sys.argv[1:]
+runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
+"""
+
+
 def as_child() -> None:
-    """First thing in a child :func:`start` started: end this process as soon as its parent is
-    gone, and pin it to the core it was given. In a process started otherwise, nothing."""
+    """First thing in a child :func:`start` started (before the module it runs is imported):
+    end this process as soon as its parent is gone, and pin it to the core it was given. In a
+    process started otherwise, or a second time, nothing."""
     core = os.environ.pop(CORE, "")
     if core.isdigit() and hasattr(os, "sched_setaffinity"):
         with contextlib.suppress(OSError):  # a core taken away since: run unpinned

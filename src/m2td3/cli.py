@@ -15,7 +15,6 @@ from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.children import as_child
 from m2td3.errors import EXIT_IN_USE, BadSetting, FolderInUse, M2TD3Error, describe_os_error
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import (
@@ -511,7 +510,6 @@ def main() -> None:
     that cannot be written (the file named, never a traceback); a folder in use by another: 75."""
     from m2td3.reporting.terminal import degrade_unencodable
 
-    as_child()  # a child of ours (a background evaluation, a sweep's job) dies with its parent
     set_invocation(argv=["m2td3", *sys.argv[1:]])  # the run folders' provenance
     for stream in (sys.stdout, sys.stderr):
         degrade_unencodable(stream)

@@ -65,7 +65,6 @@ def _describe(error: BaseException) -> str:
 
 def worker_main() -> None:
     """One worker: rebuild the policy, then run the waves it is sent (see the module doc)."""
-    children.as_child()  # ends with the parent, at once, even mid-wave
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
     sink = os.fdopen(os.dup(1), "wb")  # the protocol's own copy of stdout
     os.dup2(2, 1)  # anything the policy prints goes to stderr, never into the protocol

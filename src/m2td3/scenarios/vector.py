@@ -347,7 +347,6 @@ def worker_main() -> None:
     indices and the actions as ``.npy`` records, answered by one record of observations,
     rewards, flags and ω. EOF on stdin ends it; Ctrl-C is the parent's to handle.
     """
-    children.as_child()  # ends with the parent, at once, even mid-step
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us by closing the pipe
     source, sink = sys.stdin.buffer, sys.stdout.buffer
     line = source.readline()
