@@ -2,7 +2,7 @@
 
 The lockstep engine (:func:`m2td3.evaluation.engine.lockstep`) calls the policy in the main
 process at every step while the workers wait, then waits for the slower worker. Here each
-worker process (``python -m m2td3.evaluation.policy_worker``) rebuilds the policy once from its
+worker process (``m2td3.evaluation.policy_worker``) rebuilds the policy once from its
 ``worker_spec`` (a run's verified checkpoint, or an external ``MODULE:ATTR`` with the same
 digest) and runs whole waves of episodes on its own sub-envs; the main process only hands out
 waves, as each worker finishes its last, and collects the returns.
