@@ -223,6 +223,23 @@ def test_a_bad_scenario_file_is_one_line_naming_the_field_before_any_folder(
     assert "UserFileScenario" not in USER_SCENARIOS
 
 
+@pytest.mark.parametrize(
+    "parameter, fragment",
+    [
+        (Parameter("shin mass", "mass", "shin", 1.0, 2.0), "no body named 'shin'"),
+        (Parameter("floor", "friction", "floor_geom", 1.0, 2.0), "no geom named 'floor_geom'"),
+        (Parameter("leg again", "mass", 3, 1.0, 2.0), "both write the mass of body 'leg'"),
+    ],
+    ids=["body-outside-model", "geom-outside-model", "shared-field"],
+)
+def test_from_python_a_bad_scenario_is_one_line_before_any_folder(parameter, fragment, tmp_path):
+    bad = Scenario("UserBadOne", "Hopper-v5", (Parameter("leg", "mass", "leg", 1, 2), parameter))
+    one_line(lambda: m2td3.train(bad, steps=300, run_dir=tmp_path / "run"), fragment)
+    one_line(lambda: m2td3.evaluate(lambda obs: obs[:, :3] * 0, bad, points=2), fragment)
+    assert not (tmp_path / "run").exists() and "UserBadOne" not in USER_SCENARIOS
+    one_line(lambda: Parameter("leg", "mass", "leg", 2.0, 2.0), "low < high", "[2.0, 2.0]")
+
+
 def test_a_user_force_setting_is_refused_in_one_line():
     from m2td3.scenarios import ForceScenario
 
@@ -404,8 +421,13 @@ def test_a_tiny_4d_run_trains_and_evaluates_on_2_points_a_dimension(folders):
         steps=200,
         checkpoint_interval=200,
         log_interval=100,
+        evaluate_every=200,  # the background evaluator's process rebuilds it from config.json
+        eval_points=2,
+        eval_episodes=1,
         **TINY,
     )
+    (curve_point,) = run.metrics("eval")
+    assert curve_point["step"] == 200
     worst = run.evaluate(points=2, episodes=1, workers=1)
     assert worst.grid.returns.shape[0] == 2**4 and len(worst.worst_omega) == 4
     assert read_config(RunFolder(run.path)).scenario_definition["name"] == "UserHopper4"

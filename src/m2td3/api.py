@@ -139,7 +139,8 @@ def evaluate(
     oversubscribe: bool = False,
     adaptive: bool | float = False,
 ) -> WorstCase:
-    """The worst case of any policy ``policy_fn(obs_batch) -> action_batch`` on ``scenario``.
+    """The worst case of any policy ``policy_fn(obs_batch) -> action_batch`` on ``scenario`` (a
+    name, or a ``Scenario`` of your own: docs/scenarios.md).
 
     The protocol is the paper's: ``points`` grid values per dimension of Ω, ``episodes``
     deterministic episodes per point (seeded from ``seed``), up to 1000 steps each. The function
@@ -502,6 +503,8 @@ def train(
     **hyperparameters: Any,
 ) -> Run | list[Run]:
     """Train ``algorithm`` on ``scenario`` for ``steps`` environment steps and return the run.
+    ``scenario`` is a name (ours, or one registered with :func:`m2td3.register_scenario`) or a
+    ``Scenario`` of your own, whose definition the run records (docs/scenarios.md).
 
     ``preset`` picks the hyperparameter preset (``"paper"``, ``"official-code"``); keyword
     arguments beyond the named ones override its hyperparameters (``hidden=(64, 64)``,

@@ -65,7 +65,9 @@ class Scenario:
 
     Users may build their own (any base environment, any named body mass or geom friction)
     and pass it to :class:`~m2td3.scenarios.env.UncertainEnv` or
-    ``gymnasium.make("m2td3/Uncertain-v0", scenario=...)``.
+    ``gymnasium.make("m2td3/Uncertain-v0", scenario=...)``, or register it
+    (``m2td3.register_scenario``) and train and evaluate on it like ours: a run records its
+    definition (:mod:`m2td3.scenarios.registry`), so later processes need no user code.
     """
 
     name: str
