@@ -123,8 +123,11 @@ def test_bad_tags_are_one_line(bad):
 def test_tensorboard_is_installed_with_the_package_and_reads_the_run(trained):
     """Issue 41, item 3: `tensorboard --logdir runs` works after installing m2td3."""
     requirements = metadata.requires("m2td3") or []
-    assert any(r.split(";")[0].strip().startswith("tensorboard>") for r in requirements)
+    import re
     import sys
+
+    names = {re.split(r"[<>=!~;\[ ]", r, maxsplit=1)[0] for r in requirements if ";" not in r}
+    assert "tensorboard" in names  # a dependency, not an extra
 
     from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
 

@@ -79,7 +79,11 @@ def test_a_finished_run_is_extended_to_a_larger_budget(tmp_path, capsys, monkeyp
     assert "2. extend, extended from 200 to 400 steps" in "\n".join(show_lines(run.path))
     status, out, _ = run_cli(["verify", str(run.path)], capsys, monkeypatch)
     assert status == 0 and "match their SHA-256" in out  # the new config's hash recorded
-    again.evaluate(points=2, episodes=1)  # its config reads as an unedited one
+    evaluate = ["evaluate", str(run.path), "--points", "2", "--episodes", "1", "--workers", "1"]
+    status, out, err = run_cli([*evaluate, "--no-progress"], capsys, monkeypatch)
+    assert status == 0, err  # its config reads as an unedited one
+    assert "step 400: R_worst" in out
+    assert f"  run folder: {run.path}" in out  # evaluate's lines name the run folder
 
 
 def test_an_extension_is_refused_where_a_schedule_depends_on_the_budget(tmp_path):

@@ -15,7 +15,14 @@ from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.errors import EXIT_IN_USE, BadSetting, FolderInUse, M2TD3Error, describe_os_error
+from m2td3.errors import (
+    EXIT_IN_USE,
+    FolderInUse,
+    M2TD3Error,
+    NamesOptions,
+    describe_os_error,
+    flag_word,
+)
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import (
     DEFAULT_DELTA,
@@ -68,8 +75,8 @@ def options(version: Annotated[bool, opt("Print the version and exit.", "--versi
 @app.command()
 def scenarios(
     yours: Annotated[list[str] | None, typer.Argument(
-        help="Your own scenarios to list too: FILE.json or MODULE:NAME.",
-        show_default=False)] = None,
+        help="Your own scenarios to list too: FILE.json or MODULE:NAME (any number).",
+        metavar="YOURS", show_default=False)] = None,
 ) -> None:  # fmt: skip
     """Print every scenario: dimension, parameters, bounds, reference values, training budget;
     then the user scenarios registered in this process (those given, and any their modules
@@ -499,12 +506,6 @@ def demo(
     )
 
 
-def flag_message(error: BadSetting) -> str:
-    """A setting's message as the command line names it: by its flag (``points`` is
-    ``--points``, ``search_budget`` ``--search-budget``)."""
-    return f"--{error.name.replace('_', '-')} {error.rule}"
-
-
 def main() -> None:
     """Console entry point: a bad input prints one line and exits with status 2; so does a folder
     that cannot be written (the file named, never a traceback); a folder in use by another: 75."""
@@ -520,7 +521,7 @@ def main() -> None:
     except (M2TD3Error, OSError) as error:
         message = (
             describe_os_error(error) if isinstance(error, OSError)
-            else flag_message(error) if isinstance(error, BadSetting)
+            else error.worded(flag_word) if isinstance(error, NamesOptions)  # --points, --yes
             else str(error)
         )  # fmt: skip
         print(f"error: {message}", file=sys.stderr)
