@@ -271,3 +271,30 @@ def test_the_floors_hold_for_the_protocol():
             "print(any(m.startswith('m2td3.evaluation') for m in sys.modules))")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_advice_names_the_doors_own_options(tmp_path, capsys, monkeypatch):
+    """Issue 39 item 6 and issue 43's "messages that advise an action describe one that works":
+    the API is told ``yes=True`` and no ``--clip-actions`` it does not have; the command line its
+    flags, from the main process and from an evaluation worker alike."""
+
+    def too_large(obs):
+        return np.full((len(obs), 1), 5.0)
+
+    with pytest.raises(M2TD3Error) as error:
+        m2td3.evaluate(too_large, IP, points=2, episodes=1, workers=1)
+    assert "outside the action space" in str(error.value) and "--" not in str(error.value)
+    assert "clip its actions into the space in the function" in str(error.value)
+    with pytest.raises(M2TD3Error, match=r"give yes=True to start it, or lower points or episodes"):
+        m2td3.evaluate(too_large, "Hopper-2", points=3000, episodes=30)
+    monkeypatch.chdir(tmp_path)
+    # in range on the dummy batch, outside it on real observations: met in the workers
+    Path("big.py").write_text(
+        "import numpy as np\n\n\ndef act(obs):\n"
+        "    return np.where(np.abs(obs[:, :1]) > 0, 9.0, 0.0)\n"
+    )
+    args = ["evaluate", "--policy", "big.py:act", "--scenario", IP, "--points", "2",
+            "--episodes", "2", "--workers", "2", "--oversubscribe", "--no-progress"]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and err.count("\n") == 1, err
+    assert "give --clip-actions to clip its actions" in err

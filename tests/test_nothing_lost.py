@@ -474,7 +474,8 @@ def test_the_cost_of_a_huge_evaluation_is_printed_and_it_needs_yes(capsys, monke
     from m2td3.workflows.evaluate import check_cost
 
     monkeypatch.setattr("m2td3.run_folder.config.machine_memory", lambda: 64 * 2**30)
-    with pytest.raises(M2TD3Error, match=r"up to 270,000,030 episodes .*days .*give --yes"):
+    # below the doors the API's words; the command line says --yes (the case above)
+    with pytest.raises(M2TD3Error, match=r"up to 270,000,030 episodes .*days .*give yes=True"):
         check_cost([], "Hopper-2", EvaluationRequest.build(points=3000, episodes=30), yes=False)
     check_cost([], "Hopper-2", EvaluationRequest.build(points=3000, episodes=30), yes=True)
     assert "note: this evaluation runs up to 270,000,030 episodes" in capsys.readouterr().err

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import errno
 import os
+import string
 import traceback
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 
@@ -99,14 +100,46 @@ def _may(path: Path, mode: int) -> bool:
     return os.access(path, mode)
 
 
-class BadSetting(M2TD3Error):
-    """A setting out of range, named by the Python API's word for it (``points``, ``episodes``,
-    ``search_budget``): the command line's door names its flag instead (``--points``), so no
+#: Options that are switches: the API names them ``yes=True``, the command line ``--yes``.
+SWITCHES = frozenset({"yes", "oversubscribe", "overwrite", "clip_actions", "search", "adaptive"})
+
+
+def api_word(option: str) -> str:
+    return f"{option}=True" if option in SWITCHES else option
+
+
+def flag_word(option: str) -> str:
+    return f"--{option.replace('_', '-')}"
+
+
+class NamesOptions(M2TD3Error):
+    """A message that names options: a template whose fields are options (``give {yes} to start
+    it, or lower {points}``) or values given by keyword (never read as options, whatever they
+    hold). Read as the Python API words the options (``yes=True``, ``points``); the command
+    line's door words them as its flags (``worded(flag_word)``: ``--yes``, ``--points``), so no
     message raised below the doors names a flag."""
 
+    def __init__(self, template: str, **values: object):
+        self.template, self.values = template, values
+        super().__init__(self.worded(api_word))
+
+    def worded(self, word: Callable[[str], str]) -> str:
+        fields = {name for _, name, _, _ in string.Formatter().parse(self.template) if name}
+        options = {name: word(name) for name in fields - set(self.values)}
+        return self.template.format(**options, **self.values)
+
+
+class BadSetting(NamesOptions):
+    """A setting out of range, named by the Python API's word for it (``points``, ``episodes``,
+    ``search_budget``); the command line names its flag (``--points``)."""
+
     def __init__(self, name: str, rule: str):
-        super().__init__(f"{name} {rule}")
         self.name, self.rule = name, rule
+        self.template, self.values = "{" + name + "} {rule}", {"rule": rule}
+        M2TD3Error.__init__(self, f"{name} {rule}")  # the setting's own name, even a switch's
+
+    def worded(self, word: Callable[[str], str]) -> str:
+        return f"{word(self.name)} {self.rule}"
 
 
 class NonFinite(M2TD3Error):

@@ -28,7 +28,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from m2td3.errors import BadSetting, M2TD3Error, NonFinite, describe_os_error
+from m2td3.errors import BadSetting, M2TD3Error, NamesOptions, NonFinite, describe_os_error
 from m2td3.evaluation.grid import evaluate_request
 from m2td3.evaluation.runs import cache_key, curve_point
 from m2td3.evaluation.search import search_worst_case
@@ -81,23 +81,28 @@ def _import(module: str):
     if module.endswith(".py") or "/" in module:
         path = Path(module)
         if not path.is_file():
-            raise M2TD3Error(f"--policy: no such file {path}")
+            raise NamesOptions("{policy}: no such file {path}", path=path)
         spec = importlib.util.spec_from_file_location(f"m2td3_external_{path.stem}", path)
         loaded = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = loaded
         try:
             spec.loader.exec_module(loaded)
         except USER_ERRORS as error:
-            raise M2TD3Error(f"--policy: {path} failed to import: {_user_error(error)}") from None
+            raise NamesOptions(
+                "{policy}: {path} failed to import: {why}", path=path, why=_user_error(error)
+            ) from None
         return loaded, path
     try:
         loaded = importlib.import_module(module)
     except ImportError as error:
-        raise M2TD3Error(f"--policy: cannot import module {module!r} ({error})") from None
-    except USER_ERRORS as error:
-        raise M2TD3Error(
-            f"--policy: module {module!r} failed to import: {_user_error(error)}"
+        raise NamesOptions(
+            "{policy}: cannot import module {module!r} ({error})", module=module, error=error
         ) from None
+    except USER_ERRORS as error:
+        raise NamesOptions(
+            "{policy}: module {module!r} failed to import: {why}", module=module,
+            why=_user_error(error),
+        ) from None  # fmt: skip
     source = getattr(loaded, "__file__", None)
     return loaded, Path(source) if source else None
 
@@ -172,7 +177,8 @@ def parse_steps(steps: int | str | Iterable[int] | None) -> list[int] | None:
 def split_spec(spec: str) -> tuple[str, str]:
     module, sep, attr = spec.rpartition(":")
     if not sep or not module or not attr:
-        raise M2TD3Error(f"--policy takes MODULE:ATTR or path/to/file.py:ATTR, got {spec!r}")
+        raise NamesOptions("{policy} takes MODULE:ATTR or path/to/file.py:ATTR, got {spec!r}",
+                           spec=spec)  # fmt: skip
     return module, attr
 
 
@@ -198,52 +204,57 @@ def load_external_policy(
     module, attr = split_spec(spec)
     loaded, source = _import(module)
     if not hasattr(loaded, attr):
-        raise M2TD3Error(f"--policy: {module!r} has no attribute {attr!r}")
+        raise NamesOptions("{policy}: {module!r} has no attribute {attr!r}", module=module,
+                           attr=attr)  # fmt: skip
     target = getattr(loaded, attr)
     if not callable(target):
-        raise M2TD3Error(f"--policy: {spec} is not callable")
+        raise NamesOptions("{policy}: {spec} is not callable", spec=spec)
     factory = _factory_call(target)
     if train_seed != 0 and not _takes_train_seed(target):
         # every train seed would evaluate the same policy: pseudo-replication, never silent
-        raise M2TD3Error(
-            f"--train-seed {train_seed}: {spec} has no train_seed parameter, so every train "
-            "seed would evaluate the same policy; give the factory a train_seed parameter that "
-            "loads that seed's model (docs/evaluation.md), or evaluate each seed's own module"
-        )
+        raise NamesOptions(
+            "{train_seed} {seed}: {spec} has no train_seed parameter, so every train seed would "
+            "evaluate the same policy; give the factory a train_seed parameter that loads that "
+            "seed's model (docs/evaluation.md), or evaluate each seed's own module",
+            seed=train_seed, spec=spec,
+        )  # fmt: skip
     takes_step = factory is not None and _keyword(target, STEP) is not None
     if step is not None and not takes_step:
         # every step would evaluate the same policy: a flat "curve" of one model, never silent
-        raise M2TD3Error(
-            f"--step: {spec} is not a factory with a step parameter, so every step would "
+        raise NamesOptions(
+            "{step}: {spec} is not a factory with a step parameter, so every step would "
             "evaluate the same policy; give the factory a step parameter that loads that "
-            "step's checkpoint (docs/evaluation.md)"
-        )
+            "step's checkpoint (docs/evaluation.md)", spec=spec,
+        )  # fmt: skip
     needs_step = takes_step and cast(inspect.Parameter, _keyword(target, STEP)).default is (
         inspect.Parameter.empty
     )
     if step is None and needs_step:
-        raise M2TD3Error(
-            f"--policy: the factory {spec} needs a step (its step parameter has no default); "
-            "give --step with the checkpoint steps to evaluate"
-        )
+        raise NamesOptions(
+            "{policy}: the factory {spec} needs a step (its step parameter has no default); "
+            "give {step} with the checkpoint steps to evaluate", spec=spec,
+        )  # fmt: skip
     if factory is not None:
         try:
             act = factory(train_seed, step)
         except USER_ERRORS as error:
             at = "" if step is None else f" at step {step}"
-            raise M2TD3Error(
-                f"--policy: the factory {spec} failed{at}: {_user_error(error)}"
-            ) from None
+            raise NamesOptions(
+                "{policy}: the factory {spec} failed{at}: {why}", spec=spec, at=at,
+                why=_user_error(error),
+            ) from None  # fmt: skip
     else:
         act = target
     if not callable(act):
-        raise M2TD3Error(f"--policy: the factory {spec} did not return a callable")
+        raise NamesOptions("{policy}: the factory {spec} did not return a callable", spec=spec)
     digest = hashlib.sha256(attr.encode())
     if source is not None and source.is_file():
         try:
             digest.update(source.read_bytes())
         except OSError as error:
-            raise M2TD3Error(f"--policy: {describe_os_error(error, reading=True)}") from None
+            raise NamesOptions(
+                "{policy}: {why}", why=describe_os_error(error, reading=True)
+            ) from None
     policy = cast(WorkerPolicy, checked(act, spec, scenario, clip_actions))
     # How an evaluation worker process rebuilds this very policy (m2td3.evaluation.engine).
     policy.worker_spec = {
@@ -254,9 +265,12 @@ def load_external_policy(
     return policy, digest.hexdigest()
 
 
-def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> Policy:
+def checked(
+    act: Any, name: str, scenario: str, clip_actions: bool = False, may_clip: bool = True
+) -> Policy:
     """``act`` wrapped so a wrong output shape, a non-finite action or one outside the action
-    space (unless ``clip_actions``: then clipped into it) is one line."""
+    space (unless ``clip_actions``: then clipped into it) is one line; ``may_clip``: the caller
+    has the ``clip_actions`` option to advise (a function given to ``m2td3.evaluate`` has not)."""
     env = scenario_spec(scenario)
 
     def checked_act(obs: np.ndarray) -> np.ndarray:
@@ -278,10 +292,14 @@ def checked(act: Any, name: str, scenario: str, clip_actions: bool = False) -> P
         if clip_actions:
             out = np.clip(out, -bound, bound)
         elif np.any(np.abs(out) > bound * (1 + 1e-6)):
-            raise M2TD3Error(
+            found = (
                 f"the policy {name} returned an action outside the action space [-{bound:g}, "
-                f"{bound:g}] (largest |a| = {np.abs(out).max():.4g}); give --clip-actions to "
-                "clip its actions into the space"
+                f"{bound:g}] (largest |a| = {np.abs(out).max():.4g})"
+            )
+            if not may_clip:
+                raise M2TD3Error(f"{found}; clip its actions into the space in the function")
+            raise NamesOptions(
+                "{found}; give {clip_actions} to clip its actions into the space", found=found
             )
         return out.astype(np.float32)
 
@@ -340,45 +358,48 @@ def _check_output(
     step adds to); a folder holding the policy evaluated at no step (a level) is not turned into
     a curve without ``overwrite``, nor a curve into a level."""
     if run.is_run():
-        raise M2TD3Error(f"--out {run.root} holds a training run; give another folder")
+        raise NamesOptions("{out} {root} holds a training run; give another folder", root=run.root)
     if run.root.exists() and not run.root.is_dir():
-        raise M2TD3Error(f"--out {run.root} is a file; give a folder")
+        raise NamesOptions("{out} {root} is a file; give a folder", root=run.root)
     if not run.is_external():
         if run.root.is_dir() and any(p.name != ".lock" for p in run.root.iterdir()):
-            raise M2TD3Error(
-                f"--out {run.root} is not empty and holds no external evaluation; give a new "
-                "or empty folder"
-            )
+            raise NamesOptions(
+                "{out} {root} is not empty and holds no external evaluation; give a new or empty "
+                "folder", root=run.root,
+            )  # fmt: skip
         return
     record = read_json(run.external, "external policy record")
     recorded = record.get("identity", record.get("policy")) if isinstance(record, dict) else None
     mine = policy_identity(spec)
     if recorded not in (mine, spec) and not overwrite:
-        raise M2TD3Error(
-            f"--out {run.root} holds the results of another policy ({recorded}); give another "
-            "--out, or --overwrite to replace them"
-        )
+        raise NamesOptions(
+            "{out} {root} holds the results of another policy ({recorded}); give another {out}, "
+            "or {overwrite} to replace them", root=run.root, recorded=recorded,
+        )  # fmt: skip
     recorded_seed = record.get(TRAIN_SEED, 0) if isinstance(record, dict) else 0
     if recorded_seed != train_seed and not overwrite:
-        raise M2TD3Error(
-            f"--out {run.root} holds train seed {recorded_seed} of this policy, not "
-            f"--train-seed {train_seed}; give another --out, or --overwrite to replace them"
-        )
+        raise NamesOptions(
+            "{out} {root} holds train seed {recorded} of this policy, not {train_seed} {seed}; "
+            "give another {out}, or {overwrite} to replace them",
+            root=run.root, recorded=recorded_seed, seed=train_seed,
+        )  # fmt: skip
     recorded_label = record.get("label") if isinstance(record, dict) else None
     if label is not None and recorded_label != label and not overwrite:
-        raise M2TD3Error(
-            f"the folder for --label {label!r}, {run.root}, holds the results of --label "
-            f"{recorded_label!r}; give --out, or --overwrite to replace them"
-        )
+        raise NamesOptions(
+            "the folder for {label} {mine!r}, {root}, holds the results of {label} {theirs!r}; "
+            "give {out}, or {overwrite} to replace them",
+            mine=label, root=run.root, theirs=recorded_label,
+        )  # fmt: skip
     recorded_stepped = isinstance(record, dict) and record.get(STEPPED) is True
     if recorded_stepped != stepped and run.evaluation_summary.exists() and not overwrite:
-        raise M2TD3Error(
-            f"--out {run.root} holds the learning curve of this policy (evaluated with --step); "
-            "give --step to add points to it, another --out, or --overwrite to replace it"
+        raise NamesOptions(
+            "{out} {root} holds the learning curve of this policy (evaluated with {step}); give "
+            "{step} to add points to it, another {out}, or {overwrite} to replace it"
             if recorded_stepped
-            else f"--out {run.root} holds this policy evaluated without --step (a level, not a "
-            "learning curve); give another --out, or --overwrite to replace it by the curve"
-        )
+            else "{out} {root} holds this policy evaluated without {step} (a level, not a "
+            "learning curve); give another {out}, or {overwrite} to replace it by the curve",
+            root=run.root,
+        )  # fmt: skip
 
 
 def _kept_points(
@@ -433,10 +454,11 @@ def _kept_points(
         for reason, steps in reasons.items()
     )
     if reasons and not overwrite:
-        raise M2TD3Error(
-            f"{run.root} holds curve points this evaluation would drop ({why}); evaluate those "
-            "steps too with the same settings, give another folder, or overwrite to drop them"
-        )
+        raise NamesOptions(
+            "{root} holds curve points this evaluation would drop ({why}); evaluate those steps "
+            "too with the same settings, give another {out}, or {overwrite} to drop them",
+            root=run.root, why=why,
+        )  # fmt: skip
     if reasons:
         notice(f"{run.root}: earlier curve points dropped ({why})")
     dropped = [p for p in previous if p not in kept]

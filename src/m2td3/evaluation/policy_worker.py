@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 import m2td3.children as children
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.evaluation.engine import lockstep
 from m2td3.scenarios.vector import OmegaVectorEnv, scenario_from_json, write_array
 
@@ -57,10 +57,15 @@ def _reply(sink: Any, message: dict[str, Any], *arrays: np.ndarray) -> None:
         children.parent_gone()
 
 
-def _describe(error: BaseException) -> str:
+def _describe(error: BaseException) -> dict[str, Any]:
+    """The error as the parent re-raises it: one line; a message naming options keeps its
+    template, so the parent's door words them (a flag on the command line)."""
+    if isinstance(error, NamesOptions):
+        values = {name: str(value) for name, value in error.values.items()}
+        return {"error": str(error), "template": error.template, "values": values}
     if isinstance(error, M2TD3Error):
-        return str(error)
-    return f"{type(error).__name__}: {error}".splitlines()[0]
+        return {"error": str(error)}
+    return {"error": f"{type(error).__name__}: {error}".splitlines()[0]}
 
 
 def worker_main() -> None:
@@ -84,7 +89,7 @@ def worker_main() -> None:
         info = scenario_from_json(setup["scenario"])
         act = rebuild_policy(setup["policy"])
     except BaseException as error:  # reported to the parent in one line
-        _reply(sink, {"error": _describe(error)})
+        _reply(sink, _describe(error))
         return
     _reply(sink, {"ok": True})
     envs: OmegaVectorEnv | None = None  # kept across waves: built from the model files once
@@ -102,7 +107,7 @@ def worker_main() -> None:
                     setup["block"], np.asarray(wave["rows"], np.int64), envs,
                 )  # fmt: skip
             except Exception as error:  # reported to the parent in one line
-                _reply(sink, {"error": _describe(error)})
+                _reply(sink, _describe(error))
                 if envs is not None:  # episodes stopped midway: the next wave starts afresh
                     envs.close()
                     envs = None

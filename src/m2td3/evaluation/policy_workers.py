@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 import m2td3.children as children
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.scenarios import Scenario
 from m2td3.scenarios.force import ForceScenario
 from m2td3.scenarios.vector import read_array, scenario_to_json
@@ -71,6 +71,8 @@ class PolicyWorker:
             message = json.loads(line)
         except ValueError as error:
             raise self._died(error) from None
+        if "template" in message:  # a message naming options, worded by the door
+            raise NamesOptions(message["template"], **message["values"])
         if "error" in message:
             raise M2TD3Error(message["error"])
         arrays = []

@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import replace
 from pathlib import Path
 
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.evaluation.cost import (
     CONFIRM_SECONDS,
     NOTICE_SECONDS,
@@ -139,9 +139,9 @@ def check_cost(
             total[key] += cost[key]
     total["rate"] = cost["rate"]
     if total["seconds"] > CONFIRM_SECONDS and not yes:
-        raise M2TD3Error(
-            f"this evaluation runs {cost_line(total)}; give --yes to start it, or lower --points "
-            "or --episodes"
+        raise NamesOptions(
+            "this evaluation runs {cost}; give {yes} to start it, or lower {points} or {episodes}",
+            cost=cost_line(total),
         )
     if total["seconds"] > NOTICE_SECONDS:
         notice(f"note: this evaluation runs {cost_line(total)}")

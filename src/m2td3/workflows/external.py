@@ -81,6 +81,6 @@ def evaluate_function(
     info = use_scenario(scenario)  # a name, or a scenario value (a user one registered here)
     check_cost([], info.name, request, yes, notice)
     name = getattr(policy_fn, "__qualname__", None) or repr(policy_fn)
-    act = checked(policy_fn, name, info.name)
+    act = checked(policy_fn, name, info.name, may_clip=False)
     act(np.zeros((2, scenario_spec(info.name).obs_dim), np.float32))  # fail before any work
     return evaluate_request(act, info.name, request, progress)
