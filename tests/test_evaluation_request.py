@@ -16,7 +16,7 @@ import pytest
 from helpers import run_cli
 
 import m2td3
-from m2td3.errors import BadSetting, M2TD3Error
+from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.run_folder import RunFolder, TrainConfig
 from m2td3.run_folder.request import Adaptive, EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
@@ -87,7 +87,7 @@ def test_a_request_is_checked_once_on_creation_and_is_frozen():
         ({"backend": "mjx", "adaptive": True}, "backend mjx runs the full grid only"),
         ({"checkpoints": "first"}, "checkpoints takes last, all, a step"),
     ]:
-        with pytest.raises(BadSetting) as error:
+        with pytest.raises(NamesOptions) as error:
             EvaluationRequest.build(**kwargs)
         assert str(error.value).startswith(message) and "--" not in str(error.value)
 

@@ -15,7 +15,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
-from m2td3.errors import BadSetting
+from m2td3.errors import BadSetting, NamesOptions
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.scenarios.protocol import PAPER, Protocol, as_int, as_real
 
@@ -123,10 +123,10 @@ class EvaluationRequest:
             raise BadSetting("search", f"must be True or False, got {self.search!r}")
         set_(self, "search_budget", as_int("search_budget", self.search_budget, 1))
         if self.backend == "mjx" and (self.search or self.adaptive is not None):
-            raise BadSetting(
-                "backend", "mjx runs the full grid only, neither the search nor the adaptive "
-                "evaluation (they run on the native backend)",
-            )  # fmt: skip
+            raise NamesOptions(
+                "{backend} mjx runs the full grid only: leave out {search} and {adaptive} (they "
+                "run on the native backend)"
+            )
 
     @classmethod
     def build(
