@@ -159,6 +159,7 @@ def test_load_run_and_resume_of_a_finished_run_change_nothing(tiny_run):
     assert (tiny_run.path / "metrics.jsonl").read_bytes() == before
 
 
+@pytest.mark.long
 def test_resume_continues_an_interrupted_run_to_the_uninterrupted_result(tmp_path):
     from helpers import final_state_bytes
 
@@ -305,6 +306,7 @@ def test_callbacks_reach_the_loop_as_hooks(tmp_path, monkeypatch):
     assert calls == [("checkpoint", 150), ("log", 200)] and run.path == tmp_path / "r"
 
 
+@pytest.mark.long
 def test_callbacks_that_return_none_do_not_change_the_run(tmp_path):
     from helpers import final_state_bytes
 
@@ -321,6 +323,7 @@ def test_callbacks_that_return_none_do_not_change_the_run(tmp_path):
     assert first.checkpoint == 150 and first.policy().step == 150
 
 
+@pytest.mark.long
 def test_stop_ends_early_and_resume_reaches_the_uninterrupted_run(tmp_path):
     from helpers import final_state_bytes
 

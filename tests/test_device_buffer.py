@@ -75,6 +75,7 @@ def test_a_run_with_the_mirror_equals_the_host_run_also_after_resume(tmp_path, m
     assert without_rates(read_metrics(cut)) == without_rates(read_metrics(host.run_dir))
 
 
+@pytest.mark.long
 def test_k_seeds_with_the_mirror_equal_k_seeds_on_the_host(tmp_path, monkeypatch):
     config = tiny_config(steps=400)
     monkeypatch.setenv("M2TD3_DEVICE_BUFFER", "0")

@@ -18,6 +18,7 @@ from m2td3.training.loop import train
 SMALL = {"hidden": (8, 8), "start_steps": 50, "batch_size": 16}
 
 
+@pytest.mark.long
 def test_background_evaluations_equal_a_later_evaluate(tmp_path):
     config = TrainConfig.create(
         "InvertedPendulum-1",
@@ -57,6 +58,7 @@ def test_bad_settings_are_one_line_errors(kwargs):
         EvaluateEvery(**kwargs)
 
 
+@pytest.mark.long
 def test_the_final_rate_leaves_out_the_wait_for_the_evaluation_queue(tmp_path, monkeypatch):
     """Issue 31, item 7: the env-steps/s a training reports is its own, not the background
     queue's: a 2 s wait at the end (standing in for the last evaluations) is not in it."""

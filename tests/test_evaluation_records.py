@@ -84,6 +84,7 @@ def test_a_folder_in_use_exits_with_its_own_status(trained, tmp_path):
     assert f"in use by process {holder.pid}" in done.stderr
 
 
+@pytest.mark.long
 def test_the_background_evaluator_waits_for_a_busy_folder_and_loses_nothing(
     trained, tmp_path, monkeypatch, capsys
 ):

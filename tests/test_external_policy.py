@@ -188,6 +188,7 @@ def test_a_file_the_policy_cannot_read_is_named_as_a_read(where, tmp_path, capsy
     assert "cannot write" not in err and "reader.py" in err
 
 
+@pytest.mark.long
 def test_evaluate_of_several_folders_skips_those_that_are_not_runs(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     Path("seeded.py").write_text(SEEDED)

@@ -168,6 +168,7 @@ def test_worst_case_estimate_is_the_minimum_over_every_record():
         worst_of([[], []])
 
 
+@pytest.mark.long
 def test_force_setting_cli_train_attack_and_table9(tmp_path):
     def cli(*args):
         quiet = ["--no-progress"] if args[0] in ("train", "evaluate") else []

@@ -120,6 +120,7 @@ def pd_actor() -> tuple[Actor, dict]:
     return actor, params
 
 
+@pytest.mark.long
 def test_the_jitted_grid_agrees_with_the_native_grid_on_inverted_pendulum():
     actor, params = pd_actor()
     forward = jax.jit(actor.apply)

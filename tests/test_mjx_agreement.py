@@ -146,7 +146,15 @@ def measure(name: str, steps: int, seed: int = 0) -> dict[str, Pass]:
             env.close()
 
 
-@pytest.mark.parametrize("name", FAMILY_SCENARIOS)
+#: The family the fast suite checks (the quickest to compile); the others are long agreement runs
+#: (minutes each: XLA compiles one step program per family), run by make test-long and CI.
+FAST_FAMILY = "HalfCheetah-3"
+
+
+@pytest.mark.parametrize(
+    "name",
+    [n if n == FAST_FAMILY else pytest.param(n, marks=pytest.mark.long) for n in FAMILY_SCENARIOS],
+)
 def test_mjx_agrees_with_native_within_the_stated_tolerance(name):
     passes = measure(name, STEPS)
     for kind, horizon in (("forced", None), ("free", FREE_HORIZON.get(name))):

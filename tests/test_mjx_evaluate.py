@@ -18,6 +18,8 @@ from m2td3.run_folder.grid import GridEvaluation
 from m2td3.training.loop import train
 from tests.helpers import run_cli
 
+# A training and two jitted grid evaluations (about a minute): make test-long and CI.
+pytestmark = pytest.mark.long
 
 @pytest.fixture(scope="module")
 def ip_run(tmp_path_factory) -> Path:

@@ -222,6 +222,7 @@ def test_the_report_shows_the_runs_last_checkpoint_whatever_was_evaluated_last(
         write_report([tmp_path / "only200"], tmp_path / "r2")
 
 
+@pytest.mark.long
 def test_an_unfinished_run_is_left_out_or_labelled_with_the_step_it_reached(finished_run, tmp_path):
     from m2td3.evaluation.runs import evaluate_run
     from m2td3.reporting.report import write_report
@@ -408,6 +409,7 @@ def test_a_resume_refuses_flags_it_does_not_use(finished_run, tmp_path, capsys, 
     assert not (tmp_path / "elsewhere").exists()
 
 
+@pytest.mark.long
 def test_a_diverged_run_says_so_with_its_step_and_the_last_finite_checkpoint(
     tmp_path, capsys, monkeypatch
 ):

@@ -67,6 +67,7 @@ def test_official_code_learns_nothing_until_t_rand(tmp_path):
     np.testing.assert_array_equal(np.asarray(state.candidates.probs), np.full(5, 0.2, np.float32))
 
 
+@pytest.mark.long
 def test_official_code_starts_learning_right_after_t_rand(tmp_path):
     config = _config("official-code")
     # t = T_rand + 1 (their step T_rand): the first update, odd t, so the critic only.
@@ -90,6 +91,7 @@ def test_official_code_starts_learning_right_after_t_rand(tmp_path):
     assert 1 <= round(last_length) <= 1000 and abs(last_length - round(last_length)) < 1e-2
 
 
+@pytest.mark.long
 def test_paper_preset_learns_during_the_warm_up(tmp_path):
     initial, state = _train(tmp_path, "paper", _config("paper"), stop_after=WARMUP)
     for name in ("critic", "critic_target", "actor", "actor_target"):
@@ -147,6 +149,7 @@ def _record_stored_and_sent(monkeypatch, tmp_path, preset: str):
     return np.array(stored)[:, 0], np.array(sent)[:, 0]
 
 
+@pytest.mark.long
 def test_official_code_stores_the_unclipped_action_and_sends_the_clipped_one(monkeypatch, tmp_path):
     stored, sent = _record_stored_and_sent(monkeypatch, tmp_path, "official-code")
     warm, acting = slice(0, WARMUP), slice(WARMUP, None)
@@ -157,6 +160,7 @@ def test_official_code_stores_the_unclipped_action_and_sends_the_clipped_one(mon
     assert beyond.mean() > 0.3  # N(μ, 6²) with |μ| <= 3 leaves [-3, 3] with p >= 0.38
 
 
+@pytest.mark.long
 def test_paper_stores_the_clipped_action(monkeypatch, tmp_path):
     stored, sent = _record_stored_and_sent(monkeypatch, tmp_path, "paper")
     np.testing.assert_allclose(stored, sent, atol=1e-6)

@@ -474,6 +474,7 @@ def test_default_run_folders_of_one_second_differ(tmp_path, monkeypatch):
     assert len(names) == 50 and all(SHAPE.fullmatch(name) for name in names)
 
 
+@pytest.mark.long
 def test_two_trainings_started_in_one_second_without_run_dir_both_run(
     tmp_path, capsys, monkeypatch
 ):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import pytest
 from helpers import transition_rows
 
 from m2td3.algorithms import EnvSpec, Hyperparameters, make_algorithm
@@ -58,6 +59,7 @@ def test_phases_alternate_and_the_adversary_learns_to_minimise_the_reward():
     assert a_nu[0, 0] > 0.9
 
 
+@pytest.mark.long
 def test_rarl_run_saves_the_adversary_and_sets_omega_every_step(tmp_path):
     config = TrainConfig.create(
         "Hopper-2",
