@@ -137,6 +137,9 @@ def test_a_recorded_scenario_whose_name_means_another_here_is_one_line():
     built_in = json.loads(json.dumps(saved))
     built_in["scenario_definition"]["name"] = built_in["scenario"] = "Hopper-2"
     one_line(lambda: TrainConfig.from_json(built_in), "that name is a built-in scenario's")
+    code = json.loads(json.dumps(saved))  # a folder from elsewhere naming code to import
+    code["scenario_definition"]["base_env_id"] = "never_imported_module:Hopper-v5"
+    one_line(lambda: TrainConfig.from_json(code), "names a module to import")
     moved = json.loads(json.dumps(saved))
     moved["scenario_definition"]["reference"][0] += 0.5  # another model file gave these
     one_line(lambda: TrainConfig.from_json(moved), "reference", "is not what the installed model")
@@ -194,6 +197,8 @@ LEG = {"label": "leg mass", "kind": "mass", "target": "leg", "low": 1.0, "high":
         (_definition(base_env_id="Hoppper-v5"), ["base_env_id 'Hoppper-v5'"]),
         (_definition(parameters=[{**LEG, "size": 3}]), ["parameters[0]: unknown field 'size'"]),
         (_definition(budget=1.5), ["budget must be a whole number"]),
+        (_definition(base_env_id="os:Hopper-v5"), ["names a module to import"]),
+        (_definition(base_env_id="CartPole-v1"), ["'CartPole-v1' is not a MuJoCo environment"]),
     ],
     ids=[
         "missing",
@@ -206,6 +211,8 @@ LEG = {"label": "leg mass", "kind": "mass", "target": "leg", "low": 1.0, "high":
         "bad-base",
         "unknown-parameter-field",
         "budget",
+        "module-in-base-id",
+        "not-mujoco",
     ],
 )
 def test_a_bad_scenario_file_is_one_line_naming_the_field_before_any_folder(

@@ -89,6 +89,12 @@ class Scenario:
                 f"scenario {self.name!r}: base_env_id must be a Gymnasium id such as "
                 f"'Hopper-v5', got {self.base_env_id!r}"
             )
+        if ":" in self.base_env_id:  # Gymnasium would import MODULE of "MODULE:Id"
+            raise M2TD3Error(
+                f"scenario {self.name!r}: base_env_id {self.base_env_id!r} names a module to "
+                "import; a scenario is data (a run folder's config.json never names code): give "
+                "the registered id, after importing the module that registers it"
+            )
         if not isinstance(self.parameters, tuple) or not all(
             isinstance(p, Parameter) for p in self.parameters
         ):
@@ -158,6 +164,11 @@ class Scenario:
 def _uncertainty_set(scenario: Scenario) -> UncertaintySet:
     base = scenario.make_base()
     try:
+        if not hasattr(base.unwrapped, "model"):
+            raise M2TD3Error(
+                f"scenario {scenario.name!r}: base_env_id {scenario.base_env_id!r} is not a "
+                "MuJoCo environment (it has no model whose masses and frictions ω could set)"
+            )
         writers = resolve_parameters(base.unwrapped.model, scenario.parameters)
         reference = np.array([w.read() for w in writers])
     finally:
