@@ -137,3 +137,15 @@ def test_tensorboard_is_installed_with_the_package_and_reads_the_run(trained):
     for run_name in events.Runs():
         tags |= set(events.Runs()[run_name].get("scalars", []))
     assert {"train/critic_loss", "episode/return", "eval/R_worst"} <= tags
+
+
+def test_a_finished_demo_with_its_provenance_is_the_demos_to_replace(trained, tmp_path):
+    """provenance.json is a run folder's own file: a later demo still replaces its own run."""
+    from m2td3.workflows.demo import _write_marker, clear_demo_folder
+
+    demo = tmp_path / "demo"
+    shutil.copytree(trained.path, demo)
+    assert (demo / "provenance.json").is_file()
+    _write_marker(demo)
+    clear_demo_folder(demo)
+    assert not demo.exists()

@@ -27,7 +27,7 @@ from m2td3.training.loop import train
 #: What a finished demo run folder may hold; anything else in it is never deleted.
 DEMO_ENTRIES = frozenset(
     {".lock", "config.json", "metrics.jsonl", "tensorboard", "checkpoints", "summary.json",
-     "evaluation", "report", "demo.json"}
+     "evaluation", "report", "demo.json", "provenance.json"}
 )  # fmt: skip
 #: The demo's grid: the paper's, points per dimension of Ω (its episodes: the learning curve's).
 DEMO_POINTS_PER_DIM = PAPER.points_per_dim
