@@ -588,3 +588,17 @@ def test_a_user_scenario_run_is_evaluated_on_mjx_in_a_new_process(tmp_path):
     assert "on UserPendulumPole" in out and "mjx backend" in out
     grid = GridEvaluation.load(RunFolder(run.path).on_backend("mjx").grid(200))
     assert grid.meta["backend"] == "mjx" and grid.returns.shape[0] == 2
+
+
+def test_a_4d_grid_is_checked_against_the_cost_gate_and_memory_before_any_work():
+    def zero(obs):
+        return np.zeros((len(obs), 3))
+
+    one_line(
+        lambda: m2td3.evaluate(zero, HOPPER_FOUR, points=10, episodes=400),
+        "4,000,400 episodes", "give yes=True to start it",
+    )  # fmt: skip
+    one_line(
+        lambda: m2td3.evaluate(zero, HOPPER_FOUR, points=400, episodes=30),
+        "on the 4-D scenario UserHopper4", "of memory",
+    )  # fmt: skip
