@@ -197,6 +197,35 @@ def test_every_writer_is_refused_before_its_first_write(trained, tmp_path):
             getattr(RunFolder(run), lock)
 
 
+def test_a_lock_or_log_that_is_a_link_is_never_written_through(tmp_path):
+    """A hard link, or a lock linked to a file inside the folder (its config), is refused too:
+    a lock is truncated and written, a log appended to, only where it lies."""
+    from m2td3.errors import M2TD3Error
+    from m2td3.run_folder.lock import exclusive
+    from m2td3.run_folder.logs import open_for_append
+
+    run = tmp_path / "RUN"
+    run.mkdir()
+    outside = tmp_path / "outside.txt"
+    outside.write_text("mine\n")
+    os.link(outside, run / ".lock")
+    with pytest.raises(M2TD3Error, match="hard link"), exclusive(RunFolder(run).lock_file, "run"):
+        pass
+    os.link(outside, run / "metrics.jsonl")
+    with pytest.raises(M2TD3Error, match="hard link"):
+        open_for_append(RunFolder(run).metrics)
+    assert outside.read_text() == "mine\n"
+    (run / ".lock").unlink()
+    (run / "config.json").write_text("{}")
+    (run / ".lock").symlink_to("config.json")
+    with (
+        pytest.raises(M2TD3Error, match="symbolic link"),
+        exclusive(RunFolder(run).lock_file, "run"),
+    ):
+        pass
+    assert (run / "config.json").read_text() == "{}"
+
+
 # -- cases 4 and 11: config.json names the code to import ------------------------------------------
 def test_case_4_resume_never_imports_the_builder_config_json_names(
     trained, tmp_path, capsys, monkeypatch
