@@ -13,16 +13,16 @@ from __future__ import annotations
 import functools
 import math
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import matplotlib
 import numpy as np
 from matplotlib.axis import Axis
 from matplotlib.cm import ScalarMappable
-from matplotlib.colors import BoundaryNorm
+from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
@@ -49,16 +49,30 @@ GRID_TICKS = 6
 ONE_CHECKPOINT = "1 checkpoint"
 SHARED_SCALE = "one colour scale for all panels"
 #: A seed's worst grid point: a white star edged in black, visible on any colour of the map.
-WORST_MARKER = {"marker": "*", "ms": 10, "mfc": "white", "mec": "black", "mew": 1.1, "ls": "none"}
+WORST_MARKER: dict[str, Any] = {
+    "marker": "*",
+    "ms": 10,
+    "mfc": "white",
+    "mec": "black",
+    "mew": 1.1,
+    "ls": "none",
+}
 #: The horizontal line at a configuration's R_worst (the table's number).
-R_WORST_LINE = {"ls": ":", "lw": 1.0}
+R_WORST_LINE: dict[str, Any] = {"ls": ":", "lw": 1.0}
 SEED_WORST = "a seed's worst ω"
 R_WORST_MEAN = "R_worst"
 #: The model's reference ω (a grey dash-dot line, a plus on a heat map) and R_ref there.
 REFERENCE_OMEGA = "reference ω"
-REFERENCE_LINE = {"color": "0.45", "ls": "-", "lw": 0.8}
-REFERENCE_MARKER = {"marker": "P", "ms": 8, "mfc": "black", "mec": "white", "mew": 1, "ls": "none"}
-R_REF_LINE = {"ls": "-.", "lw": 1.0}
+REFERENCE_LINE: dict[str, Any] = {"color": "0.45", "ls": "-", "lw": 0.8}
+REFERENCE_MARKER: dict[str, Any] = {
+    "marker": "P",
+    "ms": 8,
+    "mfc": "black",
+    "mec": "white",
+    "mew": 1,
+    "ls": "none",
+}
+R_REF_LINE: dict[str, Any] = {"ls": "-.", "lw": 1.0}
 R_REF_MEAN = "R_ref"
 #: What a parameter's value is measured in (MuJoCo's units: SI), by the parameter's kind.
 UNITS = {"mass": "kg", "friction": "dimensionless"}
@@ -216,7 +230,7 @@ def grid_value_ticks(values: np.ndarray) -> tuple[list[float], list[str]]:
 
 def omega_axis(axis: Axis, values: np.ndarray, low: float, high: float) -> None:
     """An ω axis: limits at Ω's bounds, ticks by :func:`omega_ticks`."""
-    if axis.axis_name == "x":
+    if axis is axis.axes.xaxis:
         axis.axes.set_xlim(low, high)
     else:
         axis.axes.set_ylim(low, high)
@@ -263,10 +277,10 @@ def _band(
 def _points(record: RunRecord) -> list[Any]:
     """The record's evaluated checkpoints up to the one reported, with its settings (a point
     of other settings is another experiment)."""
-    last = record.summary.last
+    last = record.evaluation.last
     return [
         c
-        for c in record.summary.checkpoints
+        for c in record.evaluation.checkpoints
         if c.step <= last.step and c.settings() == last.settings()
     ] or [last]
 
@@ -323,7 +337,7 @@ def learning_curve_figure(
                 values = _metric_values(group, steps, metric)
                 line = _band(ax, steps, values, style, style.short, independent)
             else:
-                value = float(np.mean([getattr(r.summary.last, metric) for r in group]))
+                value = float(np.mean([getattr(r.evaluation.last, metric) for r in group]))
                 line = ax.axhline(value, color=style.colour, ls=style.linestyle, lw=1.3)
         if label in curves:
             one = f", {ONE_CHECKPOINT}" if len(curves[label]) == 1 else ""
@@ -374,7 +388,7 @@ def _last_grids(group: list[RunRecord]) -> list[GridEvaluation]:
     """The last checkpoint's grid of each run that still has it (cached grids may be deleted)."""
     grids = []
     for record in group:
-        path = record.run.grid(record.summary.last.step)
+        path = record.run.grid(record.evaluation.last.step)
         if path.with_suffix(".json").exists():
             grids.append(GridEvaluation.load(path))
     return grids
@@ -572,6 +586,7 @@ def omega_landscape_figure(
             ax.set_ylabel(parameter_label(scenario, 1))
         for ax in list(axs.flat)[len(names) :]:
             ax.set_visible(False)
+        assert mesh is not None, "a heat map has a panel per configuration"
         bar = fig.colorbar(mesh, ax=axs, shrink=0.9, aspect=25)
         bar.set_label(f"R(μ, ω), mean over seeds {RETURN}")
         # The key from each panel's short title to its configuration, in the figure itself.
@@ -669,7 +684,9 @@ def candidate_figure(
     d, n = omega.shape[2], omega.shape[1]
     fig = Figure(figsize=(5.6, 1.45 * (d + 1) + 0.5), layout="constrained")
     axs = fig.subplots(d + 1, 1, sharex=True)
-    colours = matplotlib.colormaps["tab10"].colors
+    tab10 = matplotlib.colormaps["tab10"]
+    assert isinstance(tab10, ListedColormap)  # a qualitative map: its list of colours
+    colours = cast(Sequence[Any], tab10.colors)  # typed ArrayLike: a list of RGB tuples
     handles = []
     points = {"ls": "none", "marker": "o", "ms": 1.6 if len(steps) > 1 else 3.0, "mew": 0}
     for j in range(d):

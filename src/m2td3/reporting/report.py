@@ -96,13 +96,13 @@ def write_report(
     show are not drawn, one line each in ``"notes"``. Every run is reported at its own last
     checkpoint; unfinished runs are left out unless ``include_unfinished``."""
     out_dir = Path(out_dir)
-    paths = [Path(p) for p in paths]
+    folders = [Path(p) for p in paths]
     chosen = parse_formats(formats)
     if stats not in (None, "rliable"):
         raise M2TD3Error(f"--stats takes rliable, got {stats!r}")
     if out_dir.exists() and not out_dir.is_dir():
         raise M2TD3Error(f"--out {out_dir} is a file; give a folder for the report")
-    records, left_out = find_runs(paths, include_unfinished)
+    records, left_out = find_runs(folders, include_unfinished)
     if stats == "rliable":
         from m2td3.reporting.robust_stats import rliable_metrics
 
@@ -116,7 +116,7 @@ def write_report(
         try:
             styles = styles_of(records)
             replicated = replicated_of(records)
-            result = _write(paths, out_dir, records, left_out, chosen, styles, replicated)
+            result = _write(folders, out_dir, records, left_out, chosen, styles, replicated)
             captions = result.pop("captions")
             if stats == "rliable" and records:
                 result["stats"] = write_robust_statistics(
@@ -177,7 +177,7 @@ def write_robust_statistics(
             raise M2TD3Error(f"every configuration has one seed ({', '.join(few)}); {why}")
         matrices = {
             metric: robust_stats.score_matrices(
-                [(r.label, r.scenario, r.seed, getattr(r.summary.last, metric)) for r in kept]
+                [(r.label, r.scenario, r.seed, getattr(r.evaluation.last, metric)) for r in kept]
             )
             for metric in ("worst", "average")
         }
@@ -189,7 +189,7 @@ def write_robust_statistics(
     scenarios_seen = sorted({r.scenario for r in kept})
     if bounds is None and len(scenarios_seen) > 1:
         reference = {
-            s: float(np.mean([r.summary.last.reference for r in kept if r.scenario == s]))
+            s: float(np.mean([r.evaluation.last.reference for r in kept if r.scenario == s]))
             for s in scenarios_seen
         }
         bounds = robust_stats.reference_bounds(reference)
@@ -209,8 +209,8 @@ def write_robust_statistics(
         markdown.append(robust_stats.markdown_table(result))
         rows.append(robust_stats.csv_table(result))
         paths = save_figure(robust_stats.interval_plot(result, styles), stems[metric], formats)
-        for stale in set(FORMATS) - set(formats):  # an earlier report's, of other numbers
-            stems[metric].with_name(f"{stems[metric].name}.{stale}").unlink(missing_ok=True)
+        for stale_format in set(FORMATS) - set(formats):  # an earlier report's, of other numbers
+            stems[metric].with_name(f"{stems[metric].name}.{stale_format}").unlink(missing_ok=True)
         figures += paths
         captions.append((paths, robust_stats.interval_caption(result)))
     write_bytes(report.stats_md, "\n".join(markdown).encode())
@@ -254,7 +254,7 @@ def per_seed_csv(records: list[RunRecord]) -> str:
     writer = csv.DictWriter(buffer, fieldnames=PER_SEED_FIELDS, lineterminator="\n")
     writer.writeheader()
     for r in sorted(records, key=lambda r: (r.scenario, r.label, r.seed)):
-        last = r.summary.last
+        last = r.evaluation.last
         writer.writerow(
             {
                 "scenario": r.scenario,

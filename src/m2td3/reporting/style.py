@@ -16,15 +16,19 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from matplotlib.typing import RcKeyType
 
 from m2td3.errors import M2TD3Error
 
 #: Text sizes for a figure printed at its own size (7-8 pt, legible at 100 % in a paper),
 #: TrueType fonts in PDFs (editable text; journals refuse Type 3 fonts).
-PRINT_STYLE = {
+PRINT_STYLE: dict[RcKeyType, Any] = {
     "font.size": 8,
     "axes.titlesize": 8,
     "axes.labelsize": 8,

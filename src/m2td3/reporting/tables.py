@@ -43,6 +43,20 @@ class RunRecord:
     def run_dir(self) -> Path:
         return self.run.root
 
+    @property
+    def evaluation(self) -> EvaluationSummary:
+        """The evaluation summary of a robust-setting record (a report of evaluations)."""
+        if not isinstance(self.summary, EvaluationSummary):
+            raise TypeError(f"{self.run_dir}: an attack's record, not an evaluation's")
+        return self.summary
+
+    @property
+    def attack(self) -> dict[str, Any]:
+        """The attack's summary of an adversarial-setting record (reference, worst)."""
+        if isinstance(self.summary, EvaluationSummary):
+            raise TypeError(f"{self.run_dir}: an evaluation's record, not an attack's")
+        return self.summary
+
 
 @dataclass
 class LeftOut:
@@ -262,8 +276,9 @@ def _run_last_point(
             f"step {summary.last.step}); run `m2td3 evaluate {run.root} --checkpoints last`"
         )
     point = points[-1]
-    recorded = run.manifest().get(run.key(run.policy(last))) if run.manifest_file.exists() else None
-    if recorded is not None and point.policy_sha256 != recorded:
+    manifest = run.manifest() if run.manifest_file.exists() else {}
+    recorded_sha256 = manifest.get(run.key(run.policy(last)))
+    if recorded_sha256 is not None and point.policy_sha256 != recorded_sha256:
         raise M2TD3Error(
             f"the evaluation of step {last:,} was computed from another policy file than the "
             f"run's; run `m2td3 evaluate {run.root} --checkpoints last` again"
@@ -300,7 +315,7 @@ def _rows(
 
 def adversarial_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
     """The seed's Table 9: per environment × method, reference and worst case, avg ± s.e."""
-    return _rows(records, ("reference", "worst"), lambda r, m: r.summary[m])
+    return _rows(records, ("reference", "worst"), lambda r, m: r.attack[m])
 
 
 def adversarial_markdown(rows: list[dict[str, Any]]) -> str:
@@ -433,7 +448,7 @@ def pseudo_replications(records: list[RunRecord]) -> list[Replication]:
         returns = None
         if digest is None:
             try:
-                grid = GridEvaluation.load(r.run.grid(r.summary.last.step))
+                grid = GridEvaluation.load(r.run.grid(r.evaluation.last.step))
                 returns = np.concatenate([grid.returns.ravel(), grid.reference_returns.ravel()])
             except M2TD3Error:
                 pass  # no grid file to compare (the summary alone): nothing to say
@@ -476,7 +491,7 @@ def identical_seeds(records: list[RunRecord]) -> list[str]:
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
     """One row per (scenario, algorithm): n seeds and mean ± s.e. at the last checkpoint."""
-    return _rows(records, METRICS, lambda r, m: getattr(r.summary.last, m))
+    return _rows(records, METRICS, lambda r, m: getattr(r.evaluation.last, m))
 
 
 def markdown_cell(text: object) -> str:
