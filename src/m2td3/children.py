@@ -100,7 +100,7 @@ def start(
     text: bool = False,
     core: int | None = None,
     new_session: bool = False,
-) -> subprocess.Popen:
+) -> subprocess.Popen[Any]:
     """``module`` run as ``__main__`` with ``args``, as ``python -m module args…`` would, in a
     child that dies with this process, with one thread of work and without the working folder
     on its ``sys.path`` (the module doc). ``core``: pinned to that CPU core (Linux);
@@ -166,6 +166,14 @@ def _wait_for_parent(fd: int) -> None:
     os._exit(1)
 
 
+def piped(child: subprocess.Popen[Any]) -> tuple[IO[bytes], IO[bytes]]:
+    """The stdin and stdout of a child started with both piped (in binary): the protocol's
+    ends, typed as present."""
+    if child.stdin is None or child.stdout is None:
+        raise ValueError("the child was started without stdin and stdout pipes")
+    return child.stdin, child.stdout
+
+
 def parent_gone() -> NoReturn:
     """In a child whose parent closed its pipes (it ended, or gave up on the child): end now,
     flushing nothing into them, so no ``BrokenPipeError`` is printed at exit."""
@@ -173,7 +181,7 @@ def parent_gone() -> NoReturn:
 
 
 def end(
-    child: subprocess.Popen,
+    child: subprocess.Popen[Any],
     how: Literal["eof", "terminate", "kill"] = "eof",
     timeout: float = 30.0,
 ) -> None:

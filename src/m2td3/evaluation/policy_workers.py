@@ -49,6 +49,7 @@ class PolicyWorker:
         self.proc = children.start(
             "m2td3.evaluation.policy_worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
+        self.stdin, self.stdout = children.piped(self.proc)
         self.wave: tuple[int, int] | None = None  # (offset, size) of the wave it is running
         self._send(setup)
 
@@ -57,14 +58,14 @@ class PolicyWorker:
 
     def _send(self, message: dict[str, Any]) -> None:
         try:
-            self.proc.stdin.write((json.dumps(message) + "\n").encode())
-            self.proc.stdin.flush()
+            self.stdin.write((json.dumps(message) + "\n").encode())
+            self.stdin.flush()
         except OSError as error:
             raise self._died(error) from None
 
     def answer(self) -> tuple[dict[str, Any], list[np.ndarray]]:
         """The worker's next answer: its JSON line and, when it succeeded, its arrays."""
-        line = self.proc.stdout.readline()
+        line = self.stdout.readline()
         if not line:
             raise self._died("no answer")
         try:
@@ -78,7 +79,7 @@ class PolicyWorker:
         arrays = []
         if self.wave is not None:
             try:
-                arrays = [read_array(self.proc.stdout), read_array(self.proc.stdout)]
+                arrays = [read_array(self.stdout), read_array(self.stdout)]
             except (ValueError, EOFError, OSError) as error:
                 raise self._died(error) from None
         return message, arrays
@@ -168,7 +169,7 @@ class WorkerPool:
             for worker in self._ready(len(waves)):
                 start, end = pending.pop()
                 worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
-                selector.register(worker.proc.stdout, selectors.EVENT_READ, worker)
+                selector.register(worker.stdout, selectors.EVENT_READ, worker)
             while finished < n:
                 for key, _ in selector.select():
                     worker = key.data
@@ -184,7 +185,7 @@ class WorkerPool:
                         worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
                     else:
                         worker.wave = None
-                        selector.unregister(worker.proc.stdout)
+                        selector.unregister(worker.stdout)
             clean = True
         finally:
             selector.close()

@@ -401,6 +401,7 @@ class RemoteEnvs:
         self.proc = children.start(
             "m2td3.scenarios.worker", stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
+        self.stdin, self.stdout = children.piped(self.proc)
         self.obs_dim, self.omega_dim = dims
         self._send_line(
             {
@@ -417,10 +418,10 @@ class RemoteEnvs:
 
     def _send(self, payload: bytes, *arrays: np.ndarray) -> None:
         try:
-            self.proc.stdin.write(payload)
+            self.stdin.write(payload)
             for array in arrays:
-                write_array(self.proc.stdin, array)
-            self.proc.stdin.flush()
+                write_array(self.stdin, array)
+            self.stdin.flush()
         except OSError as error:
             raise self._died(error) from None
 
@@ -429,7 +430,7 @@ class RemoteEnvs:
 
     def _read(self) -> np.ndarray:
         try:
-            return read_array(self.proc.stdout)
+            return read_array(self.stdout)
         except (ValueError, EOFError, OSError) as error:
             raise self._died(error) from None
 
