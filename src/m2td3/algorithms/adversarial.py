@@ -63,7 +63,8 @@ def update(
     key, k_critic, k_actor = jax.random.split(state.key, 3)
     k_action, k_force = jax.random.split(k_critic)
     next_action = smoothed_action(learner, state.nets.actor_target, batch.next_obs, k_action)
-    next_force = smoothed_force(learner, adversary, state.adversary.actor_target, batch, k_force)
+    own = state.adversary_policy
+    next_force = smoothed_force(learner, adversary, own.actor_target, batch, k_force)
     nets, critic_loss = critic_step(learner, state.nets, batch, next_action, next_force)
     state = state.replace(nets=nets, key=key, critic_loss=critic_loss)
     state = jax.lax.cond(
@@ -101,7 +102,7 @@ def delayed_update(
 ) -> LearnerState:
     """Eq. (17): θ_p ascends and θ_a descends mean_i Q_φ1(s_i, μ(s_i), ξ(s_i)) at once; then
     both policies' targets and the critics' follow."""
-    hp, nets, own = learner.hp, state.nets, state.adversary
+    hp, nets, own = learner.hp, state.nets, state.adversary_policy
 
     def objective(theta_p: jax.Array, theta_a: jax.Array) -> jax.Array:
         action = policy(learner, theta_p, batch.obs)
@@ -147,12 +148,12 @@ def step_omega(
     hp, spec = adversary.hp, adversary.spec
     if step <= hp.start_steps:
         return rng.uniform(spec.omega_low, spec.omega_high)
-    action = np.asarray(compiled_policy(adversary, state.adversary.actor, obs[None]))[0]
+    action = np.asarray(compiled_policy(adversary, state.adversary_policy.actor, obs[None]))[0]
     return action_to_omega(spec, action + rng.normal(0.0, hp.action_noise, action.shape))
 
 
 def adversary_params(adversary: Learner, state: LearnerState) -> Any:
-    return adversary.actor_flat.unravel(state.adversary.actor)
+    return adversary.actor_flat.unravel(state.adversary_policy.actor)
 
 
 def make(name: str, spec: EnvSpec, hp: Hyperparameters, total_steps: int) -> Algorithm:

@@ -298,8 +298,7 @@ def transition_layout(spec: EnvSpec) -> dict[str, slice]:
     return layout
 
 
-@struct.dataclass
-class Batch:
+class Batch(struct.PyTreeNode):
     """A mini-batch of transitions (s, a, r, s', h, ω) (Alg. 2 line 22)."""
 
     obs: jax.Array
@@ -317,8 +316,7 @@ class Batch:
         return cls(**columns)
 
 
-@struct.dataclass
-class Networks:
+class Networks(struct.PyTreeNode):
     """Policy and twin critics (flat float32 vectors, see flat.py) with targets and Adam states."""
 
     actor: Any
@@ -329,8 +327,7 @@ class Networks:
     critic_opt: Any
 
 
-@struct.dataclass
-class Candidates:
+class Candidates(struct.PyTreeNode):
     """The N worst-case candidates ω̂_k = l + (u - l)·sigmoid(logits_k), each with its own Adam."""
 
     logits: jax.Array  # (N, d)
@@ -340,8 +337,7 @@ class Candidates:
     objective: jax.Array  # (N,): mean_i Q1(s_i, μ(s_i), ω̂_k) at the last actor update
 
 
-@struct.dataclass
-class AdversaryPolicy:
+class AdversaryPolicy(struct.PyTreeNode):
     """m2td3-adv's adversary ξ_θa(s) (seed Appendix J): a policy (flat vector) with its target and
     Adam state, learned on the protagonist's critic (it has no critic of its own)."""
 
@@ -350,8 +346,7 @@ class AdversaryPolicy:
     actor_opt: Any  # optax state
 
 
-@struct.dataclass
-class LearnerState:
+class LearnerState(struct.PyTreeNode):
     nets: Networks
     candidates: Candidates | None  # the M2TD3 family's worst-case candidates; None otherwise
     key: jax.Array
@@ -359,6 +354,25 @@ class LearnerState:
     actor_loss: jax.Array
     #: RARL: the adversary's own learner (critic included); m2td3-adv: its adversary policy.
     adversary: LearnerState | AdversaryPolicy | None = None
+
+    # Typed views for the learners whose state always holds them (checked when traced).
+    @property
+    def worst_case_candidates(self) -> Candidates:
+        """The M2TD3 family's candidates."""
+        assert self.candidates is not None, "an M2TD3-family state holds its candidates"
+        return self.candidates
+
+    @property
+    def adversary_policy(self) -> AdversaryPolicy:
+        """m2td3-adv's adversary policy."""
+        assert isinstance(self.adversary, AdversaryPolicy), "m2td3-adv's state holds its adversary"
+        return self.adversary
+
+    @property
+    def adversary_learner(self) -> LearnerState:
+        """RARL's adversary learner."""
+        assert isinstance(self.adversary, LearnerState), "RARL's state holds its adversary"
+        return self.adversary
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,7 @@ def update(
         k_refresh,
         last_episode_length,
     )
-    cand = state.candidates
+    cand = state.worst_case_candidates
     return state, {
         "critic_loss": state.critic_loss,
         "actor_loss": state.actor_loss,
@@ -100,7 +100,7 @@ def delayed_update(
     """Alg. 4 (the max-min step, the refresh, the frequencies), then the targets (Alg. 2 line 26).
 
     J(θ, ω̂) = mean_i Q_φ1(s_i, μ_θ(s_i), ω̂) on the mini-batch."""
-    hp, nets, cand = learner.hp, state.nets, state.candidates
+    hp, nets, cand = learner.hp, state.nets, state.worst_case_candidates
     n = hp.n_candidates
     # Alg. 4 line 2: k' = argmin_k J(θ, ω̂_k).
     means = jax.lax.stop_gradient(
@@ -276,7 +276,7 @@ def refresh_at_episode_start(learner: Learner, state: LearnerState) -> LearnerSt
     hp = learner.hp
     n = hp.n_candidates
     key, k_dist, k_prob = jax.random.split(state.key, 3)
-    cand = state.candidates
+    cand = state.worst_case_candidates
     omega = candidate_omega(learner, cand.logits)
     distance = jnp.abs(omega[:, None, :] - omega[None, :, :]).sum(axis=-1)
     upper = jnp.triu(jnp.ones((n, n), bool), k=1)
@@ -299,7 +299,8 @@ def episode_omega(
     low, high = np.asarray(spec.omega_low), np.asarray(spec.omega_high)
     if step <= hp.start_steps:
         return rng.uniform(low, high)
-    logits, probs = jax.device_get((state.candidates.logits, state.candidates.probs))
+    cand = state.worst_case_candidates
+    logits, probs = jax.device_get((cand.logits, cand.probs))
     # ω̂ in float64 on the host, not candidate_omega (float32, l + len·sigmoid): that would
     # round every episode's ω differently and so change every run's results bit for bit.
     omega_hat = low + (high - low) / (1.0 + np.exp(-np.asarray(logits, np.float64)))
@@ -310,7 +311,7 @@ def episode_omega(
 
 
 def omega_hat(learner: Learner, state: LearnerState) -> np.ndarray:
-    return np.asarray(candidate_omega(learner, state.candidates.logits))
+    return np.asarray(candidate_omega(learner, state.worst_case_candidates.logits))
 
 
 # -- the Algorithm records ------------------------------------------------------------------------

@@ -50,8 +50,8 @@ def update(
     metrics = {
         "critic_loss": state.critic_loss,
         "actor_loss": state.actor_loss,
-        "adversary_critic_loss": state.adversary.critic_loss,
-        "adversary_actor_loss": state.adversary.actor_loss,
+        "adversary_critic_loss": state.adversary_learner.critic_loss,
+        "adversary_actor_loss": state.adversary_learner.actor_loss,
         "adversary_phase": (phase % 2).astype(jnp.int32),
     }
     return state, metrics
@@ -81,7 +81,7 @@ def adversary_phase(
 ) -> LearnerState:
     """The adversary's TD3 update on its own rows (a_ν for the action, -r for the reward)."""
     own_rows = adversary_rows(protagonist.spec, rows)
-    learned, _ = td3.update(adversary, state.adversary, own_rows, step, last_episode_length)
+    learned, _ = td3.update(adversary, state.adversary_learner, own_rows, step, last_episode_length)
     return state.replace(adversary=learned)
 
 
@@ -114,13 +114,14 @@ def step_omega(
     hp, spec = adversary.hp, adversary.spec
     if step <= hp.start_steps:
         return rng.uniform(spec.omega_low, spec.omega_high)
-    action = np.asarray(compiled_policy(adversary, state.adversary.nets.actor, obs[None]))[0]
+    own = state.adversary_learner
+    action = np.asarray(compiled_policy(adversary, own.nets.actor, obs[None]))[0]
     action = action + rng.normal(0.0, hp.action_noise, size=action.shape)
     return action_to_omega(spec, action)
 
 
 def adversary_params(adversary: Learner, state: LearnerState) -> Any:
-    return td3.actor_params(adversary, state.adversary)
+    return td3.actor_params(adversary, state.adversary_learner)
 
 
 def make_rarl(

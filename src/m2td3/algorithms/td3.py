@@ -18,7 +18,7 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -137,7 +137,7 @@ def initial_state(
 
 def policy(learner: Learner, actor_flat: jax.Array, obs: jax.Array) -> jax.Array:
     """μ_θ(s) from the flat parameter vector θ."""
-    return learner.actor.apply(learner.actor_flat.unravel(actor_flat), obs)
+    return cast(jax.Array, learner.actor.apply(learner.actor_flat.unravel(actor_flat), obs))
 
 
 #: μ_θ(s) compiled once per learner, for the host-side samplers that act between updates.
@@ -162,14 +162,17 @@ def q1(
 ) -> jax.Array:
     """Q_φ1(s, a, ω) alone (the critic the actor and the candidates are trained on)."""
     inputs = critic_inputs(learner, obs, action, omega)
-    return learner.critic.apply(learner.critic_flat.unravel(critic_flat[0]), inputs)
+    out = learner.critic.apply(learner.critic_flat.unravel(critic_flat[0]), inputs)
+    return cast(jax.Array, out)  # apply without mutable collections: the output alone
 
 
 def critics_q(learner: Learner, critic_flat: jax.Array, inputs: jax.Array) -> jax.Array:
     """(Q_φ1, …, Q_φn) on critic inputs: shape (n_critics, batch)."""
-    return jax.vmap(lambda row: learner.critic.apply(learner.critic_flat.unravel(row), inputs))(
-        critic_flat
-    )
+
+    def one_critic(row: jax.Array) -> jax.Array:
+        return cast(jax.Array, learner.critic.apply(learner.critic_flat.unravel(row), inputs))
+
+    return jax.vmap(one_critic)(critic_flat)
 
 
 # -- the critic step (Alg. 3) ---------------------------------------------------------------------

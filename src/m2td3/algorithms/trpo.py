@@ -11,7 +11,7 @@ mean KL ≤ δ and whose surrogate advantage improves (else the parameters stay 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import flax.linen as nn
 import jax
@@ -50,16 +50,14 @@ class Value(nn.Module):
         return MLP((*self.hidden, 1))(obs)[..., 0]
 
 
-@struct.dataclass
-class TRPOState:
+class TRPOState(struct.PyTreeNode):
     policy: jax.Array  # flat: actor parameters, then log std (action_dim)
     value: jax.Array  # flat value-network parameters
     value_opt: optax.OptState
     key: jax.Array
 
 
-@struct.dataclass
-class Rollout:
+class Rollout(struct.PyTreeNode):
     obs: jax.Array  # (T, obs_dim)
     action: jax.Array  # (T, action_dim), the Gaussian sample before the env clips it
     reward: jax.Array  # (T,)
@@ -113,7 +111,7 @@ class TRPO:
 
     def mean(self, policy: jax.Array, obs: jax.Array) -> jax.Array:
         actor, _ = self.split(policy)
-        return self.actor.apply(self.actor_flat.unravel(actor), obs)
+        return cast(jax.Array, self.actor.apply(self.actor_flat.unravel(actor), obs))
 
     def actor_params(self, policy: jax.Array):
         return self.actor_flat.unravel(self.split(policy)[0])
@@ -138,7 +136,7 @@ class TRPO:
 
     # -- advantages --------------------------------------------------------------------------
     def values(self, value: jax.Array, obs: jax.Array) -> jax.Array:
-        return self.value_net.apply(self.value_flat.unravel(value), obs)
+        return cast(jax.Array, self.value_net.apply(self.value_flat.unravel(value), obs))
 
     def advantages(self, value: jax.Array, rollout: Rollout) -> tuple[jax.Array, jax.Array]:
         """GAE(γ, λ): bootstraps through truncation, not termination; cut at episode ends."""
