@@ -280,7 +280,7 @@ def interrupted(run: RunFolder) -> None:
         return  # a wait for the background evaluation: its own line names what is left
     print(
         f"interrupted: {run.root} is resumable from its latest full state; continue it with "
-        f"`m2td3 train --resume {run.root}`",
+        f"`m2td3 train --resume {run.root}` (in Python: m2td3.load_run(path).resume())",
         file=sys.stderr,
     )
 
