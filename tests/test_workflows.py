@@ -104,7 +104,8 @@ def test_api_evaluate_caps_workers_at_the_cores_like_the_cli(monkeypatch, capsys
 
 
 def test_api_evaluate_has_the_clis_cost_gate():
-    with pytest.raises(M2TD3Error, match="give --yes to start it"):
+    # the API's words for the CLI's --yes (issue 39 item 6)
+    with pytest.raises(M2TD3Error, match="give yes=True to start it"):
         m2td3.evaluate(zero_policy, "Hopper-2", points=3000, episodes=30)
 
 
