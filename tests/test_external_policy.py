@@ -89,6 +89,19 @@ def test_bad_policies_are_one_line_each(spec, message, policies, tmp_path, capsy
     assert not (tmp_path / "o").exists()
 
 
+def test_a_policy_file_python_cannot_import_is_one_line(tmp_path, capsys, monkeypatch):
+    # importlib finds no loader for a file without a Python suffix: once an AttributeError
+    # traceback ('NoneType' object has no attribute 'name'), now one line.
+    source = tmp_path / "policy.txt"
+    source.write_text("def act(obs):\n    return 0.0 * obs[:, :1]\n")
+    args = ["evaluate", "--policy", f"{source}:act", "--scenario", "InvertedPendulum-1",
+            "--out", str(tmp_path / "o"), "--no-progress"]  # fmt: skip
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert f"--policy: {source} is not a Python file" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 # -- train seeds, reports at any depth, `evaluate runs/*/` beside external evaluations ----------
 IP = "InvertedPendulum-1"
 

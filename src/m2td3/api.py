@@ -543,7 +543,7 @@ def train(
         "eval_points": eval_points, "eval_episodes": eval_episodes, "tags": tags, "track": track,
         "tracking_uri": tracking_uri, **hyperparameters,
     })  # fmt: skip
-    tracked = {"tags": tags, "track": track, "tracking_uri": tracking_uri}
+    tracked: dict[str, Any] = {"tags": tags, "track": track, "tracking_uri": tracking_uri}
 
     config = TrainConfig.create(
         scenario,

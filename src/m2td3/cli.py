@@ -139,7 +139,7 @@ def train(
     from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
 
     steps_given = None if steps is None else count_option("--steps", steps)
-    tracked = dict(tags=tag or [], track=track, tracking_uri=tracking_uri)
+    tracked: dict[str, Any] = dict(tags=tag or [], track=track, tracking_uri=tracking_uri)
     given = dict(scenario=scenario, algorithm=algorithm, seed=seed, steps=steps_given,
                  preset=preset,
                  checkpoint_interval=checkpoint_interval, state_interval=state_interval,
@@ -261,8 +261,10 @@ def evaluate(
                          "runs); give --adaptive too, or leave it out")  # fmt: skip
     # --full-average: every episode, the full protocol's request
     chosen_adaptive = (True if delta is None else delta) if adaptive and not full_average else False
-    settings = dict(points=points, episodes=episodes, seed=seed, workers=workers, search=search,
-                    search_budget=search_budget, adaptive=chosen_adaptive)  # fmt: skip
+    settings: dict[str, Any] = dict(
+        points=points, episodes=episodes, seed=seed, workers=workers, search=search,
+        search_budget=search_budget, adaptive=chosen_adaptive,
+    )  # fmt: skip
     if policy is not None:
         from m2td3.evaluation.external import parse_steps
         from m2td3.workflows.external import evaluate_spec

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.typing import ArrayLike
 
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios.spec import EnvSpec  # made on the env side: shapes, action bound, Ω
@@ -400,7 +401,7 @@ class Algorithm:
     total_steps: int
     critic_uses_omega: bool
     init: Callable[[jax.Array], LearnerState]
-    act: Callable[[Any, jax.Array], jax.Array]
+    act: Callable[[Any, ArrayLike], jax.Array]  # jitted: a NumPy observation is taken as is
     actor_params: Callable[[LearnerState], Any]
     update: Callable[..., tuple[LearnerState, dict[str, jax.Array]]]
     on_episode_start: Callable[[LearnerState], LearnerState] | None

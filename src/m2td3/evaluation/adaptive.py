@@ -181,5 +181,6 @@ def replay(
         part = full_returns[where, first:last]
         return part, np.ones_like(part, np.int64)
 
-    returns, _, sizes = adaptive_returns(draw, *full_returns.shape, delta, shape, bound)
+    n_points, episodes = full_returns.shape
+    returns, _, sizes = adaptive_returns(draw, n_points, episodes, delta, shape, bound)
     return returns, sizes

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import Scenario, get_scenario
+from m2td3.scenarios import ForceScenario, Scenario, get_scenario
 from m2td3.scenarios.catalog import MAX_EPISODE_STEPS
 
 #: Rates measured on the 2-core CPU of docs/results.md (M2TD3, HalfCheetah-1): aggregate
@@ -46,7 +46,7 @@ def _size(count: float) -> str:
     raise AssertionError
 
 
-def grid_cost(scenario: str | Scenario, points_per_dim: int, episodes: int,
+def grid_cost(scenario: str | Scenario | ForceScenario, points_per_dim: int, episodes: int,
               checkpoints: int = 1) -> dict[str, Any]:  # fmt: skip
     """What evaluating ``checkpoints`` policies on the grid (``points_per_dim`` along each axis
     of Ω) costs at most: episodes, env-steps (every episode at its time limit), seconds at the
@@ -65,7 +65,9 @@ def grid_cost(scenario: str | Scenario, points_per_dim: int, episodes: int,
     }
 
 
-def check_grid_size(scenario: str | Scenario, points_per_dim: int, episodes: int) -> None:
+def check_grid_size(
+    scenario: str | Scenario | ForceScenario, points_per_dim: int, episodes: int
+) -> None:
     """One line, before anything is allocated, when one grid cannot fit in memory."""
     from m2td3.run_folder.config import machine_memory
 

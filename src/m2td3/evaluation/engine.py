@@ -174,7 +174,7 @@ def lockstep(
     rebuilt from the model files each time; by default one is built here and closed."""
     n = len(omegas)
     own = envs is None
-    per_worker = min(wave_size, -(-n // workers)) if own else envs.num_envs // workers
+    per_worker = min(wave_size, -(-n // workers)) if envs is None else envs.num_envs // workers
     base = int(rows.min()) - int(rows.min()) % block  # the first block's first row
     padded = -(-(int(rows.max()) + 1 - base) // block) * block
     batch_obs: np.ndarray | None = None
@@ -221,6 +221,7 @@ def lockstep(
                     if batch_actions is None:
                         batch_actions = np.zeros((padded, *actions.shape[1:]), actions.dtype)
                     batch_actions[block_rows] = actions
+                assert batch_actions is not None  # an active wave has a block to act on
                 slot_actions = np.zeros(
                     (envs.num_envs, *batch_actions.shape[1:]), batch_actions.dtype
                 )

@@ -83,6 +83,8 @@ def _import(module: str):
         if not path.is_file():
             raise NamesOptions("{policy}: no such file {path}", path=path)
         spec = importlib.util.spec_from_file_location(f"m2td3_external_{path.stem}", path)
+        if spec is None or spec.loader is None:  # a file Python cannot import (not a .py)
+            raise NamesOptions("{policy}: {path} is not a Python file", path=path)
         loaded = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = loaded
         try:
@@ -157,7 +159,7 @@ def parse_steps(steps: int | str | Iterable[int] | None) -> list[int] | None:
     if isinstance(steps, str):
         parts = [p.strip() for p in steps.split(",")]
         found: list[Any] = [int(p) if re.fullmatch(r"\d+", p) else p for p in parts]
-    elif isinstance(steps, numbers.Integral):
+    elif isinstance(steps, int | numbers.Integral):
         found = [steps]
     else:
         try:

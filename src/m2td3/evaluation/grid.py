@@ -22,7 +22,7 @@ from m2td3.evaluation.engine import (
 )
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.request import Adaptive, EvaluationRequest, as_adaptive
-from m2td3.scenarios import Scenario, get_scenario
+from m2td3.scenarios import ForceScenario, Scenario, get_scenario
 from m2td3.scenarios.protocol import PAPER
 
 #: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
@@ -126,8 +126,9 @@ class GridEpisodes:
     each at the row and with the seed it has in the full protocol's request, so its return is the
     full protocol's bit for bit; the reference episodes run with the first round."""
 
-    def __init__(self, act: Policy, info: Scenario, grid: np.ndarray, episodes: int, seed: int,
-                 workers: int | None, wave_size: int | None, backend: str | None):  # fmt: skip
+    def __init__(self, act: Policy, info: Scenario | ForceScenario, grid: np.ndarray,
+                 episodes: int, seed: int, workers: int | None, wave_size: int | None,
+                 backend: str | None):  # fmt: skip
         self.act, self.info, self.grid, self.episodes, self.seed = act, info, grid, episodes, seed
         self.workers, self.wave_size, self.backend = workers, wave_size, backend
         self.block = min(POLICY_BLOCK, (len(grid) + 1) * episodes)  # the full request's
@@ -144,7 +145,7 @@ class GridEpisodes:
         if self.pool is not None:
             self.pool.close(kill=kind is not None)
 
-    def __call__(self, points: np.ndarray, first: int, last: int) -> tuple[np.ndarray, ...]:
+    def __call__(self, points: np.ndarray, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
         e_range = range(first, last)
         omegas: list[np.ndarray | None] = [self.grid[p] for p in points for _ in e_range]
         seeds = [rollout_seed(self.seed, int(p), e) for p in points for e in e_range]

@@ -108,13 +108,13 @@ def _program(info: Scenario, actor: Any, max_steps: int) -> tuple[MjxPhysics, Ca
     key = (info, actor, max_steps)
     try:
         found = _PROGRAMS.get(key)
+        cacheable = True
     except TypeError:  # an unhashable actor: built afresh
-        found = None
-        key = None
+        found, cacheable = None, False
     if found is None:
         physics = make_physics(info)
         found = (physics, _wave_program(physics, getattr(actor, "apply", actor), max_steps))
-        if key is not None:
+        if cacheable:
             _PROGRAMS[key] = found
     return found
 
@@ -186,6 +186,7 @@ def evaluate_policy_mjx(
     :data:`DEFAULT_MJX_WAVE`)."""
     info = get_scenario(scenario)
     check_supported(info)
+    assert isinstance(info, Scenario)  # check_supported refuses a force scenario
     if int(episodes) != episodes or episodes < 1:
         raise M2TD3Error(f"episodes must be an integer >= 1, got {episodes}")
     check_grid_size(info, points_per_dim, episodes)

@@ -25,8 +25,9 @@ def rebuild_policy(spec: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
     if spec.get("kind") == "run":
         from m2td3.run_folder import load_policy
 
-        act = load_policy(spec["run"], int(spec["step"]))
-        digest = act.sha256  # type: ignore[attr-defined]
+        loaded = load_policy(spec["run"], int(spec["step"]))
+        act: Callable[[np.ndarray], np.ndarray] = loaded
+        digest = loaded.sha256
     elif spec.get("kind") == "external":
         from m2td3.evaluation.external import load_external_policy
 

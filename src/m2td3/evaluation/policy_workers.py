@@ -195,7 +195,7 @@ class WorkerPool:
 
 
 def run_in_workers(
-    spec: dict[str, Any],
+    spec: dict[str, Any] | None,
     info: Scenario | ForceScenario,
     omegas: Sequence[np.ndarray | None],
     seeds: Sequence[int],
@@ -208,7 +208,8 @@ def run_in_workers(
     pool: WorkerPool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The episodes on ``pool``'s workers, or on a pool of ``workers`` made for this request."""
-    if pool is not None:
+    if pool is not None:  # it holds its policy already
         return pool.run(omegas, seeds, progress, wave_size, rows)
+    assert spec is not None, "workers of their own rebuild the policy from its worker_spec"
     with WorkerPool(spec, info, workers, backend, block) as own:
         return own.run(omegas, seeds, progress, wave_size, rows)

@@ -7,6 +7,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.engine import Policy
@@ -38,12 +39,13 @@ def render_video(
     env = OmegaVectorEnv(1, get_scenario(scenario), render_mode="rgb_array")
     try:
         obs, _ = env.reset(seed=[seed], options=None if omega is None else {"omega": [omega]})
-        frames, total, done, t = [env.render()[0]], 0.0, False, 0
+        frames: list[ArrayLike] = [_frame(env)]  # imageio's type for a frame
+        total, done, t = 0.0, False, 0
         while not done and t < max_steps:
             obs, reward, terminated, truncated, _ = env.step(np.asarray(act(obs)).reshape(1, -1))
             total += float(reward[0])
             done, t = bool(terminated[0] or truncated[0]), t + 1
-            frames.append(env.render()[0])
+            frames.append(_frame(env))
     finally:
         env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -56,3 +58,10 @@ def render_video(
             imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
     tmp.replace(path)
     return path, total
+
+
+def _frame(env: OmegaVectorEnv) -> np.ndarray:
+    """The one sub-env's frame (an env made with ``render_mode="rgb_array"`` renders one)."""
+    frames = env.render()
+    assert frames is not None
+    return frames[0]

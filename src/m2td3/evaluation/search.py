@@ -118,14 +118,14 @@ def search_worst_case(
                 break  # the budget ended inside a generation
             strategy.tell(candidates, values)
         method = "CMA-ES (pycma)"
-    values = np.array(measured_values)
-    best = int(np.argmin(values))
+    measured = np.array(measured_values)
+    best = int(np.argmin(measured))
     return SearchResult(
         start_omega=start,
         start_value=float(start_value),
         best_omega=measured_omegas[best],
-        best_value=float(values[best]),
+        best_value=float(measured[best]),
         evaluated_omegas=np.array(measured_omegas),
-        evaluated_values=values,
+        evaluated_values=measured,
         method=method,
     )

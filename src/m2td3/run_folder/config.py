@@ -88,7 +88,7 @@ class TrainConfig:
     @classmethod
     def create(
         cls,
-        scenario: str | Scenario,
+        scenario: str | Scenario | ForceScenario,
         algorithm: str = "m2td3",
         seed: int = 0,
         preset: str = "paper",

@@ -83,7 +83,7 @@ def refuse_links_out(root: Path, what: str = "run folder") -> None:
                 continue
 
 
-def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
+def atomic_write(path: Path, write: Callable[[BinaryIO], object]) -> None:
     """Write through ``write(file)`` into a temporary file beside ``path``, then rename it."""
     path = Path(path)
     try:

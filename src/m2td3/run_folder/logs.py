@@ -46,8 +46,11 @@ class RunLogger:
         #: An experiment tracker fed the same scalars (``run_folder.tracking.SafeTracker``).
         self.tracker = tracker
         if resume_step is not None and self.path.exists():
-            kept = [line for line in _lines(self.path) if _step_of(line) is not None]
-            kept = [line for line in kept if _step_of(line) <= resume_step]
+            kept = [
+                line
+                for line in _lines(self.path)
+                if (step := _step_of(line)) is not None and step <= resume_step
+            ]
             write_bytes(self.path, "".join(line + "\n" for line in kept).encode())
         try:
             # line-buffered: each record reaches the file in one append (write(2) with

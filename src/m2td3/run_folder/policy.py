@@ -40,6 +40,15 @@ class CheckpointPolicy(WorkerPolicy, Protocol):
     sha256: str
 
 
+class ForceAdversary(Protocol):
+    """What :func:`load_adversary` returns: ``xi(obs) -> force``, with the SHA-256 of its
+    verified file, ``xi.sha256``."""
+
+    sha256: str
+
+    def __call__(self, obs: np.ndarray, /) -> np.ndarray: ...
+
+
 def read_config(run: RunFolder | str | os.PathLike[str]) -> TrainConfig:
     """The run's configuration; one that differs from the ``config.json`` recorded in the
     manifest when the run started is refused (the policy would be labelled, evaluated or
@@ -139,13 +148,13 @@ def load_policy(
 
 def load_adversary(
     attack: RunFolder, step: int, hidden: tuple[int, ...], obs_dim: int, force_dim: int
-) -> Policy:
+) -> ForceAdversary:
     """A trained force adversary ξ: ``obs -> a ∈ [-1, 1]^force_dim``."""
     path = attack.adversary(step)
     actor = Actor(force_dim, 1.0, hidden)
     forward, params = _frozen_actor(path, attack, actor, obs_dim, "adversary checkpoint")
-    act = _as_function(forward, params, obs_dim, f"adversary {path}")
-    act.sha256 = attack.verify(path, "adversary checkpoint")  # type: ignore[attr-defined]
+    act = cast(ForceAdversary, _as_function(forward, params, obs_dim, f"adversary {path}"))
+    act.sha256 = attack.verify(path, "adversary checkpoint")
     return act
 
 

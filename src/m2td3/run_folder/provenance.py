@@ -231,10 +231,12 @@ def set_tracking(root: Path, tracking: Mapping[str, Any]) -> None:
 def version_differences(recorded: Mapping[str, Any]) -> list[str]:
     """What differs between a recorded provenance (a session, or a grid's) and this process: each
     library version, Python and the processor, as ``jax 0.4.30 (recorded) → 0.6.0 (here)``."""
-    here = {"versions": library_versions(), "python": platform.python_version(),
+    here: dict[str, Any] = {"versions": library_versions(), "python": platform.python_version(),
             "processor": processor()}  # fmt: skip
     lines = []
-    old_versions = recorded.get("versions") if isinstance(recorded.get("versions"), dict) else {}
+    old_versions = recorded.get("versions")
+    if not isinstance(old_versions, dict):
+        old_versions = {}
     for name in LIBRARIES:
         if name in old_versions and old_versions[name] != here["versions"][name]:
             now = here["versions"][name]

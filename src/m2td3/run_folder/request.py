@@ -52,7 +52,9 @@ def check_checkpoints(checkpoints: object) -> Checkpoints:
     too, taken as Python ints)."""
 
     def is_step(value: object) -> bool:
-        return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            return False
+        return int(value) >= 0
 
     if isinstance(checkpoints, str) and checkpoints in ("last", "all"):
         return checkpoints  # type: ignore[return-value]

@@ -15,7 +15,7 @@ import dataclasses
 import shutil
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -40,7 +40,7 @@ BUFFER_ADVICE = (
 )
 
 
-class Restorable:
+class Restorable(Protocol):
     """What a replay buffer offers to be saved with a state (training.buffer.ReplayBuffer)."""
 
     def save(self, file: Any) -> None: ...
@@ -105,7 +105,11 @@ def load_state(
 
 def read_loop(path: Path, loop_type: type) -> Any:
     """A loop-state dataclass from JSON: every field required, each of its declared type."""
-    kinds = {"int": int, "float": (int, float), "dict[str, Any] | None": dict}
+    kinds: dict[str, type | tuple[type, ...]] = {
+        "int": int,
+        "float": (int, float),
+        "dict[str, Any] | None": dict,
+    }
     fields = {f.name: kinds.get(str(f.type), object) for f in dataclasses.fields(loop_type)}
     data = read_json_object(path, "loop state", fields)
     unknown = sorted(set(data) - set(fields))

@@ -167,14 +167,15 @@ class MlflowTracker(Tracker):
 
         _import("mlflow")
         self.client = client = MlflowClient(tracking_uri=uri)
-        self.run_id = settings.get("run_id")
-        if self.run_id is None:
+        run_id = settings.get("run_id")
+        if run_id is None:
             name = settings.get("project") or DEFAULT_PROJECT
             found = client.get_experiment_by_name(name)
             experiment = found.experiment_id if found else client.create_experiment(name)
-            self.run_id = client.create_run(experiment, run_name=Path(root).name).info.run_id
+            run_id = client.create_run(experiment, run_name=Path(root).name).info.run_id
         elif status is not None:
-            client.update_run(self.run_id, status=status)
+            client.update_run(run_id, status=status)
+        self.run_id: str = run_id
         if config is not None:
             from mlflow.entities import Param
 

@@ -6,12 +6,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, SupportsFloat
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.scenarios.catalog import Scenario, get_scenario
+from m2td3.scenarios.force import ForceScenario
 from m2td3.scenarios.model_fields import resolve_parameters
 from m2td3.scenarios.omega_env import OmegaEnv
 
@@ -24,7 +25,10 @@ class UncertainEnv(OmegaEnv):
     """
 
     def __init__(
-        self, scenario: str | Scenario, render_mode: str | None = None, **base_kwargs: Any
+        self,
+        scenario: str | Scenario | ForceScenario,
+        render_mode: str | None = None,
+        **base_kwargs: Any,
     ) -> None:
         scenario = get_scenario(scenario)
         if not isinstance(scenario, Scenario):
@@ -68,7 +72,7 @@ class UncertainEnv(OmegaEnv):
         info["omega"] = self.omega
         return obs, info
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.base.step(action)
         info["omega"] = self.omega
         return obs, reward, terminated, truncated, info

@@ -47,6 +47,7 @@ def explicit_inertia_xml(stock_xml: Path) -> str:
     parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
     tree = ET.parse(stock_xml, parser)
     compiler = tree.getroot().find("compiler")
+    assert compiler is not None, f"{stock_xml} has no <compiler> element"
     compiler.attrib.pop("settotalmass")
     # "auto": a body's inertia comes from its explicit inertial (all of them have one below).
     compiler.set("inertiafromgeom", "auto")

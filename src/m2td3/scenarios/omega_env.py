@@ -8,7 +8,7 @@ training loop, the evaluations and the learners rely on exactly this, through ``
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from typing import Any, cast
 
 import gymnasium as gym
 import mujoco
@@ -37,8 +37,9 @@ class OmegaEnv(gym.Env, ABC):
     """
 
     # The MuJoCo envs' render modes (checked by gymnasium.make before construction); the
-    # instance takes the base env's full metadata, render_fps included.
-    metadata: ClassVar[dict[str, Any]] = {
+    # instance takes the base env's full metadata, render_fps included (gymnasium.Env declares
+    # metadata an instance attribute: no ClassVar).
+    metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]
     }
 
@@ -46,7 +47,8 @@ class OmegaEnv(gym.Env, ABC):
         self, base: gym.Env, uncertainty_set: UncertaintySet, render_mode: str | None
     ) -> None:
         self.base = base
-        self.model: mujoco.MjModel = base.unwrapped.model
+        # A MuJoCo env (gymnasium's MujocoEnv or a user's): its model and data, untyped in Env.
+        self.model: mujoco.MjModel = cast(Any, base.unwrapped).model
         self.uncertainty_set = uncertainty_set
         self.observation_space = base.observation_space
         self.action_space = base.action_space
@@ -65,7 +67,7 @@ class OmegaEnv(gym.Env, ABC):
 
     @property
     def data(self) -> mujoco.MjData:
-        return self.base.unwrapped.data
+        return cast(Any, self.base.unwrapped).data
 
     def split_reset_options(
         self, options: dict[str, Any] | None

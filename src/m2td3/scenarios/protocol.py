@@ -28,9 +28,9 @@ MAX_INT = 2**31 - 1
 def as_int(name: str, value: object, low: int, high: int = MAX_INT, hint: str = "") -> int:
     """``value`` as a Python int when it is an integer (a NumPy one too) in ``[low, high]``, else
     one :class:`~m2td3.errors.BadSetting` line naming ``name`` (the API's word for it)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < low:
         raise BadSetting(name, f"must be an integer >= {low}{hint}, got {value!r}")
-    if value > high:
+    if int(value) > high:
         raise BadSetting(name, f"must be <= {high:,}, got {int(value):,}")
     return int(value)
 

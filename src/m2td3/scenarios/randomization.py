@@ -31,6 +31,7 @@ class RandomOmega(gym.Wrapper):
                 "(m2td3/<name>-v0 of `m2td3 scenarios`), not an adversarial-force env"
             )
         self._omega_rng = np.random.default_rng(None if seed is None else [seed, OMEGA_STREAM])
+        self._uncertainty_set = env.unwrapped.uncertainty_set  # Ω, the draws' box
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -39,5 +40,5 @@ class RandomOmega(gym.Wrapper):
             self._omega_rng = np.random.default_rng([seed, OMEGA_STREAM])
         options = dict(options or {})
         if "omega" not in options:
-            options["omega"] = self.env.unwrapped.uncertainty_set.sample(self._omega_rng)
+            options["omega"] = self._uncertainty_set.sample(self._omega_rng)
         return self.env.reset(seed=seed, options=options)

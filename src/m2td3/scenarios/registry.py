@@ -15,7 +15,7 @@ import importlib
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import gymnasium as gym
 import numpy as np
@@ -39,7 +39,7 @@ GENERIC_NAME = "Uncertain"
 
 #: The fields of a scenario definition: required ones, then optional ones with their defaults.
 REQUIRED_FIELDS = ("name", "base_env_id", "parameters")
-OPTIONAL_FIELDS = {"base_kwargs": {}, "note": "", "budget": None, "reference": None}
+OPTIONAL_FIELDS: dict[str, Any] = {"base_kwargs": {}, "note": "", "budget": None, "reference": None}
 PARAMETER_FIELDS = ("label", "kind", "target", "low", "high")
 #: How far a recorded reference value may lie from the model's own (float64 round trip: 0).
 REFERENCE_RTOL = 1e-9
@@ -120,7 +120,7 @@ def use_scenario(scenario: str | Scenario | ForceScenario) -> Scenario | ForceSc
     return get_scenario(scenario)
 
 
-def is_user_scenario(scenario: Scenario | ForceScenario) -> bool:
+def is_user_scenario(scenario: Scenario | ForceScenario) -> TypeGuard[Scenario]:
     return isinstance(scenario, Scenario) and not is_built_in(scenario.name)
 
 

@@ -175,6 +175,7 @@ class SeedRun:
             saved = load_state(run, state, LoopState, self.buffer)
             if saved is not None:  # else: killed before the first state save
                 state, self.loop = saved
+                assert self.loop.rng_state is not None  # load_state checked it is PCG64's
                 self.rng.bit_generator.state = self.loop.rng_state
             if 0 < self.buffer.size < self.buffer.capacity and self.buffer.cursor == 0:
                 # an extended run's buffer grew (min(buffer_size, steps)): the old one held
@@ -223,11 +224,17 @@ class SeedRun:
         self.episode_return, self.episode_length = 0.0, 0
         self.in_episode, self.done = True, False
 
+    def observed(self) -> tuple[np.ndarray, np.ndarray]:
+        """This step's observation and ω (:meth:`begin` gave the episode's first)."""
+        assert self.obs is not None and self.omega is not None, "begin() starts every episode"
+        return self.obs, self.omega
+
     def behaviour_action(self, t: int, mean: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 10: (the action sent to the env, the action stored in the buffer)."""
         if t <= self.hp.start_steps:  # uniform actions during warm-up
             action = self.rng.uniform(self.low, self.high)
             return action, action
+        assert mean is not None  # after the warm-up the policy acts
         std = self.hp.action_noise * self.algorithm.spec.max_action
         # Official code (D8): one scalar draw shared by every action dimension.
         noise_shape = () if self.hp.action_noise_shared else mean.shape
@@ -280,7 +287,8 @@ class SeedRun:
     def log_due(self, t: int) -> bool:
         return t % self.config.log_interval == 0
 
-    def log_training(self, t: int, metrics: dict[str, Any]) -> None:
+    def log_training(self, t: int, metrics: dict[str, Any]) -> dict[str, Any]:
+        """Logs step t's update metrics with the window's rate; returns what it logged."""
         stop_if_not_finite(metrics, t, self.run)
         now = time.perf_counter()
         metrics = {
@@ -336,7 +344,7 @@ class SeedRun:
                 f"the learner's parameters are non-finite at step {t}; stopped without saving "
                 f"({last_finite_checkpoint(self.run)})"
             )
-        self.loop.rng_state = self.rng.bit_generator.state
+        self.loop.rng_state = dict(self.rng.bit_generator.state)  # typed Mapping; a dict
         self.loop.wall_seconds += time.perf_counter() - self.started
         self.started = time.perf_counter()
         save_state(self.run, state, self.loop, self.buffer, flush_logs=self.logger.flush)
@@ -402,6 +410,7 @@ def _start_episodes(runs: list[SeedRun], learners: Learners, envs: OmegaVectorEn
     ):
         if part.any():
             obs, info = envs.reset(seed=seeds, options={**options, "reset_mask": part})
+    assert obs is not None and info is not None  # the mask holds every starting seed
     for k in starting:
         runs[k].begin(obs[k], info["omega"][k])
 
@@ -422,7 +431,9 @@ def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback
             _start_episodes(runs, learners, envs)
             t += 1
             means = (
-                learners.act(np.stack([run.obs for run in runs])) if t > hp.start_steps else None
+                learners.act(np.stack([run.observed()[0] for run in runs]))
+                if t > hp.start_steps
+                else None
             )
             sent, stored = zip(
                 *(
@@ -432,18 +443,20 @@ def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback
             )
             if step_omega is not None:  # RARL: the adversary picks this step's ω
                 for k, run in enumerate(runs):
-                    run.omega = step_omega(learners.state(k), run.obs, run.rng, t)
-                envs.set_omega(np.stack([run.omega for run in runs]))
+                    run.omega = step_omega(learners.state(k), run.observed()[0], run.rng, t)
+                envs.set_omega(np.stack([run.observed()[1] for run in runs]))
             obs, rewards, terminated, truncated, _ = envs.step(np.stack(sent).astype(np.float32))
             for k, run in enumerate(runs):
                 run.record(t, stored[k], obs[k], rewards[k], terminated[k], truncated[k])
             indices = [run.sample_indices(t) for run in runs]
             learns = indices[0] is not None  # the seeds are in lockstep: all or none
-            if mirror is not None:
-                batch = mirror.store_and_sample(indices if learns else None)
-            elif learns:
-                batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, indices)])
-            if learns:  # Alg. 2 lines 21-27
+            drawn = [i for i in indices if i is not None] if learns else None
+            batch: np.ndarray | jax.Array | None = None
+            if mirror is not None:  # None when the step does not learn
+                batch = mirror.store_and_sample(drawn)
+            elif drawn is not None:
+                batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, drawn)])
+            if batch is not None:  # Alg. 2 lines 21-27
                 lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
                 learners.update(batch, t, lengths)
             stopping = False
@@ -508,9 +521,9 @@ def train(
             extend_run(run, config, extend_from)
             event = event or "extend"
         finished = open_run(run, config, resume)
-        if finished and algorithm is None:
-            return finished_result(run, None, None)
         if finished:
+            if algorithm is None:
+                return finished_result(run, None, None)
             saved = load_state(run, algorithm.init(jax.random.PRNGKey(config.seed)), LoopState)
             return finished_result(run, None if saved is None else saved[0], algorithm)
         event = event or ("resume" if resume else "train")
@@ -580,15 +593,16 @@ def _train_together(runs: list[SeedRun], learners: Learners, callbacks: Sequence
     for k, run in enumerate(runs):  # finished runs get their summary now, not after the wait
         run.result(learners.state(k))
     waiting = [run for run in runs if run.evaluator is not None]
+    evaluators = [run.evaluator for run in runs if run.evaluator is not None]
     try:
-        if len(waiting) == 1:  # the queue is finished before train returns
-            waiting[0].evaluator.poll(wait=True)
-        elif waiting:
-            _finish_shared_queues([run.evaluator for run in waiting])
+        if len(evaluators) == 1:  # the queue is finished before train returns
+            evaluators[0].poll(wait=True)
+        elif evaluators:
+            _finish_shared_queues(evaluators)
     except BaseException:
-        for run in waiting:
+        for run, evaluator in zip(waiting, evaluators):
             _name_unevaluated(run)
-            run.evaluator.stop()
+            evaluator.stop()
         raise
 
 
@@ -617,6 +631,7 @@ def _name_unevaluated(run: SeedRun) -> None:
     """The steps an interrupted wait leaves without their background evaluation, named with the
     command that evaluates them (it writes the same records)."""
     evaluator = run.evaluator
+    assert evaluator is not None  # called for the runs that evaluate in the background
     running = [evaluator.current[0]] if evaluator.current is not None else []
     steps = running + list(evaluator.queue)
     if not steps:
@@ -677,6 +692,7 @@ def train_seeds(
                 evaluators.append(run.evaluator)
             for evaluator in evaluators:  # one evaluation process at a time, for all seeds
                 evaluator.may_start = lambda: all(e.current is None for e in evaluators)
+        assert algorithm is not None  # off-policy (checked above)
         learners = SeedBatch(algorithm, [run.initial_state for run in runs])
         hooks = [_refusing_stop(callback) for callback in callbacks]
         _train_together(runs, learners, hooks)

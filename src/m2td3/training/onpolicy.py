@@ -201,8 +201,8 @@ def train_rarl_trpo(
                 )
                 checkpointed = True
                 if evaluator is not None:
-                    crossed = loop.step // evaluator.settings.every > evaluated_up_to
-                    evaluator.checkpoint_written(loop.step, crossed or finished)
+                    crossed_every = loop.step // evaluator.settings.every > evaluated_up_to
+                    evaluator.checkpoint_written(loop.step, crossed_every or finished)
                     evaluated_up_to = loop.step // evaluator.settings.every
             else:
                 checkpointed = False
@@ -212,7 +212,7 @@ def train_rarl_trpo(
                 callbacks, config, files, loop.step, checkpointed, logged, returns
             )
             if loop.step >= next_save or finished or stop:
-                loop.rng_state = rng.bit_generator.state
+                loop.rng_state = dict(rng.bit_generator.state)  # typed Mapping; a dict
                 save_state(files, state, loop, flush_logs=logger.flush)
                 next_save = (loop.step // config.state_interval + 1) * config.state_interval
             if stop:

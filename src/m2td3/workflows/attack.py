@@ -98,7 +98,7 @@ def _estimate(
     reference = float(
         returns_under_adversary(protagonist, None, scenario.name, episodes, seed).mean()
     )
-    attacks = []
+    attacks: list[dict[str, Any]] = []
     for m in range(repeats):
         attack_run = run.attack(m)
         attack = TrainConfig.create(

@@ -9,13 +9,12 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.runs import evaluate_run
-from m2td3.reporting.report import write_report
+from m2td3.reporting.report import Report, write_report
 from m2td3.run_folder import RunFolder, TrainConfig, read_json, scenario_spec, write_json
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.request import EvaluationRequest
@@ -42,7 +41,7 @@ class DemoResult:
     parameter_names: tuple[str, ...]
     candidates: np.ndarray
     probabilities: np.ndarray
-    report: dict[str, Any]
+    report: Report
     episodes: int
     #: The grid: its points in all (``points_per_dim ** dim``), and per dimension of Ω.
     n_points: int
@@ -81,9 +80,10 @@ def clear_demo_folder(run_dir: Path) -> None:
         )
     extra = set(entries - DEMO_ENTRIES)
     extra |= set(_files(run_dir)) - set(recorded) - {".lock", "demo.json"}  # at any depth
-    extra = sorted(extra)
-    if extra:
-        shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+    unexpected = sorted(extra)
+    if unexpected:
+        shown = ", ".join(unexpected[:5])
+        shown += f" and {len(unexpected) - 5} more" if len(unexpected) > 5 else ""
         raise M2TD3Error(refusal + f"it holds files the demo did not write ({shown})" + advice)
     if is_locked(run.lock_file):
         raise M2TD3Error(refusal + f"it is in use by process {holder_pid(run.lock_file)}")

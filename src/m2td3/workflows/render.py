@@ -90,6 +90,7 @@ def render(
     if worst:
         value = np.asarray(read_evaluation_summary(run).last.worst_omega)
     else:
+        assert omega is not None  # exactly one of omega and worst (checked above)
         try:
             items = omega.split(",") if isinstance(omega, str) else omega
             value = np.array([float(v) for v in items])

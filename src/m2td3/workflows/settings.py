@@ -89,7 +89,7 @@ class TrainSettings:
         scenario = (
             scenario_from_text(self.scenario) if isinstance(self.scenario, str) else self.scenario
         )
-        given = {
+        given: dict[str, Any] = {
             "algorithm": self.algorithm, "seed": self.seed, "preset": self.preset,
             "steps": self.steps, "checkpoint_interval": self.checkpoint_interval,
             "state_interval": self.state_interval, "log_interval": self.log_interval,
