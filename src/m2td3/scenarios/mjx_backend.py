@@ -40,7 +40,7 @@ import io
 import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import mujoco
@@ -50,6 +50,9 @@ from m2td3.errors import M2TD3Error
 from m2td3.scenarios import native
 from m2td3.scenarios.catalog import Scenario
 from m2td3.scenarios.model_fields import resolve_parameters
+
+if TYPE_CHECKING:
+    from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 #: Base env id -> family name, for the families restated here in JAX.
 MJX_FAMILIES: dict[str, str] = {
@@ -294,7 +297,7 @@ def fields_of_omegas(scenario: Scenario, omegas: Sequence[np.ndarray | None]) ->
     :class:`~m2td3.scenarios.env.UncertainEnv` writes them."""
     base = scenario.make_base()
     try:
-        model = base.unwrapped.model
+        model = cast("MujocoEnv", base.unwrapped).model
         writers = resolve_parameters(model, scenario.parameters)
         unknown = {w.kind for w in writers} - {"mass", "friction"}
         if unknown:  # a writer of another field would need that field batched too
@@ -328,7 +331,7 @@ class StartStates:
         family = native.FAMILY_CLASSES[native.NATIVE_FAMILIES[base_env_id]]
         self.noise = constants["reset_noise_scale"]
         self.normal_qvel = family.qvel_noise == "normal"
-        env = base.unwrapped
+        env = cast("MujocoEnv", base.unwrapped)
         self.init_qpos, self.init_qvel = env.init_qpos.copy(), env.init_qvel.copy()
         self.generators: list[np.random.Generator | None] = [None] * count
 
@@ -339,9 +342,9 @@ class StartStates:
         noise, nq, nv = self.noise, len(self.init_qpos), len(self.init_qvel)
         qpos, qvel = np.empty((len(indices), nq)), np.empty((len(indices), nv))
         for row, (i, seed) in enumerate(zip(indices, seeds)):
-            if seed is not None or self.generators[i] is None:  # gymnasium.Env.reset
-                self.generators[i] = gym.utils.seeding.np_random(seed)[0]
             rng = self.generators[i]
+            if seed is not None or rng is None:  # gymnasium.Env.reset
+                rng = self.generators[i] = gym.utils.seeding.np_random(seed)[0]
             qpos[row] = self.init_qpos + rng.uniform(low=-noise, high=noise, size=nq)
             if self.normal_qvel:
                 qvel[row] = self.init_qvel + noise * rng.standard_normal(nv)
@@ -360,7 +363,7 @@ class MjxPhysics:
     def __init__(self, scenario: Scenario, base: gym.Env):
         check_supported(scenario)
         jax, _, mjx = load_mjx()
-        env = base.unwrapped
+        env = cast("MujocoEnv", base.unwrapped)
         self.mj_model: mujoco.MjModel = env.model
         self.frame_skip = int(env.frame_skip)
         constants = native.env_constants(scenario.base_env_id, scenario.base_kwargs)
@@ -368,7 +371,9 @@ class MjxPhysics:
         self.family = family(constants, self.mj_model, self.frame_skip)
         self.model = mjx.put_model(self.mj_model, impl="jax")
         self.template = mjx.make_data(self.model, impl="jax")
-        self.obs_dim = int(np.prod(env.observation_space.shape))
+        obs_shape = env.observation_space.shape
+        assert obs_shape is not None  # a MuJoCo env's Box
+        self.obs_dim = int(np.prod(obs_shape))
         self.action_dim = int(self.mj_model.nu)
         self._jax = jax
 

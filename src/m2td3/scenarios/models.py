@@ -16,6 +16,9 @@ from typing import Any
 
 import gymnasium as gym
 import mujoco
+from gymnasium.envs.registration import EnvCreator, VectorEnvCreator
+
+from m2td3.errors import M2TD3Error
 
 ASSETS = Path(__file__).parent / "assets"
 
@@ -23,15 +26,28 @@ ASSETS = Path(__file__).parent / "assets"
 QUIET_MODEL_FILES: dict[str, Path] = {"HalfCheetah-v5": ASSETS / "half_cheetah.xml"}
 
 
+def env_creator(base_env_id: str) -> EnvCreator | VectorEnvCreator:
+    """What ``gymnasium.make(base_env_id)`` calls to build the bare env: the registered entry
+    point, imported when it is a ``"module:attr"`` name, used as it is when it is a callable."""
+    entry_point = gym.spec(base_env_id).entry_point
+    if entry_point is None:  # gymnasium.make refuses it too
+        raise M2TD3Error(f"{base_env_id} is registered without an entry point")
+    if isinstance(entry_point, str):
+        return gym.envs.registration.load_env_creator(entry_point)
+    return entry_point
+
+
 def make_base_env(base_env_id: str, **kwargs: Any) -> gym.Env:
     """The bare environment class (no TimeLimit), built as ``gymnasium.make`` would; a model
     file from :data:`QUIET_MODEL_FILES` replaces the default one unless ``xml_file`` is given."""
-    spec = gym.spec(base_env_id)
-    creator = gym.envs.registration.load_env_creator(spec.entry_point)
-    arguments = {**spec.kwargs, **kwargs}
+    creator = env_creator(base_env_id)
+    arguments = {**gym.spec(base_env_id).kwargs, **kwargs}
     if base_env_id in QUIET_MODEL_FILES and "xml_file" not in arguments:
         arguments["xml_file"] = str(QUIET_MODEL_FILES[base_env_id])
-    return creator(**arguments)
+    env = creator(**arguments)
+    if not isinstance(env, gym.Env):  # an entry point of vector envs
+        raise M2TD3Error(f"{base_env_id} builds a {type(env).__name__}, not one gymnasium.Env")
+    return env
 
 
 def _numbers(values: Any) -> str:

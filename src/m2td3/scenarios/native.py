@@ -30,6 +30,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from m2td3.scenarios.models import env_creator
+
 #: Base env id -> family name; ids not listed here run on the ``gymnasium`` backend only.
 NATIVE_FAMILIES: dict[str, str] = {
     "Ant-v5": "ant",
@@ -44,14 +46,13 @@ NATIVE_FAMILIES: dict[str, str] = {
 
 def env_constants(base_env_id: str, base_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The constructor arguments ``gymnasium.make(base_env_id, **base_kwargs)`` would use."""
-    spec = gym.spec(base_env_id)
-    creator = gym.envs.registration.load_env_creator(spec.entry_point)
+    creator = env_creator(base_env_id)  # a class: its signature is its __init__'s, less self
     defaults = {
         name: p.default
-        for name, p in inspect.signature(creator.__init__).parameters.items()
+        for name, p in inspect.signature(creator).parameters.items()
         if p.default is not inspect.Parameter.empty
     }
-    return {**defaults, **spec.kwargs, **base_kwargs}
+    return {**defaults, **gym.spec(base_env_id).kwargs, **base_kwargs}
 
 
 @dataclass
@@ -66,6 +67,12 @@ class Batch:
     qfrc_actuator: np.ndarray | None = None
     ctrl: np.ndarray | None = None
     body_xy: np.ndarray | None = None
+
+
+def gathered(field: np.ndarray | None) -> np.ndarray:
+    """A :class:`Batch` field the family reads (None only where its family gathers none)."""
+    assert field is not None, "the family gathers every field it reads"
+    return field
 
 
 def _within(value: np.ndarray, bounds: Sequence[float]) -> np.ndarray:
@@ -214,7 +221,7 @@ class Ant(Family):
 
     def contact_forces(self, s: Batch) -> np.ndarray:
         low, high = self.c["contact_force_range"]
-        return np.clip(s.cfrc_ext, low, high)
+        return np.clip(gathered(s.cfrc_ext), low, high)
 
     def observe(self, s: Batch) -> np.ndarray:
         position = s.qpos[:, 2:] if self.c["exclude_current_positions_from_observation"] else s.qpos
@@ -253,13 +260,13 @@ class HumanoidStandup(Family):
         position = s.qpos[:, 2:] if self.c["exclude_current_positions_from_observation"] else s.qpos
         parts = [position, s.qvel]
         if self.c["include_cinert_in_observation"]:
-            parts.append(s.cinert[:, 1:].reshape(n, -1))
+            parts.append(gathered(s.cinert)[:, 1:].reshape(n, -1))
         if self.c["include_cvel_in_observation"]:
-            parts.append(s.cvel[:, 1:].reshape(n, -1))
+            parts.append(gathered(s.cvel)[:, 1:].reshape(n, -1))
         if self.c["include_qfrc_actuator_in_observation"]:
-            parts.append(s.qfrc_actuator[:, 6:])
+            parts.append(gathered(s.qfrc_actuator)[:, 6:])
         if self.c["include_cfrc_ext_in_observation"]:
-            parts.append(s.cfrc_ext[:, 1:].reshape(n, -1))
+            parts.append(gathered(s.cfrc_ext)[:, 1:].reshape(n, -1))
         return np.concatenate(parts, axis=1)
 
     def outcome(self, before, s, actions):
@@ -319,9 +326,9 @@ class NativeDynamics:
         """``MujocoEnv.reset`` of each sub-env in ``indices``; their observations."""
         noise = self.family.noise
         for i, seed in zip(indices, seeds):
-            if seed is not None or self.generators[i] is None:  # gymnasium.Env.reset
-                self.generators[i] = gym.utils.seeding.np_random(seed)[0]
             rng = self.generators[i]
+            if seed is not None or rng is None:  # gymnasium.Env.reset
+                rng = self.generators[i] = gym.utils.seeding.np_random(seed)[0]
             model, data = self.models[i], self.datas[i]
             mujoco.mj_resetData(model, data)
             qpos = self.init_qpos + rng.uniform(low=-noise, high=noise, size=model.nq)
