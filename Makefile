@@ -29,6 +29,7 @@ FAST := not slow and not long
 
 test: $(BIN)/.installed
 	$(BIN)/ruff check .
+	$(BIN)/mypy src/m2td3
 	$(BIN)/python -m pytest -n 2 -q -m "$(FAST)"
 
 # The tests `make test` leaves out (CI runs both: nothing is dropped).

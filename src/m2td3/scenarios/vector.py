@@ -57,11 +57,12 @@ import signal
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
+from gymnasium.spaces import Box
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -75,6 +76,8 @@ from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.uncertainty import Parameter, describe_value
 
 if TYPE_CHECKING:
+    from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
     from m2td3.scenarios.mjx_backend import MjxDynamics
 
 #: The exact backends: the same bits on each (tests/test_vector_env.py steps every one).
@@ -155,7 +158,7 @@ class LocalEnvs:
             self.wrapped = [
                 gymnasium_make(scenario, max_episode_steps, render_mode) for _ in range(num_envs)
             ]
-            self.envs: list[OmegaEnv] = [env.unwrapped for env in self.wrapped]
+            self.envs: list[OmegaEnv] = [cast(OmegaEnv, env.unwrapped) for env in self.wrapped]
         else:
             self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
             if backend == "mjx":
@@ -167,7 +170,7 @@ class LocalEnvs:
         self.current = np.array([env.omega for env in self.envs])
 
     def _native(self) -> None:
-        first = self.envs[0].base.unwrapped
+        first = cast("MujocoEnv", self.envs[0].base.unwrapped)
         self.dynamics = native.NativeDynamics(
             self.scenario.base_env_id,
             getattr(self.scenario, "base_kwargs", {}),
@@ -182,6 +185,7 @@ class LocalEnvs:
         from m2td3.scenarios.mjx_backend import MjxDynamics
 
         models = [env.model for env in self.envs]
+        assert isinstance(self.scenario, Scenario)  # check_backend refuses a force one on mjx
         self.dynamics = MjxDynamics(self.scenario, models, self.envs[0].base)
 
     def omega(self, indices: Sequence[int]) -> np.ndarray:
@@ -203,7 +207,7 @@ class LocalEnvs:
         if self.dynamics is None:
             rows = []
             for i, seed, omega in zip(indices, seeds, omegas):
-                options = None
+                options: dict[str, Any] | None = None
                 if isinstance(omega, str):
                     options = {"model_omega": True}
                 elif omega is not None:
@@ -216,7 +220,7 @@ class LocalEnvs:
         self._refresh(indices)
         return self.dynamics.reset(indices, seeds)
 
-    def set_omega(self, indices: Sequence[int], omegas: np.ndarray) -> None:
+    def set_omega(self, indices: Sequence[int], omegas: Sequence[np.ndarray] | np.ndarray) -> None:
         for i, omega in zip(indices, omegas):
             self.envs[i].set_omega(omega)
         self._refresh(indices)
@@ -248,10 +252,10 @@ class LocalEnvs:
         return obs, rewards.astype(np.float64), terminated, truncated, omega
 
     def _push(self, i: int) -> None:
-        self.envs[i].apply_step_force()
+        cast(ForceEnv, self.envs[i]).apply_step_force()  # self.force: every sub-env a ForceEnv
 
     def _release(self, i: int) -> None:
-        self.envs[i].clear_step_force()
+        cast(ForceEnv, self.envs[i]).clear_step_force()
 
     def render(self, index: int) -> Any:
         return self.envs[index].render()
@@ -362,7 +366,7 @@ def worker_main() -> None:
     try:
         while line := source.readline():
             if line == b"S\n":
-                indices = read_array(source)
+                indices = read_array(source).tolist()  # Python ints, as a JSON message gives
                 obs, rewards, terminated, truncated, omega = envs.step(indices, read_array(source))
                 record = np.column_stack(
                     [obs, rewards, terminated, truncated, omega, envs.omega(indices)]
@@ -454,6 +458,7 @@ class RemoteEnvs:
         return obs
 
     def omega_after(self) -> np.ndarray:
+        assert self._omega_now is not None  # read with every reset's and step's answer
         return self._omega_now
 
     def set_omega(self, indices, omegas) -> None:
@@ -487,7 +492,7 @@ class RemoteEnvs:
 # -- the vector env -------------------------------------------------------------------------------
 def _is_seed(value: object) -> bool:
     """What ``gymnasium.Env.reset(seed=...)`` takes for one env: an int >= 0 (numpy's too)."""
-    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and bool(value >= 0)
 
 
 class OmegaVectorEnv(VectorEnv):
@@ -536,8 +541,9 @@ class OmegaVectorEnv(VectorEnv):
             model_omega = probe.omega
             probe.close()
         self.uncertainty_set = probe.uncertainty_set
-        self.single_observation_space = probe.observation_space
-        self.single_action_space = probe.action_space
+        # MuJoCo envs' Boxes (their shapes known, unlike a gym.Space's).
+        self.single_observation_space: Box = cast(Box, probe.observation_space)
+        self.single_action_space: Box = cast(Box, probe.action_space)
         dims = (self.single_observation_space.shape[0], self.uncertainty_set.dim)
         try:
             for part in self.slices if len(self.slices) > 1 else []:
@@ -703,6 +709,7 @@ class OmegaVectorEnv(VectorEnv):
         if not self._has_reset:
             raise ResetNeeded("Cannot call env.render() before calling env.reset()")
         (part,) = self.parts
+        assert isinstance(part, LocalEnvs)  # render_mode needs workers=1 (checked when made)
         return tuple(part.render(i) for i in range(self.num_envs))
 
     def __enter__(self) -> OmegaVectorEnv:
