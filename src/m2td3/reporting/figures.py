@@ -16,7 +16,7 @@ from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import Any, ParamSpec, TypeVar, cast
 
 import matplotlib
 import numpy as np
@@ -107,16 +107,17 @@ class FigureSet:
     notes: list[str] = field(default_factory=list)
 
 
-_F = TypeVar("_F", bound=Callable[..., Any])
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 
-def _print_style(function: _F) -> _F:
+def _print_style(function: Callable[_P, _R]) -> Callable[_P, _R]:
     @functools.wraps(function)
-    def styled(*args: Any, **kwargs: Any) -> Any:
+    def styled(*args: _P.args, **kwargs: _P.kwargs) -> _R:
         with matplotlib.rc_context(PRINT_STYLE):
             return function(*args, **kwargs)
 
-    return styled  # type: ignore[return-value]
+    return styled
 
 
 def _by_scenario(records: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:

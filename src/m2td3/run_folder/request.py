@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeGuard
 
 from m2td3.errors import BadSetting, NamesOptions
 from m2td3.run_folder.layout import Checkpoints
@@ -51,15 +51,15 @@ def check_checkpoints(checkpoints: object) -> Checkpoints:
     """``"last"``, ``"all"``, a step or a non-empty list of steps (integers >= 0, NumPy ones
     too, taken as Python ints)."""
 
-    def is_step(value: object) -> bool:
+    def is_step(value: object) -> TypeGuard[numbers.Integral]:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             return False
         return int(value) >= 0
 
-    if isinstance(checkpoints, str) and checkpoints in ("last", "all"):
-        return checkpoints  # type: ignore[return-value]
+    if checkpoints == "last" or checkpoints == "all":
+        return checkpoints
     if is_step(checkpoints):
-        return int(checkpoints)  # type: ignore[call-overload]
+        return int(checkpoints)
     if isinstance(checkpoints, list | tuple) and checkpoints and all(map(is_step, checkpoints)):
         return [int(step) for step in checkpoints]
     raise BadSetting(
@@ -72,8 +72,10 @@ def check_checkpoints(checkpoints: object) -> Checkpoints:
 def parse_checkpoints(text: str) -> Checkpoints:
     """Checkpoints as text (the command line's): ``last``, ``all`` or comma-separated steps such
     as ``100000,200000``."""
-    if text in ("last", "all"):
-        return text  # type: ignore[return-value]
+    if text == "last":
+        return "last"
+    if text == "all":
+        return "all"
     parts = [part.strip() for part in text.split(",")]
     if not parts or not all(part.isdigit() for part in parts):
         raise BadSetting("checkpoints", f"takes last, all or comma-separated steps, got {text!r}")
