@@ -393,7 +393,7 @@ class CorePool:
             yield core
         finally:
             _job_core.value = None
-            if core is not None:
+            if self.free is not None and core is not None:  # a core is taken from free only
                 self.free.put(core)
 
 
