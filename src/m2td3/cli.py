@@ -23,6 +23,7 @@ from m2td3.errors import (
     describe_os_error,
     flag_word,
 )
+from m2td3.run_folder.config import parse_count
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import (
     DEFAULT_DELTA,
@@ -138,7 +139,7 @@ def train(
     from m2td3.workflows import train as workflow
     from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
 
-    steps_given = None if steps is None else count_option("--steps", steps)
+    steps_given = None if steps is None else parse_count("--steps", steps)
     tracked: dict[str, Any] = dict(tags=tag or [], track=track, tracking_uri=tracking_uri)
     given = dict(scenario=scenario, algorithm=algorithm, seed=seed, steps=steps_given,
                  preset=preset,
@@ -188,18 +189,6 @@ def train(
         f"{config.algorithm} on {config.scenario}: {result.steps:,} steps, "
         f"{result.episodes} episodes, {result.steps_per_second:.0f} env-steps/s -> {result.run_dir}"
     )
-
-
-def count_option(flag: str, text: str) -> int:
-    """A count such as ``20000``, ``20_000`` or ``2e4`` (a whole number), else one line."""
-    cleaned = text.strip().replace("_", "")
-    try:
-        value = float(cleaned) if any(c in cleaned for c in ".eE") else int(cleaned)
-    except ValueError:
-        value = None
-    if value is None or (isinstance(value, float) and not value.is_integer()):
-        raise M2TD3Error(f"{flag} takes a whole number (20000, 20_000 or 2e4), got {text!r}")
-    return int(value)
 
 
 @app.command()

@@ -417,3 +417,18 @@ def machine_memory() -> int:
     except Exception:  # no accelerator information: the host's memory decides
         pass
     return host
+
+
+def parse_count(flag: str, text: str) -> int:
+    """A count as a person types it: ``20000``, ``20_000`` or ``2e4`` (a whole number), else
+    one line naming ``flag``."""
+    cleaned = text.strip().replace("_", "")
+    try:
+        value: float | int | None = (
+            float(cleaned) if any(c in cleaned for c in ".eE") else int(cleaned)
+        )
+    except ValueError:
+        value = None
+    if value is None or (isinstance(value, float) and not value.is_integer()):
+        raise M2TD3Error(f"{flag} takes a whole number (20000, 20_000 or 2e4), got {text!r}")
+    return int(value)
