@@ -216,6 +216,56 @@ def test_the_cli_is_a_thin_door():
     assert len(Path(m2td3.cli.__file__).read_text().splitlines()) <= 400
 
 
+def test_the_train_checks_below_the_door_name_each_doors_words(tmp_path, capsys, monkeypatch):
+    """train's resume-vs-new checks live in workflows.train.train_as_asked: the command line's
+    refusal names its flags, the same refusal raised to Python names the settings."""
+    from m2td3.errors import NamesOptions, api_word
+    from m2td3.workflows.settings import TrainSettings
+    from m2td3.workflows.train import train_as_asked
+
+    run, other = tmp_path / "run", tmp_path / "other"
+    args = ["train", "--resume", str(run), "--run-dir", str(other), "--seeds", "0-1"]
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and err == (
+        f"error: --resume continues the run in its own folder {run}; --run-dir, --seeds is not "
+        "used with it (leave it out, or start a new run without --resume)\n"
+    )
+    with pytest.raises(NamesOptions) as refused:
+        train_as_asked(TrainSettings(seeds="0-1"), resume_dir=run, run_dir=other)
+    assert refused.value.worded(api_word).startswith(
+        f"resume continues the run in its own folder {run}; run_dir, seeds is not used"
+    )
+    code, _, err = run_cli(["train", "--scenario", IP, "--seed", "1", "--seeds", "0-1"],
+                           capsys, monkeypatch)  # fmt: skip
+    assert code == 2 and err == "error: give --seed or --seeds, not both\n"
+    assert not run.exists() and not other.exists()
+
+
+def test_the_evaluate_checks_below_the_door_name_each_doors_words():
+    """evaluate's option checks live in workflows.evaluate and workflows.external, worded by the
+    door: flags on the command line (tests/test_evaluation_request.py, test_external_policy.py),
+    the settings' names in Python."""
+    from m2td3.errors import NamesOptions, flag_word
+    from m2td3.workflows.evaluate import adaptive_setting, run_folders_given
+    from m2td3.workflows.external import spec_request
+
+    assert adaptive_setting(True) is True and adaptive_setting(True, 0.05) == 0.05
+    assert adaptive_setting(True, 0.05, full_average=True) is False
+    with pytest.raises(M2TD3Error, match=r"^delta, full_average: with adaptive=True only"):
+        adaptive_setting(False, 0.05, full_average=True)
+    with pytest.raises(NamesOptions, match=r"^out, overwrite=True: for policy only") as refused:
+        run_folders_given(["runs"], out="x", overwrite=True, label=None)
+    assert refused.value.worded(flag_word).startswith("--out, --overwrite: for --policy only")
+    assert run_folders_given(["runs"], out=None) == ["runs"]
+    with pytest.raises(M2TD3Error, match="give run folders to evaluate, or policy MODULE:ATTR"):
+        run_folders_given([])
+    with pytest.raises(M2TD3Error, match="policy evaluates one policy on native: give scenario"):
+        spec_request([], IP, "mjx", None, points=2, episodes=1)
+    named, request = spec_request(None, IP, "native", "100,200", points=2, episodes=1)
+    assert named == IP and request.checkpoints == [100, 200]
+    assert request.protocol.points_per_dim == 2 and request.protocol.episodes == 1
+
+
 def test_api_arguments_of_the_wrong_type_are_one_line(small_run, tmp_path):
     """Case 16: ``callbacks=fn``, ``hidden=32`` and ``policy("final")`` were raw errors."""
     with pytest.raises(M2TD3Error, match="callbacks takes a list of functions"):

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, Literal, overload
 import numpy as np
 
 from m2td3.algorithms import register_algorithm
-from m2td3.errors import M2TD3Error
+from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.run_folder import (
     RunFolder,
     TrainConfig,
@@ -378,19 +378,16 @@ class Run:
         physics (approximate; results in ``evaluation-mjx/``, docs/scenarios.md)."""
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.run_folder.provenance import set_invocation
-        from m2td3.workflows.evaluate import evaluate_runs
+        from m2td3.workflows.evaluate import evaluate_run_folders
 
         set_invocation(api="m2td3.Run.evaluate", arguments={  # the grids' provenance
             "run": str(self.path), "points": points, "episodes": episodes, "seed": seed,
             "checkpoints": checkpoints, "adaptive": adaptive, "backend": backend})  # fmt: skip
-        request = EvaluationRequest.build(
-            points=points, episodes=episodes, seed=seed, checkpoints=checkpoints,
+        [(_, summary)] = evaluate_run_folders(  # the request built as the command line's
+            [self.path], checkpoints, backend=backend, progress=progress, yes=yes,
+            oversubscribe=oversubscribe, points=points, episodes=episodes, seed=seed,
             workers=workers, search=search, search_budget=search_budget, adaptive=adaptive,
-            backend=backend,
         )  # fmt: skip
-        [summary] = evaluate_runs(
-            [self.path], request, progress=progress, yes=yes, oversubscribe=oversubscribe
-        )
         step = summary.last.step
         grid = self.folder.on_backend(backend).grid(step)
         return WorstCase.from_grid(GridEvaluation.load(grid), step)
@@ -558,8 +555,8 @@ def train(
     )
     hooks = _hooks(callbacks)  # before any folder is created
     if seeds is not None:
-        if seed != 0:
-            raise M2TD3Error("give seed or seeds, not both")
+        if seed != 0:  # the command line's refusal, in this door's words
+            raise NamesOptions(workflow.SEED_OR_SEEDS)
         chosen = workflow.as_seeds(seeds, argument="seeds")  # refusals name this argument
         trained = workflow.train_several(
             config, chosen, run_dir, progress=progress, callbacks=hooks,

@@ -3,10 +3,9 @@ show | sweep | demo``."""
 
 from __future__ import annotations
 
-import functools
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 import typer.rich_utils
@@ -15,26 +14,11 @@ from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.errors import (
-    EXIT_IN_USE,
-    FolderInUse,
-    M2TD3Error,
-    NamesOptions,
-    describe_os_error,
-    flag_word,
-)
+from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, flag_word, one_line
 from m2td3.run_folder.config import parse_count
 from m2td3.run_folder.provenance import set_invocation
-from m2td3.run_folder.request import (
-    DEFAULT_DELTA,
-    DEFAULT_SEARCH_BUDGET,
-    EvaluationRequest,
-    parse_checkpoints,
-)
+from m2td3.run_folder.request import DEFAULT_DELTA, DEFAULT_SEARCH_BUDGET, parse_checkpoints
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
-
-if TYPE_CHECKING:
-    from m2td3.workflows.sweep import SweepResult
 
 #: The exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
@@ -82,14 +66,10 @@ def scenarios(
     """Print every scenario: dimension, parameters, bounds, reference values, training budget;
     then the user scenarios registered in this process (those given, and any their modules
     register), apart from the paper's."""
-    from m2td3.reporting.terminal import scenario_table
-    from m2td3.scenarios import registered_scenarios, scenario_from_text
+    from m2td3.reporting.terminal import scenario_tables
 
-    for text in yours or []:
-        scenario_from_text(text)
-    console.print(scenario_table())
-    if registered := registered_scenarios():
-        console.print(scenario_table(registered.values(), "Your scenarios (registered here)"))
+    for table in scenario_tables(yours or []):
+        console.print(table)
 
 
 @app.command()
@@ -134,61 +114,26 @@ def train(
         "With --track: MLflow's tracking URI (default mlruns/) or W&B's folder.")] = None,
 ) -> None:  # fmt: skip
     """Train one run and write its run folder (config, metrics, TensorBoard, checkpoints)."""
-    from m2td3.run_folder import RunFolder, read_config
-    from m2td3.scenarios import scenario_from_text
-    from m2td3.workflows import train as workflow
-    from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
+    from m2td3.reporting.terminal import trained_lines
+    from m2td3.workflows.settings import TrainSettings
+    from m2td3.workflows.train import train_as_asked
 
-    steps_given = None if steps is None else parse_count("--steps", steps)
-    tracked: dict[str, Any] = dict(tags=tag or [], track=track, tracking_uri=tracking_uri)
-    given = dict(scenario=scenario, algorithm=algorithm, seed=seed, steps=steps_given,
-                 preset=preset,
-                 checkpoint_interval=checkpoint_interval, state_interval=state_interval,
-                 log_interval=log_interval)  # fmt: skip
-    overrides = dict(Hyperparameters.parse(item) for item in set_ or [])
-    flags = dict(given, seeds=seeds, hyperparameters=overrides, evaluate_every=evaluate_every,
-                 eval_points=eval_points, eval_episodes=eval_episodes)  # fmt: skip
-    if resume is not None:
-        if config_file is not None:
-            raise M2TD3Error(f"--config starts a new run; --resume continues {resume} with the "
-                             "settings of its own config.json")  # fmt: skip
-        if print_config:
-            sys.stdout.write(settings_toml(read_config(RunFolder(resume))))
-            return
-        if scenario is not None:  # FILE.json or MODULE:NAME means the scenario it names
-            given["scenario"] = scenario_from_text(scenario).name
-        background = TrainSettings().overridden(**flags).background()
-        unused = [name for name, value in (("--run-dir", run_dir), ("--seeds", seeds)) if value]
-        if unused:
-            raise M2TD3Error(
-                f"--resume continues the run in its own folder {resume}; {', '.join(unused)} "
-                "is not used with it (leave it out, or start a new run without --resume)"
-            )
-        result = workflow.resume(
-            resume, given=given, overrides=overrides, progress=progress, **background, **tracked
-        )
-    else:
-        settings = (read_settings(config_file) if config_file else TrainSettings()).overridden(
-            **flags
-        )
-        config = settings.config()
-        if settings.seeds is not None and settings.seed is not None:
-            raise M2TD3Error("give --seed or --seeds, not both")
-        if print_config:
-            sys.stdout.write(settings_toml(config, settings.background(), settings.seeds))
-            return
-        if settings.seeds is not None:
-            for one in workflow.train_several(config, settings.seeds, run_dir, progress=progress,
-                                              **settings.background(), **tracked):  # fmt: skip
-                console.print(f"{one.steps:,} steps, {one.episodes} episodes -> {one.run_dir}")
-            return
-        result = workflow.train(config, run_dir, progress=progress, **settings.background(),
-                                **tracked)  # fmt: skip
-    config = read_config(RunFolder(result.run_dir))
-    console.print(
-        f"{config.algorithm} on {config.scenario}: {result.steps:,} steps, "
-        f"{result.episodes} episodes, {result.steps_per_second:.0f} env-steps/s -> {result.run_dir}"
-    )
+    flags = TrainSettings(
+        scenario=scenario, algorithm=algorithm, preset=preset, seed=seed, seeds=seeds,
+        steps=None if steps is None else parse_count("--steps", steps),
+        checkpoint_interval=checkpoint_interval, state_interval=state_interval,
+        log_interval=log_interval, hyperparameters=dict(map(Hyperparameters.parse, set_ or [])),
+        evaluate_every=evaluate_every, eval_points=eval_points, eval_episodes=eval_episodes,
+    )  # fmt: skip
+    done = train_as_asked(
+        flags, config_file=config_file, resume_dir=resume, run_dir=run_dir, tags=tag or [],
+        print_config=print_config, progress=progress, track=track, tracking_uri=tracking_uri,
+    )  # fmt: skip
+    if isinstance(done, str):  # --print-config: the settings as a --config file
+        sys.stdout.write(done)
+    else:  # the run, or one line per seed (--seeds)
+        for line in trained_lines(done):
+            console.print(line)
 
 
 @app.command()
@@ -241,61 +186,39 @@ def evaluate(
     With --adversary (force scenarios): fresh TD3 adversaries are trained against the policy and
     its lowest recorded return is the worst case (seed Appendix J); --episodes applies to each
     record (default 30; 10 is cheaper)."""
-    from m2td3.reporting.terminal import evaluation_lines
-    from m2td3.workflows.evaluate import evaluate_runs
+    from m2td3.reporting.terminal import attack_line, evaluation_lines
+    from m2td3.workflows import evaluate as workflow
+    from m2td3.workflows.external import evaluate_spec, spec_request
 
-    if not adaptive and (unused := [name for name, given in (
-            ("--delta", delta is not None), ("--full-average", full_average)) if given]):
-        raise M2TD3Error(f"{', '.join(unused)}: with --adaptive only (without it every episode "
-                         "runs); give --adaptive too, or leave it out")  # fmt: skip
-    # --full-average: every episode, the full protocol's request
-    chosen_adaptive = (True if delta is None else delta) if adaptive and not full_average else False
     settings: dict[str, Any] = dict(
-        points=points, episodes=episodes, seed=seed, workers=workers, search=search,
-        search_budget=search_budget, adaptive=chosen_adaptive,
+        points=points, episodes=episodes, seed=seed, workers=workers, search_budget=search_budget,
+        search=search, adaptive=workflow.adaptive_setting(adaptive, delta, full_average),
     )  # fmt: skip
-    if policy is not None:
-        from m2td3.evaluation.external import parse_steps
-        from m2td3.workflows.external import evaluate_spec
-
-        if run_dirs or scenario is None or backend != "native":
-            raise M2TD3Error("--policy evaluates one policy on native: give --scenario and no run "
-                             "folder or --backend")  # fmt: skip
-        steps = parse_steps(step)
-        request = EvaluationRequest.build(
-            **settings, checkpoints="last" if steps is None else steps
-        )
+    if policy is not None:  # one policy of one's own
+        named, request = spec_request(run_dirs, scenario, backend, step, **settings)
         summary, folder = evaluate_spec(
-            policy, scenario, request, out, label, train_seed=train_seed, progress=progress,
+            policy, named, request, out, label, train_seed=train_seed, progress=progress,
             overwrite=overwrite, clip_actions=clip_actions, yes=yes, oversubscribe=oversubscribe,
         )  # fmt: skip
         console.print("\n".join([*evaluation_lines(summary, search), f"results: {folder}"]))
         return
-    if not run_dirs:
-        raise M2TD3Error("give run folders to evaluate, or --policy MODULE:ATTR --scenario S")
-    only_policy = {"--train-seed": train_seed, "--step": step, "--scenario": scenario, "--out":
-                   out, "--label": label, "--overwrite": overwrite, "--clip-actions":
-                   clip_actions}  # fmt: skip
-    if unused := [name for name, value in only_policy.items() if value]:
-        raise M2TD3Error(f"{', '.join(unused)}: for --policy only; a run folder records its own "
-                         "scenario, seed and label, and its results go into it")  # fmt: skip
+    folders = workflow.run_folders_given(
+        run_dirs, train_seed=train_seed, step=step, scenario=scenario, out=out, label=label,
+        overwrite=overwrite, clip_actions=clip_actions,
+    )  # fmt: skip
     chosen = parse_checkpoints(checkpoints)
     if adversary:
-        from m2td3.reporting.terminal import attack_line
-        from m2td3.workflows.attack import attack_runs
+        from m2td3.workflows.attack import attack_runs  # (it imports training)
 
-        results = attack_runs(run_dirs, chosen, adversary_repeats, adversary_steps, record_every,
+        results = attack_runs(folders, chosen, adversary_repeats, adversary_steps, record_every,
                               episodes, seed, progress=progress)  # fmt: skip
         console.print("\n".join(map(attack_line, results)))
         return
-    request = EvaluationRequest.build(**settings, checkpoints=chosen, backend=backend)
-    summaries = evaluate_runs(
-        run_dirs, request, progress=progress, yes=yes, oversubscribe=oversubscribe
-    )
-    from m2td3.workflows.evaluate import runs_among
-
-    found = runs_among(run_dirs, notice=lambda _: None)  # the same folders, in the same order
-    for folder, summary in zip(found, summaries, strict=True):  # each result names its run
+    evaluated = workflow.evaluate_run_folders(
+        folders, chosen, backend=backend, progress=progress, yes=yes, oversubscribe=oversubscribe,
+        **settings,
+    )  # fmt: skip
+    for folder, summary in evaluated:  # each result names its run
         lines = [*evaluation_lines(summary, search), f"  run folder: {escape(str(folder))}"]
         console.print("\n".join(lines))
 
@@ -316,29 +239,11 @@ def report(
     """Paper-style tables (Markdown, CSV) and figures (--format) from evaluated runs, each run at
     its last checkpoint; unfinished runs are left out (listed, with why) unless asked for."""
     from m2td3.reporting.report import parse_bounds, write_report
-    from m2td3.reporting.terminal import results_table
-    from m2td3.run_folder import ReportFolder
+    from m2td3.reporting.terminal import report_output
 
     result = write_report(paths, out, stats, parse_bounds(bounds), reps, include_unfinished, fmt)
-    files = ReportFolder(out)
-    if result["rows"]:
-        console.print(results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]))
-        console.print(f"tables: {files.table_md}, {files.table_csv}")
-        console.print(f"figures ({len(result['figures'])}): {out}/")
-    # escaped: labels such as "m2td3 [start_steps=200]" are text, not rich markup
-    if result["adversarial_rows"]:
-        console.print(escape(files.table9_md.read_text()))
-        console.print(f"force-setting table: {files.table9_md}, {files.table9_csv}")
-    for item in result["left_out"]:
-        console.print(escape(f"left out {item.run_dir}: {item.reason}"))
-    for note in [*result["warnings"], *result["notes"]]:  # pseudo-replication; figures skipped
-        console.print(escape(note), soft_wrap=True)
-    stats_result = result.get("stats")
-    if stats_result and "markdown" in stats_result:
-        console.print(escape(stats_result["markdown"]))
-        console.print(f"statistics: {files.stats_md}, {files.stats_csv}")
-    if stats_result and stats_result["skipped"]:
-        console.print(escape(f"--stats rliable: {stats_result['skipped']}"), soft_wrap=True)
+    for shown, soft_wrap in report_output(result, out):
+        console.print(shown, soft_wrap=soft_wrap)
 
 
 @app.command()
@@ -422,22 +327,17 @@ def sweep(
 ) -> None:  # fmt: skip
     """Train, evaluate and report every (algorithm, scenario, seed); rerun to continue."""
     from m2td3.reporting.terminal import failure_lines
-    from m2td3.workflows.settings import read_sweep_settings
-    from m2td3.workflows.sweep import plan_sweep, run_sweep
+    from m2td3.workflows.settings import sweep_plan_options
+    from m2td3.workflows.sweep import plan_sweep, progress_line, run_sweep
 
-    plan_options: dict[str, Any] = dict(
+    flags: dict[str, Any] = dict(
         algorithms=algorithms.split(",") if algorithms else None,
         scenarios=scenarios.split(",") if scenarios else None, seeds=seeds, scale=scale,
         episodes=episodes, evaluate_every=evaluate_every,
     )  # fmt: skip
-    if config_file is not None:  # the file's plan, under the flags given on the command line
-        file = read_sweep_settings(config_file)
-        for name in plan_options:
-            source = ctx.get_parameter_source(name)  # typer's own click: compared by name
-            flagged = source is not None and source.name == "COMMANDLINE"
-            if not flagged and getattr(file, name) is not None:
-                plan_options[name] = getattr(file, name)
-        plan_options.update(hyperparameters=file.hyperparameters, source=str(config_file))
+    sources = {name: ctx.get_parameter_source(name) for name in flags}  # typer's own click
+    given = [name for name, source in sources.items() if source and source.name == "COMMANDLINE"]
+    plan_options = sweep_plan_options(flags, config_file, given)  # the file's plan under them
     planned = plan_sweep(
         preset=preset, root=root, workers=workers, seeds_per_process=seeds_per_process,
         **plan_options,
@@ -449,19 +349,13 @@ def sweep(
         return
     result = run_sweep(
         planned.jobs, planned.root, workers, retries,
-        on_update=functools.partial(_print_sweep_progress, workers=workers), backend=backend,
+        on_update=lambda done: console.print(progress_line(done, workers)), backend=backend,
         address=address, cpus_per_job=cpus_per_job, seeds_per_process=seeds_per_process,
         gpus_per_job=gpus_per_job, pin_cores=pin_cores,
     )  # fmt: skip
     console.print("\n".join([*failure_lines(result), f"report: {root / 'report'}/"]))
     if result.count("failed"):
         raise typer.Exit(code=1)
-
-
-def _print_sweep_progress(result: SweepResult, workers: int) -> None:
-    from m2td3.workflows.sweep import progress_line
-
-    console.print(progress_line(result, workers))
 
 
 @app.command()
@@ -477,24 +371,12 @@ def demo(
 
     --run-dir must be new or empty, or hold a finished run of an earlier demo (which is replaced);
     any other folder is refused, never deleted."""
-    from m2td3.reporting.terminal import candidates_table, results_table
+    from m2td3.reporting.terminal import demo_output
     from m2td3.workflows.demo import demo as run_demo
 
     made = run_demo(scenario, steps, seed, episodes, run_dir)
-    console.print(
-        candidates_table(
-            made.trained.steps, made.parameter_names, made.candidates, made.probabilities
-        )
-    )
-    title = (
-        f"Worst-case evaluation: {made.n_points}-point grid of Ω ({made.points_per_dim} per "
-        f"dimension) × {episodes} episodes"
-    )
-    console.print(results_table(title, made.report["rows"]))
-    console.print(f"figures: {', '.join(str(p) for p in made.report['figures'])}")
-    console.print(
-        f"run folder: {made.trained.run_dir} ({made.trained.steps_per_second:.0f} env-steps/s)"
-    )
+    for shown, soft_wrap in demo_output(made, episodes):
+        console.print(shown, soft_wrap=soft_wrap)
 
 
 def main() -> None:
@@ -510,12 +392,7 @@ def main() -> None:
     except KeyboardInterrupt:  # the workflow said how to resume, where there is something to
         sys.exit(EXIT_INTERRUPTED)
     except (M2TD3Error, OSError) as error:
-        message = (
-            describe_os_error(error) if isinstance(error, OSError)
-            else error.worded(flag_word) if isinstance(error, NamesOptions)  # --points, --yes
-            else str(error)
-        )  # fmt: skip
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {one_line(error, flag_word)}", file=sys.stderr)  # --points, --yes
         sys.exit(EXIT_IN_USE if isinstance(error, FolderInUse) else 2)
 
 

@@ -142,6 +142,14 @@ class BadSetting(NamesOptions):
         return f"{word(self.name)} {self.rule}"
 
 
+def one_line(error: M2TD3Error | OSError, word: Callable[[str], str] = api_word) -> str:
+    """The one line a door shows for ``error``: an OS error's wording (the file and what
+    failed), a message naming options in the door's ``word`` for them, or the message itself."""
+    if isinstance(error, OSError):
+        return describe_os_error(error)
+    return error.worded(word) if isinstance(error, NamesOptions) else str(error)
+
+
 class NonFinite(M2TD3Error):
     """A value that must be finite is NaN or infinite (an ω, an action, an observation). While
     a run trains it means the run diverged: training's workflow says so with the step, by this

@@ -6,15 +6,20 @@ from __future__ import annotations
 
 import codecs
 from collections.abc import Iterable
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.markup import escape
 from rich.table import Table
 
 from m2td3.reporting.tables import cell
+from m2td3.run_folder import ReportFolder, RunFolder, read_config
 from m2td3.run_folder.summary import EvaluationSummary
-from m2td3.scenarios import SCENARIOS, Scenario
+from m2td3.scenarios import SCENARIOS, Scenario, registered_scenarios, scenario_from_text
+
+if TYPE_CHECKING:
+    from m2td3.reporting.report import Report
 
 
 def scenario_table(
@@ -38,6 +43,18 @@ def scenario_table(
             f"{scenario.budget_steps:,}",
         )
     return table
+
+
+def scenario_tables(yours: Iterable[str] = ()) -> list[Table]:
+    """``m2td3 scenarios``' tables: the package's scenarios, then the user scenarios registered
+    in this process, apart from the paper's: those named in ``yours`` (FILE.json or MODULE:NAME,
+    read and registered first) and any their modules register."""
+    for text in yours:
+        scenario_from_text(text)
+    tables = [scenario_table()]
+    if registered := registered_scenarios():
+        tables.append(scenario_table(registered.values(), "Your scenarios (registered here)"))
+    return tables
 
 
 def results_table(title: str, rows: list[dict[str, Any]]) -> Table:
@@ -65,6 +82,68 @@ def candidates_table(
     for k, (omega_hat, p_k) in enumerate(zip(candidates, probabilities)):
         table.add_row(str(k), *(f"{v:.3f}" for v in omega_hat), f"{p_k:.3f}")
     return table
+
+
+#: What the terminal shows of a result, in order: each a rich renderable (a table, or text) and
+#: whether it wraps softly (long notes and lines naming files are never cut into columns).
+Shown = list[tuple[Any, bool]]
+
+
+def trained_lines(trained: Any) -> list[str]:
+    """``m2td3 train``'s lines for training's result (a ``TrainResult``, not imported: the
+    reporting floor does not import training's): the run's algorithm, scenario, steps, episodes
+    and env-steps/s with its folder; or, for a list of them (``--seeds``), one line per seed."""
+    if isinstance(trained, list):
+        return [f"{one.steps:,} steps, {one.episodes} episodes -> {one.run_dir}" for one in trained]
+    config = read_config(RunFolder(trained.run_dir))
+    return [
+        f"{config.algorithm} on {config.scenario}: {trained.steps:,} steps, {trained.episodes} "
+        f"episodes, {trained.steps_per_second:.0f} env-steps/s -> {trained.run_dir}"
+    ]
+
+
+def report_output(result: Report, out: Path) -> Shown:
+    """``m2td3 report``'s output for :func:`~m2td3.reporting.report.write_report`'s ``result``
+    written into ``out``: the table and where its files are, the force setting's table, the
+    runs left out (with why), the warnings and notes, the statistics or why they were skipped.
+    Labels such as ``m2td3 [start_steps=200]`` are escaped: text, not rich markup."""
+    files = ReportFolder(out)
+    shown: Shown = []
+    if result["rows"]:
+        shown += [(results_table("Avg ± s.e. over seeds (last checkpoint)", result["rows"]), False),
+                  (f"tables: {files.table_md}, {files.table_csv}", False),
+                  (f"figures ({len(result['figures'])}): {out}/", False)]  # fmt: skip
+    if result["adversarial_rows"]:
+        where = f"force-setting table: {files.table9_md}, {files.table9_csv}"
+        shown += [(escape(files.table9_md.read_text()), False), (where, False)]
+    shown += [(escape(f"left out {item.run_dir}: {item.reason}"), False)
+              for item in result["left_out"]]  # fmt: skip
+    # pseudo-replication warnings; the notes of figures skipped
+    shown += [(escape(note), True) for note in [*result["warnings"], *result["notes"]]]
+    stats = result.get("stats")
+    if stats and "markdown" in stats:
+        shown += [(escape(stats["markdown"]), False),
+                  (f"statistics: {files.stats_md}, {files.stats_csv}", False)]  # fmt: skip
+    if stats and stats["skipped"]:
+        shown.append((escape(f"--stats rliable: {stats['skipped']}"), True))
+    return shown
+
+
+def demo_output(made: Any, episodes: int) -> Shown:
+    """``m2td3 demo``'s output for its result ``made`` (the demo workflow's ``DemoResult``): the
+    candidates' table, the worst-case table of the grid, the figures and the run folder."""
+    title = (
+        f"Worst-case evaluation: {made.n_points}-point grid of Ω ({made.points_per_dim} per "
+        f"dimension) × {episodes} episodes"
+    )
+    trained = made.trained
+    candidates = candidates_table(
+        trained.steps, made.parameter_names, made.candidates, made.probabilities
+    )
+    figures = ", ".join(str(p) for p in made.report["figures"])
+    folder = f"run folder: {trained.run_dir} ({trained.steps_per_second:.0f} env-steps/s)"
+    return [(candidates, False), (results_table(title, made.report["rows"]), False),
+            (f"figures: {figures}", False), (folder, False)]  # fmt: skip
 
 
 def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.evaluation.cost import (
@@ -22,6 +23,7 @@ from m2td3.evaluation.cost import (
 )
 from m2td3.evaluation.runs import check_backend_request, evaluate_run
 from m2td3.run_folder import RunFolder, read_config, run_folders
+from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
 
@@ -147,6 +149,35 @@ def check_cost(
         notice(f"note: this evaluation runs {cost_line(total)}")
 
 
+def adaptive_setting(adaptive: bool, delta: float | None = None, full_average: bool = False
+                     ) -> bool | float:  # fmt: skip
+    """The request's ``adaptive`` from ``m2td3 evaluate``'s three options: ``adaptive`` alone
+    (the default δ), with ``delta`` (that δ), with ``full_average`` (every episode: the full
+    protocol's request, so False). ``delta`` or ``full_average`` without ``adaptive`` is
+    refused, naming the options as the door words them."""
+    if not adaptive and (unused := [name for name, given in (
+            ("delta", delta is not None), ("full_average", full_average)) if given]):
+        raise NamesOptions(", ".join("{" + name + "}" for name in unused) + ": with {adaptive} "
+                           "only (without it every episode runs); give {adaptive} too, or leave "
+                           "it out")  # fmt: skip
+    return (True if delta is None else delta) if adaptive and not full_average else False
+
+
+def run_folders_given(
+    run_dirs: Sequence[str | os.PathLike[str]] | None, **policy_only: object
+) -> list[str | os.PathLike[str]]:
+    """``m2td3 evaluate RUN…``'s checks before its request: run folders given (returned), and
+    none of the options that only a policy of one's own takes (``policy_only``, by name: given
+    when truthy), as a run folder records its scenario, seed and label, and holds its results."""
+    if not run_dirs:
+        raise NamesOptions("give run folders to evaluate, or {policy} MODULE:ATTR {scenario} S")
+    if unused := [name for name, value in policy_only.items() if value]:
+        raise NamesOptions(", ".join("{" + name + "}" for name in unused) + ": for {policy} "
+                           "only; a run folder records its own scenario, seed and label, and "
+                           "its results go into it")  # fmt: skip
+    return list(run_dirs)
+
+
 def evaluate_runs(
     run_dirs: Iterable[str | os.PathLike[str]],
     request: EvaluationRequest,
@@ -166,3 +197,26 @@ def evaluate_runs(
         check_backend_request(request.backend, read_config(run).scenario)
     check_cost(runs, None, request, yes, notice)
     return [evaluate_run(run, request, progress, notice) for run in runs]
+
+
+def evaluate_run_folders(
+    run_dirs: Sequence[str | os.PathLike[str]],
+    checkpoints: Checkpoints = "last",
+    *,
+    backend: str = "native",
+    progress: bool = False,
+    yes: bool = False,
+    oversubscribe: bool = False,
+    notice: Callable[[str], None] = stderr,
+    **settings: Any,
+) -> list[tuple[Path, EvaluationSummary]]:
+    """:func:`evaluate_runs` of the request built (and checked once) from the ``checkpoints``,
+    the ``backend`` and the request's other ``settings`` (points, episodes, seed, workers,
+    search, search_budget, adaptive), as both doors ask for it: each run folder found, with its
+    summary, in the order they were found."""
+    request = EvaluationRequest.build(**settings, checkpoints=checkpoints, backend=backend)
+    summaries = evaluate_runs(
+        run_dirs, request, progress=progress, yes=yes, oversubscribe=oversubscribe, notice=notice
+    )
+    found = runs_among(run_dirs, notice=lambda _: None)  # the same runs, in the same order
+    return list(zip(found, summaries, strict=True))

@@ -6,13 +6,14 @@ call the policy once on a dummy batch, so a broken policy fails before any work.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from m2td3.errors import BadSetting, M2TD3Error
-from m2td3.evaluation.external import checked, evaluate_external
+from m2td3.errors import BadSetting, M2TD3Error, NamesOptions
+from m2td3.evaluation.external import checked, evaluate_external, parse_steps
 from m2td3.evaluation.grid import evaluate_request
 from m2td3.run_folder import scenario_spec
 from m2td3.run_folder.grid import GridEvaluation
@@ -20,6 +21,26 @@ from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import Scenario, scenario_from_text, use_scenario
 from m2td3.workflows.evaluate import capped, check_cost, stderr
+
+
+def spec_request(
+    run_dirs: Iterable[object] | None,
+    scenario: str | None,
+    backend: str,
+    step: str | None,
+    **settings: Any,
+) -> tuple[str, EvaluationRequest]:
+    """The scenario and the request of ``m2td3 evaluate --policy``: one policy on native
+    physics, so a scenario is given and no run folder or other backend; ``step`` (text like
+    ``10000,20000``, or None: the policy once) chooses its checkpoints; ``settings`` are the
+    request's other settings (points, episodes, seed, workers, search, adaptive)."""
+    if run_dirs or scenario is None or backend != "native":
+        raise NamesOptions("{policy} evaluates one policy on native: give {scenario} and no run "
+                           "folder or {backend}")  # fmt: skip
+    steps = parse_steps(step)
+    return scenario, EvaluationRequest.build(
+        **settings, checkpoints="last" if steps is None else steps
+    )
 
 
 def evaluate_spec(

@@ -30,6 +30,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -428,6 +429,20 @@ def _job_hyperparameters(raw: Any, source: str, text: str) -> JobHyperparameters
                 header = f'hyperparameters.{algorithm}."{scenario}"'
                 by_pair[(algorithm, scenario)] = _hyperparameters(inner, source, text, header)
     return JobHyperparameters(_hyperparameters(every, source, text), by_algorithm, by_pair)
+
+
+def sweep_plan_options(
+    flags: dict[str, Any], config_file: str | Path | None, given: Collection[str] = ()
+) -> dict[str, Any]:
+    """``m2td3 sweep``'s plan options: ``flags``' values, with ``config_file``'s plan under the
+    flags ``given`` on the command line (a flag given beats the file; the file beats a flag's
+    default), and the file's hyperparameters for the jobs."""
+    if config_file is None:
+        return flags
+    file = read_sweep_settings(config_file)
+    chosen = {name: value if name in given or getattr(file, name) is None else getattr(file, name)
+              for name, value in flags.items()}  # fmt: skip
+    return {**chosen, "hyperparameters": file.hyperparameters, "source": str(config_file)}
 
 
 def read_sweep_settings(path: str | Path) -> SweepSettings:

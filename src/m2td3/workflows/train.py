@@ -14,7 +14,7 @@ from typing import Any
 
 from m2td3.algorithms import ON_POLICY
 from m2td3.algorithms.registry import built_in
-from m2td3.errors import M2TD3Error, NonFinite
+from m2td3.errors import M2TD3Error, NamesOptions, NonFinite
 from m2td3.run_folder import (
     RunFolder,
     TrainConfig,
@@ -27,11 +27,13 @@ from m2td3.run_folder import (
 from m2td3.run_folder.config import parse_seeds
 from m2td3.run_folder.provenance import check_tags
 from m2td3.run_folder.tracking import check_tracking
+from m2td3.scenarios import scenario_from_text
 from m2td3.scenarios.protocol import LEARNING_CURVE
 from m2td3.training import loop
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.common import TrainResult, last_finite_checkpoint
 from m2td3.workflows.evaluate import stderr
+from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
 
 #: The loop's hook: ``hook(info) -> "stop" | None`` (``m2td3.api`` turns users' callbacks into it).
 Hook = Callable[[Mapping[str, Any]], str | None]
@@ -207,6 +209,71 @@ def resume(
 #: The algorithms whose learning uses Σ_ω (the M2TD3 family: the episode's ω drawn around ω̂_k
 #: and the target's smoothing, algorithms/m2td3.py), whose decay is a share of the budget.
 OMEGA_NOISE_ALGORITHMS = ("m2td3", "soft-m2td3", "m2ddpg")
+
+
+#: The refusal of both a seed and seeds, worded by each door (``--seed``, or ``seed`` in Python).
+SEED_OR_SEEDS = "give {seed} or {seeds}, not both"
+
+#: The settings that ``m2td3 train --resume`` compares with the run's saved config, in the order
+#: a refusal lists the fields that differ.
+RESUME_GIVEN = ("scenario", "algorithm", "seed", "steps", "preset", "checkpoint_interval",
+                "state_interval", "log_interval")  # fmt: skip
+
+
+def train_as_asked(
+    flags: TrainSettings,
+    *,
+    config_file: str | os.PathLike[str] | None = None,
+    resume_dir: str | os.PathLike[str] | None = None,
+    run_dir: str | os.PathLike[str] | None = None,
+    print_config: bool = False,
+    progress: bool = False,
+    tags: Sequence[str] = (),
+    track: str | None = None,
+    tracking_uri: str | os.PathLike[str] | None = None,
+) -> str | TrainResult | list[TrainResult]:
+    """``m2td3 train``'s job from its flags (``flags``: None where not given): a new run of
+    ``config_file``'s settings with the flags over them, several seeds in one process when
+    ``seeds`` are given, or ``resume_dir``'s run continued with its own config (flags given
+    again must agree with it). Returns the settings file's text (``print_config``: the resolved
+    settings, or the resumed run's), the run's result, or one result per seed. Refusals name
+    options as :class:`~m2td3.errors.NamesOptions` (each door words them)."""
+    tracked: dict[str, Any] = dict(tags=tags, track=track, tracking_uri=tracking_uri)
+    if resume_dir is not None:
+        if config_file is not None:
+            raise NamesOptions("{config} starts a new run; {resume} continues {folder} with the "
+                               "settings of its own config.json", folder=resume_dir)  # fmt: skip
+        if print_config:
+            return settings_toml(read_config(RunFolder(Path(resume_dir))))
+        given = {name: getattr(flags, name) for name in RESUME_GIVEN}
+        if flags.scenario is not None:  # FILE.json or MODULE:NAME means the scenario it names
+            scenario = flags.scenario
+            given["scenario"] = (
+                scenario_from_text(scenario) if isinstance(scenario, str) else scenario
+            ).name
+        background = flags.background()
+        unused = [name for name, value in (("run_dir", run_dir), ("seeds", flags.seeds)) if value]
+        if unused:
+            raise NamesOptions(
+                "{resume} continues the run in its own folder {folder}; "
+                + ", ".join("{" + name + "}" for name in unused)
+                + " is not used with it (leave it out, or start a new run without {resume})",
+                folder=resume_dir,
+            )
+        return resume(resume_dir, given=given, overrides=flags.hyperparameters,
+                      progress=progress, **background, **tracked)  # fmt: skip
+    settings = (read_settings(Path(config_file)) if config_file else TrainSettings()).overridden(
+        **{f.name: getattr(flags, f.name) for f in dataclasses.fields(flags)}
+    )
+    config = settings.config()
+    if settings.seeds is not None and settings.seed is not None:
+        raise NamesOptions(SEED_OR_SEEDS)
+    if print_config:
+        return settings_toml(config, settings.background(), settings.seeds)
+    if settings.seeds is not None:
+        return train_several(config, settings.seeds, run_dir, progress=progress,
+                             **settings.background(), **tracked)  # fmt: skip
+    return train(config, run_dir, progress=progress, **settings.background(), **tracked)
 
 
 def extended_config(saved: TrainConfig, steps: int) -> TrainConfig:
