@@ -129,9 +129,12 @@ def test_evaluating_and_reporting_need_the_policy_only(stopped, folders, capsys,
     )  # fmt: skip
     assert code == 0, err
     assert RunFolder(stopped.path).evaluated()
+    # --include-unfinished: the run is finished only if the resume test ran before this one in
+    # the same process (the fixture is shared), which xdist's scheduling does not promise.
     code, _, err = run_cli(
-        ["report", str(stopped.path), "--out", str(folders / "report")], capsys, monkeypatch
-    )
+        ["report", str(stopped.path), "--out", str(folders / "report"), "--include-unfinished"],
+        capsys, monkeypatch,
+    )  # fmt: skip
     assert code == 0, err
     assert "ddpg-dr" in (folders / "report" / "table.md").read_text()
     assert registry.REGISTERED["ddpg-dr"].builder is None  # recorded from the config, not imported

@@ -36,7 +36,12 @@ def _make_kwargs(gym_id: str) -> dict:
 
 
 def test_every_id_is_in_the_list():
-    assert len(ALL_IDS) == len(SCENARIOS) + len(FORCE_SCENARIOS) + 1  # + m2td3/Uncertain-v0
+    # A user scenario registered earlier in this process (tests/test_user_scenarios.py, in the
+    # same xdist worker) has an id of its own: every other id is ours.
+    from m2td3.scenarios.catalog import USER_SCENARIOS
+
+    ours = [i for i in ALL_IDS if i not in {s.gym_id for s in USER_SCENARIOS.values()}]
+    assert len(ours) == len(SCENARIOS) + len(FORCE_SCENARIOS) + 1  # + m2td3/Uncertain-v0
 
 
 @pytest.mark.parametrize("mode", [None, *MODES])  # None: the id's vector entry point
