@@ -62,6 +62,7 @@ def _count_mirror_batches(monkeypatch) -> list[int]:
     return calls
 
 
+@pytest.mark.long
 def test_a_run_with_the_mirror_equals_the_host_run_also_after_resume(tmp_path, monkeypatch):
     monkeypatch.setenv("M2TD3_DEVICE_BUFFER", "0")
     host = train(tiny_config(), tmp_path / "host")

@@ -146,15 +146,10 @@ def measure(name: str, steps: int, seed: int = 0) -> dict[str, Pass]:
             env.close()
 
 
-#: The family the fast suite checks (the quickest to compile); the others are long agreement runs
-#: (minutes each: XLA compiles one step program per family), run by make test-long and CI.
-FAST_FAMILY = "HalfCheetah-3"
-
-
-@pytest.mark.parametrize(
-    "name",
-    [n if n == FAST_FAMILY else pytest.param(n, marks=pytest.mark.long) for n in FAMILY_SCENARIOS],
-)
+# Long agreement runs (a minute or more a family: XLA compiles one step program each), run by
+# make test-long and CI; the fast suite keeps tests/test_mjx.py's bit-for-bit start states.
+@pytest.mark.long
+@pytest.mark.parametrize("name", FAMILY_SCENARIOS)
 def test_mjx_agrees_with_native_within_the_stated_tolerance(name):
     passes = measure(name, STEPS)
     for kind, horizon in (("forced", None), ("free", FREE_HORIZON.get(name))):

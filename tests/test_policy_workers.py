@@ -56,6 +56,7 @@ def assert_same(a, b):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+@pytest.mark.long
 def test_an_external_policy_in_the_workers_gives_the_lockstep_bits(external):
     baseline = grid(external, workers=1, wave_size=100)  # one process, everything resident
     assert len(np.unique(baseline.returns)) == baseline.returns.size  # nothing trivially equal

@@ -332,6 +332,7 @@ def test_a_worker_whose_parent_closed_its_pipe_ends_quietly(tmp_path):
 
 
 # -- issue 41: the background evaluator's start prints no fork warning -----------------------------
+@pytest.mark.long
 def test_evaluate_every_prints_no_fork_warning(tmp_path):
     done = subprocess.run(
         [sys.executable, "-W", "default", "-m", "m2td3.cli", "train", "--scenario",

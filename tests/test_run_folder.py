@@ -240,6 +240,7 @@ def test_the_stop_message_says_when_there_is_no_finite_checkpoint(tmp_path):
         train(diverging, tmp_path / "run")
 
 
+@pytest.mark.long
 def test_a_kill_between_pointer_and_old_state_removal_loses_and_duplicates_no_record(tmp_path):
     reference = tmp_path / "reference"
     assert cli_train(reference, config()).returncode == 0
@@ -255,6 +256,7 @@ def test_a_kill_between_pointer_and_old_state_removal_loses_and_duplicates_no_re
         assert len(steps) == len(set(steps))  # no duplicate record
 
 
+@pytest.mark.long
 def test_a_kill_during_the_final_save_is_cleaned_up_and_a_finished_resume_changes_nothing(
     tmp_path,
 ):

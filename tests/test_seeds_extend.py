@@ -22,6 +22,7 @@ from m2td3.workflows.show import show_lines
 SMALL = {"hidden": (8, 8), "start_steps": 50, "batch_size": 16}
 
 
+@pytest.mark.long
 def test_seeds_with_evaluate_every_give_one_complete_curve_each(tmp_path):
     seen: dict[str, list[int]] = {}
 
@@ -48,6 +49,7 @@ def test_a_stop_from_a_several_seed_callback_is_one_line(tmp_path):
                     callbacks=[lambda s: "stop"], **SMALL)  # fmt: skip
 
 
+@pytest.mark.long
 def test_the_command_line_takes_seeds_with_evaluate_every(tmp_path, capsys, monkeypatch):
     status, _, err = run_cli(
         ["train", "--scenario", "InvertedPendulum-1", "--algorithm", "td3", "--steps", "200",

@@ -58,6 +58,7 @@ def _jobs():
     )
 
 
+@pytest.mark.long
 def test_sweep_runs_resumes_skips_and_reports(tmp_path):
     jobs = _jobs()
     assert jobs[0].steps == 1000
@@ -110,6 +111,7 @@ def test_failing_jobs_are_retried_then_reported(tmp_path):
     assert not RunFolder(blocked).is_run() and (blocked / "notes.txt").read_text() == "not a run"
 
 
+@pytest.mark.long
 def test_ray_backend_end_to_end_on_a_local_instance(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -61,6 +61,7 @@ def test_a_dry_run_lists_the_first_jobs_and_counts_the_rest(tmp_path, capsys, mo
     assert "plan: 40 jobs" in out and " h with" not in out and not (tmp_path / "s").exists()
 
 
+@pytest.mark.long
 def test_a_grouped_sweep_gives_each_seed_its_own_resumable_folder(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     jobs = expand(["m2td3"], ["InvertedPendulum-1"], [0, 1], scale=0.01, episodes=1)

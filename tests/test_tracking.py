@@ -65,6 +65,7 @@ def expected_series(run: m2td3.Run) -> dict[str, list[tuple[int, float]]]:
     return series
 
 
+@pytest.mark.long
 def test_mlflow_file_store_holds_every_metric_of_training_resume_and_evaluation(
     tmp_path, monkeypatch
 ):
@@ -123,6 +124,7 @@ def wandb_records(path: str):
             pending = b""
 
 
+@pytest.mark.long
 def test_wandb_offline_files_hold_every_metric_of_training_resume_and_evaluation(
     tmp_path, monkeypatch
 ):

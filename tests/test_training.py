@@ -98,6 +98,7 @@ def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.long
 def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
     args = [
         "train",

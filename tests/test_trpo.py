@@ -210,6 +210,7 @@ def test_rarl_trpo_logs_each_episodes_own_length(tmp_path):
     assert [r["length"] for r in records] == [b - a for a, b in itertools.pairwise(ends)]
 
 
+@pytest.mark.long
 def test_rarl_trpo_takes_callbacks_and_evaluates_in_the_background(tmp_path):
     seen: list[tuple[str, int]] = []
 

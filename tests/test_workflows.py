@@ -109,6 +109,7 @@ def test_api_evaluate_has_the_clis_cost_gate():
         m2td3.evaluate(zero_policy, "Hopper-2", points=3000, episodes=30)
 
 
+@pytest.mark.long
 def test_a_checkpoint_whose_background_evaluation_was_interrupted_is_evaluated_on_resume(
     tmp_path, capsys
 ):
