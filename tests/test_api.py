@@ -63,6 +63,7 @@ def test_the_doc_has_the_snippets_it_promises():
     assert "docs/api.md" in (ROOT / "README.md").read_text()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_doc_block_runs(notebook, index, monkeypatch, capsys):
     notebook.run_through(index, monkeypatch)

@@ -44,6 +44,7 @@ def wait_for(condition, seconds: float) -> bool:
     return condition()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_killing_the_training_kills_its_background_evaluation(how, tmp_path):
     run_dir = tmp_path / "run"

@@ -180,6 +180,7 @@ def _unfinish(run: RunFolder) -> None:
     run.summary.unlink()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("how", ["truncated", "flipped", "random"])
 def test_a_damaged_replay_buffer_is_one_line_without_unsafe_advice(how, copy, capsys, monkeypatch):
     run = RunFolder(copy)

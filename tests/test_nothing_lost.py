@@ -196,6 +196,7 @@ def _copy(run_dir: Path, to: Path) -> Path:
 
 
 # -- the report's "last" is the run's last checkpoint; unfinished runs are labelled -----------
+@pytest.mark.long
 def test_the_report_shows_the_runs_last_checkpoint_whatever_was_evaluated_last(
     finished_run, tmp_path
 ):

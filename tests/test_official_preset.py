@@ -202,6 +202,7 @@ def test_normalized_critic_sees_the_affine_image_of_omega():
     )
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("omega_input", ["raw", "normalized"])
 def test_candidates_and_episode_omega_stay_in_omega_units(omega_input):
     """InvertedPendulum-1's Ω = [1, 31]: the logged candidates and the episode's ω lie in it,
@@ -316,6 +317,7 @@ def _worst_of_equal_candidates(preset: str) -> int:
     return int(state.candidates.worst)
 
 
+@pytest.mark.long
 def test_official_code_gives_a_tie_for_the_worst_candidate_to_the_last_index():
     """Their _update_actor keeps k' on `policy_loss >= worst` over k in order (m2td3.py 403)."""
     assert _worst_of_equal_candidates("official-code") == 4

@@ -127,6 +127,7 @@ def test_a_policy_changed_under_the_evaluation_is_refused(external):
     assert _workers_alive() == []
 
 
+@pytest.mark.long
 def test_a_pool_keeps_its_workers_across_requests_with_the_same_bits(external):
     """The rounds of an adaptive evaluation share one pool: the workers started for the first
     request answer the next ones (the same processes), and each request's bits are those of a

@@ -18,6 +18,7 @@ def _critic_q(algorithm, state, obs, action, omega):
     return np.asarray(algorithm.q1(state, obs, action, omega))
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("name", ["td3", "dr"])
 def test_one_step_bandit_policy_finds_the_optimal_action(name):
     """r = -(a - 0.3)², terminal: μ* = 0.3 and Q*(s, 0.3) = 0."""
@@ -44,6 +45,7 @@ def test_one_step_bandit_policy_finds_the_optimal_action(name):
     assert np.abs(q).max() < 0.05
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(("terminated", "value"), [(0.0, 2.0), (1.0, 1.0)])
 def test_bootstrapping_stops_at_termination_only(terminated, value):
     """r = 1 forever from one state, γ = 0.5: a truncated (non-terminal) transition bootstraps,

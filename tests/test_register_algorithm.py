@@ -76,6 +76,7 @@ def test_our_config_json_has_no_builder(tmp_path):
     assert TrainConfig.from_json(saved).algorithm_builder == ""
 
 
+@pytest.mark.long
 def test_cli_train_resume_in_a_new_process_and_report(stopped, folders, capsys, monkeypatch):
     # The command line reaches the learner as MODULE:NAME; the whole run, never stopped.
     tiny = [f"--set={k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"

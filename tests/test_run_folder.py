@@ -127,6 +127,7 @@ def test_every_loop_state_key_is_required_and_typed(tmp_path):
         read_loop(path, LoopState)
 
 
+@pytest.mark.long
 def test_a_missing_key_in_a_saved_loop_state_stops_the_resume(tmp_path):
     run_dir = tmp_path / "run"
     train(config(), run_dir, stop_after=200)
@@ -156,6 +157,7 @@ def test_a_flipped_byte_in_a_checkpoint_is_detected(finished, tmp_path):
     load_policy(run_dir, 200)  # the untouched checkpoint still loads
 
 
+@pytest.mark.long
 def test_a_swapped_policy_is_re_evaluated_or_refused(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(config(seed=1), a)
@@ -206,6 +208,7 @@ def test_a_cached_grid_of_another_scenario_is_never_reused(finished, tmp_path):
     assert summary.last.worst == cached["worst"] and "differs in scenario" in notices[0]
 
 
+@pytest.mark.long
 def test_non_finite_parameters_are_never_saved_and_never_evaluated(tmp_path):
     run_dir = tmp_path / "run"
     diverging = config(steps=400, lr_critic=1e30, state_interval=50)

@@ -74,6 +74,7 @@ def cache_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"m2td3-mypy-cache-{uid}-{mypy.__version__}"
 
 
+@pytest.mark.long
 def test_readme_and_api_snippets_pass_mypy_strict_and_a_wrong_seed_fails(tmp_path):
     modules = snippet_modules()
     assert len(modules) >= 4  # README's blocks, the api.md notebook, the negative case

@@ -37,6 +37,7 @@ def _saved_state_step(run_dir: Path) -> int:
 @pytest.mark.parametrize(
     "algorithm", ["td3", "dr", "m2td3", "soft-m2td3", "m2ddpg", "m3ddpg", "rarl-td3"]
 )
+@pytest.mark.long
 def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     run = tmp_path / "run"
     result = train(tiny_config(algorithm, scenario="Hopper-1", steps=600), run)
@@ -66,6 +67,7 @@ def test_each_algorithm_writes_a_complete_run_folder(tmp_path, algorithm):
     assert policy(np.zeros((4, 11))).shape == (4, 3)
 
 
+@pytest.mark.long
 def test_same_seed_gives_identical_parameters_and_logs(tmp_path):
     a = train(tiny_config(), tmp_path / "a")
     b = train(tiny_config(), tmp_path / "b")
@@ -145,6 +147,7 @@ def test_sigkill_then_cli_resume_reaches_the_uninterrupted_parameters(tmp_path):
     assert victim_run.policy(2500).read_bytes() == ref_policy
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("algorithm", ["dr", "m3ddpg", "rarl-trpo"])
 def test_cli_train_smoke_and_scenarios_table(tmp_path, algorithm):
     settings = ["start_steps=150", "hidden=16,16", "trpo_batch_steps=100"]

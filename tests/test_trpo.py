@@ -130,6 +130,7 @@ def _state_bytes(run):
     return (RunFolder(run).latest_state_dir() / LEARNER).read_bytes()
 
 
+@pytest.mark.long
 def test_rarl_trpo_run_is_deterministic_resumable_and_loadable(tmp_path):
     full = train(_config(), tmp_path / "full")
     again = train(_config(), tmp_path / "again")

@@ -255,6 +255,7 @@ def test_a_user_force_setting_is_refused_in_one_line():
 
 
 # -- Python and the command line, resumed and evaluated where the module is unknown --------------
+@pytest.mark.long
 def test_trained_from_python_by_value_equals_by_name(folders, reference):
     by_value = m2td3.train(HOPPER_LEG_FOOT, run_dir=folders / "by_value", **RUN, **TINY)
     assert by_value.config == reference.config

@@ -62,6 +62,7 @@ def test_seeds_train_together_from_python_one_folder_each(tmp_path):
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
+@pytest.mark.long
 def test_evaluate_every_works_from_python(tmp_path):
     run = m2td3.train(
         IP, "td3", steps=400, checkpoint_interval=200, run_dir=tmp_path / "run",
