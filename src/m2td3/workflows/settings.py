@@ -180,12 +180,17 @@ def _hyperparameters(
     return values
 
 
-def parse_settings(text: str, source: str = "settings") -> TrainSettings:
-    """The settings of a TOML text; every key and type checked, one line each."""
+def _load_toml(text: str, source: str) -> dict[str, Any]:
+    """A TOML text's table, or one line naming the file (train's and sweep's settings alike)."""
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise M2TD3Error(f"{source}: not TOML ({error})") from None
+
+
+def parse_settings(text: str, source: str = "settings") -> TrainSettings:
+    """The settings of a TOML text; every key and type checked, one line each."""
+    data = _load_toml(text, source)
     values: dict[str, Any] = {}
     for key, value in data.items():
         where = _where(source, text, "", key)
@@ -383,10 +388,7 @@ def _names(value: Any, where: str) -> list[str]:
 
 def parse_sweep_settings(text: str, source: str = "settings") -> SweepSettings:
     """The sweep plan of a TOML text; every key and type checked, one line each."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise M2TD3Error(f"{source}: not TOML ({error})") from None
+    data = _load_toml(text, source)
     values: dict[str, Any] = {}
     for key, value in data.items():
         where = _where(source, text, "", key)
