@@ -17,6 +17,7 @@ import m2td3
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, read_metrics
 from m2td3.run_folder.provenance import read_provenance
+from m2td3.training.interrupt import StepBoundary
 from m2td3.workflows.show import show_lines
 
 SMALL = {"hidden": (8, 8), "start_steps": 50, "batch_size": 16}
@@ -130,8 +131,37 @@ def _start_training(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "m2td3.cli", "train", *args, "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
     )  # fmt: skip
+
+
+def _exit_after_ctrl_c(proc: subprocess.Popen) -> str:
+    """Its stderr once it has exited; a process still running 120 s after Ctrl-C fails the test
+    with the stacks of its threads (SIGABRT makes the fault handler print them)."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.communicate(timeout=120)[1]
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        pytest.fail(f"still running 120 s after Ctrl-C; its threads:\n{proc.communicate()[1]}")
+
+
+def test_a_ctrl_c_while_stepping_is_raised_between_two_steps():
+    with StepBoundary() as ctrl_c:
+        os.kill(os.getpid(), signal.SIGINT)  # noted, not raised inside the step
+        time.sleep(0.01)
+        with pytest.raises(KeyboardInterrupt):
+            ctrl_c.check()  # raised here, between steps
+    with pytest.raises(KeyboardInterrupt), StepBoundary():
+        os.kill(os.getpid(), signal.SIGINT)  # during the last step: raised on leaving
+        time.sleep(0.01)
+    with pytest.raises(KeyboardInterrupt), StepBoundary():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C is Python's own: at once
+        time.sleep(0.01)
+        pytest.fail("the second Ctrl-C was not raised at once")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
 def test_ctrl_c_says_how_to_resume(tmp_path):
@@ -143,8 +173,7 @@ def test_ctrl_c_says_how_to_resume(tmp_path):
     deadline = time.monotonic() + 300
     while not RunFolder(run_dir).policy_steps() and time.monotonic() < deadline:
         time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    err = _exit_after_ctrl_c(proc)
     assert proc.returncode == 130
     assert f"continue it with `m2td3 train --resume {run_dir}`" in err
     assert "Traceback" not in err
@@ -168,8 +197,7 @@ def test_ctrl_c_in_the_wait_for_a_busy_evaluation_folder_names_what_is_left(tmp_
         while not RunFolder(run_dir).finished() and time.monotonic() < deadline:
             time.sleep(0.5)
         time.sleep(1.0)  # in the end-of-training wait
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        err = _exit_after_ctrl_c(proc)
     assert proc.returncode == 130
     assert "background evaluation of step 200, 400 of" in err
     assert (f"`m2td3 evaluate {run_dir} --checkpoints 200,400 --points 2 --episodes 1 --seed 0`"

@@ -52,6 +52,7 @@ from m2td3.training.common import (
     stop_if_not_finite,
     write_summary,
 )
+from m2td3.training.interrupt import StepBoundary
 from m2td3.training.progress import Progress
 from m2td3.training.session import open_session
 
@@ -427,60 +428,64 @@ def _drive(runs: list[SeedRun], learners: Learners, callbacks: Sequence[Callback
     mirror = DeviceMirror([run.buffer for run in runs]) if device_buffer_wanted() else None
     envs = OmegaVectorEnv(len(runs), runs[0].config.scenario)
     try:
-        while t < end:
-            _start_episodes(runs, learners, envs)
-            t += 1
-            means = (
-                learners.act(np.stack([run.observed()[0] for run in runs]))
-                if t > hp.start_steps
-                else None
-            )
-            sent, stored = zip(
-                *(
-                    run.behaviour_action(t, None if means is None else means[k])
-                    for k, run in enumerate(runs)
+        with StepBoundary() as ctrl_c:  # Ctrl-C stops between two steps, never inside one
+            while t < end:
+                ctrl_c.check()
+                _start_episodes(runs, learners, envs)
+                t += 1
+                means = (
+                    learners.act(np.stack([run.observed()[0] for run in runs]))
+                    if t > hp.start_steps
+                    else None
                 )
-            )
-            if step_omega is not None:  # RARL: the adversary picks this step's ω
+                sent, stored = zip(
+                    *(
+                        run.behaviour_action(t, None if means is None else means[k])
+                        for k, run in enumerate(runs)
+                    )
+                )
+                if step_omega is not None:  # RARL: the adversary picks this step's ω
+                    for k, run in enumerate(runs):
+                        run.omega = step_omega(learners.state(k), run.observed()[0], run.rng, t)
+                    envs.set_omega(np.stack([run.observed()[1] for run in runs]))
+                obs, rewards, terminated, truncated, _ = envs.step(
+                    np.stack(sent).astype(np.float32)
+                )
                 for k, run in enumerate(runs):
-                    run.omega = step_omega(learners.state(k), run.observed()[0], run.rng, t)
-                envs.set_omega(np.stack([run.observed()[1] for run in runs]))
-            obs, rewards, terminated, truncated, _ = envs.step(np.stack(sent).astype(np.float32))
-            for k, run in enumerate(runs):
-                run.record(t, stored[k], obs[k], rewards[k], terminated[k], truncated[k])
-            indices = [run.sample_indices(t) for run in runs]
-            learns = indices[0] is not None  # the seeds are in lockstep: all or none
-            drawn = [i for i in indices if i is not None] if learns else None
-            batch: np.ndarray | jax.Array | None = None
-            if mirror is not None:  # None when the step does not learn
-                batch = mirror.store_and_sample(drawn)
-            elif drawn is not None:
-                batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, drawn)])
-            if batch is not None:  # Alg. 2 lines 21-27
-                lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
-                learners.update(batch, t, lengths)
-            stopping = False
-            for k, run in enumerate(runs):
-                checkpointed = run.checkpoint_due(t)
-                if checkpointed:
-                    run.save_checkpoint(t, learners.state(k))
-                    if run.evaluator is not None:
-                        run.evaluator.checkpoint_written(t)
-                logged = None
-                if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
-                    logged = run.log_training(t, metrics)
-                if run.evaluator is not None and (checkpointed or logged is not None):
-                    run.evaluator.poll()  # the evaluation writes its own eval records
-                if run.done:
-                    run.end_episode(t)
-                stop_now = run.stop_requested and run.done
-                if run.state_save_due(t) or stop_now:
-                    run.save_state(t, learners.state(k))
-                stopping |= stop_now
-                if callbacks:
-                    run.call_back(callbacks, t, checkpointed, logged)
-            if stopping:
-                break
+                    run.record(t, stored[k], obs[k], rewards[k], terminated[k], truncated[k])
+                indices = [run.sample_indices(t) for run in runs]
+                learns = indices[0] is not None  # the seeds are in lockstep: all or none
+                drawn = [i for i in indices if i is not None] if learns else None
+                batch: np.ndarray | jax.Array | None = None
+                if mirror is not None:  # None when the step does not learn
+                    batch = mirror.store_and_sample(drawn)
+                elif drawn is not None:
+                    batch = np.stack([run.buffer.rows[i] for run, i in zip(runs, drawn)])
+                if batch is not None:  # Alg. 2 lines 21-27
+                    lengths = np.array([run.loop.last_episode_length for run in runs], np.int32)
+                    learners.update(batch, t, lengths)
+                stopping = False
+                for k, run in enumerate(runs):
+                    checkpointed = run.checkpoint_due(t)
+                    if checkpointed:
+                        run.save_checkpoint(t, learners.state(k))
+                        if run.evaluator is not None:
+                            run.evaluator.checkpoint_written(t)
+                    logged = None
+                    if run.log_due(t) and (metrics := learners.metrics(k)) is not None:
+                        logged = run.log_training(t, metrics)
+                    if run.evaluator is not None and (checkpointed or logged is not None):
+                        run.evaluator.poll()  # the evaluation writes its own eval records
+                    if run.done:
+                        run.end_episode(t)
+                    stop_now = run.stop_requested and run.done
+                    if run.state_save_due(t) or stop_now:
+                        run.save_state(t, learners.state(k))
+                    stopping |= stop_now
+                    if callbacks:
+                        run.call_back(callbacks, t, checkpointed, logged)
+                if stopping:
+                    break
     finally:
         envs.close()
 

@@ -38,6 +38,7 @@ from m2td3.training.common import (
     save_checkpoint,
     write_summary,
 )
+from m2td3.training.interrupt import StepBoundary
 from m2td3.training.progress import Progress
 
 
@@ -100,123 +101,130 @@ def train_rarl_trpo(
             previous = step
         evaluator.catch_up(crossed)
     try:
-        while loop.step < end:
-            learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"
-            p_std = np.exp(np.asarray(protagonist.split(state["protagonist"].policy)[1]))
-            a_std = np.exp(np.asarray(adversary.split(state["adversary"].policy)[1]))
-            columns: dict[str, list] = {
-                k: [] for k in ("obs", "a_p", "a_adv", "reward", "next_obs", "terminated", "done")
-            }
-            collected = 0
-            while collected < hp.trpo_batch_steps and loop.step < end:
-                first, _ = env.reset(seed=[episode_seed(config.seed, loop.episode, hp.reset_seed)])
-                obs = first[0]
-                episode_return, episode_length, done = 0.0, 0, False
-                while not done and loop.step < end:
-                    mean_p, mean_a = means(
-                        state["protagonist"].policy,
-                        state["adversary"].policy,
-                        obs[None].astype(np.float32),
+        with StepBoundary() as ctrl_c:  # Ctrl-C stops between two steps, never inside one
+            while loop.step < end:
+                learner = "protagonist" if loop.iteration % 2 == 0 else "adversary"
+                p_std = np.exp(np.asarray(protagonist.split(state["protagonist"].policy)[1]))
+                a_std = np.exp(np.asarray(adversary.split(state["adversary"].policy)[1]))
+                columns: dict[str, list] = {
+                    k: []
+                    for k in ("obs", "a_p", "a_adv", "reward", "next_obs", "terminated", "done")
+                }
+                collected = 0
+                while collected < hp.trpo_batch_steps and loop.step < end:
+                    first, _ = env.reset(
+                        seed=[episode_seed(config.seed, loop.episode, hp.reset_seed)]
                     )
-                    a_p = np.asarray(mean_p)[0] + p_std * rng.normal(size=p_std.shape)
-                    a_adv = np.asarray(mean_a)[0] + a_std * rng.normal(size=a_std.shape)
-                    env.set_omega(action_to_omega(spec, a_adv)[None])
-                    sent = np.clip(a_p, -max_action, max_action).astype(np.float32)
-                    batch = env.step(sent[None])
-                    next_obs, reward, terminated, truncated = (column[0] for column in batch[:4])
-                    done = bool(terminated or truncated)
-                    for name, value in (
-                        ("obs", obs),
-                        ("a_p", a_p),
-                        ("a_adv", a_adv),
-                        ("reward", reward),
-                        ("next_obs", next_obs),
-                        ("terminated", float(terminated)),
-                        ("done", float(done)),
+                    obs = first[0]
+                    episode_return, episode_length, done = 0.0, 0, False
+                    while not done and loop.step < end:
+                        ctrl_c.check()
+                        mean_p, mean_a = means(
+                            state["protagonist"].policy,
+                            state["adversary"].policy,
+                            obs[None].astype(np.float32),
+                        )
+                        a_p = np.asarray(mean_p)[0] + p_std * rng.normal(size=p_std.shape)
+                        a_adv = np.asarray(mean_a)[0] + a_std * rng.normal(size=a_std.shape)
+                        env.set_omega(action_to_omega(spec, a_adv)[None])
+                        sent = np.clip(a_p, -max_action, max_action).astype(np.float32)
+                        batch = env.step(sent[None])
+                        next_obs, reward, terminated, truncated = (
+                            column[0] for column in batch[:4]
+                        )
+                        done = bool(terminated or truncated)
+                        for name, value in (
+                            ("obs", obs),
+                            ("a_p", a_p),
+                            ("a_adv", a_adv),
+                            ("reward", reward),
+                            ("next_obs", next_obs),
+                            ("terminated", float(terminated)),
+                            ("done", float(done)),
+                        ):
+                            columns[name].append(value)
+                        obs = next_obs
+                        episode_return += float(reward)
+                        episode_length += 1
+                        loop.step += 1
+                        collected += 1
+                    if done:
+                        loop.episode += 1
+                        returns.append(episode_return)
+                        logger.log(
+                            "episode",
+                            loop.step,
+                            {"return": episode_return, "length": episode_length},
+                        )
+                if not done:
+                    if loop.step < config.steps:
+                        break  # interrupted (stop_after) mid-episode: resume redoes this batch
+                    columns["done"][-1] = 1.0  # the run's budget ends mid-episode: bootstrap there
+                # Pad to one fixed length (a batch overruns by at most one episode) so the update
+                # compiles once; padded steps carry mask 0 and done 1.
+                size = hp.trpo_batch_steps + MAX_EPISODE_STEPS
+                arrays = {
+                    k: _pad(np.array(v, np.float32), size, 1.0 if k == "done" else 0.0)
+                    for k, v in columns.items()
+                }
+                sign = 1.0 if learner == "protagonist" else -1.0
+                rollout = Rollout(
+                    obs=arrays["obs"],
+                    reward=sign * arrays["reward"],
+                    next_obs=arrays["next_obs"],
+                    terminated=arrays["terminated"],
+                    done=arrays["done"],
+                    mask=_pad(np.ones(len(columns["obs"]), np.float32), size, 0.0),
+                    action=arrays["a_p"] if learner == "protagonist" else arrays["a_adv"],
+                )
+                state[learner], info = updates[learner](state[learner], rollout)
+                info = jax.device_get(info)
+                if not all(np.isfinite(float(info[k])) for k in ("kl", "value_loss")):
+                    raise M2TD3Error(
+                        f"non-finite TRPO statistics at step {loop.step}; stopped "
+                        f"({last_finite_checkpoint(files)})"
+                    )
+                loop.iteration += 1
+                now = time.perf_counter()
+                rate = (loop.step - window_step) / max(now - window_time, 1e-9)  # this iteration
+                window_time, window_step = now, loop.step
+                logged = {
+                    **{k: float(v) for k, v in info.items()},
+                    "adversary_phase": int(learner == "adversary"),
+                    "steps_per_second": rate,
+                }
+                logger.log("train", loop.step, logged)
+                if bar:
+                    bar.update(loop.step, rate, returns[-1] if returns else None)
+                finished = loop.step >= config.steps
+                if loop.step >= next_checkpoint or finished:
+                    for what, path, learner_, agent in (
+                        ("policy", files.policy(loop.step), protagonist, "protagonist"),
+                        ("adversary", files.adversary(loop.step), adversary, "adversary"),
                     ):
-                        columns[name].append(value)
-                    obs = next_obs
-                    episode_return += float(reward)
-                    episode_length += 1
-                    loop.step += 1
-                    collected += 1
-                if done:
-                    loop.episode += 1
-                    returns.append(episode_return)
-                    logger.log(
-                        "episode",
-                        loop.step,
-                        {"return": episode_return, "length": episode_length},
+                        params = learner_.actor_params(state[agent].policy)
+                        save_checkpoint(files, path, params, loop.step, what)
+                    next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
+                        config.checkpoint_interval
                     )
-            if not done:
-                if loop.step < config.steps:
-                    break  # interrupted (stop_after) mid-episode: resume redoes this batch
-                columns["done"][-1] = 1.0  # the run's budget ends mid-episode: bootstrap there
-            # Pad to one fixed length (a batch overruns by at most one episode) so the update
-            # compiles once; padded steps carry mask 0 and done 1.
-            size = hp.trpo_batch_steps + MAX_EPISODE_STEPS
-            arrays = {
-                k: _pad(np.array(v, np.float32), size, 1.0 if k == "done" else 0.0)
-                for k, v in columns.items()
-            }
-            sign = 1.0 if learner == "protagonist" else -1.0
-            rollout = Rollout(
-                obs=arrays["obs"],
-                reward=sign * arrays["reward"],
-                next_obs=arrays["next_obs"],
-                terminated=arrays["terminated"],
-                done=arrays["done"],
-                mask=_pad(np.ones(len(columns["obs"]), np.float32), size, 0.0),
-                action=arrays["a_p"] if learner == "protagonist" else arrays["a_adv"],
-            )
-            state[learner], info = updates[learner](state[learner], rollout)
-            info = jax.device_get(info)
-            if not all(np.isfinite(float(info[k])) for k in ("kl", "value_loss")):
-                raise M2TD3Error(
-                    f"non-finite TRPO statistics at step {loop.step}; stopped "
-                    f"({last_finite_checkpoint(files)})"
-                )
-            loop.iteration += 1
-            now = time.perf_counter()
-            rate = (loop.step - window_step) / max(now - window_time, 1e-9)  # this iteration
-            window_time, window_step = now, loop.step
-            logged = {
-                **{k: float(v) for k, v in info.items()},
-                "adversary_phase": int(learner == "adversary"),
-                "steps_per_second": rate,
-            }
-            logger.log("train", loop.step, logged)
-            if bar:
-                bar.update(loop.step, rate, returns[-1] if returns else None)
-            finished = loop.step >= config.steps
-            if loop.step >= next_checkpoint or finished:
-                for what, path, learner_, agent in (
-                    ("policy", files.policy(loop.step), protagonist, "protagonist"),
-                    ("adversary", files.adversary(loop.step), adversary, "adversary"),
-                ):
-                    params = learner_.actor_params(state[agent].policy)
-                    save_checkpoint(files, path, params, loop.step, what)
-                next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
-                    config.checkpoint_interval
-                )
-                checkpointed = True
+                    checkpointed = True
+                    if evaluator is not None:
+                        crossed_every = loop.step // evaluator.settings.every > evaluated_up_to
+                        evaluator.checkpoint_written(loop.step, crossed_every or finished)
+                        evaluated_up_to = loop.step // evaluator.settings.every
+                else:
+                    checkpointed = False
                 if evaluator is not None:
-                    crossed_every = loop.step // evaluator.settings.every > evaluated_up_to
-                    evaluator.checkpoint_written(loop.step, crossed_every or finished)
-                    evaluated_up_to = loop.step // evaluator.settings.every
-            else:
-                checkpointed = False
-            if evaluator is not None:
-                evaluator.poll()  # the evaluation writes its own eval records
-            stop = bool(callbacks) and _call_back(
-                callbacks, config, files, loop.step, checkpointed, logged, returns
-            )
-            if loop.step >= next_save or finished or stop:
-                loop.rng_state = dict(rng.bit_generator.state)  # typed Mapping; a dict
-                save_state(files, state, loop, flush_logs=logger.flush)
-                next_save = (loop.step // config.state_interval + 1) * config.state_interval
-            if stop:
-                break
+                    evaluator.poll()  # the evaluation writes its own eval records
+                stop = bool(callbacks) and _call_back(
+                    callbacks, config, files, loop.step, checkpointed, logged, returns
+                )
+                if loop.step >= next_save or finished or stop:
+                    loop.rng_state = dict(rng.bit_generator.state)  # typed Mapping; a dict
+                    save_state(files, state, loop, flush_logs=logger.flush)
+                    next_save = (loop.step // config.state_interval + 1) * config.state_interval
+                if stop:
+                    break
         ended = time.perf_counter()  # the rate leaves out the wait for the evaluation queue
         if evaluator is not None:  # the queue is finished before train returns
             evaluator.poll(wait=True)
