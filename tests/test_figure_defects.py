@@ -45,9 +45,8 @@ def _record(tmp_path, scenario, seed=0, steps=(1000, 2000), points=3, digest="",
         grid = GridEvaluation(scenario, omegas, returns, np.ones_like(returns),
                               np.array([level + 5]), np.ones(1), points, 0)  # fmt: skip
         grid.save(run.grid(step))
-        curve.append(CurvePoint(step, grid.worst, grid.average, grid.reference,
-                                tuple(grid.worst_omega), scenario, digest or "0" * 64, points, 1,
-                                0))  # fmt: skip
+        curve.append(CurvePoint(step, grid.statistics(), tuple(grid.worst_omega), scenario,
+                                digest or "0" * 64, points, 1, 0))  # fmt: skip
     summary = EvaluationSummary(scenario, "m2td3", seed, "paper", tuple(curve), curve[-1])
     config = TrainConfig.create(scenario, "m2td3", seed=seed, steps=max(steps))
     label = configuration_label(config, curve[-1])

@@ -79,8 +79,8 @@ def _trained_pair(tmp_path: Path, hashes: tuple[str, str]):
         grid = GridEvaluation(scenario, omegas, returns, np.ones_like(returns),
                               np.array([1000.0]), np.ones(1), 2, 0)  # fmt: skip
         grid.save(run.grid(300))
-        point = CurvePoint(300, grid.worst, grid.average, grid.reference, tuple(omegas[0]),
-                           scenario, digest, 2, 1, 0)  # fmt: skip
+        point = CurvePoint(300, grid.statistics(), tuple(omegas[0]), scenario, digest, 2, 1,
+                           0)  # fmt: skip
         summary = EvaluationSummary(scenario, "m2td3", seed, "paper", (point,), point)
         config = TrainConfig.create(scenario, "m2td3", seed=seed, steps=300)
         label = configuration_label(config, point)

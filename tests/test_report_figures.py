@@ -36,8 +36,9 @@ def _grid(scenario: str, point_returns: np.ndarray) -> GridEvaluation:
 def _point(scenario, step, worst, average, reference, points_per_dim, episodes=2):
     """A curve point of an evaluation summary (what the report reads of a checkpoint)."""
     omega = tuple(get_scenario(scenario).uncertainty_set.low)
-    return CurvePoint(step, worst, average, reference, omega, scenario, "0" * 64,
-                      points_per_dim, episodes, 0)  # fmt: skip
+    numbers = {"worst": worst, "average": average, "reference": reference}
+    return CurvePoint(step, numbers, omega, scenario, "0" * 64, points_per_dim, episodes,
+                      0)  # fmt: skip
 
 
 def test_each_value_of_each_dimension_is_the_mean_over_the_points_sharing_it(tmp_path):

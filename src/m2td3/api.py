@@ -30,6 +30,7 @@ from m2td3.run_folder import (
     scenario_spec,
 )
 from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET, EvaluationRequest
+from m2td3.run_folder.statistics import NAMES
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
 if TYPE_CHECKING:
@@ -65,15 +66,15 @@ class WorstCase:
 
     ``worst`` is R_worst (the minimum over the grid of the mean return at each point),
     ``average`` R_average, ``reference`` R_ref (at the model's nominal parameters);
-    ``worst_omega`` the grid point of R_worst, by parameter name. ``grid`` holds every episode's
+    ``statistics`` holds every grid statistic by name, these three and any added to the table
+    (docs/architecture.md, "Adding a statistic"); ``worst_omega`` the grid point of R_worst,
+    by parameter name. ``grid`` holds every episode's
     return (``grid.returns``, rows in grid order) and saves itself with ``grid.save(path)``;
     every ``WorstCase`` has one (:meth:`from_grid`).
     """
 
     scenario: str
-    worst: float
-    average: float
-    reference: float
+    statistics: dict[str, float]
     worst_omega: dict[str, float]
     points_per_dim: int
     episodes: int
@@ -81,6 +82,18 @@ class WorstCase:
     #: The checkpoint step evaluated (None: a policy function given to :func:`evaluate`).
     step: int | None = None
     grid: GridEvaluation = field(kw_only=True, repr=False, compare=False)
+
+    @property
+    def worst(self) -> float:
+        return self.statistics["worst"]
+
+    @property
+    def average(self) -> float:
+        return self.statistics["average"]
+
+    @property
+    def reference(self) -> float:
+        return self.statistics["reference"]
 
     @classmethod
     def from_grid(cls, grid: GridEvaluation, step: int | None = None) -> WorstCase:
@@ -90,9 +103,7 @@ class WorstCase:
         omega = {name: float(value) for name, value in zip(names, grid.worst_omega)}
         return cls(
             scenario=grid.scenario,
-            worst=grid.worst,
-            average=grid.average,
-            reference=grid.reference,
+            statistics=grid.statistics(),
             worst_omega=omega,
             points_per_dim=int(grid.points_per_dim),
             episodes=grid.episodes,
@@ -105,9 +116,7 @@ class WorstCase:
         """The record as plain JSON-ready values (without the per-episode grid)."""
         return {
             "scenario": self.scenario,
-            "worst": self.worst,
-            "average": self.average,
-            "reference": self.reference,
+            **{name: self.statistics[name] for name in NAMES},
             "worst_omega": dict(self.worst_omega),
             "points_per_dim": self.points_per_dim,
             "episodes": self.episodes,

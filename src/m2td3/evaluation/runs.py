@@ -282,12 +282,10 @@ def _verified_policies(run: RunFolder, steps: int) -> dict[int, str]:
 
 
 def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
-    """One learning-curve entry of an evaluation summary: the metrics and the cache key."""
+    """One learning-curve entry of an evaluation summary: the statistics and the cache key."""
     return CurvePoint(
         step=key["step"],
-        worst=float(evaluation.worst),
-        average=float(evaluation.average),
-        reference=float(evaluation.reference),
+        statistics=evaluation.statistics(),
         worst_omega=tuple(float(w) for w in evaluation.worst_omega),
         scenario=key["scenario"],
         policy_sha256=key["policy_sha256"],

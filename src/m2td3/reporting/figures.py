@@ -42,6 +42,7 @@ from m2td3.reporting.style import (
 from m2td3.reporting.tables import Replication, RunRecord, pseudo_replications
 from m2td3.run_folder import ReportFolder, read_metrics
 from m2td3.run_folder.grid import GridEvaluation
+from m2td3.run_folder.statistics import WORST, statistic
 from m2td3.scenarios import get_scenario
 
 #: Grid values are the ticks of an ω axis up to this many points; more get round numbers.
@@ -60,7 +61,7 @@ WORST_MARKER: dict[str, Any] = {
 #: The horizontal line at a configuration's R_worst (the table's number).
 R_WORST_LINE: dict[str, Any] = {"ls": ":", "lw": 1.0}
 SEED_WORST = "a seed's worst ω"
-R_WORST_MEAN = "R_worst"
+R_WORST_MEAN = statistic(WORST).label
 #: The model's reference ω (a grey dash-dot line, a plus on a heat map) and R_ref there.
 REFERENCE_OMEGA = "reference ω"
 REFERENCE_LINE: dict[str, Any] = {"color": "0.45", "ls": "-", "lw": 0.8}
@@ -73,7 +74,9 @@ REFERENCE_MARKER: dict[str, Any] = {
     "ls": "none",
 }
 R_REF_LINE: dict[str, Any] = {"ls": "-.", "lw": 1.0}
-R_REF_MEAN = "R_ref"
+R_REF_MEAN = statistic("reference").label
+#: The statistics the learning curves draw against training steps, left and right.
+CURVES = (statistic(WORST), statistic("average"))
 #: What a parameter's value is measured in (MuJoCo's units: SI), by the parameter's kind.
 UNITS = {"mass": "kg", "friction": "dimensionless"}
 #: The legend's words for a configuration whose train seeds are not independent runs.
@@ -298,7 +301,7 @@ def _is_level(group: list[RunRecord]) -> bool:
 
 def _metric_values(group: list[RunRecord], steps: list[int], metric: str) -> np.ndarray:
     by_step = [{c.step: c for c in _points(r)} for r in group]
-    return np.array([[getattr(points[s], metric) for s in steps] for points in by_step])
+    return np.array([[points[s].statistics[metric] for s in steps] for points in by_step])
 
 
 @_print_style
@@ -331,14 +334,14 @@ def learning_curve_figure(
     single = []
     for label in _ordered([*curves, *levels], styles):
         style, group = styles[label], configurations[label]
-        for ax, metric in zip(axes, ("worst", "average")):
+        for ax, metric in zip(axes, (s.name for s in CURVES)):
             independent = (scenario, label) not in replicated
             if label in curves:
                 steps = curves[label]
                 values = _metric_values(group, steps, metric)
                 line = _band(ax, steps, values, style, style.short, independent)
             else:
-                value = float(np.mean([getattr(r.evaluation.last, metric) for r in group]))
+                value = float(np.mean([r.evaluation.last.statistics[metric] for r in group]))
                 line = ax.axhline(value, color=style.colour, ls=style.linestyle, lw=1.3)
         if label in curves:
             one = f", {ONE_CHECKPOINT}" if len(curves[label]) == 1 else ""
@@ -349,16 +352,17 @@ def learning_curve_figure(
             names.append(f"{style.legend} {count}")
         handles.append(line)
     last = max(max(steps) for steps in curves.values())
-    for ax, metric in zip(axes, ("R_worst", "R_average")):
+    for ax, curve in zip(axes, CURVES):
         ax.set_xlabel("environment steps")
-        ax.set_ylabel(f"{metric} {RETURN}")
+        ax.set_ylabel(f"{curve.label} {RETURN}")
         ax.set_xlim(0, max(last, 1) * 1.04)  # from step 0: a lone checkpoint sits at its step
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     fig.suptitle(f"{scenario}: learning curves")
     _legend_below(fig, handles, names)
     caption = [
-        f"Learning curves on {scenario}: R_worst (left) and R_average (right) of each "
+        f"Learning curves on {scenario}: {CURVES[0].label} (left) and {CURVES[1].label} (right) "
+        "of each "
         "evaluated checkpoint against environment steps. Lines: mean over training seeds (n in "
         f"the legend); bands: ± standard error. {R_WORST_SHORT}."
     ]
@@ -428,7 +432,8 @@ class _Landscape:
     def title(self, short: str) -> str:
         runs = len(self.returns)
         missing = f", {runs} of {self.seeds} seeds" if runs < self.seeds else ""
-        return f"{short}: R_worst {self.r_worst:.1f}{missing}\nR_ref {self.r_ref:.1f}"
+        worst = statistic(WORST).text(self.r_worst)
+        return f"{short}: {worst}{missing}\n{statistic('reference').text(self.r_ref)}"
 
 
 def _landscapes(scenario: str, configurations: dict[str, list[RunRecord]]) -> dict[str, _Landscape]:

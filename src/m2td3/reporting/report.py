@@ -22,7 +22,7 @@ from m2td3.reporting.figures import (
     save_figures,
     styles_of,
 )
-from m2td3.reporting.style import R_AVERAGE, R_REF, R_WORST, LabelStyle, parse_formats
+from m2td3.reporting.style import LabelStyle, parse_formats
 from m2td3.reporting.tables import (
     LeftOut,
     RunRecord,
@@ -37,19 +37,20 @@ from m2td3.reporting.tables import (
 )
 from m2td3.run_folder import ReportFolder, exclusive, write_bytes
 from m2td3.run_folder.lock import holder_pid
+from m2td3.run_folder.statistics import BOOTSTRAPPED, NAMES, STATISTICS, WORST, statistic
 
 #: Beside table.csv: one row per run, with table.csv's column names (docs/evaluation.md).
 PER_SEED_CSV = "table_per_seed.csv"
 PER_SEED_FIELDS = (
-    "scenario", "algorithm", "seed", "worst", "average", "reference", "step", "worst_omega",
-    "points_per_dim", "episodes", "eval_seed", "run",
+    "scenario", "algorithm", "seed", *NAMES, "step", "worst_omega", "points_per_dim", "episodes",
+    "eval_seed", "run",
 )  # fmt: skip
 #: Beside the figures: what each one shows (docs/evaluation.md).
 CAPTIONS = "captions.md"
 #: What the numbers of table.md are, under the table.
 DEFINITIONS = (
-    f"{R_WORST}. {R_AVERAGE}. {R_REF}. Each cell: mean ± standard error over seeds (the value "
-    "alone with one seed)."
+    "".join(f"{s.definition}. " for s in STATISTICS)
+    + "Each cell: mean ± standard error over seeds (the value alone with one seed)."
 )
 
 
@@ -171,15 +172,16 @@ def write_robust_statistics(
     kept, few = bootstrappable(records)
     why = f"a bootstrap over seeds needs {robust_stats.MIN_RUNS} or more per configuration"
     skipped = f"left out of the statistics: {', '.join(few)}; {why}" if few else None
-    stems = {metric: report.root / f"intervals_R_{metric}" for metric in ("worst", "average")}
+    bootstrapped = tuple(s.name for s in BOOTSTRAPPED)  # R_worst, R_average
+    stems = {s.name: report.root / f"intervals_{s.label}" for s in BOOTSTRAPPED}
     try:
         if not kept:
             raise M2TD3Error(f"every configuration has one seed ({', '.join(few)}); {why}")
         matrices = {
             metric: robust_stats.score_matrices(
-                [(r.label, r.scenario, r.seed, getattr(r.evaluation.last, metric)) for r in kept]
+                [(r.label, r.scenario, r.seed, r.evaluation.last.statistics[metric]) for r in kept]
             )
-            for metric in ("worst", "average")
+            for metric in bootstrapped
         }
     except M2TD3Error as error:
         intervals = [stem.with_name(f"{stem.name}.{f}") for stem in stems.values() for f in FORMATS]
@@ -260,9 +262,7 @@ def per_seed_csv(records: list[RunRecord]) -> str:
                 "scenario": r.scenario,
                 "algorithm": r.label,
                 "seed": r.seed,
-                "worst": last.worst,
-                "average": last.average,
-                "reference": last.reference,
+                **last.statistics,
                 "step": last.step,
                 "worst_omega": " ".join(f"{v:g}" for v in last.worst_omega),
                 "points_per_dim": last.points_per_dim,
@@ -281,8 +281,8 @@ def captions_markdown(figures: FigureSet, styles: dict[str, LabelStyle]) -> str:
         "# Figures of this report",
         "",
         "Captions of the figures in this folder (`m2td3 report`), one section per figure. "
-        f"{R_WORST}; every figure and table of the report uses this one definition. "
-        f"{R_AVERAGE}. {R_REF}.",
+        f"{statistic(WORST).definition}; every figure and table of the report uses this one "
+        "definition. " + " ".join(f"{s.definition}." for s in STATISTICS if s.name != WORST),
         "",
         "## Labels",
         "",

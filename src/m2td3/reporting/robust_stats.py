@@ -37,6 +37,7 @@ from scipy.stats import trim_mean
 
 from m2td3.errors import M2TD3Error
 from m2td3.reporting.tables import markdown_cell
+from m2td3.run_folder import statistics as grid_statistics
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -361,8 +362,9 @@ def robust_statistics(
 
 
 def _metric_name(metric: str) -> str:
-    """``worst`` -> ``R_worst``: the report's name for a metric (other names as given)."""
-    return f"R_{metric}" if metric in ("worst", "average", "reference") else metric
+    """``worst`` -> ``R_worst``: the report's name for a grid statistic (other names as given)."""
+    known = metric in grid_statistics.NAMES
+    return grid_statistics.statistic(metric).label if known else metric
 
 
 def _score_name(stats: RobustStatistics) -> str:
@@ -372,10 +374,7 @@ def _score_name(stats: RobustStatistics) -> str:
 
 
 #: What a run's score is, for the metrics of the report (the one meaning of R_worst).
-_PER_RUN = {
-    "R_worst": "R_worst of a run: the lowest R(μ, ω) over its evaluation grid, as in table.md. ",
-    "R_average": "R_average of a run: the mean of R(μ, ω) over its evaluation grid. ",
-}
+_PER_RUN = {s.label: s.per_run for s in grid_statistics.BOOTSTRAPPED}
 
 
 def _description(stats: RobustStatistics) -> str:

@@ -46,17 +46,12 @@ MAX_WIDTH = 7.2
 DPI = 300
 RETURN = "(return)"
 
-#: The one meaning of "worst" in every table and figure of a report (docs/evaluation.md).
-R_WORST = (
-    "R_worst: per run (training seed), the lowest R(μ, ω) over the evaluation grid; a table cell "
-    "or a curve is the mean over seeds of these per-seed minima"
-)
-#: The same, short, for a figure's caption.
+#: R_worst's definition (the one meaning of "worst" in every table and figure of a report,
+#: docs/evaluation.md) is in run_folder/statistics.py with the other statistics'; this is it,
+#: short, for a figure's caption.
 R_WORST_SHORT = (
     "R_worst, as in table.md: each seed's lowest R(μ, ω) over the grid, then the mean over seeds"
 )
-R_AVERAGE = "R_average: per run, the mean of R(μ, ω) over the grid; then the mean over seeds"
-R_REF = "R_ref: per run, R(μ, ω) at the model's reference ω; then the mean over seeds"
 
 #: The formats ``m2td3 report --format`` writes.
 FORMATS = ("png", "pdf", "svg")

@@ -1,4 +1,5 @@
-"""Tables: per scenario × algorithm, avg ± s.e. over seeds of R_worst, R_average and R_ref."""
+"""Tables: per scenario × algorithm, avg ± s.e. over seeds of R_worst, R_average and R_ref (every
+statistic of run_folder/statistics.py)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import numpy as np
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
+from m2td3.run_folder.statistics import STATISTICS
 from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
 from m2td3.scenarios.protocol import PAPER
@@ -373,9 +375,10 @@ def mean_and_standard_error(values: list[float]) -> tuple[float, float]:
     return float(array.mean()), float(array.std(ddof=1) / np.sqrt(array.size))
 
 
-def cell(value: float, se: float) -> str:
-    """``mean ± s.e.``, or the value alone when there is one seed (no standard error)."""
-    return f"{value:.1f}" if math.isnan(se) else f"{value:.1f} ± {se:.1f}"
+def cell(value: float, se: float, fmt: str = ".1f") -> str:
+    """``mean ± s.e.``, or the value alone when there is one seed (no standard error), each in
+    the print format ``fmt`` (a statistic's own)."""
+    return f"{value:{fmt}}" if math.isnan(se) else f"{value:{fmt}} ± {se:{fmt}}"
 
 
 #: A recorded policy hash that names no policy (hand-made summaries, records before hashes).
@@ -491,7 +494,7 @@ def identical_seeds(records: list[RunRecord]) -> list[str]:
 
 def aggregate(records: list[RunRecord]) -> list[dict[str, Any]]:
     """One row per (scenario, algorithm): n seeds and mean ± s.e. at the last checkpoint."""
-    return _rows(records, METRICS, lambda r, m: getattr(r.evaluation.last, m))
+    return _rows(records, METRICS, lambda r, m: r.evaluation.last.statistics[m])
 
 
 def markdown_cell(text: object) -> str:
@@ -505,11 +508,11 @@ def markdown_cell(text: object) -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     lines = [
-        "| scenario | algorithm | seeds | R_worst | R_average | R_ref |",
-        "|---|---|---|---|---|---|",
+        "| scenario | algorithm | seeds | " + " | ".join(s.label for s in STATISTICS) + " |",
+        "|---" * (3 + len(STATISTICS)) + "|",
     ]
     for row in rows:
-        cells = [cell(row[m], row[f"{m}_se"]) for m in METRICS]
+        cells = [cell(row[s.name], row[f"{s.name}_se"], s.fmt) for s in STATISTICS]
         lines.append(
             f"| {markdown_cell(row['scenario'])} | {markdown_cell(row['algorithm'])} | "
             f"{row['seeds']} | " + " | ".join(cells) + " |"

@@ -15,6 +15,7 @@ from rich.table import Table
 
 from m2td3.reporting.tables import cell
 from m2td3.run_folder import ReportFolder, RunFolder, read_config
+from m2td3.run_folder.statistics import STATISTICS, statistics_text
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import SCENARIOS, Scenario, registered_scenarios, scenario_from_text
 
@@ -58,16 +59,17 @@ def scenario_tables(yours: Iterable[str] = ()) -> list[Table]:
 
 
 def results_table(title: str, rows: list[dict[str, Any]]) -> Table:
-    """The worst-case table (R_worst, R_average, R_ref as mean ± s.e. over seeds)."""
+    """The worst-case table (R_worst, R_average, R_ref, each statistic of
+    run_folder/statistics.py, as mean ± s.e. over seeds)."""
     table = Table(title=title)
-    for column in ("scenario", "algorithm", "seeds", "R_worst", "R_average", "R_ref"):
+    for column in ("scenario", "algorithm", "seeds", *(s.label for s in STATISTICS)):
         table.add_column(column)
     for row in rows:
         table.add_row(
             row["scenario"],
             escape(row["algorithm"]),  # a label such as "m2td3 [omega_input=normalized]"
             str(row["seeds"]),
-            *(cell(row[m], row[m + "_se"]) for m in ("worst", "average", "reference")),
+            *(cell(row[s.name], row[s.name + "_se"], s.fmt) for s in STATISTICS),
         )
     return table
 
@@ -151,8 +153,7 @@ def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
     last = summary.last
     lines = [
         f"{escape(summary.algorithm)} on {summary.scenario} (seed {summary.seed}), step "
-        f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
-        f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
+        f"{last.step:,}: {statistics_text(last.statistics, last.worst_omega)}"
     ]
     if last.backend != "native":
         lines.append(

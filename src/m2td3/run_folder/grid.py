@@ -14,6 +14,7 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import atomic_write, load_npz, read_json_object, write_json
+from m2td3.run_folder.statistics import NAMES, GridReturns, compute_all, statistic
 
 
 @dataclass
@@ -60,20 +61,28 @@ class GridEvaluation:
     def worst_omega(self) -> np.ndarray:
         return self.omegas[self.worst_index]
 
+    def grid_returns(self) -> GridReturns:
+        """What the statistics are computed from (run_folder/statistics.py)."""
+        return GridReturns(self.point_means, self.complete, self.reference_returns)
+
+    def statistics(self) -> dict[str, float]:
+        """Every grid statistic (R_worst, R_average, R_ref, …) by name, in table order."""
+        return compute_all(self.grid_returns())
+
     @property
     def worst(self) -> float:
         """R_worst = min over the grid of R(μ, ω)."""
-        return float(self.point_means[self.worst_index])
+        return statistic("worst").compute(self.grid_returns())
 
     @property
     def average(self) -> float:
         """R_average = mean over the grid of R(μ, ω)."""
-        return float(self.point_means.mean())
+        return statistic("average").compute(self.grid_returns())
 
     @property
     def reference(self) -> float:
         """R_ref = R(μ, ω_ref), ω_ref the model's nominal parameters."""
-        return float(self.reference_returns.mean())
+        return statistic("reference").compute(self.grid_returns())
 
     @property
     def episodes(self) -> int:
@@ -87,9 +96,7 @@ class GridEvaluation:
     def _summary(self) -> dict[str, Any]:
         return {
             "scenario": self.scenario,
-            "worst": self.worst,
-            "average": self.average,
-            "reference": self.reference,
+            **self.statistics(),
             "worst_omega": self.worst_omega.tolist(),
             "points_per_dim": self.points_per_dim,
             "episodes": self.episodes,
@@ -140,9 +147,7 @@ class GridEvaluation:
                 raise M2TD3Error(f"corrupt evaluation arrays {arrays_path}: its key lacks {name}")
         known = {
             "scenario",
-            "worst",
-            "average",
-            "reference",
+            *NAMES,
             "worst_omega",
             "points_per_dim",
             "episodes",
@@ -198,7 +203,7 @@ def _check_legacy_key(loaded: GridEvaluation, summary: dict[str, Any], path: Pat
     agree = agree and all(
         isinstance(summary.get(name), int | float)
         and np.isclose(summary[name], derived[name], rtol=1e-12, atol=0)
-        for name in ("worst", "average", "reference")
+        for name in NAMES
     )
     if not agree:
         raise M2TD3Error(

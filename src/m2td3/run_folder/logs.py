@@ -5,7 +5,7 @@ TensorBoard tags are ``kind/name``; an array is one scalar per entry, and the en
 (``episode/omega/torso_mass``, ``train/candidate_omega/2/torso_mass``), other arrays by index
 (``train/candidate_prob/2``). A new run's hyperparameters go to TensorBoard's HParams tab;
 :func:`log_evaluation` adds a run's grid evaluation per checkpoint (``eval/R_worst``,
-``eval/R_average``, ``eval/R_ref``).
+``eval/R_average``, ``eval/R_ref``: every statistic of run_folder/statistics.py).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import numpy as np
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import read_json, write_bytes
 from m2td3.run_folder.layout import RunFolder
+from m2td3.run_folder.statistics import STATISTICS, log_values
 from m2td3.run_folder.summary import CurvePoint
 
 if TYPE_CHECKING:  # imported where a writer is made: tensorboardX imports torch when installed
@@ -151,7 +152,7 @@ def _hparam_value(value: Any) -> int | float | str | bool:
 
 
 #: The metrics the HParams tab shows beside a run's hyperparameters.
-HPARAM_METRICS = ("eval/R_worst", "eval/R_average", "eval/R_ref", "episode/return")
+HPARAM_METRICS = (*(f"eval/{s.log_key}" for s in STATISTICS), "episode/return")
 
 
 def write_hparams(tb: SummaryWriter, config: Mapping[str, Any]) -> None:
@@ -190,9 +191,8 @@ def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
     tb = SummaryWriter(str(run.tensorboard), filename_suffix=suffix)
     try:
         for point in points:
-            tb.add_scalar(f"{prefix}/R_worst", point.worst, point.step)
-            tb.add_scalar(f"{prefix}/R_average", point.average, point.step)
-            tb.add_scalar(f"{prefix}/R_ref", point.reference, point.step)
+            for key, value in log_values(point.statistics).items():
+                tb.add_scalar(f"{prefix}/{key}", value, point.step)
     finally:
         tb.close()
 
@@ -203,9 +203,7 @@ def evaluation_record(point: CurvePoint) -> dict[str, Any]:
     record = {
         "kind": "eval" if point.backend == "native" else f"eval-{point.backend}",
         "step": point.step,
-        "R_worst": point.worst,
-        "R_average": point.average,
-        "R_ref": point.reference,
+        **log_values(point.statistics),
         "worst_omega": list(point.worst_omega),
         "points_per_dim": point.points_per_dim,
         "episodes": point.episodes,

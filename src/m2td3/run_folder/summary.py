@@ -8,14 +8,17 @@ curve point without ``scenario`` (written before it was recorded) takes the summ
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import finite_number, read_json, write_json
+from m2td3.run_folder.statistics import NAMES
 
-METRICS = ("worst", "average", "reference")
+#: The grid statistics a curve point records (run_folder/statistics.py), by name.
+METRICS = NAMES
 #: The evaluation settings a curve point records (with the policy's digest, its cache key).
 SETTINGS = ("points_per_dim", "episodes", "seed")
 
@@ -30,13 +33,13 @@ def _integer(value: Any) -> bool:
 
 @dataclass(frozen=True)
 class CurvePoint:
-    """One evaluated checkpoint: the grid's metrics, its worst ω, and the cache key it was
-    computed under (scenario, step, policy digest, evaluation settings)."""
+    """One evaluated checkpoint: the grid's statistics (``statistics``, by name; ``worst``,
+    ``average`` and ``reference`` read them), its worst ω, and the cache key it was computed
+    under (scenario, step, policy digest, evaluation settings)."""
 
     step: int
-    worst: float
-    average: float
-    reference: float
+    #: Every grid statistic of run_folder/statistics.py by name (in its JSON: a key each).
+    statistics: Mapping[str, float] = field(hash=False)
     worst_omega: tuple[float, ...]
     scenario: str
     policy_sha256: str
@@ -49,11 +52,26 @@ class CurvePoint:
     #: The physics backend the episodes ran on; ``native`` is left out of the JSON.
     backend: str = "native"
 
+    @property
+    def worst(self) -> float:
+        return self.statistics["worst"]
+
+    @property
+    def average(self) -> float:
+        return self.statistics["average"]
+
+    @property
+    def reference(self) -> float:
+        return self.statistics["reference"]
+
     def settings(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in SETTINGS}
 
     def to_json(self) -> dict[str, Any]:
-        data = {**dataclasses.asdict(self), "worst_omega": list(self.worst_omega)}
+        numbers = {name: self.statistics[name] for name in METRICS}
+        data = {"step": self.step, **numbers, **dataclasses.asdict(self)}
+        del data["statistics"]  # a key per statistic, after the step, as the file always had
+        data["worst_omega"] = list(self.worst_omega)
         if self.adaptive is None:
             del data["adaptive"]
         if self.backend == "native":
@@ -82,9 +100,7 @@ class CurvePoint:
             raise CorruptSummary(f"{where}: 'scenario' and 'policy_sha256' must be strings")
         return cls(
             step=data["step"],
-            worst=float(data["worst"]),
-            average=float(data["average"]),
-            reference=float(data["reference"]),
+            statistics={name: float(data[name]) for name in METRICS},
             worst_omega=tuple(float(v) for v in omega),
             scenario=scenario,
             policy_sha256=digest,

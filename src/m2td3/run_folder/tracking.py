@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
+from m2td3.run_folder.statistics import STATISTICS
 
 TRACKERS = ("wandb", "mlflow")
 #: The W&B project and the MLflow experiment a run reports to (unless the environment names one).
@@ -265,7 +266,7 @@ def evaluation_scalars(record: Mapping[str, Any], omega_names: Sequence[str]) ->
     """An ``eval`` record of ``metrics.jsonl`` as the tracker's scalars (``eval/R_worst``,
     ``eval/worst_omega/torso_mass``, …)."""
     kind = record["kind"]
-    scalars = {f"{kind}/{k}": float(record[k]) for k in ("R_worst", "R_average", "R_ref")}
+    scalars = {f"{kind}/{s.log_key}": float(record[s.log_key]) for s in STATISTICS}
     omega = record.get("worst_omega") or []
     for index, value in enumerate(omega):
         name = omega_names[index] if len(omega_names) == len(omega) else str(index)

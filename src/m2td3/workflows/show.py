@@ -15,6 +15,7 @@ from m2td3.run_folder import RunFolder, TrainConfig, read_config, read_json, rea
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.lock import holder_pid, is_locked
 from m2td3.run_folder.provenance import read_provenance, version_differences
+from m2td3.run_folder.statistics import statistics_text
 from m2td3.run_folder.summary import EvaluationSummary
 
 
@@ -112,9 +113,7 @@ def evaluations(run: RunFolder) -> list[dict[str, Any]]:
             made_by = GridEvaluation.load(run.grid(point.step)).meta.get("provenance")
         rows.append({
             "step": point.step,
-            "worst": point.worst,
-            "average": point.average,
-            "reference": point.reference,
+            **point.statistics,
             "points_per_dim": point.points_per_dim,
             "episodes": point.episodes,
             "seed": point.seed,
@@ -198,9 +197,9 @@ def show_lines(run_dir: str | os.PathLike[str]) -> list[str]:
     lines.append(f"evaluations ({len(evaluated)}):" if evaluated else "evaluations: none")
     for row in evaluated:
         lines.append(
-            f"  step {row['step']:,}: R_worst {row['worst']:.1f}, R_average {row['average']:.1f}, "
-            f"R_ref {row['reference']:.1f} ({row['points_per_dim']} points × {row['episodes']} "
-            f"episodes, seed {row['seed']}{', adaptive' if row['adaptive'] else ''})"
+            f"  step {row['step']:,}: {statistics_text(row)} ({row['points_per_dim']} points × "
+            f"{row['episodes']} episodes, seed {row['seed']}"
+            f"{', adaptive' if row['adaptive'] else ''})"
         )
         if row["provenance"]:
             lines += provenance_lines(row["provenance"])
