@@ -15,9 +15,15 @@ learning_check = pytest.importorskip("benchmarks.learning_check")
 def _summary(run: Path, seed: int, curve: dict[int, tuple[float, float]]) -> None:
     points = tuple(
         CurvePoint(
-            step, {"worst": worst, "average": average, "reference": average + 1.0}, (0.1,),
-            "HalfCheetah-1", "0" * 64, 10, 10, 0,
-        )  # fmt: skip
+            step,
+            {"worst": worst, "average": average, "reference": average + 1.0},
+            (0.1,),
+            "HalfCheetah-1",
+            "0" * 64,
+            10,
+            10,
+            0,
+        )
         for step, (worst, average) in sorted(curve.items())
     )
     summary = EvaluationSummary("HalfCheetah-1", "m2td3", seed, "paper", points, points[-1])
