@@ -154,8 +154,9 @@ def write_robust_statistics(
     replicated: Replicated | None = None,
 ) -> dict[str, Any]:
     """IQM, mean and probability of improvement across seeds (and scenarios) for R_worst and
-    R_average (docs/statistics.md): stats.md, stats.csv and one interval figure per metric (in
-    each of ``formats``, drawn with the report's ``styles``; ``"captions"`` for captions.md).
+    R_average (the statistics run_folder/statistics.py describes per run; docs/statistics.md):
+    stats.md, stats.csv and one interval figure per metric (in each of ``formats``, drawn with
+    the report's ``styles``; ``"captions"`` for captions.md).
     Several scenarios are normalised by ``bounds``, by default (0, the scenario's mean R_ref over
     the reported runs). Train seeds that are not independent runs (``replicated``) are said so
     at the top of stats.md and in stats.csv's ``warning`` column of their configuration: the
@@ -172,7 +173,7 @@ def write_robust_statistics(
     kept, few = bootstrappable(records)
     why = f"a bootstrap over seeds needs {robust_stats.MIN_RUNS} or more per configuration"
     skipped = f"left out of the statistics: {', '.join(few)}; {why}" if few else None
-    bootstrapped = tuple(s.name for s in BOOTSTRAPPED)  # R_worst, R_average
+    bootstrapped = tuple(s.name for s in BOOTSTRAPPED)
     stems = {s.name: report.root / f"intervals_{s.label}" for s in BOOTSTRAPPED}
     try:
         if not kept:

@@ -10,7 +10,7 @@ every one of its readers, and needs nothing but numpy.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,13 +121,6 @@ def statistic(name: str) -> Statistic:
 def compute_all(returns: GridReturns) -> dict[str, float]:
     """Every statistic's value, by name, in table order."""
     return {s.name: s.compute(returns) for s in STATISTICS}
-
-
-def from_record(record: Mapping[str, float], keys: Iterable[str] | None = None) -> dict[str, float]:
-    """The statistics of a record keyed by name (``keys``: by another key of each, in table
-    order, e.g. the log keys), as floats by name."""
-    keys = NAMES if keys is None else tuple(keys)
-    return {s.name: float(record[key]) for s, key in zip(STATISTICS, keys, strict=True)}
 
 
 def log_values(values: Mapping[str, float]) -> dict[str, float]:
