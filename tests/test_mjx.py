@@ -19,7 +19,7 @@ from m2td3.algorithms.networks import Actor
 from m2td3.errors import M2TD3Error
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.evaluation.mjx_grid import evaluate_policy_mjx
-from m2td3.scenarios import OmegaVectorEnv, get_scenario, mjx_backend
+from m2td3.scenarios import OmegaVectorEnv, get_scenario, mjx_backend, native
 from m2td3.scenarios.env import UncertainEnv
 
 
@@ -77,7 +77,7 @@ def test_start_states_are_the_native_backends_bit_for_bit(name):
     scenario = get_scenario(name)
     with OmegaVectorEnv(3, scenario, backend="native") as envs:
         base = envs.parts[0].envs[0].base
-        starts = mjx_backend.StartStates(scenario.base_env_id, scenario.base_kwargs, base, 3)
+        starts = native.StartStates.of(scenario.base_env_id, scenario.base_kwargs, base, 3)
         datas = envs.parts[0].dynamics.datas
         # seeded, then unseeded (each generator goes on), then a masked reseed
         for seeds, mask in (([4, 5, 6], None), (None, None), ([9, None, 11], [True, False, True])):

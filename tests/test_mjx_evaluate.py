@@ -85,7 +85,7 @@ def test_what_mjx_cannot_run_is_refused_in_one_line(ip_run, capsys, monkeypatch)
         assert code != 0 and match in err, err
         assert len(err.strip().splitlines()) == 1, err
     with pytest.raises(M2TD3Error, match="native"):
-        m2td3.Run(ip_run).evaluate(points=2, episodes=1, backend="warp")  # type: ignore[arg-type]
+        m2td3.Run(ip_run).evaluate(points=2, episodes=1, backend="warp")
     policy = ["evaluate", "--policy", "m2td3:train", "--scenario", "InvertedPendulum-1"]
     code, _, err = run_cli([*policy, "--backend", "mjx"], capsys, monkeypatch)
     assert code != 0 and "native" in err and len(err.strip().splitlines()) == 1, err

@@ -30,6 +30,7 @@ from m2td3.run_folder import (
     scenario_spec,
 )
 from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET, EvaluationRequest
+from m2td3.scenarios.backends import REFERENCE_BACKEND, apart_suffix, evaluation_backends
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
 if TYPE_CHECKING:
@@ -54,8 +55,12 @@ Checkpoint = int | Literal["last"]
 #: What a callback may return: ``"stop"`` ends the run early (resumable), ``None`` goes on.
 STOP = "stop"
 
-#: The kinds of record in a run's ``metrics.jsonl`` (docs/run-folder.md).
-METRIC_KINDS = ("train", "episode", "eval", "eval-mjx")
+def metric_kinds() -> tuple[str, ...]:
+    """The kinds of record in a run's ``metrics.jsonl`` (docs/run-folder.md): ``eval`` for the
+    reference physics, ``eval-<backend>`` for a backend whose results are kept apart
+    (``eval-mjx``)."""
+    evaluations = dict.fromkeys(f"eval{apart_suffix(name)}" for name in evaluation_backends())
+    return ("train", "episode", *evaluations)
 
 
 # -- the worst-case record -----------------------------------------------------------------------
@@ -301,9 +306,10 @@ class Run:
     def metrics(self, kind: str | None = None) -> list[dict[str, Any]]:
         """The training log's records of one kind (``"train"``, ``"episode"``, ``"eval"``,
         ``"eval-mjx"``; None: all); another kind is one line naming these."""
-        if kind is not None and kind not in METRIC_KINDS:
+        kinds = metric_kinds()
+        if kind is not None and kind not in kinds:
             raise M2TD3Error(
-                f"metrics kind {kind!r} is not one of {', '.join(map(repr, METRIC_KINDS))} "
+                f"metrics kind {kind!r} is not one of {', '.join(map(repr, kinds))} "
                 "(or None: every record)"
             )
         return read_metrics(self.folder, kind)
@@ -367,14 +373,15 @@ class Run:
         yes: bool = False,
         oversubscribe: bool = False,
         adaptive: bool | float = False,
-        backend: Literal["native", "mjx"] = "native",
+        backend: str = REFERENCE_BACKEND,
     ) -> WorstCase:
         """Evaluate checkpoints on the grid of Ω (what ``m2td3 evaluate RUN`` does, results
         cached in the run's ``evaluation/`` folder, so ``m2td3 report`` reads them) and return
         the worst case of the last one chosen. ``checkpoints="all"`` also evaluates every
         earlier checkpoint: the learning curve of the report. ``yes``, ``oversubscribe`` and
         ``adaptive`` are as in :func:`evaluate` (a cached full evaluation answers an adaptive
-        request and is never replaced by one). ``backend="mjx"`` runs the episodes on MJX
+        request and is never replaced by one). ``backend``: one of
+        ``m2td3.scenarios.backends.evaluation_backends()``; ``"mjx"`` runs the episodes on MJX
         physics (approximate; results in ``evaluation-mjx/``, docs/scenarios.md)."""
         from m2td3.run_folder.grid import GridEvaluation
         from m2td3.run_folder.provenance import set_invocation

@@ -18,10 +18,10 @@ from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, flag_word, one_li
 from m2td3.run_folder.config import parse_count
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import DEFAULT_DELTA, DEFAULT_SEARCH_BUDGET, parse_checkpoints
+from m2td3.scenarios.backends import evaluation_choices
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
-#: The exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # the exit status after Ctrl-C: 128 + SIGINT, as shells report it
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__,
@@ -172,7 +172,7 @@ def evaluate(
     delta: Annotated[float | None, opt(
         f"With --adaptive: the bounds' failure probability (default {DEFAULT_DELTA}).")] = None,
     full_average: Annotated[bool, opt("With --adaptive: every episode (exact R_average).")] = False,
-    backend: Annotated[str, opt("Physics: native, or mjx (approximate, apart; docs).")] = "native",
+    backend: Annotated[str, opt(f"Physics: {evaluation_choices()} (docs).")] = "native",
 ) -> None:  # fmt: skip
     """R(μ, ω) on the grid of Ω for a run's checkpoints: R_worst, R_average, R_ref
     (docs/evaluation.md). Runs are found at any depth under the folders given; a folder holding

@@ -47,6 +47,7 @@ from m2td3.run_folder.policy import WorkerPolicy
 from m2td3.run_folder.request import EvaluationRequest, answered_by
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary, readable_points
 from m2td3.scenarios import get_scenario, scenario_definition
+from m2td3.scenarios.backends import REFERENCE_BACKEND
 from m2td3.scenarios.registry import is_user_scenario
 
 #: What user code may raise besides Exception: ``sys.exit()`` in a module, a factory or ``act``
@@ -440,7 +441,7 @@ def _kept_points(
             "another scenario" if point.scenario != scenario
             else "other points, episodes or seed" if point.settings() != request.settings()
             else "the policy's source file changed" if point.policy_sha256 != digest
-            else "another backend" if point.backend != "native"
+            else "another backend" if point.backend != REFERENCE_BACKEND
             else "adaptive, and this evaluation is full" if point.adaptive is not None
             and request.adaptive is None
             else "another adaptive δ or bound"

@@ -23,6 +23,7 @@ from m2td3.evaluation.engine import (
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.request import Adaptive, EvaluationRequest, as_adaptive
 from m2td3.scenarios import ForceScenario, Scenario, get_scenario
+from m2td3.scenarios.backends import get_backend
 from m2td3.scenarios.protocol import PAPER
 
 #: Point index used to seed the reference-parameter episodes (grid points use 0..P-1).
@@ -32,11 +33,13 @@ REFERENCE_POINT = 1_000_000
 def evaluate_request(
     act: Policy, scenario: str | Scenario, request: EvaluationRequest, progress: bool = False
 ) -> GridEvaluation:
-    """The grid evaluation a request asks for, on the native backend (the request's protocol,
-    adaptive settings, workers and waves)."""
+    """The grid evaluation a request asks for, stepped through the vector env (the request's
+    protocol, adaptive settings, workers and waves): an exact backend's on the fastest exact
+    physics for the scenario, another one's on that backend."""
+    backend = None if get_backend(request.backend).exact else request.backend
     return evaluate_policy(
         act, scenario, request.points_per_dim, request.episodes, request.seed, request.workers,
-        progress, request.wave_size, adaptive=request.adaptive,
+        progress, request.wave_size, backend, adaptive=request.adaptive,
     )  # fmt: skip
 
 
@@ -97,6 +100,19 @@ def evaluate_policy(
                 "average_se": average_standard_error(returns),
             },
         )
+    omegas, seeds = episode_plan(grid, episodes, seed)
+    bar = _bar(len(omegas), info.name) if progress else None
+    returns, lengths = run_episodes(act, info, omegas, seeds, workers, bar, wave_size, backend)
+    return full_grid(info, grid, returns, lengths, points_per_dim, seed)
+
+
+def episode_plan(
+    grid: np.ndarray, episodes: int, seed: int
+) -> tuple[list[np.ndarray | None], list[int]]:
+    """Every episode of the full protocol, in order: each grid point's ``episodes``, then the
+    reference-parameter ones (ω None), each with its seed ``rollout_seed(seed, point, e)``. The
+    one plan every engine runs (native waves, the jitted MJX waves), so their episodes are the
+    same ones."""
     omegas: list[np.ndarray | None] = []
     seeds: list[int] = []
     for p, omega in enumerate(grid):
@@ -106,8 +122,21 @@ def evaluate_policy(
     for e in range(episodes):
         omegas.append(None)
         seeds.append(rollout_seed(seed, REFERENCE_POINT, e))
-    bar = _bar(len(omegas), info.name) if progress else None
-    returns, lengths = run_episodes(act, info, omegas, seeds, workers, bar, wave_size, backend)
+    return omegas, seeds
+
+
+def full_grid(
+    info: Scenario | ForceScenario,
+    grid: np.ndarray,
+    returns: np.ndarray,
+    lengths: np.ndarray,
+    points_per_dim: int,
+    seed: int,
+    meta: dict | None = None,
+) -> GridEvaluation:
+    """The :class:`GridEvaluation` of :func:`episode_plan`'s episodes (``returns`` and
+    ``lengths`` in its order)."""
+    episodes = len(returns) // (len(grid) + 1)  # each point's, then the reference episodes
     n_grid = len(grid) * episodes
     return GridEvaluation(
         scenario=info.name,
@@ -118,6 +147,7 @@ def evaluate_policy(
         reference_lengths=lengths[n_grid:],
         points_per_dim=int(points_per_dim),
         seed=int(seed),
+        meta=dict(meta or {}),
     )
 
 

@@ -4,7 +4,7 @@ physics, in one compiled loop (docs/evaluation.md's protocol, docs/scenarios.md'
 The episodes are those of :func:`m2td3.evaluation.grid.evaluate_policy`: every (grid point ×
 episode) and the reference-parameter episodes, each with its seed from
 ``rollout_seed(seed, point, episode)``, so each starts from the native backend's start state
-(drawn in numpy the same way, :class:`~m2td3.scenarios.mjx_backend.StartStates`) under the same
+(drawn in numpy the same way, :class:`~m2td3.scenarios.native.StartStates`) under the same
 ω fields (:func:`~m2td3.scenarios.mjx_backend.fields_of_omegas`). A wave of ``wave_size``
 episodes is one call of one jitted program: the actor (a Flax module's ``apply`` and its
 parameters) on the wave's observations, one vmapped MJX step, the returns summed, in a
@@ -27,18 +27,17 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.evaluation.cost import check_grid_size
-from m2td3.evaluation.engine import rollout_seed
-from m2td3.evaluation.grid import REFERENCE_POINT
+from m2td3.evaluation.grid import episode_plan, full_grid
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import MAX_EPISODE_STEPS, Scenario, get_scenario
 from m2td3.scenarios.mjx_backend import (
     MjxPhysics,
-    StartStates,
     check_supported,
     fields_of_omegas,
     load_mjx,
     make_physics,
 )
+from m2td3.scenarios.native import StartStates
 from m2td3.scenarios.protocol import PAPER
 
 #: Episodes per compiled call when none is given: large enough to fill an accelerator (a GPU
@@ -48,24 +47,6 @@ DEFAULT_MJX_WAVE = 4096
 ApplyFn = Callable[[Any, Any], Any]  # (params, obs batch) -> action batch, traceable by JAX
 
 _PROGRAMS: dict[tuple[Any, ...], tuple[MjxPhysics, Callable]] = {}
-
-
-def episode_plan(
-    info: Scenario, points_per_dim: int, episodes: int, seed: int
-) -> tuple[np.ndarray, list[np.ndarray | None], list[int]]:
-    """The grid and every episode's ω (None: the reference) and seed, in the order of
-    :func:`m2td3.evaluation.grid.evaluate_policy`."""
-    grid = info.uncertainty_set.grid(points_per_dim)
-    omegas: list[np.ndarray | None] = []
-    seeds: list[int] = []
-    for p, omega in enumerate(grid):
-        for e in range(episodes):
-            omegas.append(omega)
-            seeds.append(rollout_seed(seed, p, e))
-    for e in range(episodes):
-        omegas.append(None)
-        seeds.append(rollout_seed(seed, REFERENCE_POINT, e))
-    return grid, omegas, seeds
 
 
 def _wave_program(physics: MjxPhysics, apply_fn: ApplyFn, max_steps: int) -> Callable:
@@ -151,7 +132,7 @@ def run_episodes_mjx(
     physics, program = _program(info, actor, int(max_episode_steps))
     base = info.make_base()
     try:
-        starts = StartStates(info.base_env_id, info.base_kwargs, base, n)
+        starts = StartStates.of(info.base_env_id, info.base_kwargs, base, n)
     finally:
         base.close()
     qpos, qvel = starts.draw(range(n), list(seeds))
@@ -191,17 +172,7 @@ def evaluate_policy_mjx(
         raise M2TD3Error(f"episodes must be an integer >= 1, got {episodes}")
     check_grid_size(info, points_per_dim, episodes)
     check_mjx_wave_size(wave_size)
-    grid, omegas, seeds = episode_plan(info, points_per_dim, episodes, seed)
+    grid = info.uncertainty_set.grid(points_per_dim)
+    omegas, seeds = episode_plan(grid, episodes, seed)
     returns, lengths = run_episodes_mjx(actor, params, info, omegas, seeds, wave_size)
-    n_grid = len(grid) * episodes
-    return GridEvaluation(
-        scenario=info.name,
-        omegas=grid,
-        returns=returns[:n_grid].reshape(len(grid), episodes),
-        lengths=lengths[:n_grid].reshape(len(grid), episodes),
-        reference_returns=returns[n_grid:],
-        reference_lengths=lengths[n_grid:],
-        points_per_dim=int(points_per_dim),
-        seed=int(seed),
-        meta={"backend": "mjx"},
-    )
+    return full_grid(info, grid, returns, lengths, points_per_dim, seed, meta={"backend": "mjx"})

@@ -26,6 +26,8 @@ from m2td3.run_folder.logs import append_evaluation_records, log_evaluation
 from m2td3.run_folder.provenance import describe_process
 from m2td3.run_folder.request import Adaptive, EvaluationRequest, answered_by
 from m2td3.run_folder.summary import SETTINGS, CurvePoint, EvaluationSummary, readable_points
+from m2td3.scenarios import get_scenario
+from m2td3.scenarios.backends import REFERENCE_BACKEND, get_backend
 from m2td3.scenarios.protocol import Protocol
 
 
@@ -79,8 +81,9 @@ def evaluate_run(
 ) -> EvaluationSummary:
     """Evaluate the checkpoints a request chooses of a run; returns (and writes) the summary.
 
-    ``request.backend == "mjx"``: the episodes on MJX physics (:mod:`m2td3.evaluation.mjx_grid`),
-    results in the run's ``evaluation-mjx/`` folder, apart from the native ones.
+    ``request.backend``: the physics (:mod:`m2td3.scenarios.backends`); ``mjx`` runs each wave
+    as one compiled program (:mod:`m2td3.evaluation.mjx_grid`), its results in the run's
+    ``evaluation-mjx/`` folder, apart from the native ones.
 
     ``request.adaptive``: the adaptive worst-case evaluation (:mod:`m2td3.evaluation.adaptive`).
     A cached full evaluation answers an adaptive request (it is exact) and is never replaced by
@@ -136,16 +139,13 @@ def _clean_evaluation_tmp(run: RunFolder) -> None:
 
 
 def check_backend_request(backend: str, scenario: str) -> None:
-    """One line for a backend a run's scenario cannot use, before any work: ``native`` runs
-    every scenario; ``mjx`` (approximate physics) a supported one, with mujoco-mjx installed
-    (the request itself refuses the search and the adaptive evaluation on it)."""
-    if backend == "native":
-        return
-    from m2td3.scenarios import get_scenario
-    from m2td3.scenarios.mjx_backend import check_supported, load_mjx
-
-    check_supported(get_scenario(scenario))
-    load_mjx()
+    """One line for a backend a run's scenario cannot use, before any work: an exact backend
+    (``native``) runs every scenario (on the fastest exact physics that covers it); another
+    (``mjx``, approximate) the scenarios it covers, with its package installed (the request
+    itself refuses the search and the adaptive evaluation where the backend has none)."""
+    chosen = get_backend(backend)
+    if not chosen.exact:
+        chosen.check(get_scenario(scenario))
 
 
 def _grid_on_mjx(
@@ -161,6 +161,14 @@ def _grid_on_mjx(
         actor, params, config.scenario, request.points_per_dim, request.episodes, request.seed,
         request.wave_size,
     )  # fmt: skip
+
+
+#: Backends whose grid runs as a compiled program of the whole wave (the policy and the physics
+#: in one jitted loop), by name; any other backend's grid is stepped through the vector env on
+#: that backend (``evaluate_request``), which needs nothing here.
+COMPILED_GRIDS: dict[str, Callable[[RunFolder, Any, int, EvaluationRequest], GridEvaluation]] = {
+    "mjx": _grid_on_mjx,
+}
 
 
 def _evaluate(
@@ -180,14 +188,15 @@ def _evaluate(
     for step in steps:
         policy = load_policy(run, step)
         key = keys[step] = cache_key(config.scenario, step, policy.sha256, settings)
-        if request.backend != "native":
+        if request.backend != REFERENCE_BACKEND:
             key["backend"] = request.backend  # the cached grid's meta records it
         cached = _load_cached(run, step, key, notice)
         if cached is not None and answers(cached, request.adaptive):
             results[step] = cached
             continue
-        if request.backend == "mjx":
-            evaluation = _grid_on_mjx(run, config, step, request)
+        compiled = COMPILED_GRIDS.get(request.backend)
+        if compiled is not None:
+            evaluation = compiled(run, config, step, request)
         else:
             evaluation = evaluate_request(policy, config.scenario, request, progress)
         evaluation.meta = {
@@ -293,7 +302,7 @@ def curve_point(evaluation: GridEvaluation, key: dict[str, Any]) -> CurvePoint:
         policy_sha256=key["policy_sha256"],
         **{name: key[name] for name in SETTINGS},
         adaptive=None if evaluation.adaptive is None else adaptive_record(evaluation.adaptive),
-        backend=key.get("backend", "native"),
+        backend=key.get("backend", REFERENCE_BACKEND),
     )
 
 

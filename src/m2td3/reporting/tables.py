@@ -18,6 +18,7 @@ from m2td3.run_folder import RunFolder, TrainConfig, read_config, run_folders
 from m2td3.run_folder.files import read_json, read_json_object
 from m2td3.run_folder.summary import METRICS, CurvePoint, EvaluationSummary
 from m2td3.scenarios import get_scenario
+from m2td3.scenarios.backends import evaluation_backends, results_apart
 from m2td3.scenarios.protocol import PAPER
 from m2td3.scenarios.registry import record_scenario
 
@@ -102,7 +103,7 @@ def _evaluation_note(evaluation: CurvePoint | None) -> str:
         adaptive = f", adaptive δ={evaluation.adaptive['delta']:g}"
         if evaluation.adaptive.get("bound", "own") != "neighbours":  # saved by an older version
             adaptive += f" ({evaluation.adaptive.get('bound', 'own')} bound)"
-    if evaluation.backend != "native":  # approximate physics: a row of its own
+    if results_apart(evaluation.backend):  # approximate physics: a row of its own
         adaptive += f", {evaluation.backend} backend"
     if settings == PROTOCOL:
         return adaptive
@@ -234,11 +235,13 @@ def _check_external_scenario(scenario: str, summary: Any, record: Path) -> None:
 
 
 def _backend_views(runs: list[RunFolder], kind: str) -> list[RunFolder]:
-    """Each run, and for the grid evaluation each run as evaluated on the mjx backend (its
-    ``evaluation-mjx/`` folder): a row of its own, never averaged with native results."""
+    """Each run, and for the grid evaluation each run as evaluated on each backend whose
+    results are kept apart (``evaluation-mjx/`` for mjx): a row of its own, never averaged with
+    native results."""
     if kind != "evaluation":
         return runs
-    return [view for run in runs for view in (run, run.on_backend("mjx"))]
+    apart = [name for name in evaluation_backends() if results_apart(name)]
+    return [view for run in runs for view in (run, *(run.on_backend(name) for name in apart))]
 
 
 def run_last_checkpoint(run: RunFolder, config: TrainConfig) -> int | None:

@@ -17,6 +17,7 @@ from m2td3.reporting.tables import cell
 from m2td3.run_folder import ReportFolder, RunFolder, read_config
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import SCENARIOS, Scenario, registered_scenarios, scenario_from_text
+from m2td3.scenarios.backends import results_apart
 
 if TYPE_CHECKING:
     from m2td3.reporting.report import Report
@@ -154,7 +155,7 @@ def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
         f"{last.step:,}: R_worst {last.worst:.1f} at ω = {list(last.worst_omega)}, "
         f"R_average {last.average:.1f}, R_ref {last.reference:.1f}"
     ]
-    if last.backend != "native":
+    if results_apart(last.backend):
         lines.append(
             f"  on the {last.backend} backend (approximate physics; kept apart from native "
             "results, docs/scenarios.md)"

@@ -34,6 +34,7 @@ from m2td3.run_folder.files import (
     sha256_of,
     write_json,
 )
+from m2td3.scenarios.backends import apart_suffix
 
 STEP_DIGITS = 9
 _CHECKPOINT = re.compile(r"^(policy|adversary)_(\d{9})\.msgpack$")
@@ -165,12 +166,12 @@ class RunFolder:
 
     def on_backend(self, backend: str) -> RunFolder:
         """The same run with the evaluation folder of a physics backend: ``evaluation/`` for
-        ``native``, ``evaluation-mjx/`` for ``mjx``. An approximate backend's results live
-        apart (their own grids, summary, lock and learning curve), so they are never mixed with
-        the native ones a paper table is made of (docs/scenarios.md)."""
+        the exact ones, ``evaluation-mjx/`` for ``mjx`` (``apart_suffix``). An approximate
+        backend's results live apart (their own grids, summary, lock and learning curve), so
+        they are never mixed with the native ones a paper table is made of
+        (docs/scenarios.md)."""
         view = RunFolder(self.root)
-        if backend != "native":
-            view._evaluation_name = f"evaluation-{backend}"
+        view._evaluation_name = f"evaluation{apart_suffix(backend)}"
         return view
 
     # -- what kind of folder (asking never reads through a link: the files are refused when used)

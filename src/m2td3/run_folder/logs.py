@@ -24,6 +24,7 @@ from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import read_json, write_bytes
 from m2td3.run_folder.layout import RunFolder
 from m2td3.run_folder.summary import CurvePoint
+from m2td3.scenarios.backends import apart_suffix
 
 if TYPE_CHECKING:  # imported where a writer is made: tensorboardX imports torch when installed
     from tensorboardX import SummaryWriter
@@ -179,9 +180,8 @@ def log_evaluation(run: RunFolder, checkpoints: Iterable[CurvePoint]) -> None:
     own beside the training's (one TensorBoard run); a later evaluation replaces it. Points of
     an approximate backend (``mjx``) go to ``eval-mjx/…`` in a file of their own."""
     points = sorted(checkpoints, key=lambda p: p.step)
-    backend = points[0].backend if points else "native"
-    suffix = EVALUATION_SUFFIX if backend == "native" else f"{EVALUATION_SUFFIX}-{backend}"
-    prefix = "eval" if backend == "native" else f"eval-{backend}"
+    apart = apart_suffix(points[0].backend) if points else ""
+    suffix, prefix = f"{EVALUATION_SUFFIX}{apart}", f"eval{apart}"
     run.tensorboard.mkdir(parents=True, exist_ok=True)
     for old in run.tensorboard.glob(f"events.out.tfevents.*{suffix}"):
         old.unlink(missing_ok=True)  # the summary holds every point: write them all again
@@ -201,7 +201,7 @@ def evaluation_record(point: CurvePoint) -> dict[str, Any]:
     """A checkpoint's grid evaluation as its ``metrics.jsonl`` record (kind ``eval``; ``eval-mjx``
     on the mjx backend): the metrics, the worst ω and the settings it was computed with."""
     record = {
-        "kind": "eval" if point.backend == "native" else f"eval-{point.backend}",
+        "kind": f"eval{apart_suffix(point.backend)}",
         "step": point.step,
         "R_worst": point.worst,
         "R_average": point.average,

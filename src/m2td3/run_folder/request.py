@@ -17,6 +17,7 @@ from typing import Any, TypeGuard
 
 from m2td3.errors import BadSetting, NamesOptions
 from m2td3.run_folder.layout import Checkpoints
+from m2td3.scenarios.backends import REFERENCE_BACKEND, evaluation_backends, get_backend
 from m2td3.scenarios.protocol import PAPER, Protocol, as_int, as_real
 
 #: The default δ of the adaptive evaluation: the chance, under its assumptions, that any bound
@@ -26,9 +27,6 @@ DEFAULT_DELTA = 0.01
 #: over its grid neighbourhood (the default), or from its own returns alone.
 BOUNDS = ("neighbours", "own")
 DEFAULT_BOUND = "neighbours"
-#: The physics backends an evaluation runs on (``native``: exact; ``mjx``: approximate, results
-#: apart, the full grid only).
-BACKENDS = ("native", "mjx")
 #: The worst-case search's default budget (ω evaluations).
 DEFAULT_SEARCH_BUDGET = 60
 
@@ -102,7 +100,7 @@ class EvaluationRequest:
 
     protocol: Protocol = PAPER
     checkpoints: Checkpoints = "last"
-    backend: str = "native"
+    backend: str = REFERENCE_BACKEND
     adaptive: Adaptive | None = None
     workers: int | None = None
     wave_size: int | None = None
@@ -114,8 +112,9 @@ class EvaluationRequest:
         if not isinstance(self.protocol, Protocol):
             raise BadSetting("protocol", f"must be a Protocol, got {self.protocol!r}")
         set_(self, "checkpoints", check_checkpoints(self.checkpoints))
-        if self.backend not in BACKENDS:
-            raise BadSetting("backend", f"takes {' or '.join(BACKENDS)}, got {self.backend!r}")
+        backends = evaluation_backends()  # the registry's (native; mjx, approximate)
+        if self.backend not in backends:
+            raise BadSetting("backend", f"takes {' or '.join(backends)}, got {self.backend!r}")
         if self.adaptive is not None and not isinstance(self.adaptive, Adaptive):
             raise BadSetting("adaptive", f"must be an Adaptive or None, got {self.adaptive!r}")
         for name in ("workers", "wave_size"):
@@ -126,10 +125,10 @@ class EvaluationRequest:
         if not isinstance(self.search, bool):
             raise BadSetting("search", f"must be True or False, got {self.search!r}")
         set_(self, "search_budget", as_int("search_budget", self.search_budget, 1))
-        if self.backend == "mjx" and (self.search or self.adaptive is not None):
+        if not get_backend(self.backend).adaptive and (self.search or self.adaptive is not None):
             raise NamesOptions(
-                "{backend} mjx runs the full grid only: leave out {search} and {adaptive} (they "
-                "run on the native backend)"
+                "{backend} " + self.backend + " runs the full grid only: leave out {search} and "
+                "{adaptive} (they run on the " + REFERENCE_BACKEND + " backend)"
             )
 
     @classmethod
@@ -140,7 +139,7 @@ class EvaluationRequest:
         episodes: int = PAPER.episodes,
         seed: int = PAPER.seed,
         checkpoints: Checkpoints = "last",
-        backend: str = "native",
+        backend: str = REFERENCE_BACKEND,
         adaptive: bool | float | None = False,
         workers: int | None = None,
         wave_size: int | None = None,
@@ -201,7 +200,7 @@ class EvaluationRequest:
         return cls(
             protocol=Protocol.from_settings(data),
             checkpoints=data.get("checkpoints", "last"),
-            backend=data.get("backend", "native"),
+            backend=data.get("backend", REFERENCE_BACKEND),
             adaptive=None if adaptive is None else Adaptive(**adaptive),
             workers=data.get("workers"),
             wave_size=data.get("wave_size"),

@@ -14,6 +14,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import finite_number, read_json, write_json
+from m2td3.scenarios.backends import REFERENCE_BACKEND
 
 METRICS = ("worst", "average", "reference")
 #: The evaluation settings a curve point records (with the policy's digest, its cache key).
@@ -46,8 +47,9 @@ class CurvePoint:
     #: An adaptive evaluation's record (δ, episodes run of the full count, the share saved,
     #: R_average's standard error); None: the full protocol (the key is then left out).
     adaptive: dict[str, Any] | None = None
-    #: The physics backend the episodes ran on; ``native`` is left out of the JSON.
-    backend: str = "native"
+    #: The physics backend the episodes ran on; the reference (``native``) is left out of the
+    #: JSON.
+    backend: str = REFERENCE_BACKEND
 
     def settings(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in SETTINGS}
@@ -56,7 +58,7 @@ class CurvePoint:
         data = {**dataclasses.asdict(self), "worst_omega": list(self.worst_omega)}
         if self.adaptive is None:
             del data["adaptive"]
-        if self.backend == "native":
+        if self.backend == REFERENCE_BACKEND:
             del data["backend"]
         return data
 
@@ -75,7 +77,7 @@ class CurvePoint:
         if missing or data["step"] < 0:
             raise CorruptSummary(f"{where}: {', '.join(map(repr, missing or ['step']))} invalid")
         scenario = data.get("scenario", scenario)
-        digest, backend = data.get("policy_sha256"), data.get("backend", "native")
+        digest, backend = data.get("policy_sha256"), data.get("backend", REFERENCE_BACKEND)
         if not isinstance(backend, str):
             raise CorruptSummary(f"{where}: 'backend' must be a string")
         if not isinstance(scenario, str) or not isinstance(digest, str):

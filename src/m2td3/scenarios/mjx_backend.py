@@ -321,38 +321,6 @@ def fields_of_omegas(scenario: Scenario, omegas: Sequence[np.ndarray | None]) ->
     return rows
 
 
-class StartStates:
-    """The reset noise of :meth:`native.NativeDynamics.reset`, drawn the same way: a generator
-    per sub-env (re-seeded when a seed is given, kept otherwise), uniform qpos noise, then
-    uniform or normal qvel noise, all in float64."""
-
-    def __init__(self, base_env_id: str, base_kwargs: dict[str, Any], base: gym.Env, count: int):
-        constants = native.env_constants(base_env_id, base_kwargs)
-        family = native.FAMILY_CLASSES[native.NATIVE_FAMILIES[base_env_id]]
-        self.noise = constants["reset_noise_scale"]
-        self.normal_qvel = family.qvel_noise == "normal"
-        env = cast("MujocoEnv", base.unwrapped)
-        self.init_qpos, self.init_qvel = env.init_qpos.copy(), env.init_qvel.copy()
-        self.generators: list[np.random.Generator | None] = [None] * count
-
-    def draw(
-        self, indices: Sequence[int], seeds: Sequence[int | None]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(qpos, qvel) rows of the sub-envs ``indices``."""
-        noise, nq, nv = self.noise, len(self.init_qpos), len(self.init_qvel)
-        qpos, qvel = np.empty((len(indices), nq)), np.empty((len(indices), nv))
-        for row, (i, seed) in enumerate(zip(indices, seeds)):
-            rng = self.generators[i]
-            if seed is not None or rng is None:  # gymnasium.Env.reset
-                rng = self.generators[i] = gym.utils.seeding.np_random(seed)[0]
-            qpos[row] = self.init_qpos + rng.uniform(low=-noise, high=noise, size=nq)
-            if self.normal_qvel:
-                qvel[row] = self.init_qvel + noise * rng.standard_normal(nv)
-            else:
-                qvel[row] = self.init_qvel + rng.uniform(low=-noise, high=noise, size=nv)
-        return qpos, qvel
-
-
 # -- the compiled physics --------------------------------------------------------------------------
 class MjxPhysics:
     """One scenario's model on the device and its pure, batched functions (no Python state):
@@ -431,7 +399,9 @@ class MjxDynamics:
         jax, jnp, _ = load_mjx()
         self.models = list(models)
         self.physics = MjxPhysics(scenario, base)
-        self.starts = StartStates(scenario.base_env_id, scenario.base_kwargs, base, len(models))
+        self.starts = native.StartStates.of(
+            scenario.base_env_id, scenario.base_kwargs, base, len(models)
+        )
         n = len(self.models)
         self._host_fields = fields_of_models(self.models)
         self.fields = self.physics.device_fields(self._host_fields)
@@ -494,3 +464,10 @@ class MjxDynamics:
             np.asarray(reward, np.float64)[where],
             np.asarray(terminated, bool)[where],
         )
+
+
+def make_dynamics(scenario: Any, envs: Sequence[Any]) -> MjxDynamics:
+    """The ``mjx`` backend's dynamics over the scenario envs ``envs`` (their models hold each
+    sub-env's ω; the state lives on the device)."""
+    assert isinstance(scenario, Scenario)  # the registry refuses a force scenario on mjx
+    return MjxDynamics(scenario, [env.model for env in envs], envs[0].base)

@@ -24,13 +24,16 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
 from m2td3.scenarios.models import env_creator
+
+if TYPE_CHECKING:
+    from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 #: Base env id -> family name; ids not listed here run on the ``gymnasium`` backend only.
 NATIVE_FAMILIES: dict[str, str] = {
@@ -296,6 +299,59 @@ def supports(base_env_id: str) -> bool:
     return base_env_id in NATIVE_FAMILIES
 
 
+class StartStates:
+    """The reset noise of ``MujocoEnv.reset_model``, the one draw every backend's start states
+    come from (native here, MJX in :mod:`m2td3.scenarios.mjx_backend` and the jitted grid):
+    a generator per sub-env (re-seeded when a seed is given, kept otherwise, as
+    ``gymnasium.Env.reset``), uniform qpos noise, then uniform or normal qvel noise, in float64.
+    Written once, so the backends' start states cannot drift apart."""
+
+    def __init__(
+        self,
+        noise: float,
+        normal_qvel: bool,
+        init_qpos: np.ndarray,
+        init_qvel: np.ndarray,
+        count: int,
+    ):
+        self.noise, self.normal_qvel = noise, normal_qvel
+        self.init_qpos, self.init_qvel = init_qpos.copy(), init_qvel.copy()
+        self.generators: list[np.random.Generator | None] = [None] * count
+
+    @classmethod
+    def of(
+        cls, base_env_id: str, base_kwargs: dict[str, Any], base: gym.Env, count: int
+    ) -> StartStates:
+        """The start states of ``count`` sub-envs of ``base`` (a built base env)."""
+        constants = env_constants(base_env_id, base_kwargs)
+        family = FAMILY_CLASSES[NATIVE_FAMILIES[base_env_id]]
+        env = cast("MujocoEnv", base.unwrapped)
+        return cls(
+            constants["reset_noise_scale"],
+            family.qvel_noise == "normal",
+            env.init_qpos,
+            env.init_qvel,
+            count,
+        )
+
+    def draw(
+        self, indices: Sequence[int], seeds: Sequence[int | None]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) rows of the sub-envs ``indices``."""
+        noise, nq, nv = self.noise, len(self.init_qpos), len(self.init_qvel)
+        qpos, qvel = np.empty((len(indices), nq)), np.empty((len(indices), nv))
+        for row, (i, seed) in enumerate(zip(indices, seeds)):
+            rng = self.generators[i]
+            if seed is not None or rng is None:  # gymnasium.Env.reset
+                rng = self.generators[i] = gym.utils.seeding.np_random(seed)[0]
+            qpos[row] = self.init_qpos + rng.uniform(low=-noise, high=noise, size=nq)
+            if self.normal_qvel:
+                qvel[row] = self.init_qvel + noise * rng.standard_normal(nv)
+            else:
+                qvel[row] = self.init_qvel + rng.uniform(low=-noise, high=noise, size=nv)
+        return qpos, qvel
+
+
 class NativeDynamics:
     """Reset and step of a list of (model, data) pairs of one base env, batched.
 
@@ -319,23 +375,15 @@ class NativeDynamics:
         self.ctrls = [d.ctrl for d in self.datas]
         self.qpos, self.qvel = [d.qpos for d in self.datas], [d.qvel for d in self.datas]
         self.frame_skip = frame_skip
-        self.init_qpos, self.init_qvel = init_qpos.copy(), init_qvel.copy()
-        self.generators: list[np.random.Generator | None] = [None] * len(self.models)
+        normal_qvel = self.family.qvel_noise == "normal"
+        self.starts = StartStates(self.family.noise, normal_qvel, init_qpos, init_qvel, len(models))
 
     def reset(self, indices: Sequence[int], seeds: Sequence[int | None]) -> np.ndarray:
         """``MujocoEnv.reset`` of each sub-env in ``indices``; their observations."""
-        noise = self.family.noise
-        for i, seed in zip(indices, seeds):
-            rng = self.generators[i]
-            if seed is not None or rng is None:  # gymnasium.Env.reset
-                rng = self.generators[i] = gym.utils.seeding.np_random(seed)[0]
+        qpos_rows, qvel_rows = self.starts.draw(indices, seeds)
+        for i, qpos, qvel in zip(indices, qpos_rows, qvel_rows):
             model, data = self.models[i], self.datas[i]
             mujoco.mj_resetData(model, data)
-            qpos = self.init_qpos + rng.uniform(low=-noise, high=noise, size=model.nq)
-            if self.family.qvel_noise == "normal":
-                qvel = self.init_qvel + noise * rng.standard_normal(model.nv)
-            else:
-                qvel = self.init_qvel + rng.uniform(low=-noise, high=noise, size=model.nv)
             data.qpos[:] = qpos
             data.qvel[:] = qvel
             mujoco.mj_forward(model, data)
@@ -376,3 +424,18 @@ class NativeDynamics:
         state = self._gather(where)
         reward, terminated = self.family.outcome(before, state, actions)
         return self.family.observe(state), reward, terminated
+
+
+def make_dynamics(scenario: Any, envs: Sequence[Any]) -> NativeDynamics:
+    """The ``native`` backend's dynamics over the scenario envs ``envs`` (their models and
+    data, stepped in place)."""
+    first = cast("MujocoEnv", envs[0].base.unwrapped)
+    return NativeDynamics(
+        scenario.base_env_id,
+        getattr(scenario, "base_kwargs", {}),
+        [env.model for env in envs],
+        [env.data for env in envs],
+        first.frame_skip,
+        first.init_qpos,
+        first.init_qvel,
+    )

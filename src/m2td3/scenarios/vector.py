@@ -27,17 +27,10 @@ it.
   but ``step`` (or ``render``) before the first reset raises ``ResetNeeded``, as a
   ``gymnasium.make`` env does.
 
-Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)``):
-
-- ``"native"``: the sub-envs' ``MjModel``/``MjData`` stepped directly, observations, rewards and
-  termination computed over the batch (:mod:`m2td3.scenarios.native`); bit-identical to
-  ``"gymnasium"``. The default wherever the base env's family is covered (all 19 scenarios and
-  the five force envs).
-- ``"gymnasium"``: every sub-env built by ``gymnasium.make`` and stepped through its wrappers:
-  the reference semantics, and the fallback for a user scenario on another base env.
-- ``"mjx"`` (optional, ``m2td3[mjx]``; never the default): the whole batch stepped by one
-  vmapped, jitted MuJoCo MJX program on the JAX device (:mod:`m2td3.scenarios.mjx_backend`);
-  float32, so close to native but not bit-identical (docs/scenarios.md states the tolerances).
+Backends (``backend=``, passed through ``gymnasium.make_vec(id, n, backend=...)``): ``native``
+(the default wherever it covers the base env), ``gymnasium`` (the reference semantics) and the
+optional, approximate ``mjx``; :mod:`m2td3.scenarios.backends` is their registry and says what
+each promises.
 
 ``workers=W`` splits the sub-envs into ``W`` contiguous slices, each stepped by a worker process
 of its own (``m2td3.scenarios.worker``, started by :func:`m2td3.children.start`: one thread, no
@@ -57,7 +50,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -68,47 +61,16 @@ from gymnasium.vector.utils import batch_space
 
 import m2td3.children as children
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios import native
+from m2td3.scenarios.backends import Dynamics, choose_backend, exact_backends, get_backend
 from m2td3.scenarios.catalog import MAX_EPISODE_STEPS, Scenario, get_scenario
 from m2td3.scenarios.env import UncertainEnv
 from m2td3.scenarios.force import ForceEnv, ForceScenario
 from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.uncertainty import Parameter, describe_value
 
-if TYPE_CHECKING:
-    from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
-
-    from m2td3.scenarios.mjx_backend import MjxDynamics
-
 #: The exact backends: the same bits on each (tests/test_vector_env.py steps every one).
-BACKENDS = ("native", "gymnasium")
-#: Backends of another physics implementation: close to native, never bit-identical, never the
-#: default (docs/scenarios.md states their tolerances; tests/test_mjx_agreement.py checks them).
-APPROXIMATE_BACKENDS = ("mjx",)
+BACKENDS = exact_backends()
 VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
-
-
-def default_backend(scenario: Scenario | ForceScenario) -> str:
-    """The fastest exact backend for ``scenario``."""
-    return "native" if native.supports(scenario.base_env_id) else "gymnasium"
-
-
-def check_backend(backend: str | None, scenario: Scenario | ForceScenario) -> str:
-    if backend is None:
-        return default_backend(scenario)
-    known = (*BACKENDS, *APPROXIMATE_BACKENDS)
-    if backend not in known:
-        raise M2TD3Error(f"backend must be one of {', '.join(known)}, got {backend!r}")
-    if backend == "native" and not native.supports(scenario.base_env_id):
-        raise M2TD3Error(
-            f"backend 'native' covers {', '.join(native.NATIVE_FAMILIES)}; {scenario.name} is "
-            f"built on {scenario.base_env_id}: use backend='gymnasium'"
-        )
-    if backend == "mjx":  # optional (m2td3[mjx]), never the default
-        from m2td3.scenarios import mjx_backend
-
-        mjx_backend.check_supported(scenario)
-    return backend
 
 
 def scenario_of(scenario: str | Scenario | ForceScenario) -> Scenario | ForceScenario:
@@ -153,40 +115,19 @@ class LocalEnvs:
         self.force = isinstance(scenario, ForceScenario)
         self.max_episode_steps = max_episode_steps
         self.elapsed = np.zeros(num_envs, np.int64)
-        self.dynamics: native.NativeDynamics | MjxDynamics | None = None
-        if backend == "gymnasium":  # the reference semantics: Gymnasium's wrappers, TimeLimit
+        make_dynamics = get_backend(backend).dynamics
+        self.dynamics: Dynamics | None = None
+        if make_dynamics is None:  # the reference semantics: Gymnasium's wrappers, TimeLimit
             self.wrapped = [
                 gymnasium_make(scenario, max_episode_steps, render_mode) for _ in range(num_envs)
             ]
             self.envs: list[OmegaEnv] = [cast(OmegaEnv, env.unwrapped) for env in self.wrapped]
         else:
             self.envs = [make_omega_env(scenario, render_mode) for _ in range(num_envs)]
-            if backend == "mjx":
-                self._mjx()
-            else:
-                self._native()
+            self.dynamics = make_dynamics(scenario, self.envs)
         # Each sub-env's ω for its next step, kept here (it changes only on reset, set_omega
         # and, for a force env, after a step that had a push): asking 32 envs costs 30 µs.
         self.current = np.array([env.omega for env in self.envs])
-
-    def _native(self) -> None:
-        first = cast("MujocoEnv", self.envs[0].base.unwrapped)
-        self.dynamics = native.NativeDynamics(
-            self.scenario.base_env_id,
-            getattr(self.scenario, "base_kwargs", {}),
-            [env.model for env in self.envs],
-            [env.data for env in self.envs],
-            first.frame_skip,
-            first.init_qpos,
-            first.init_qvel,
-        )
-
-    def _mjx(self) -> None:
-        from m2td3.scenarios.mjx_backend import MjxDynamics
-
-        models = [env.model for env in self.envs]
-        assert isinstance(self.scenario, Scenario)  # check_backend refuses a force one on mjx
-        self.dynamics = MjxDynamics(self.scenario, models, self.envs[0].base)
 
     def omega(self, indices: Sequence[int]) -> np.ndarray:
         return self.current[list(indices)]
@@ -519,15 +460,14 @@ class OmegaVectorEnv(VectorEnv):
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise M2TD3Error(f"workers must be an integer >= 1, got {workers!r}")
         self.scenario = scenario_of(scenario)
-        self.backend = check_backend(backend, self.scenario)
+        chosen = choose_backend(backend, self.scenario)
+        self.backend = chosen.name
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.max_episode_steps = max_episode_steps
         workers = min(workers, num_envs)
-        if self.backend == "mjx":
-            from m2td3.scenarios.mjx_backend import check_vector_settings
-
-            check_vector_settings(workers, render_mode)
+        if chosen.check_vector is not None:
+            chosen.check_vector(workers, render_mode)
         if render_mode is not None and workers > 1:
             raise M2TD3Error("render_mode needs workers=1 (frames are drawn in this process)")
         self.slices = [s for s in np.array_split(np.arange(num_envs), workers) if len(s)]

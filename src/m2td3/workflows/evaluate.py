@@ -26,6 +26,7 @@ from m2td3.run_folder import RunFolder, read_config, run_folders
 from m2td3.run_folder.layout import Checkpoints
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
+from m2td3.scenarios.backends import REFERENCE_BACKEND
 
 
 def stderr(message: str) -> None:
@@ -203,7 +204,7 @@ def evaluate_run_folders(
     run_dirs: Sequence[str | os.PathLike[str]],
     checkpoints: Checkpoints = "last",
     *,
-    backend: str = "native",
+    backend: str = REFERENCE_BACKEND,
     progress: bool = False,
     yes: bool = False,
     oversubscribe: bool = False,

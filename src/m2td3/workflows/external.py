@@ -20,6 +20,7 @@ from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import Scenario, scenario_from_text, use_scenario
+from m2td3.scenarios.backends import REFERENCE_BACKEND
 from m2td3.workflows.evaluate import capped, check_cost, stderr
 
 
@@ -34,7 +35,7 @@ def spec_request(
     physics, so a scenario is given and no run folder or other backend; ``step`` (text like
     ``10000,20000``, or None: the policy once) chooses its checkpoints; ``settings`` are the
     request's other settings (points, episodes, seed, workers, search, adaptive)."""
-    if run_dirs or scenario is None or backend != "native":
+    if run_dirs or scenario is None or backend != REFERENCE_BACKEND:
         raise NamesOptions("{policy} evaluates one policy on native: give {scenario} and no run "
                            "folder or {backend}")  # fmt: skip
     steps = parse_steps(step)
