@@ -18,6 +18,7 @@ from m2td3.run_folder import ReportFolder, RunFolder, read_config
 from m2td3.run_folder.statistics import STATISTICS, statistics_text
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import SCENARIOS, Scenario, registered_scenarios, scenario_from_text
+from m2td3.scenarios.backends import results_apart
 
 if TYPE_CHECKING:
     from m2td3.reporting.report import Report
@@ -155,7 +156,7 @@ def evaluation_lines(summary: EvaluationSummary, search: bool) -> list[str]:
         f"{escape(summary.algorithm)} on {summary.scenario} (seed {summary.seed}), step "
         f"{last.step:,}: {statistics_text(last.statistics, last.worst_omega)}"
     ]
-    if last.backend != "native":
+    if results_apart(last.backend):
         lines.append(
             f"  on the {last.backend} backend (approximate physics; kept apart from native "
             "results, docs/scenarios.md)"

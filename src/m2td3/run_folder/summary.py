@@ -16,6 +16,7 @@ from typing import Any
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import finite_number, read_json, write_json
 from m2td3.run_folder.statistics import NAMES
+from m2td3.scenarios.backends import REFERENCE_BACKEND
 
 #: The grid statistics a curve point records (run_folder/statistics.py), by name.
 METRICS = NAMES
@@ -49,8 +50,9 @@ class CurvePoint:
     #: An adaptive evaluation's record (δ, episodes run of the full count, the share saved,
     #: R_average's standard error); None: the full protocol (the key is then left out).
     adaptive: dict[str, Any] | None = None
-    #: The physics backend the episodes ran on; ``native`` is left out of the JSON.
-    backend: str = "native"
+    #: The physics backend the episodes ran on; the reference (``native``) is left out of the
+    #: JSON.
+    backend: str = REFERENCE_BACKEND
 
     @property
     def worst(self) -> float:
@@ -74,7 +76,7 @@ class CurvePoint:
         data["worst_omega"] = list(self.worst_omega)
         if self.adaptive is None:
             del data["adaptive"]
-        if self.backend == "native":
+        if self.backend == REFERENCE_BACKEND:
             del data["backend"]
         return data
 
@@ -93,7 +95,7 @@ class CurvePoint:
         if missing or data["step"] < 0:
             raise CorruptSummary(f"{where}: {', '.join(map(repr, missing or ['step']))} invalid")
         scenario = data.get("scenario", scenario)
-        digest, backend = data.get("policy_sha256"), data.get("backend", "native")
+        digest, backend = data.get("policy_sha256"), data.get("backend", REFERENCE_BACKEND)
         if not isinstance(backend, str):
             raise CorruptSummary(f"{where}: 'backend' must be a string")
         if not isinstance(scenario, str) or not isinstance(digest, str):
