@@ -24,7 +24,7 @@ FLOORS = {
     "run_folder": 3,
     "algorithms": 2,
     "scenarios": 1,
-    "errors": 0, "children": 0,
+    "errors": 0, "children": 0, "console": 0,
 }  # fmt: skip
 
 
@@ -87,6 +87,22 @@ def test_nothing_imports_from_a_higher_floor(graph):
         if floor_of(target) > floor_of(module)
     ]
     assert upward == []
+
+
+#: The three jobs' machinery packages on floor 4: each is reached only from the workflows above.
+MACHINERY = ("training", "evaluation", "reporting")
+
+
+def test_the_jobs_machinery_packages_import_none_of_one_another(graph):
+    across = [
+        f"{module}:{line} imports {target}"
+        for module, targets in graph.items()
+        for target, line in targets
+        if package_of(module) in MACHINERY
+        and package_of(target) in MACHINERY
+        and package_of(target) != package_of(module)
+    ]
+    assert across == []
 
 
 def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:

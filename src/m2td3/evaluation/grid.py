@@ -213,7 +213,7 @@ def _bar(total: int, name: str):
     """A progress callback backed by a rich progress bar that closes itself at the end."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from m2td3.training.progress import bar_console
+    from m2td3.console import bar_console
 
     bar = Progress(
         TextColumn(f"evaluating on {name}"),

@@ -2,21 +2,8 @@
 
 from __future__ import annotations
 
-import sys
-
+from m2td3.console import bar_console
 from m2td3.run_folder import TrainConfig
-
-#: Columns of the bar's line when the output is not a terminal (a log file, a pipe): rich would
-#: take 80 and cut the numbers short ("600/6…"); a log gets the whole line.
-LOG_WIDTH = 200
-
-
-def bar_console():
-    """The console a progress bar draws on: the terminal's, or a wide one for a log file (rich
-    then writes the bar once, as one whole line, when it stops)."""
-    from rich.console import Console
-
-    return Console(width=None if sys.stdout.isatty() else LOG_WIDTH)
 
 
 class Progress:
