@@ -14,6 +14,7 @@ from helpers import fake_evaluated_run, run_cli
 from m2td3.evaluation.grid import evaluate_policy
 from m2td3.reporting.report import write_report
 from m2td3.run_folder import RunFolder, TrainConfig
+from m2td3.run_folder.grid import GridEvaluation
 from m2td3.training.loop import train
 
 POLICIES = """
@@ -57,6 +58,9 @@ def test_a_file_policy_is_evaluated_like_a_run_and_reported_under_its_label(
     assert f"R_worst {direct.worst:.1f}" in out and "zero-policy on InvertedPendulum-1" in out
     run = RunFolder(tmp_path / "zero")
     assert run.is_external() and run.grid(0).with_suffix(".npz").exists()
+    made = GridEvaluation.load(run.grid(0)).meta["provenance"]  # who made it, as for a run's
+    assert made["invocation"]["argv"][:3] == ["m2td3", "evaluate", "--policy"]
+    assert made["versions"]["m2td3"] and made["python"].count(".") == 2
     code, _, err = _evaluate(policies, "push", tmp_path / "push", capsys, monkeypatch)
     assert code == 0, err
     rows = write_report([tmp_path], tmp_path / "report")["rows"]

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from m2td3.errors import M2TD3Error
+from m2td3.evaluation.episodes import Episodes, Waves
 from m2td3.scenarios import Scenario
 from m2td3.scenarios.force import ForceScenario
 from m2td3.scenarios.vector import OmegaVectorEnv, scenario_of
@@ -56,14 +57,19 @@ def rollout_seed(seed: int, point: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, point, episode]).generate_state(1)[0])
 
 
-def check_wave_size(wave_size: Any) -> int:
-    """The wave size as an int, or a one-line error naming what is allowed."""
+def check_wave_size(
+    wave_size: Any,
+    default: int = DEFAULT_WAVE_SIZE,
+    meaning: str = "episodes per worker in one wave",
+) -> int:
+    """The wave size as an int (None: ``default``), or a one-line error naming what is allowed;
+    ``meaning`` says what a wave is to the engine that asks."""
     if wave_size is None:
-        return DEFAULT_WAVE_SIZE
+        return default
     if isinstance(wave_size, bool) or not isinstance(wave_size, numbers.Integral) or wave_size < 1:
         raise M2TD3Error(
-            f"wave_size must be an integer >= 1 (episodes per worker in one wave) or None "
-            f"(default {DEFAULT_WAVE_SIZE}), got {wave_size!r}"
+            f"wave_size must be an integer >= 1 ({meaning}) or None (default {default}), "
+            f"got {wave_size!r}"
         )
     return int(wave_size)
 
@@ -113,13 +119,13 @@ def run_episodes(
     workers = worker_count(workers, n)
     block = min(POLICY_BLOCK, n) if block is None else block
     where = np.arange(n) if rows is None else np.asarray(rows, np.int64)
+    episodes, waves = Episodes(omegas, seeds, where, block), Waves(workers, wave_size, backend)
     spec = getattr(act, "worker_spec", None)
     if pool is not None or (workers > 1 and spec is not None):
         from m2td3.evaluation.policy_workers import run_in_workers
 
-        return run_in_workers(spec, info, omegas, seeds, workers, progress, wave_size, backend,
-                              block, where, pool)  # fmt: skip
-    return lockstep(act, info, omegas, seeds, workers, progress, wave_size, backend, block, where)
+        return run_in_workers(spec, info, episodes, waves, progress, pool)
+    return lockstep(act, info, episodes, waves, progress)
 
 
 def worker_count(workers: int | None, episodes: int) -> int:
@@ -154,14 +160,9 @@ def worker_pool(
 def lockstep(
     act: Policy,
     info: Scenario | ForceScenario,
-    omegas: Sequence[np.ndarray | None],
-    seeds: Sequence[int],
-    workers: int,
+    episodes: Episodes,
+    waves: Waves,
     progress: Callable[[int, int], None] | None,
-    wave_size: int,
-    backend: str | None,
-    block: int,
-    rows: np.ndarray,
     envs: OmegaVectorEnv | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The episodes on one vector env (its sub-envs over ``workers`` processes), the policy
@@ -172,6 +173,8 @@ def lockstep(
     ``envs``: a vector env of the caller's to run the waves on (each wave as many episodes per
     worker as it has sub-envs per worker; it is left open), so that one kept across calls is not
     rebuilt from the model files each time; by default one is built here and closed."""
+    omegas, seeds, rows, block = episodes.omegas, episodes.seeds, episodes.rows, episodes.block
+    workers, wave_size, backend = waves.workers, waves.wave_size, waves.backend
     n = len(omegas)
     own = envs is None
     per_worker = min(wave_size, -(-n // workers)) if envs is None else envs.num_envs // workers
@@ -228,11 +231,11 @@ def lockstep(
                 slot_actions[used] = batch_actions[row[episode_of]]
                 obs, rewards, terminated, truncated, infos = envs.step(slot_actions)
                 stepped = infos["stepped"] & used
-                episodes = slot_episode[stepped]
-                batch_obs[row[episodes]] = obs[stepped]
-                returns[episodes] += rewards[stepped]
-                lengths[episodes] += 1
-                active[episodes] &= ~(terminated | truncated)[stepped]
+                ran = slot_episode[stepped]
+                batch_obs[row[ran]] = obs[stepped]
+                returns[ran] += rewards[stepped]
+                lengths[ran] += 1
+                active[ran] &= ~(terminated | truncated)[stepped]
                 if progress:
                     progress(int(wave_start + len(wave) - active[wave].sum()), n)
     finally:

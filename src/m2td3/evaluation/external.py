@@ -44,6 +44,7 @@ from m2td3.run_folder import (
 )
 from m2td3.run_folder.config import MAX_SEED
 from m2td3.run_folder.policy import WorkerPolicy
+from m2td3.run_folder.provenance import describe_process
 from m2td3.run_folder.request import EvaluationRequest, answered_by
 from m2td3.run_folder.summary import CurvePoint, EvaluationSummary, readable_points
 from m2td3.scenarios import get_scenario, scenario_definition
@@ -547,7 +548,8 @@ def evaluate_external(
             at = 0 if step is None else step
             evaluation = evaluate_request(act, info.name, request, progress)
             evaluation.meta = {
-                "step": at, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed
+                "step": at, "policy_sha256": digest, "algorithm": label, TRAIN_SEED: train_seed,
+                "provenance": describe_process(),  # who made this grid (docs/run-folder.md)
             }  # fmt: skip
             evaluations[at], keys[at] = evaluation, cache_key(info.name, at, digest, settings)
         top = max(evaluations)

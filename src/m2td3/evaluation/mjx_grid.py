@@ -19,7 +19,6 @@ implementation): docs/scenarios.md says what may be compared. The result is mark
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -27,6 +26,7 @@ import numpy as np
 
 from m2td3.errors import M2TD3Error, NonFinite
 from m2td3.evaluation.cost import check_grid_size
+from m2td3.evaluation.engine import check_wave_size
 from m2td3.evaluation.grid import episode_plan, full_grid
 from m2td3.run_folder.grid import GridEvaluation
 from m2td3.scenarios import MAX_EPISODE_STEPS, Scenario, get_scenario
@@ -101,14 +101,7 @@ def _program(info: Scenario, actor: Any, max_steps: int) -> tuple[MjxPhysics, Ca
 
 
 def check_mjx_wave_size(wave_size: Any) -> int:
-    if wave_size is None:
-        return DEFAULT_MJX_WAVE
-    if isinstance(wave_size, bool) or not isinstance(wave_size, numbers.Integral) or wave_size < 1:
-        raise M2TD3Error(
-            f"wave_size must be an integer >= 1 (episodes per compiled call) or None "
-            f"(default {DEFAULT_MJX_WAVE}), got {wave_size!r}"
-        )
-    return int(wave_size)
+    return check_wave_size(wave_size, DEFAULT_MJX_WAVE, "episodes per compiled call")
 
 
 def run_episodes_mjx(

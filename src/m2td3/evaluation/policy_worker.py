@@ -17,6 +17,7 @@ import numpy as np
 import m2td3.children as children
 from m2td3.errors import M2TD3Error, NamesOptions
 from m2td3.evaluation.engine import lockstep
+from m2td3.evaluation.episodes import Episodes, Waves
 from m2td3.scenarios.vector import OmegaVectorEnv, scenario_from_json, write_array
 
 
@@ -103,10 +104,11 @@ def worker_main() -> None:
                     if envs is not None:
                         envs.close()
                     envs = OmegaVectorEnv(len(omegas), info, backend=setup["backend"])
-                returns, lengths = lockstep(
-                    act, info, omegas, wave["seeds"], 1, None, len(omegas), setup["backend"],
-                    setup["block"], np.asarray(wave["rows"], np.int64), envs,
-                )  # fmt: skip
+                episodes = Episodes(
+                    omegas, wave["seeds"], np.asarray(wave["rows"], np.int64), setup["block"]
+                )
+                waves = Waves(1, len(omegas), setup["backend"])
+                returns, lengths = lockstep(act, info, episodes, waves, None, envs)
             except Exception as error:  # reported to the parent in one line
                 _reply(sink, _describe(error))
                 if envs is not None:  # episodes stopped midway: the next wave starts afresh

@@ -26,13 +26,14 @@ from __future__ import annotations
 import json
 import selectors
 import subprocess
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 import m2td3.children as children
 from m2td3.errors import M2TD3Error, NamesOptions
+from m2td3.evaluation.episodes import Episodes, Waves
 from m2td3.scenarios import Scenario
 from m2td3.scenarios.force import ForceScenario
 from m2td3.scenarios.vector import read_array, scenario_to_json
@@ -84,19 +85,13 @@ class PolicyWorker:
                 raise self._died(error) from None
         return message, arrays
 
-    def start(
-        self,
-        offset: int,
-        omegas: Sequence[np.ndarray | None],
-        seeds: Sequence[int],
-        rows: np.ndarray,
-    ) -> None:
-        self.wave = (offset, len(omegas))
+    def start(self, offset: int, wave: Episodes) -> None:
+        self.wave = (offset, len(wave))
         self._send(
             {
-                "rows": [int(r) for r in rows],
-                "seeds": [int(s) for s in seeds],
-                "omegas": [_omega_to_json(w) for w in omegas],
+                "rows": [int(r) for r in wave.rows],
+                "seeds": [int(s) for s in wave.seeds],
+                "omegas": [_omega_to_json(w) for w in wave.omegas],
             }
         )
 
@@ -151,15 +146,13 @@ class WorkerPool:
 
     def run(
         self,
-        omegas: Sequence[np.ndarray | None],
-        seeds: Sequence[int],
+        episodes: Episodes,
         progress: Callable[[int, int], None] | None,
         wave_size: int,
-        rows: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """The episodes in waves of ``wave_size`` contiguous episodes, each wave run by whichever
         worker is free; returns and lengths as the lockstep engine gives them."""
-        n = len(omegas)
+        n = len(episodes)
         waves = [(start, min(n, start + wave_size)) for start in range(0, n, wave_size)]
         returns, lengths = np.zeros(n), np.zeros(n, np.int64)
         selector = selectors.DefaultSelector()
@@ -168,7 +161,7 @@ class WorkerPool:
         try:
             for worker in self._ready(len(waves)):
                 start, end = pending.pop()
-                worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
+                worker.start(start, episodes.part(start, end))
                 selector.register(worker.stdout, selectors.EVENT_READ, worker)
             while finished < n:
                 for key, _ in selector.select():
@@ -182,7 +175,7 @@ class WorkerPool:
                         progress(finished, n)
                     if pending:
                         start, end = pending.pop()
-                        worker.start(start, omegas[start:end], seeds[start:end], rows[start:end])
+                        worker.start(start, episodes.part(start, end))
                     else:
                         worker.wave = None
                         selector.unregister(worker.stdout)
@@ -197,19 +190,14 @@ class WorkerPool:
 def run_in_workers(
     spec: dict[str, Any] | None,
     info: Scenario | ForceScenario,
-    omegas: Sequence[np.ndarray | None],
-    seeds: Sequence[int],
-    workers: int,
+    episodes: Episodes,
+    waves: Waves,
     progress: Callable[[int, int], None] | None,
-    wave_size: int,
-    backend: str | None,
-    block: int,
-    rows: np.ndarray,
     pool: WorkerPool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The episodes on ``pool``'s workers, or on a pool of ``workers`` made for this request."""
+    """The episodes on ``pool``'s workers, or on a pool of ``waves.workers`` made for them."""
     if pool is not None:  # it holds its policy already
-        return pool.run(omegas, seeds, progress, wave_size, rows)
+        return pool.run(episodes, progress, waves.wave_size)
     assert spec is not None, "workers of their own rebuild the policy from its worker_spec"
-    with WorkerPool(spec, info, workers, backend, block) as own:
-        return own.run(omegas, seeds, progress, wave_size, rows)
+    with WorkerPool(spec, info, waves.workers, waves.backend, episodes.block) as own:
+        return own.run(episodes, progress, waves.wave_size)
