@@ -1,9 +1,11 @@
 """A training killed while its background evaluation runs takes the evaluation with it
 (issue 34, cases 3 and 4): ``kill -TERM`` and ``kill -9`` of ``train --evaluate-every`` leave no
-``m2td3.cli evaluate`` process behind, holding the evaluation folder's lock."""
+evaluation job (``m2td3.workflows.jobs`` with an evaluate spec) behind, holding the evaluation
+folder's lock."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -20,7 +22,8 @@ pytestmark = pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc"
 
 
 def evaluators_of(run_dir: Path) -> list[int]:
-    """The pids of the ``m2td3.cli evaluate`` processes working on ``run_dir``."""
+    """The pids of the evaluation jobs working on ``run_dir`` (their spec, their argument,
+    names the kind and the run folder)."""
     found = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -30,9 +33,20 @@ def evaluators_of(run_dir: Path) -> list[int]:
             state = (entry / "stat").read_text().split()[2]
         except OSError:
             continue
-        if state != "Z" and b"evaluate" in words and str(run_dir).encode() in words:
+        if state != "Z" and b"m2td3.workflows.jobs" in words and _evaluates(words, run_dir):
             found.append(int(entry.name))
     return found
+
+
+def _evaluates(words: list[bytes], run_dir: Path) -> bool:
+    for word in words:
+        try:
+            spec = json.loads(word)
+        except ValueError:
+            continue
+        if isinstance(spec, dict) and spec.get("kind") == "evaluate":
+            return spec.get("run_dir") == str(run_dir)
+    return False
 
 
 def wait_for(condition, seconds: float) -> bool:

@@ -14,6 +14,7 @@ from m2td3.run_folder.grid import GridEvaluation
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.loop import train
+from m2td3.workflows import JOB_MODULE
 
 SMALL = {"hidden": (8, 8), "start_steps": 50, "batch_size": 16}
 
@@ -30,7 +31,7 @@ def test_background_evaluations_equal_a_later_evaluate(tmp_path):
         overrides=SMALL,
     )
     run_dir = tmp_path / "run"
-    train(config, run_dir, evaluate_every=EvaluateEvery(200, points=2, episodes=2))
+    train(config, run_dir, evaluate_every=EvaluateEvery(200, points=2, episodes=2, job=JOB_MODULE))
     run = RunFolder(run_dir)
     records = {r["step"]: r for r in read_metrics(run, "eval")}
     assert sorted(records) == [200, 300]  # every 200th step and the last one, not 100
@@ -55,7 +56,7 @@ def test_background_evaluations_equal_a_later_evaluate(tmp_path):
 )
 def test_bad_settings_are_one_line_errors(kwargs):
     with pytest.raises(M2TD3Error, match=r"evaluate-every \w+ must be an integer >= 1"):
-        EvaluateEvery(**kwargs)
+        EvaluateEvery(**kwargs, job=JOB_MODULE)
 
 
 @pytest.mark.long
@@ -79,6 +80,7 @@ def test_the_final_rate_leaves_out_the_wait_for_the_evaluation_queue(tmp_path, m
         log_interval=100, overrides=SMALL,
     )  # fmt: skip
     started = time.perf_counter()
-    result = train(config, tmp_path / "run", evaluate_every=EvaluateEvery(100, 2, 1))
+    every = EvaluateEvery(100, 2, 1, job=JOB_MODULE)
+    result = train(config, tmp_path / "run", evaluate_every=every)
     wall = time.perf_counter() - started
     assert result.steps_per_second > 200 / (wall - 1.9)  # the 2 s are not in the rate

@@ -23,6 +23,7 @@ from m2td3.run_folder.request import EvaluationRequest
 from m2td3.training import background
 from m2td3.training.background import BackgroundEvaluator, EvaluateEvery
 from m2td3.training.loop import train
+from m2td3.workflows import JOB_MODULE
 
 TINY = {"start_steps": 100, "hidden": (16, 16), "buffer_size": 2000, "batch_size": 32}
 
@@ -90,7 +91,8 @@ def test_the_background_evaluator_waits_for_a_busy_folder_and_loses_nothing(
 ):
     monkeypatch.setattr(background, "RETRY_SECONDS", 0.2)
     run_dir = copy(trained, tmp_path / "run")
-    evaluator = BackgroundEvaluator(RunFolder(run_dir), EvaluateEvery(200, 2, 1), 400)
+    every = EvaluateEvery(200, 2, 1, job=JOB_MODULE)
+    evaluator = BackgroundEvaluator(RunFolder(run_dir), every, 400)
     with lock_held_by_another_process(RunFolder(run_dir).evaluation_lock):
         evaluator.checkpoint_written(200)
         evaluator.checkpoint_written(400)
@@ -113,7 +115,8 @@ def test_a_checkpoint_the_end_of_training_could_not_wait_for_is_named_with_its_c
     monkeypatch.setattr(background, "RETRY_SECONDS", 0.2)
     monkeypatch.setattr(background, "BUSY_LIMIT_SECONDS", 1.0)
     run_dir = copy(trained, tmp_path / "run")
-    evaluator = BackgroundEvaluator(RunFolder(run_dir), EvaluateEvery(200, 2, 1), 400)
+    every = EvaluateEvery(200, 2, 1, job=JOB_MODULE)
+    evaluator = BackgroundEvaluator(RunFolder(run_dir), every, 400)
     with lock_held_by_another_process(RunFolder(run_dir).evaluation_lock):
         evaluator.checkpoint_written(400)
         assert evaluator.poll(wait=True) == []

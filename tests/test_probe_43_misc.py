@@ -79,15 +79,16 @@ def test_a_sweep_of_module_name_plans_folders_by_the_registered_name(tmp_path, c
     names = [job.name for job in plan.jobs]
     assert names == ["InvertedPendulum-1__ddpg-dr__s0", "InvertedPendulum-1__ddpg-dr__s1"]
     assert not any("custom_learner" in line for line in plan.job_lines)
-    # the job's own command still names the module, so the process it starts imports it
-    train = plan.jobs[0].commands(tmp_path / "sweep")[0]
-    assert train[train.index("--algorithm") + 1] == "custom_learner:ddpg-dr"
-    assert train[train.index("--run-dir") + 1].endswith("InvertedPendulum-1__ddpg-dr__s0")
+    # the job's own spec still names the module, so the process it starts imports it
+    train = plan.jobs[0].specs(tmp_path / "sweep")[0]
+    assert train["settings"]["algorithm"] == "custom_learner:ddpg-dr"
+    assert train["run_dir"].endswith("InvertedPendulum-1__ddpg-dr__s0")
     # an interrupted job resumes naming its module (a config.json never names code to import)
     (tmp_path / "sweep" / names[1]).mkdir(parents=True)
     (tmp_path / "sweep" / names[1] / "config.json").write_text("{}")
-    resume = plan.jobs[1].commands(tmp_path / "sweep")[0]
-    assert resume[:2] == ["train", "--resume"] and "custom_learner:ddpg-dr" in resume
+    resume = plan.jobs[1].specs(tmp_path / "sweep")[0]
+    assert resume["kind"] == "train" and resume["resume_dir"] and resume["run_dir"] is None
+    assert resume["settings"]["algorithm"] == "custom_learner:ddpg-dr"
     code, out, _ = run_cli(["sweep", "--algorithms", "custom_learner:ddpg-dr", "--scenarios",
                             "InvertedPendulum-1", "--scale", "0.001", "--root",
                             str(tmp_path / "cli"), "--dry-run"], capsys, monkeypatch)  # fmt: skip

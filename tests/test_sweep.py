@@ -36,8 +36,8 @@ def test_preset_expansion_has_the_right_jobs_and_budgets():
     }
     hopper = next(j for j in scaled if j.scenario == "Hopper-2")
     assert hopper.interval == 4000 and hopper.config().checkpoint_interval == 4000
-    train_command = hopper.commands(Path("nowhere"))[0]
-    assert train_command[train_command.index("--checkpoint-interval") + 1] == "4000"
+    train_spec = hopper.specs(Path("nowhere"))[0]
+    assert train_spec["settings"]["checkpoint_interval"] == 4000
     with pytest.raises(M2TD3Error, match="unknown sweep preset 'table2'; choose one of: table1"):
         preset_jobs("table2")
     with pytest.raises(M2TD3Error, match=r"scale must lie in \(0, 1\]"):
@@ -168,11 +168,13 @@ def test_a_sweep_can_evaluate_checkpoints_as_they_appear(tmp_path):
 
     args = (["dr"], ["InvertedPendulum-1"], [0, 1])
     jobs = expand(*args, scale=0.0005, episodes=2, evaluate_every=1000)
-    [train_cmd, evaluate_cmd] = jobs[0].commands(tmp_path)
-    assert train_cmd[:2] == ["train", "--scenario"]
-    flags = train_cmd[train_cmd.index("--evaluate-every") :]
-    assert flags[:6] == ["--evaluate-every", "1000", "--eval-points", "10", "--eval-episodes", "2"]
-    assert "--evaluate-every" not in evaluate_cmd  # the evaluation step reuses those results
+    [train_spec, evaluate_spec] = jobs[0].specs(tmp_path)
+    assert train_spec["kind"] == "train" and "scenario" in train_spec["settings"]
+    given = train_spec["settings"]
+    flags = [given["evaluate_every"], given["eval_points"], given["eval_episodes"]]
+    assert flags == [1000, 10, 2]
+    # the evaluation step reuses those results
+    assert evaluate_spec["kind"] == "evaluate" and "evaluate_every" not in evaluate_spec
     assert [len(g) for g in group_jobs(jobs, 4)] == [1, 1]  # one seed per training process
     validate_jobs(jobs)
     with pytest.raises(M2TD3Error, match="must be a multiple of its checkpoint interval 100"):

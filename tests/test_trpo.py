@@ -230,7 +230,9 @@ def test_rarl_trpo_takes_callbacks_and_evaluates_in_the_background(tmp_path):
     assert _state_bytes(cut) == _state_bytes(full.run_dir)
 
     from m2td3.training.background import EvaluateEvery
+    from m2td3.workflows import JOB_MODULE
 
-    evaluated = train(_config(), tmp_path / "eval", evaluate_every=EvaluateEvery(1200, 2, 1))
+    every = EvaluateEvery(1200, 2, 1, job=JOB_MODULE)
+    evaluated = train(_config(), tmp_path / "eval", evaluate_every=every)
     steps = RunFolder(evaluated.run_dir).policy_steps()
     assert [r["step"] for r in read_metrics(evaluated.run_dir, "eval")] == steps

@@ -415,8 +415,8 @@ def test_a_4d_scenario_is_planned_and_priced(tmp_path):
     )
     assert "4-D Ω, not measured: the 3-D share" in planned.text
     assert planned.jobs[0].steps == 6_000 and planned.jobs[0].scenario == "UserHopper4"
-    train = planned.jobs[0].commands(tmp_path / "sweep")[0]
-    file = Path(train[train.index("--scenario") + 1])  # the job's process reads the definition
+    train = planned.jobs[0].specs(tmp_path / "sweep")[0]
+    file = Path(train["settings"]["scenario"])  # the job's process reads the definition
     assert file == tmp_path / "sweep" / "scenarios" / "UserHopper4.json"
     assert read_json(file) == scenario_definition(HOPPER_FOUR)
     assert scenario_option("Hopper-2", tmp_path) == "Hopper-2"

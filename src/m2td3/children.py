@@ -2,7 +2,8 @@
 
 The children are Python processes of the package's own modules: the vector env's workers
 (``m2td3.scenarios.worker``), the evaluation's policy workers (``m2td3.evaluation.policy_worker``),
-the background evaluator of ``train --evaluate-every`` and the sweep's jobs (``m2td3.cli``).
+the background evaluator of ``train --evaluate-every`` and the sweep's jobs
+(``m2td3.workflows.jobs``, given a job spec).
 :func:`start` starts each of them the same way, and :func:`as_child` runs first in each, before
 the module is imported:
 

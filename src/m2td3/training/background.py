@@ -1,8 +1,13 @@
 """Learning curves while a run trains (``m2td3 train --evaluate-every N``).
 
-As each N-th checkpoint is written (and the last one), it is evaluated on the grid by
-``m2td3 evaluate RUN --checkpoints STEP`` in **one background process** with one worker, so
-training keeps its core and the evaluation takes the other. The evaluation is an ordinary one:
+As each N-th checkpoint is written (and the last one), it is evaluated on the grid in **one
+background process** with one worker, so training keeps its core and the evaluation takes the
+other: an evaluation job (:mod:`m2td3.run_folder.job`: the run folder and the
+:class:`~m2td3.run_folder.request.EvaluationRequest` of that checkpoint, as ``m2td3 evaluate RUN
+--checkpoints STEP`` would make it) run by the module :attr:`EvaluateEvery.job` names. That
+module sits on a floor above this one (it calls the evaluation's workflow), so this floor never
+names it: the workflow that sets up the background evaluation gives its name
+(docs/architecture.md, "Child jobs"). The evaluation is an ordinary one:
 it reads only checkpoints the manifest lists, writes only into the run's evaluation folder
 under that folder's own lock, and caches its grid, so a later ``m2td3 evaluate`` with the same
 settings reuses it (the same numbers, bit for bit: it is the same code). Checkpoints wait in a
@@ -27,12 +32,14 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import m2td3.children as children
 from m2td3.errors import EXIT_IN_USE, M2TD3Error
 from m2td3.run_folder import RunFolder
-from m2td3.scenarios.protocol import LEARNING_CURVE
+from m2td3.run_folder.job import evaluate_job, spec_text
+from m2td3.run_folder.request import EvaluationRequest
+from m2td3.scenarios.protocol import LEARNING_CURVE, Protocol
 
 #: Cheap defaults: the learning curve's protocol (m2td3.scenarios.protocol).
 DEFAULT_EVAL_POINTS = LEARNING_CURVE.points_per_dim
@@ -45,12 +52,15 @@ BUSY_LIMIT_SECONDS = 1800.0
 
 @dataclass(frozen=True)
 class EvaluateEvery:
-    """Evaluate every ``every``-th checkpoint step in the background, with these settings."""
+    """Evaluate every ``every``-th checkpoint step in the background, with these settings, in
+    a child running ``job``: the module that runs a job spec (``python -m JOB SPEC``; the
+    workflows' :data:`m2td3.workflows.JOB_MODULE`), given by whoever sets up the evaluation."""
 
     every: int
     points: int = DEFAULT_EVAL_POINTS
     episodes: int = DEFAULT_EVAL_EPISODES
     seed: int = LEARNING_CURVE.seed
+    job: str = field(kw_only=True)
 
     def __post_init__(self) -> None:
         for name in ("every", "points", "episodes"):
@@ -59,6 +69,14 @@ class EvaluateEvery:
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
                 raise M2TD3Error(f"evaluate-every {name} must be an integer >= 1, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if not isinstance(self.job, str) or not all(map(str.isidentifier, self.job.split("."))):
+            raise M2TD3Error(f"evaluate-every job must name a module, got {self.job!r}")
+
+    def request(self, step: int) -> EvaluationRequest:
+        """The evaluation of the checkpoint at ``step``: this grid, these episodes and seed, one
+        worker (the other core is training's)."""
+        protocol = Protocol(self.points, self.episodes, self.seed)
+        return EvaluationRequest(protocol=protocol, checkpoints=[step], workers=1)
 
 
 class BackgroundEvaluator:
@@ -105,27 +123,16 @@ class BackgroundEvaluator:
         if self.may_start is not None and not self.may_start():
             return
         step = self.queue.popleft()
-        s = self.settings
-        command = [
-            "evaluate",
-            str(self.run.root),
-            "--checkpoints",
-            str(step),
-            "--points",
-            str(s.points),
-            "--episodes",
-            str(s.episodes),
-            "--seed",
-            str(s.seed),
-            "--workers",
-            "1",
-            "--no-progress",
-        ]
+        spec = evaluate_job(self.run.root, self.settings.request(step))
         self.current = (
             step,
             # one thread, and it dies with this training (kill -9 included): m2td3.children
             children.start(
-                "m2td3.cli", *command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+                self.settings.job,
+                spec_text(spec),
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
             ),
         )
 

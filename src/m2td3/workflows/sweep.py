@@ -3,10 +3,11 @@
 A job's run folder is ``ROOT/<scenario>__<algorithm>__s<seed>``. A finished job (its evaluation
 summary exists) is skipped; an interrupted one resumes from its last state (``train --resume``
 and the evaluation's own skipping); a failing one is retried ``retries`` times, then reported with
-the end of its error output. Each job runs as its own process (``python -m m2td3.cli``, one thread),
-``workers`` at a time; the sweep's report is rewritten after every finished job, and
-``ROOT/sweep.json`` records every job's status, so a sweep can be stopped and restarted at any
-moment with nothing lost or redone.
+the end of its error output. Each step of a job (train, evaluate) runs as its own process, one
+thread, given a job spec (``python -m m2td3.workflows.jobs SPEC``: the step's settings and
+request, no command-line flags; docs/architecture.md, "Child jobs"), ``workers`` at a time;
+the sweep's report is rewritten after every finished job, and ``ROOT/sweep.json`` records every
+job's status, so a sweep can be stopped and restarted at any moment with nothing lost or redone.
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ from m2td3.evaluation.cost import (
 )
 from m2td3.run_folder import RunFolder, read_json, run_name, write_json
 from m2td3.run_folder.config import parse_seeds
+from m2td3.run_folder.job import evaluate_job, spec_text
 from m2td3.run_folder.lock import holder_pid, is_locked
+from m2td3.run_folder.request import EvaluationRequest
 from m2td3.run_folder.summary import EvaluationSummary
 from m2td3.scenarios import (
     FORCE_SCENARIOS,
@@ -51,6 +54,8 @@ from m2td3.scenarios import (
 )
 from m2td3.scenarios.protocol import PAPER, Protocol
 from m2td3.scenarios.registry import is_user_scenario
+from m2td3.workflows import JOB_MODULE
+from m2td3.workflows.jobs import attack_job, train_job
 from m2td3.workflows.settings import JobHyperparameters, override_text
 
 #: The seed's experiments: which methods on which scenarios, how many seeds.
@@ -73,7 +78,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 def run_algorithm(algorithm: str) -> str:
     """The algorithm's name in its run's folder and config: ours and registered names as they
     are; ``MODULE:NAME`` (``--algorithms my_learners:ddpg-dr``) imports MODULE and is the name
-    it registers (``ddpg-dr``): a module and a colon never name a folder. The job's commands
+    it registers (``ddpg-dr``): a module and a colon never name a folder. The job's specs
     still pass ``MODULE:NAME``, so each process it starts imports the module."""
     if ":" not in algorithm:
         return algorithm
@@ -108,6 +113,12 @@ class Job:
         return Protocol(PAPER.points_per_dim, self.episodes, PAPER.seed)
 
     @property
+    def request(self) -> EvaluationRequest:
+        """The evaluation the job's evaluate step is given (grid jobs): its protocol on every
+        checkpoint, one worker; :meth:`done` checks the results against this very request."""
+        return EvaluationRequest(protocol=self.protocol, checkpoints="all", workers=1)
+
+    @property
     def interval(self) -> int:
         """The checkpoint interval the job trains with."""
         return self.checkpoint_interval or get_scenario(self.scenario).checkpoint_interval
@@ -118,7 +129,7 @@ class Job:
         return max(-(-self.steps // self.interval), 1)
 
     def config(self):
-        """The run configuration this job asks for (what its ``train`` command creates)."""
+        """The run configuration this job asks for (what its ``train`` step creates)."""
         from m2td3.algorithms.base import Hyperparameters
         from m2td3.run_folder import TrainConfig
 
@@ -128,12 +139,11 @@ class Job:
             checkpoint_interval=self.interval, overrides=overrides,
         )  # fmt: skip
 
-    def train_options(self) -> list[str]:
-        """The ``train`` options of the job's configuration, whichever way it is trained."""
-        options = ["--steps", str(self.steps), "--checkpoint-interval", str(self.interval)]
-        for key, value in self.overrides:
-            options += ["--set", f"{key}={value}"]
-        return options
+    def train_settings(self) -> dict[str, Any]:
+        """The train settings of the job's configuration, whichever way it is trained (the
+        hyperparameters as their texts, read as ``--set`` reads them)."""
+        return {"steps": self.steps, "checkpoint_interval": self.interval,
+                "hyperparameters": dict(self.overrides)}  # fmt: skip
 
     def difference(self, root: Path) -> str | None:
         """How the run already in this job's folder differs from the job (None: it is this
@@ -180,52 +190,43 @@ class Job:
             evaluation = EvaluationSummary.read(summary)
         except M2TD3Error:
             return False
-        wanted = self.protocol.settings()
+        wanted = self.request.settings()
         return any(c.step == self.steps and c.settings() == wanted for c in evaluation.checkpoints)
 
-    def commands(self, root: Path) -> list[list[str]]:
+    def specs(self, root: Path) -> list[dict[str, Any]]:
+        """The job's steps still to run, as job specs (:mod:`m2td3.workflows.jobs`): its
+        training (new, or resumed) unless finished, then its evaluation."""
         run = RunFolder(root / self.name)
         folder = run.root
-        if run.finished():
-            train: list[str] = []
-        elif run.is_run():
-            train = ["train", "--resume", str(folder)]
-            if ":" in self.algorithm:  # a config never imports code: the job names its module
-                train += ["--algorithm", self.algorithm]
-        else:
-            train = [
-                "train", "--scenario", scenario_option(self.scenario, root),
-                "--algorithm", self.algorithm,
-                "--seed", str(self.seed), *self.train_options(), "--run-dir", str(folder),
-            ]  # fmt: skip
-        if train and self.evaluate_every and not self.adversary_steps:
-            # the job's own evaluation settings: its evaluate step then reuses these results
-            train += ["--evaluate-every", str(self.evaluate_every), "--eval-points",
-                      str(self.protocol.points_per_dim), "--eval-episodes",
-                      str(self.protocol.episodes)]  # fmt: skip
+        steps: list[dict[str, Any]] = []
+        if not run.finished():
+            # a config never imports code: a resumed job still names its module
+            given: dict[str, Any] = (
+                ({"algorithm": self.algorithm} if ":" in self.algorithm else {})
+                if run.is_run()
+                else {"scenario": scenario_option(self.scenario, root),
+                      "algorithm": self.algorithm, "seed": self.seed, **self.train_settings()}
+            )  # fmt: skip
+            if self.evaluate_every and not self.adversary_steps:
+                # the job's own evaluation settings: its evaluate step then reuses these results
+                given.update(evaluate_every=self.evaluate_every,
+                             eval_points=self.request.points_per_dim,
+                             eval_episodes=self.request.episodes)  # fmt: skip
+            folders = {"resume_dir": folder} if run.is_run() else {"run_dir": folder}
+            steps.append(train_job(given, **folders))
         if self.adversary_steps:
-            evaluate = [
-                "evaluate",
-                str(folder),
-                "--adversary",
-                "--adversary-steps",
-                str(self.adversary_steps),
-                "--record-every",
-                str(max(self.adversary_steps // 20, 1)),
-                "--episodes",
-                str(self.episodes),
-            ]
-        else:
-            # the job's protocol in full, so done() and the evaluation agree whatever the
-            # evaluate command's defaults
-            evaluate = [
-                "evaluate", str(folder), "--checkpoints", "all",
-                "--points", str(self.protocol.points_per_dim),
-                "--episodes", str(self.protocol.episodes),
-                "--seed", str(self.protocol.seed),
-                "--workers", "1",
-            ]  # fmt: skip
-        return [[*c, "--no-progress"] for c in (train, evaluate) if c]
+            steps.append(attack_job(
+                folder, steps=self.adversary_steps,
+                record_every=max(self.adversary_steps // 20, 1), episodes=self.episodes,
+                repeats=ADVERSARY_REPEATS, seed=PAPER.seed,
+            ))  # fmt: skip
+        else:  # the very request done() checks the results against
+            steps.append(evaluate_job(folder, self.request))
+        return steps
+
+
+#: Independent attacks of a force-setting job (the worst of them is its worst case).
+ADVERSARY_REPEATS = 3
 
 
 def scenario_option(name: str, root: Path) -> str:
@@ -416,16 +417,17 @@ class SweepResult:
         return sum(s.status == status for s in self.statuses)
 
 
-def _command(
-    command: list[str],
+def _run_step(
+    spec: dict[str, Any],
     *statuses: JobStatus,
     on_start: Callable[[], None] = lambda: None,
 ) -> tuple[int, str]:
-    """One CLI command in its own process group that dies with the sweep (m2td3.children: one
-    thread, pinned to the job's core when the pool pins them)."""
+    """One job step (its spec) in a process group of its own that dies with the sweep
+    (m2td3.children: one thread, pinned to the job's core when the pool pins them); returns its
+    exit status and output (stdout and stderr; a failure's last line is its ``error:``)."""
     child = children.start(
-        "m2td3.cli",
-        *command,
+        JOB_MODULE,
+        spec_text(spec),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -482,15 +484,15 @@ def _train_together(
     if len(fresh) < 2:
         return
     job = fresh[0][0]
-    command = [
-        "train", "--scenario", scenario_option(job.scenario, root), "--algorithm", job.algorithm,
-        "--seeds", ",".join(str(j.seed) for j, _ in fresh), *job.train_options(),
-        "--run-dir", str(root), "--no-progress",
-    ]  # fmt: skip
+    spec = train_job(
+        {"scenario": scenario_option(job.scenario, root), "algorithm": job.algorithm,
+         "seeds": ",".join(str(j.seed) for j, _ in fresh), **job.train_settings()},
+        run_dir=root,
+    )  # fmt: skip
     for _, status in fresh:
         status.status = "running"
         status.started_at = time.strftime("%Y-%m-%dT%H:%M:%S")
-    _command(command, *(s for _, s in fresh), on_start=on_start)
+    _run_step(spec, *(s for _, s in fresh), on_start=on_start)
     for _, status in fresh:
         status.status = "pending"  # evaluated (or resumed, retried) by _run_job next
 
@@ -529,8 +531,8 @@ def _run_job(
     while status.attempts <= retries:
         status.attempts += 1
         failed = None
-        for command in job.commands(root):
-            code, output = _command(command, status, on_start=on_start)
+        for spec in job.specs(root):
+            code, output = _run_step(spec, status, on_start=on_start)
             if code != 0:
                 failed = output.strip().splitlines()[-5:]
                 break
@@ -688,7 +690,9 @@ def job_lines(jobs: list[Job], root: Path, limit: int = LISTED_JOBS) -> list[str
         if job.adversary_steps:
             evaluation = f"3 attacks of {job.adversary_steps:,} steps"
         else:
-            evaluation = f"{job.checkpoints} checkpoint(s) × 10 pts/dim × {job.episodes} ep"
+            protocol = job.request.protocol
+            evaluation = (f"{job.checkpoints} checkpoint(s) × {protocol.points_per_dim} pts/dim × "
+                          f"{protocol.episodes} ep")  # fmt: skip
         lines.append(
             f"  {root / job.name}: {job.steps:,} steps{overrides}, a checkpoint every "
             f"{job.interval:,}, evaluate {evaluation}{' (done)' if job.done(root) else ''}"

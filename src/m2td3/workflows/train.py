@@ -32,6 +32,7 @@ from m2td3.scenarios.protocol import LEARNING_CURVE
 from m2td3.training import loop
 from m2td3.training.background import EvaluateEvery
 from m2td3.training.common import TrainResult, last_finite_checkpoint
+from m2td3.workflows import JOB_MODULE
 from m2td3.workflows.evaluate import stderr
 from m2td3.workflows.settings import TrainSettings, read_settings, settings_toml
 
@@ -63,7 +64,8 @@ def background_evaluation(
         return None
     from m2td3.evaluation.runs import check_evaluation_settings
 
-    settings = EvaluateEvery(every, points, episodes)
+    # the child runs the workflows' job entry: training's floor cannot name a module above it
+    settings = EvaluateEvery(every, points, episodes, job=JOB_MODULE)
     check_evaluation_settings(points, episodes, settings.seed, 1, 1)
     if every % config.checkpoint_interval:
         raise M2TD3Error(
