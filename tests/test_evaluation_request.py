@@ -66,10 +66,9 @@ def test_the_protocol_defaults_are_written_once():
         assert parameters["episodes"].default == PAPER.episodes
     job = Job("td3", IP, 0, 1000)
     assert job.protocol == PAPER
-    assert [
-        part for part in job.commands(Path("/nonexistent"))[-1]
-        if part in ("--points", "--episodes", "--seed", "10", "30", "0")
-    ] == ["--points", "10", "--episodes", "30", "--seed", "0"]  # fmt: skip
+    evaluate = job.specs(Path("/nonexistent"))[-1]  # its evaluation step, as the child gets it
+    assert evaluate["kind"] == "evaluate"
+    assert EvaluationRequest.from_json(evaluate["request"]).protocol == PAPER
 
 
 def test_a_request_is_checked_once_on_creation_and_is_frozen():
