@@ -178,3 +178,33 @@ def test_tracking_settings_are_checked_before_any_folder(tmp_path):
     assert not (tmp_path / "r").exists()
     with pytest.raises(M2TD3Error, match="a tracking URI is for --track"):
         check_tracking(None, "mlruns")
+
+
+@pytest.mark.long
+def test_rarl_trpo_reports_to_its_tracked_run_like_the_off_policy_learners(tmp_path, monkeypatch):
+    """The on-policy loop (RARL-TRPO) feeds the tracker the same records: every scalar of its
+    metrics.jsonl, the config, and both checkpoints' SHA-256 (protagonist and adversary)."""
+    pytest.importorskip("mlflow")
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.chdir(tmp_path)
+    run = m2td3.train("InvertedPendulum-1", "rarl-trpo", steps=800, run_dir=tmp_path / "run",
+                      checkpoint_interval=400, track="mlflow", hidden=(8, 8),
+                      trpo_batch_steps=400)  # fmt: skip
+    assert run.finished
+    tracking = read_provenance(run.path)["tracking"]
+    client = MlflowClient(tracking_uri=tracking["uri"])
+    tracked = client.get_run(tracking["run_id"])
+    assert tracked.info.status == "FINISHED"
+    series = expected_series(run)
+    assert "train/kl" in series
+    for name, points in series.items():
+        history = client.get_metric_history(tracked.info.run_id, name)
+        assert sorted((m.step, m.value) for m in history) == sorted(points), name
+    assert tracked.data.params["algorithm"] == "rarl-trpo"
+    manifest = run.folder.manifest()
+    assert len(run.checkpoints) == 2  # at the first iteration past each interval (401, 800)
+    for step in run.checkpoints:
+        for path in (run.folder.policy(step), run.folder.adversary(step)):
+            key = run.folder.key(path)
+            assert tracked.data.tags[f"checkpoint_sha256/{key}"] == manifest[key]

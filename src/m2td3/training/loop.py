@@ -54,7 +54,7 @@ from m2td3.training.common import (
 )
 from m2td3.training.interrupt import StepBoundary
 from m2td3.training.progress import Progress
-from m2td3.training.session import open_session
+from m2td3.training.session import open_session, report_checkpoints
 
 #: A callback at a checkpoint or log point: a read-only record of it -> "stop" or None.
 Callback = Callable[[dict[str, Any]], str | None]
@@ -279,11 +279,7 @@ class SeedRun:
         if self.algorithm.adversary_params is not None:
             params = self.algorithm.adversary_params(state)
             save_checkpoint(self.run, self.run.adversary(t), params, t, "adversary")
-        if self.tracker is not None:  # the checkpoints' SHA-256, as the manifest records them
-            manifest = self.run.manifest()
-            for path in (self.run.policy(t), self.run.adversary(t)):
-                if (key := self.run.key(path)) in manifest:
-                    self.tracker.checkpoint(key, manifest[key])
+        report_checkpoints(self.tracker, self.run, [self.run.policy(t), self.run.adversary(t)])
 
     def log_due(self, t: int) -> bool:
         return t % self.config.log_interval == 0
@@ -535,10 +531,10 @@ def train(
         if algorithm is None:  # the on-policy learner (RARL-TRPO) has a loop of its own
             from m2td3.training.onpolicy import train_rarl_trpo
 
-            open_session(run, config, event, tags=tags)  # untracked: its loop logs apart
+            tracker = open_session(run, config, event, tags=tags, track=track)
             return train_rarl_trpo(
                 config, run, resume=resume, progress=progress, stop_after=stop_after,
-                callbacks=callbacks, evaluate_every=evaluate_every,
+                callbacks=callbacks, evaluate_every=evaluate_every, tracker=tracker,
             )  # fmt: skip
         details = {} if extend_from is None else {"extended_from": extend_from}
         tracker = open_session(run, config, event, tags=tags, track=track, **details)

@@ -27,6 +27,7 @@ from m2td3.algorithms.rarl import action_to_omega
 from m2td3.algorithms.trpo import TRPO, Rollout, TRPOConfig
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder import RunFolder, RunLogger, TrainConfig, load_state, save_state
+from m2td3.run_folder.tracking import SafeTracker
 from m2td3.scenarios import MAX_EPISODE_STEPS
 from m2td3.scenarios.spec import env_spec
 from m2td3.scenarios.vector import OmegaVectorEnv
@@ -40,6 +41,7 @@ from m2td3.training.common import (
 )
 from m2td3.training.interrupt import StepBoundary
 from m2td3.training.progress import Progress
+from m2td3.training.session import report_checkpoints
 
 
 @dataclass
@@ -59,6 +61,7 @@ def train_rarl_trpo(
     stop_after: int | None,
     callbacks: Sequence[Callable[[dict[str, Any]], str | None]] = (),
     evaluate_every: EvaluateEvery | None = None,
+    tracker: SafeTracker | None = None,
 ) -> TrainResult:
     env = OmegaVectorEnv(1, config.scenario)  # one sub-env: episodes are collected one by one
     spec = env_spec(env)
@@ -79,7 +82,7 @@ def train_rarl_trpo(
 
     means = jax.jit(lambda p, a, obs: (protagonist.mean(p, obs), adversary.mean(a, obs)))
     updates = {"protagonist": jax.jit(protagonist.update), "adversary": jax.jit(adversary.update)}
-    logger = RunLogger(files, resume_step=loop.step if resume else None)
+    logger = RunLogger(files, resume_step=loop.step if resume else None, tracker=tracker)
     bar = Progress(config, loop.step) if progress else None
     end = config.steps if stop_after is None else min(stop_after, config.steps)
     max_action = spec.max_action
@@ -204,6 +207,9 @@ def train_rarl_trpo(
                     ):
                         params = learner_.actor_params(state[agent].policy)
                         save_checkpoint(files, path, params, loop.step, what)
+                    report_checkpoints(
+                        tracker, files, [files.policy(loop.step), files.adversary(loop.step)]
+                    )
                     next_checkpoint = (loop.step // config.checkpoint_interval + 1) * (
                         config.checkpoint_interval
                     )
@@ -234,6 +240,8 @@ def train_rarl_trpo(
         raise
     finally:
         logger.close()
+        if tracker is not None:
+            tracker.close(finished=loop.step >= config.steps)
         if bar:
             bar.close()
         env.close()

@@ -5,6 +5,7 @@ the time), the run's tags, and the experiment tracker the run reports to (docs/r
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from m2td3.errors import M2TD3Error
@@ -25,6 +26,16 @@ def tracking_for(run: RunFolder, requested: Mapping[str, Any] | None) -> dict[st
             f"or with --track {recorded.get('kind')}"
         )
     return dict(recorded)
+
+
+def report_checkpoints(tracker: SafeTracker | None, run: RunFolder, paths: Sequence[Path]) -> None:
+    """The checkpoints' SHA-256 as the manifest records them, to the tracked run (if any)."""
+    if tracker is None:
+        return
+    manifest = run.manifest()
+    for path in paths:
+        if (key := run.key(path)) in manifest:
+            tracker.checkpoint(key, manifest[key])
 
 
 def open_session(

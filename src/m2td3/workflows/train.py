@@ -77,13 +77,7 @@ def background_evaluation(
 
 def check_track(config: TrainConfig, track: str | None, tracking_uri: Any = None) -> dict | None:
     """The tracker's settings, checked before any folder exists (the library installed)."""
-    settings = check_tracking(track, tracking_uri)
-    if settings is not None and config.algorithm in ON_POLICY:
-        raise M2TD3Error(
-            f"--track is not available for {config.algorithm} (its loop logs apart); its "
-            "metrics.jsonl and TensorBoard files hold every record"
-        )
-    return settings
+    return check_tracking(track, tracking_uri)
 
 
 def train(
