@@ -30,7 +30,7 @@ from m2td3.run_folder import (
     scenario_spec,
 )
 from m2td3.run_folder.request import DEFAULT_SEARCH_BUDGET, EvaluationRequest
-from m2td3.run_folder.statistics import NAMES
+from m2td3.run_folder.statistics import NAMES, NamedStatistics
 from m2td3.scenarios.backends import REFERENCE_BACKEND, apart_suffix, evaluation_backends
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
 
@@ -66,7 +66,7 @@ def metric_kinds() -> tuple[str, ...]:
 
 # -- the worst-case record -----------------------------------------------------------------------
 @dataclass(frozen=True)
-class WorstCase:
+class WorstCase(NamedStatistics):
     """The worst case of one policy on one scenario's grid of Ω (docs/evaluation.md).
 
     ``worst`` is R_worst (the minimum over the grid of the mean return at each point),
@@ -87,18 +87,6 @@ class WorstCase:
     #: The checkpoint step evaluated (None: a policy function given to :func:`evaluate`).
     step: int | None = None
     grid: GridEvaluation = field(kw_only=True, repr=False, compare=False)
-
-    @property
-    def worst(self) -> float:
-        return self.statistics["worst"]
-
-    @property
-    def average(self) -> float:
-        return self.statistics["average"]
-
-    @property
-    def reference(self) -> float:
-        return self.statistics["reference"]
 
     @classmethod
     def from_grid(cls, grid: GridEvaluation, step: int | None = None) -> WorstCase:

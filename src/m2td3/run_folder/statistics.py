@@ -110,6 +110,26 @@ NAMES: tuple[str, ...] = tuple(s.name for s in STATISTICS)
 BOOTSTRAPPED: tuple[Statistic, ...] = tuple(s for s in STATISTICS if s.per_run is not None)
 
 
+class NamedStatistics:
+    """``worst``, ``average`` and ``reference`` read from a record's ``statistics`` mapping:
+    the three statistics' attribute names from before the table, shared by the API's
+    ``WorstCase`` and the summary's ``CurvePoint``."""
+
+    statistics: Mapping[str, float]
+
+    @property
+    def worst(self) -> float:
+        return self.statistics["worst"]
+
+    @property
+    def average(self) -> float:
+        return self.statistics["average"]
+
+    @property
+    def reference(self) -> float:
+        return self.statistics["reference"]
+
+
 def statistic(name: str) -> Statistic:
     """The statistic of that name (``worst``) or label (``R_worst``)."""
     for candidate in STATISTICS:

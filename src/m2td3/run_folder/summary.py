@@ -15,7 +15,7 @@ from typing import Any
 
 from m2td3.errors import M2TD3Error
 from m2td3.run_folder.files import finite_number, read_json, write_json
-from m2td3.run_folder.statistics import NAMES
+from m2td3.run_folder.statistics import NAMES, NamedStatistics
 from m2td3.scenarios.backends import REFERENCE_BACKEND
 
 #: The grid statistics a curve point records (run_folder/statistics.py), by name.
@@ -33,7 +33,7 @@ def _integer(value: Any) -> bool:
 
 
 @dataclass(frozen=True)
-class CurvePoint:
+class CurvePoint(NamedStatistics):
     """One evaluated checkpoint: the grid's statistics (``statistics``, by name; ``worst``,
     ``average`` and ``reference`` read them), its worst ω, and the cache key it was computed
     under (scenario, step, policy digest, evaluation settings)."""
@@ -53,18 +53,6 @@ class CurvePoint:
     #: The physics backend the episodes ran on; the reference (``native``) is left out of the
     #: JSON.
     backend: str = REFERENCE_BACKEND
-
-    @property
-    def worst(self) -> float:
-        return self.statistics["worst"]
-
-    @property
-    def average(self) -> float:
-        return self.statistics["average"]
-
-    @property
-    def reference(self) -> float:
-        return self.statistics["reference"]
 
     def settings(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in SETTINGS}
