@@ -14,14 +14,12 @@ from rich.markup import escape
 
 import m2td3
 from m2td3.algorithms import Hyperparameters, algorithm_help
-from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, flag_word, one_line
+from m2td3.errors import EXIT_IN_USE, EXIT_INTERRUPTED, FolderInUse, M2TD3Error, flag_word, one_line
 from m2td3.run_folder.config import parse_count
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import DEFAULT_DELTA, DEFAULT_SEARCH_BUDGET, parse_checkpoints
 from m2td3.scenarios.backends import evaluation_choices
 from m2td3.scenarios.protocol import LEARNING_CURVE, PAPER
-
-EXIT_INTERRUPTED = 130  # the exit status after Ctrl-C: 128 + SIGINT, as shells report it
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=__doc__,

@@ -21,6 +21,8 @@ class FolderInUse(M2TD3Error):
 
 #: The exit status of a command refused because a folder is in use (EX_TEMPFAIL: try again).
 EXIT_IN_USE = 75
+#: The exit status of a command or job stopped by Ctrl-C (128 + SIGINT, as shells report it).
+EXIT_INTERRUPTED = 130
 
 
 #: Errors that only a write raises (a full disk, a read-only file system, a quota, a size limit).

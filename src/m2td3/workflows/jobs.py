@@ -27,15 +27,19 @@ from functools import partial
 from typing import Any, NoReturn
 
 from m2td3.algorithms import Hyperparameters
-from m2td3.errors import EXIT_IN_USE, FolderInUse, M2TD3Error, flag_word, one_line
+from m2td3.errors import (
+    EXIT_IN_USE,
+    EXIT_INTERRUPTED,
+    FolderInUse,
+    M2TD3Error,
+    flag_word,
+    one_line,
+)
 from m2td3.run_folder.job import EVALUATE, read_spec, spec_text
 from m2td3.run_folder.provenance import set_invocation
 from m2td3.run_folder.request import EvaluationRequest
 from m2td3.workflows import JOB_MODULE
 from m2td3.workflows.settings import TrainSettings
-
-#: The exit status of a job stopped by Ctrl-C (128 + SIGINT, as the command line's).
-EXIT_INTERRUPTED = 130
 
 
 def train_job(
