@@ -139,16 +139,20 @@ def test_nothing_imports_from_a_higher_floor(graph):
 MACHINERY = ("training", "evaluation", "reporting")
 
 
-def test_the_jobs_machinery_packages_import_none_of_one_another(graph):
-    across = [
-        f"{module}:{line} imports {target}"
-        for module, targets in graph.items()
+def across_machinery(edges: dict[str, list[tuple[str, int]]], verb: str) -> list[str]:
+    """The edges from one of the jobs' machinery packages into another."""
+    return [
+        f"{module}:{line} {verb} {target}"
+        for module, targets in edges.items()
         for target, line in targets
         if package_of(module) in MACHINERY
         and package_of(target) in MACHINERY
         and package_of(target) != package_of(module)
     ]
-    assert across == []
+
+
+def test_the_jobs_machinery_packages_import_none_of_one_another(graph):
+    assert across_machinery(graph, "imports") == []
 
 
 def test_nothing_names_a_module_of_a_higher_floor(names):
@@ -161,15 +165,8 @@ def test_nothing_names_a_module_of_a_higher_floor(names):
         if floor_of(target) > floor_of(module)
     ]
     assert upward == []
-    across = [  # nor across the jobs' machinery: training starts no evaluation module itself
-        f"{module}:{line} names {target}"
-        for module, targets in names.items()
-        for target, line in targets
-        if package_of(module) in MACHINERY
-        and package_of(target) in MACHINERY
-        and package_of(target) != package_of(module)
-    ]
-    assert across == []
+    # nor across the jobs' machinery: training starts no evaluation module itself
+    assert across_machinery(names, "names") == []
 
 
 def test_every_child_entry_is_seen_by_these_checks():

@@ -21,7 +21,8 @@ from m2td3.scenarios import (
     UncertainEnv,
     register_scenario,
 )
-from m2td3.scenarios.vector import BACKENDS, scenario_to_json
+from m2td3.scenarios.backends import exact_backends
+from m2td3.scenarios.vector import scenario_to_json
 
 HOPPER_ACTIONS = np.zeros((4, 3), np.float32)
 
@@ -52,7 +53,7 @@ def hopper():
 
 
 # -- 10: a step before any reset ------------------------------------------------------------------
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", exact_backends())
 def test_10_vector_step_before_any_reset_raises_reset_needed_as_the_single_env(backend):
     envs = gym.make_vec("m2td3/Hopper-2-v0", 4, backend=backend)
     fresh = gym.make("m2td3/Hopper-2-v0")  # Gymnasium's OrderEnforcing

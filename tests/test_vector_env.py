@@ -20,8 +20,8 @@ from m2td3.scenarios import (
     RandomOmega,
     Scenario,
 )
+from m2td3.scenarios.backends import exact_backends
 from m2td3.scenarios.env import UncertainEnv
-from m2td3.scenarios.vector import BACKENDS
 
 MODES = ["sync", "async"]  # Gymnasium's own vectorisers
 EPISODE = 5  # a short time limit, so autoresets happen within a few steps
@@ -89,7 +89,7 @@ def _single_env_trace(omega: np.ndarray, seed: int, steps: int) -> list[np.ndarr
     return trace
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", exact_backends())
 def test_each_sub_env_runs_its_own_omega_through_masked_resets(backend):
     envs = gym.make_vec("m2td3/Hopper-2-v0", 3, backend=backend, max_episode_steps=EPISODE)
     steps = 2 * EPISODE + 3  # two resets per sub-env

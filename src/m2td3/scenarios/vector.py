@@ -61,15 +61,13 @@ from gymnasium.vector.utils import batch_space
 
 import m2td3.children as children
 from m2td3.errors import M2TD3Error
-from m2td3.scenarios.backends import Dynamics, choose_backend, exact_backends, get_backend
+from m2td3.scenarios.backends import Dynamics, choose_backend, get_backend
 from m2td3.scenarios.catalog import MAX_EPISODE_STEPS, Scenario, get_scenario
 from m2td3.scenarios.env import UncertainEnv
 from m2td3.scenarios.force import ForceEnv, ForceScenario
 from m2td3.scenarios.omega_env import OmegaEnv
 from m2td3.scenarios.uncertainty import Parameter, describe_value
 
-#: The exact backends: the same bits on each (tests/test_vector_env.py steps every one).
-BACKENDS = exact_backends()
 VECTOR_RESET_OPTIONS = ("omega", "model_omega", "reset_mask")
 
 
